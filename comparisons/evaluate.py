@@ -1,0 +1,102 @@
+"""Batched closed-loop evaluation: every trial of every method in one batch, paired by seed.
+
+A trial starts from a random collision-free rest configuration of both arms and a random initial
+human goal, and ends at a collision (g > 0), when the robot's end effector reaches any object
+(l <= 0), or at the time limit. All methods see the same initial conditions and the same human
+noise stream for a given seed, so the rows of a table are paired comparisons.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from slide.humans import SimulatedHuman, check_human_kind
+from slide.scene import Scene
+
+
+@dataclass
+class Trials:
+    """Initial conditions of a batch of trials, drawn once per seed before any method acts."""
+
+    states: torch.Tensor  # (B, 8)
+    human_goals: torch.Tensor  # (B,)
+    seed: int
+
+    @classmethod
+    def sample(cls, scene: Scene, trials: int, seed: int) -> "Trials":
+        if not isinstance(trials, (int, np.integer)) or trials <= 0:
+            raise ValueError(f"trials must be a positive integer, got {trials!r}")
+        gen = torch.Generator().manual_seed(int(seed))
+        states = scene.sample_initial_states(int(trials), gen)
+        goals = torch.randint(scene.config.n_objects, (int(trials),), generator=gen)
+        return cls(states, goals, int(seed))
+
+
+@dataclass
+class Outcomes:
+    """Per-trial results of one method."""
+
+    collision: np.ndarray  # (B,) bool
+    completion: np.ndarray  # (B,) bool
+    end_step: np.ndarray  # (B,) int: control steps until the trial ended
+    human_switches: np.ndarray  # (B,) int: goal changes of the human
+    interventions: np.ndarray | None = None  # (B,) int: steps where a filter intervened
+    trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def summary(self, dt: float) -> dict[str, float]:
+        """Rates as fractions, completion times in seconds over completed trials."""
+        n = self.collision.size
+        times = self.end_step[self.completion] * dt
+        return {
+            "collision_rate": float(self.collision.sum() / n),
+            "completion_rate": float(self.completion.sum() / n),
+            "timeout_rate": float((~self.collision & ~self.completion).sum() / n),
+            "completion_time_mean": float(times.mean()) if times.size else float("nan"),
+            "completion_time_std": float(times.std()) if times.size else float("nan"),
+        }
+
+
+def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, record: bool = False,
+                    progress: bool | None = None, desc: str = "") -> Outcomes:
+    """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans."""
+    check_human_kind(human_kind)
+    c = scene.config
+    x = trials.states.clone()
+    n = x.shape[0]
+    human = SimulatedHuman(scene, human_kind, trials.human_goals,
+                           torch.Generator().manual_seed(trials.seed + 1))
+    if hasattr(controller, "reset"):
+        controller.reset(n)
+    active = torch.ones(n, dtype=torch.bool)
+    collision = torch.zeros(n, dtype=torch.bool)
+    completion = torch.zeros(n, dtype=torch.bool)
+    end_step = torch.full((n,), c.steps, dtype=torch.long)
+    interventions = torch.zeros(n, dtype=torch.long)
+    traj: dict[str, list] = {"state": [x.numpy().copy()], "human_goal": [human.goal.numpy().copy()]}
+    show = sys.stderr.isatty() if progress is None else progress
+    for k in tqdm(range(c.steps), desc=desc or "closed loop", disable=not show, leave=False):
+        u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
+        report = getattr(controller, "last_report", None)
+        if report is not None:
+            interventions += torch.as_tensor(report.intervened).long() & active.long()
+        u_h = human.act(x)
+        x_next = scene.step(x, u_r, u_h)
+        human.observe(x, u_r, active)
+        x = torch.where(active[:, None], x_next, x)
+        hit = active & (scene.failure_margin(x) > 0)
+        reached = active & ~hit & (scene.target_margin(x) <= 0)
+        collision |= hit
+        completion |= reached
+        end_step = torch.where(hit | reached, torch.full_like(end_step, k + 1), end_step)
+        active &= ~(hit | reached)
+        if record:
+            traj["state"].append(x.numpy().copy())
+            traj["human_goal"].append(human.goal.numpy().copy())
+        if not active.any():
+            break
+    return Outcomes(collision.numpy(), completion.numpy(), end_step.numpy(), human.switches.numpy(),
+                    interventions.numpy(), {k: np.stack(v, 1) for k, v in traj.items()} if record else {})

@@ -1,0 +1,58 @@
+"""The paper's tabletop setting (Sec. V) in one place: arms, objects, timing, humans, gains.
+
+Every artefact (dataset, predictor, policy, table) saves `asdict(SceneConfig())` beside it, and a
+loader compares it against the scene it is used with.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from safefilters.arm import ArmParams
+from safefilters.computed_torque import PDGains
+
+MUG, BOTTLE = 0, 1
+CLASS_NAMES = ("mug", "bottle")
+
+
+@dataclass(frozen=True)
+class HumanConfig:
+    """The simulated human (DESIGN.md Sec. 4)."""
+
+    gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law
+    torque_noise_std: float = 1.0  # N·m, Gaussian, per joint and step
+    belief_sigma: float = 12.0  # N·m: width of the Gaussian likelihood P(u_R | q_R, g)
+    belief_floor: float = 0.01  # mixed in each step so a robot's change of goal can be noticed
+    switch_threshold: float = 0.3  # the paper's: switch if the robot's likeliest goal has p > 0.3
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Two 2-link arms facing each other across a table, four objects between them."""
+
+    robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0))
+    human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0))
+    objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
+    object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
+    target_radius: float = 0.05  # m: the robot completes when its end effector is this close
+    dt: float = 0.1  # s: control period
+    substeps: int = 5  # RK4 physics steps per control period
+    episode_time: float = 15.0  # s
+    robot_gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law  # the nominal (NoSafety) controller
+    human_model: HumanConfig = HumanConfig()
+    # initial conditions: shoulder angle range in each arm's base frame, elbow range, clearance
+    init_shoulder: tuple[float, float] = (0.15, math.pi - 0.15)
+    init_elbow: tuple[float, float] = (-2.4, 2.4)
+    init_clearance: float = 0.05  # m between the arms' capsules at t = 0
+    init_max_depth: float = 0.3  # m: elbow and end effector start at most this far into the table
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.episode_time / self.dt))
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.objects)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

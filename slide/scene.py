@@ -1,0 +1,130 @@
+"""The shared two-arm tabletop scene: dynamics, margins l and g, observations, initial conditions.
+
+A joint state batch is x = (q_R, q̇_R, q_H, q̇_H), shape (B, 8): robot columns 0-3, human 4-7.
+Margins follow the paper and ISAACS: target l(x) <= 0 when the robot's end effector is within
+`target_radius` of any object; failure g(x) > 0 when a robot and a human capsule overlap.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from safefilters.arm import TorchArm
+from safefilters.geometry import segment_distance
+
+from .config import SceneConfig
+
+Tensor = torch.Tensor
+STATE_DIM, OBS_DIM = 8, 24
+
+
+def check_state(x, name: str = "state") -> Tensor:
+    """Return x as a (B, 8) float64 tensor, or raise a ValueError naming the problem."""
+    t = torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x)
+    if t.ndim != 2 or t.shape[1] != STATE_DIM:
+        raise ValueError(f"{name} must have shape (B, {STATE_DIM}) = (q_R, q̇_R, q_H, q̇_H), got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        rows = (~torch.isfinite(t).all(dim=1)).nonzero().flatten()[:5].tolist()
+        raise ValueError(f"{name} contains NaN or inf (rows {rows})")
+    return t.to(torch.float64)
+
+
+class Scene:
+    """Batched torch evaluation of the tabletop scene."""
+
+    def __init__(self, config: SceneConfig = SceneConfig()):
+        self.config = config
+        self.robot = TorchArm(config.robot)
+        self.human = TorchArm(config.human)
+        self.objects = torch.tensor(config.objects, dtype=torch.float64)  # (G, 2)
+        self.object_classes = torch.tensor(config.object_classes)  # (G,)
+        self.robot_low = torch.as_tensor(config.robot.torque_low)
+        self.robot_high = torch.as_tensor(config.robot.torque_high)
+        self.human_low = torch.as_tensor(config.human.torque_low)
+        self.human_high = torch.as_tensor(config.human.torque_high)
+
+    # --- dynamics ---
+    def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
+        """One control period with both torques held, each clipped to its arm's box."""
+        c = self.config
+        u_r = torch.maximum(torch.minimum(u_robot.to(x.dtype), self.robot_high), self.robot_low)
+        u_h = torch.maximum(torch.minimum(u_human.to(x.dtype), self.human_high), self.human_low)
+        xr = self.robot.step(x[:, :4], u_r, c.dt, c.substeps)
+        xh = self.human.step(x[:, 4:], u_h, c.dt, c.substeps)
+        return torch.cat([xr, xh], dim=-1)
+
+    # --- geometry ---
+    def links(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Link segments (B, 2 links, 2 endpoints, 2) of the robot and of the human."""
+        out = []
+        for arm, xa in ((self.robot, x[:, :4]), (self.human, x[:, 4:])):
+            base, elbow, ee = arm.points(xa)
+            out.append(torch.stack([torch.stack([base, elbow], 1), torch.stack([elbow, ee], 1)], 1))
+        return out[0], out[1]
+
+    def link_pair_distances(self, x: Tensor):
+        """Segment distances for the 4 robot-link/human-link pairs, batched as (B, 2, 2)."""
+        r, h = self.links(x)
+        rp = r[:, :, None].expand(-1, 2, 2, 2, 2)  # (B, i_robot, j_human, end, xy)
+        hp = h[:, None, :].expand(-1, 2, 2, 2, 2)
+        return segment_distance(rp[..., 0, :], rp[..., 1, :], hp[..., 0, :], hp[..., 1, :])
+
+    def min_capsule_distance(self, x: Tensor) -> Tensor:
+        c = self.config
+        d = self.link_pair_distances(x).distance - c.robot.link_radius - c.human.link_radius
+        return d.flatten(1).min(dim=1).values
+
+    # --- margins ---
+    def failure_margin(self, x: Tensor) -> Tensor:
+        """g(x) = −(smallest capsule distance); failure (collision) when g > 0."""
+        return -self.min_capsule_distance(x)
+
+    def object_distances(self, ee: Tensor) -> Tensor:
+        """Distances (B, G) from end-effector positions (B, 2) to every object."""
+        return (ee[:, None, :] - self.objects[None]).norm(dim=-1)
+
+    def target_margin(self, x: Tensor) -> Tensor:
+        """l(x) = distance from the robot's end effector to the nearest object − target radius."""
+        _, _, ee = self.robot.points(x[:, :4])
+        return self.object_distances(ee).min(dim=1).values - self.config.target_radius
+
+    # --- observation ---
+    def observe(self, x: Tensor) -> Tensor:
+        """The paper's 24-D physical state: 12 numbers per arm (robot first)."""
+        return torch.cat([self.robot.observation(x[:, :4]), self.human.observation(x[:, 4:])], dim=-1)
+
+    def end_effectors(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        return self.robot.points(x[:, :4])[2], self.human.points(x[:, 4:])[2]
+
+    def depth_into_table(self, x: Tensor) -> Tensor:
+        """How far (B,) either arm's elbow or end effector reaches past its own base, along its facing."""
+        depths = []
+        for arm, xa in ((self.robot, x[:, :4]), (self.human, x[:, 4:])):
+            p = arm.params
+            facing = torch.tensor([-np.sin(p.base_angle), np.cos(p.base_angle)], dtype=x.dtype)
+            _, elbow, ee = arm.points(xa)
+            base = torch.tensor(p.base, dtype=x.dtype)
+            depths += [((elbow - base) @ facing), ((ee - base) @ facing)]
+        return torch.stack(depths, -1).max(dim=-1).values
+
+    # --- initial conditions ---
+    def sample_initial_states(self, n: int, generator: torch.Generator) -> Tensor:
+        """Random collision-free configurations of both arms at rest, robot not yet at an object."""
+        c = self.config
+        out = torch.empty(n, STATE_DIM, dtype=torch.float64)
+        todo = torch.arange(n)
+        for _ in range(1000):
+            m = todo.numel()
+            u = torch.rand(m, 4, generator=generator, dtype=torch.float64)
+            sh, el = c.init_shoulder, c.init_elbow
+            q = torch.stack([sh[0] + (sh[1] - sh[0]) * u[:, 0], el[0] + (el[1] - el[0]) * u[:, 1],
+                             sh[0] + (sh[1] - sh[0]) * u[:, 2], el[0] + (el[1] - el[0]) * u[:, 3]], -1)
+            x = torch.zeros(m, STATE_DIM, dtype=torch.float64)
+            x[:, [0, 1, 4, 5]] = q
+            ok = ((self.min_capsule_distance(x) > c.init_clearance) & (self.target_margin(x) > 0.05)
+                  & (self.depth_into_table(x) <= c.init_max_depth))
+            out[todo[ok]] = x[ok]
+            todo = todo[~ok]
+            if todo.numel() == 0:
+                return out
+        raise RuntimeError("could not sample collision-free initial states; check init ranges in SceneConfig")
