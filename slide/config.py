@@ -38,7 +38,7 @@ class SceneConfig:
     dt: float = 0.1  # s: control period
     substeps: int = 5  # RK4 physics steps per control period
     episode_time: float = 15.0  # s
-    robot_gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law  # the nominal (NoSafety) controller
+    robot_gains: PDGains = PDGains(kp=4.0, kd=4.0)  # the nominal (NoSafety) controller
     human_model: HumanConfig = HumanConfig()
     # initial conditions: shoulder angle range in each arm's base frame, elbow range, clearance
     init_shoulder: tuple[float, float] = (0.15, math.pi - 0.15)
