@@ -118,3 +118,26 @@ class ChainedFilter:
 def chain(*filters: SafetyFilter) -> ChainedFilter:
     """Compose filters left to right."""
     return ChainedFilter(filters)
+
+
+class ActuatorBoxFilter:
+    """The simplest filter: clip into the actuator box (and replace non-finite entries).
+
+    Its safety value is the largest box violation of the nominal action (0 when inside).
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray):
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        if self.low.shape != self.high.shape or np.any(self.low > self.high):
+            raise ValueError(f"box needs low <= high of one shape, got {self.low} and {self.high}")
+
+    def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
+        nominal = np.asarray(nominal, dtype=float)
+        if nominal.ndim != 2 or nominal.shape[1] != self.low.size:
+            raise ValueError(f"nominal action must have shape (B, {self.low.size}), got {nominal.shape}")
+        action = clip_to_box(nominal, self.low, self.high)
+        with np.errstate(invalid="ignore"):
+            violation = np.nan_to_num(np.maximum(nominal - self.high, self.low - nominal), nan=np.inf).max(axis=1)
+        changed = ~np.all(action == nominal, axis=1)
+        status = np.where(changed, STATUS_SOLVED, STATUS_PASSTHROUGH).astype(object)
+        return action, FilterReport(changed, np.maximum(violation, 0.0), status, np.zeros(len(action), bool))

@@ -36,7 +36,7 @@ class SceneConfig:
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close
     dt: float = 0.1  # s: control period
-    substeps: int = 5  # RK4 physics steps per control period
+    substeps: int = 8  # RK4 physics steps per control period (energy drift < 1e-3 over 10 s at 3 rad/s)
     episode_time: float = 15.0  # s
     robot_gains: PDGains = PDGains(kp=4.0, kd=4.0)  # the nominal (NoSafety) controller
     human_model: HumanConfig = HumanConfig()

@@ -40,7 +40,7 @@ class SimulatedHuman:
         self.belief = torch.full((n, g), 1.0 / g, dtype=torch.float64)
         self.switches = torch.zeros(n, dtype=torch.long)
         if self.kind == "adversarial":
-            self._pick_goal(torch.ones(n, dtype=torch.bool))
+            self.choose_goal(torch.ones(n, dtype=torch.bool))
 
     def act(self, x: Tensor) -> Tensor:
         """Human torques (B, 2): computed torque toward the current goal plus Gaussian noise."""
@@ -72,9 +72,10 @@ class SimulatedHuman:
             b = torch.where(active[:, None], b, self.belief)
         self.belief = b
         mask = torch.ones_like(self.goal, dtype=torch.bool) if active is None else active
-        return self._pick_goal(mask)
+        return self.choose_goal(mask)
 
-    def _pick_goal(self, mask: Tensor) -> Tensor:
+    def choose_goal(self, mask: Tensor) -> Tensor:
+        """Apply this kind's goal rule to the current belief where `mask`; return who changed goal."""
         old = self.goal.clone()
         likeliest = self.belief.argmax(dim=1)
         if self.kind == "influenceable":

@@ -34,6 +34,7 @@ class DoubleIntegratorParams:
     target_v: tuple[float, float] = (-0.25, 0.25)
     obstacle_p: tuple[float, float] = (0.0, 0.25)
     obstacle_v: tuple[float, float] = (-0.3, 0.5)
+    target_depth_gain: float = 1.0  # l is multiplied by this inside the target (sign-preserving)
     max_steps: int = 100
 
 
@@ -47,8 +48,10 @@ def _box_margin(p, v, bp: tuple[float, float], bv: tuple[float, float]):
 
 
 def target_margin_pv(prm: DoubleIntegratorParams, p, v):
-    """l(p, v): <= 0 inside the target box."""
-    return _box_margin(p, v, prm.target_p, prm.target_v)
+    """l(p, v): <= 0 inside the target box (inside, scaled by ``target_depth_gain``)."""
+    m = _box_margin(p, v, prm.target_p, prm.target_v)
+    k = prm.target_depth_gain
+    return m.clamp(min=0) + k * m.clamp(max=0) if isinstance(m, Tensor) else np.maximum(m, 0) + k * np.minimum(m, 0)
 
 
 def failure_margin_pv(prm: DoubleIntegratorParams, p, v):

@@ -1,0 +1,109 @@
+"""The `slide` command line: evaluate, bench, reproduce (and the training commands).
+
+Each command is a pair (add its arguments, run it) registered in `COMMANDS`; a `ValueError` or
+`FileNotFoundError` raised by a command is printed as one clear line, never a deep traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+import torch
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+# --- evaluate ---
+def _evaluate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--methods", default="nosafety", help="comma-separated method names")
+    p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
+    p.add_argument("--trials", type=_positive_int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="results JSON path")
+    p.add_argument("--histogram", default=None, help="completion-time histogram PNG path")
+
+
+def _evaluate(a: argparse.Namespace) -> None:
+    from slide.humans import check_human_kind
+    from slide.scene import Scene
+
+    from .methods import parse_methods
+    from .tables import evaluate_methods, print_table, save_histogram, write_results
+
+    parse_methods(a.methods), check_human_kind(a.human)  # fail before any work
+    scene = Scene()
+    results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene)
+    print_table(results)
+    if a.out:
+        write_results(results, a.out)
+        print(f"wrote {a.out}")
+    if a.histogram:
+        save_histogram(outcomes, scene.config.dt, a.histogram, f"{a.human} human, {a.trials} trials")
+        print(f"wrote {a.histogram}")
+
+
+# --- bench ---
+def _bench_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="paper_results/benchmarks.md")
+    p.add_argument("--quick", action="store_true", help="small sizes (for a smoke test)")
+
+
+def _bench(a: argparse.Namespace) -> None:
+    from .bench import run_benchmarks
+
+    print(run_benchmarks(a.out, quick=a.quick))
+
+
+# --- reproduce ---
+def _reproduce_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="paper_results")
+    p.add_argument("--trials", type=_positive_int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _reproduce(a: argparse.Namespace) -> None:
+    from .reproduce import reproduce
+
+    reproduce(a.out, trials=a.trials, seed=a.seed)
+
+
+Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], None]]
+COMMANDS: list[Command] = [
+    ("evaluate", "closed-loop evaluation of methods against a simulated human", _evaluate_args, _evaluate),
+    ("bench", "simulator, controller and evaluation benchmarks", _bench_args, _bench),
+    ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="slide", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_text, add_args, run in COMMANDS:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        add_args(p)
+        p.set_defaults(run=run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    torch.set_num_threads(min(2, torch.get_num_threads()))
+    args = build_parser().parse_args(argv)
+    try:
+        args.run(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"slide {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""Every method of the paper as an interchangeable robot controller on the shared scene.
+
+A method is a name and a factory `(scene) -> controller`; a controller maps a numpy state batch
+(B, 8) to robot torques (B, 2) and may have `reset(batch)` and a `last_report` (filters).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from slide.nominal import NominalController
+from slide.scene import Scene
+
+MethodFactory = Callable[[Scene], object]
+
+
+def _nosafety(scene: Scene):
+    return NominalController(scene)
+
+
+# name -> factory; learned methods load their shipped checkpoints when built
+METHODS: dict[str, MethodFactory] = {
+    "nosafety": _nosafety,
+}
+# the display names of the paper
+DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
+           "slide": "SLIDE", "slide-filter": "SLIDE filter"}
+
+
+def parse_methods(spec: str | list[str]) -> list[str]:
+    """'nosafety,ssa' -> ['nosafety', 'ssa'], with a clear error for unknown names."""
+    names = [s.strip().lower() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
+    if not names:
+        raise ValueError("no method given; choose from " + ", ".join(METHODS))
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method {', '.join(map(repr, unknown))}; choose from {', '.join(METHODS)}")
+    return names
+
+
+def build(name: str, scene: Scene):
+    return METHODS[parse_methods([name])[0]](scene)

@@ -1,0 +1,101 @@
+"""Closed-loop tables: run methods on paired trials, write JSON, Markdown and the time histogram."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from slide.scene import Scene
+
+from .evaluate import Outcomes, Trials, run_closed_loop
+from .methods import DISPLAY, build, parse_methods
+from .paper_numbers import TABLE1
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write a file so that a reader never sees it half-written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: int,
+                     scene: Scene | None = None, progress: bool | None = None) -> tuple[dict, dict[str, Outcomes]]:
+    """Run each method on the same trials; return the results JSON object and per-trial outcomes."""
+    scene = scene or Scene()
+    names = parse_methods(methods)
+    batch = Trials.sample(scene, trials, seed)
+    outcomes, rows = {}, {}
+    for name in names:
+        out = run_closed_loop(scene, build(name, scene), human, batch, progress=progress, desc=name)
+        outcomes[name] = out
+        rows[name] = out.summary(scene.config.dt) | {"human_switch_rate": float((out.human_switches > 0).mean())}
+        if out.interventions is not None and out.interventions.any():
+            rows[name]["intervention_share"] = float(out.interventions.sum() / out.end_step.sum())
+    return {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows}, outcomes
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
+    """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method."""
+    head = "| Method | Collision | Completion | Timeout | Completion time (s) |"
+    if paper:
+        head += " Paper: collision / completion / time |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, r in results["methods"].items():
+        t = f"{r['completion_time_mean']:.2f} ± {r['completion_time_std']:.2f}"
+        row = f"| {DISPLAY.get(name, name)} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | " \
+              f"{_pct(r['timeout_rate'])} | {t} |"
+        if paper:
+            p = paper.get(name)
+            row += f" {p[0]}% / {p[1]}% / {p[2]} ± {p[3]} |" if p else " — |"
+        lines.append(row)
+    return "\n".join(lines) + "\n"
+
+
+def print_table(results: dict) -> None:
+    print(f"human: {results['human']}, trials: {results['trials']}, seed: {results['seed']}")
+    print(markdown_table(results))
+
+
+def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.PathLike, title: str = "") -> None:
+    """Completion-time histogram of every method (paper Fig. 3); timeouts in the last bin."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    bins = np.arange(0, 15.5 + 1e-9, 0.5)
+    for name, out in outcomes.items():
+        t = np.where(out.completion, out.end_step * dt, 15.25)
+        t = t[~out.collision]
+        ax.hist(t, bins=bins, histtype="step", linewidth=1.5, label=DISPLAY.get(name, name))
+    ax.set_xlabel("completion time (s); last bin: timeout")
+    ax.set_ylabel("trials")
+    ax.set_title(title or "Closed-loop completion times")
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def write_results(results: dict, path: str | os.PathLike) -> None:
+    atomic_write_text(path, json.dumps(results, indent=2, sort_keys=True) + "\n")

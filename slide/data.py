@@ -1,0 +1,246 @@
+"""Multi-arm interaction data (paper Sec. V, "Multi-Arm Interaction Data Generation"), batched.
+
+`generate_interactions` rolls out N trajectories in one batch. Each starts from a random
+collision-free rest configuration of both arms (`Scene.sample_initial_states`), a random human
+goal and a random robot goal. Every control step (0.1 s):
+
+- the robot applies the nominal law (`torch_computed_torque` with `SceneConfig.robot_gains`, the
+  one definition NoSafety and `nominal_plan` use) toward its current goal; with probability
+  `robot_goal_hazard` per step its goal is re-drawn uniformly among the *other* objects, so the
+  robot's future plans vary within a trajectory (and the human has something to react to);
+- the human is `SimulatedHuman(kind="influenceable")`: it acts, the scene steps, and it then
+  Bayes-updates its belief with the robot's torque and may switch goal (the paper's rule).
+
+Contact: the scene has no contact physics (links pass through each other), and the rollouts
+continue through contact. That is a dataset of *behaviour*, not of safe trajectories; the file
+records `collision` per state so a user can filter. With the defaults about a third of the
+trajectories touch at some time (see `summary`).
+
+Time line. A trajectory has `episode_steps` = 150 labelled steps (15 s) plus a tail of
+`plan_steps - pred_steps` = 10 steps (1 s) that is only there so that every prediction point has
+the robot's full 2 s future: prediction points are t = 0 .. 139 (the paper discounts the last 1 s,
+giving 140 points per trajectory, 14,000 for 100 trajectories). At point t the predictors see the
+1 s history t-9 .. t (padded with the first state before t = 0: both arms start at rest), predict
+the human's end effector at t+1 .. t+10 and its torques at t .. t+9, and the CBP is conditioned on
+the robot's *actual* end effector at t+1 .. t+20 (what it really did, goal changes included: that
+is what makes the CBP conditional; at deployment the plan is `nominal_plan(scene, x, 20, goal)`,
+which is the same law without a goal change).
+
+Interactive mask (paper Sec. VI-B): `human_goal[:, t]` is the goal the human acts on at step t;
+the goal "changes at t" when human_goal[t] != human_goal[t-1]; step t is interactive when the goal
+changes at t-1, t or t+1 (this step and the directly adjacent ones).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from safefilters.computed_torque import torch_computed_torque
+
+from .config import SceneConfig
+from .humans import SimulatedHuman, check_human_kind
+from .scene import Scene
+
+Tensor = torch.Tensor
+DATA_FORMAT = "slide-interaction-data/1"
+ARRAY_KEYS = ("state", "robot_ee", "human_ee", "robot_torque", "human_torque", "human_goal",
+              "robot_goal", "interactive", "collision")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How a dataset was generated (saved beside it)."""
+
+    trajectories: int = 2000
+    seed: int = 0
+    human_kind: str = "influenceable"
+    robot_goal_hazard: float = 0.04  # per-step probability that the robot re-draws its goal
+    history_steps: int = 10  # 1 s of history
+    pred_steps: int = 10  # 1 s prediction horizon
+    plan_steps: int = 20  # 2 s robot plan (CBP input)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def interactive_mask(human_goal: Tensor) -> Tensor:
+    """(N, T) goals -> (N, T) bool: the goal changes at this step or a directly adjacent one."""
+    changed = torch.zeros_like(human_goal, dtype=torch.bool)
+    changed[:, 1:] = human_goal[:, 1:] != human_goal[:, :-1]
+    mask = changed.clone()
+    mask[:, 1:] |= changed[:, :-1]
+    mask[:, :-1] |= changed[:, 1:]
+    return mask
+
+
+def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False) -> dict:
+    """Roll out `cfg.trajectories` interactions in one batch; return the dataset dict (see module doc)."""
+    check_human_kind(cfg.human_kind)
+    if cfg.trajectories <= 0:
+        raise ValueError(f"trajectories must be positive, got {cfg.trajectories}")
+    if not 0.0 <= cfg.robot_goal_hazard <= 1.0:
+        raise ValueError(f"robot_goal_hazard must be in [0, 1], got {cfg.robot_goal_hazard}")
+    if cfg.plan_steps < cfg.pred_steps:
+        raise ValueError("plan_steps must be >= pred_steps")
+    c = scene.config
+    n, g = cfg.trajectories, c.n_objects
+    steps = c.steps + cfg.plan_steps - cfg.pred_steps
+    gen = torch.Generator().manual_seed(int(cfg.seed))
+    x = scene.sample_initial_states(n, gen)
+    human_goal0 = torch.randint(g, (n,), generator=gen)
+    robot_goal = torch.randint(g, (n,), generator=gen)
+    human = SimulatedHuman(scene, cfg.human_kind, human_goal0, torch.Generator().manual_seed(int(cfg.seed) + 1))
+
+    states, u_rs, u_hs, h_goals, r_goals = [x], [], [], [], []
+    it = range(steps)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="rollouts", leave=False)
+    for _ in it:
+        u_r = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], scene.objects[robot_goal])
+        u_h = human.act(x)
+        h_goals.append(human.goal.clone())
+        r_goals.append(robot_goal.clone())
+        x_next = scene.step(x, u_r, u_h)
+        human.observe(x, u_r)
+        # the robot re-draws its goal (among the other objects) with a small hazard per step
+        redraw = torch.rand(n, generator=gen, dtype=torch.float64) < cfg.robot_goal_hazard
+        offset = torch.randint(1, g, (n,), generator=gen)
+        robot_goal = torch.where(redraw, (robot_goal + offset) % g, robot_goal)
+        u_rs.append(u_r)
+        u_hs.append(u_h.clamp(scene.human_low, scene.human_high))
+        states.append(x_next)
+        x = x_next
+
+    state = torch.stack(states, 1)  # (N, T+1, 8)
+    flat = state.reshape(-1, 8)
+    r_ee, h_ee = scene.end_effectors(flat)
+    human_goal = torch.stack(h_goals, 1)
+    return {
+        "format": DATA_FORMAT,
+        "scene_config": c.to_dict(),
+        "data_config": cfg.to_dict(),
+        "episode_steps": c.steps,
+        "state": state,
+        "robot_ee": r_ee.view(n, steps + 1, 2).float(),
+        "human_ee": h_ee.view(n, steps + 1, 2).float(),
+        "robot_torque": torch.stack(u_rs, 1).float(),
+        "human_torque": torch.stack(u_hs, 1).float(),
+        "human_goal": human_goal,
+        "robot_goal": torch.stack(r_goals, 1),
+        "interactive": interactive_mask(human_goal),
+        "collision": (scene.failure_margin(flat) > 0).view(n, steps + 1),
+    }
+
+
+def prediction_points(data: dict) -> int:
+    """Number of prediction points per trajectory (the labelled steps minus the horizon)."""
+    return int(data["episode_steps"]) - int(data["data_config"]["pred_steps"])
+
+
+def summary(data: dict) -> dict:
+    """Counts a user wants to see after generating a dataset."""
+    p = prediction_points(data)
+    inter = data["interactive"][:, :p]
+    changed = (data["human_goal"][:, 1:] != data["human_goal"][:, :-1])[:, : int(data["episode_steps"]) - 1]
+    r_changed = (data["robot_goal"][:, 1:] != data["robot_goal"][:, :-1])[:, : int(data["episode_steps"]) - 1]
+    coll = data["collision"][:, : int(data["episode_steps"]) + 1]
+    return {
+        "trajectories": int(data["state"].shape[0]),
+        "points": int(inter.numel()),
+        "interactive_points": int(inter.sum()),
+        "interactive_share": float(inter.float().mean()),
+        "human_goal_changes_per_trajectory": float(changed.sum(1).float().mean()),
+        "robot_goal_changes_per_trajectory": float(r_changed.sum(1).float().mean()),
+        "trajectories_with_contact": float(coll.any(1).float().mean()),
+        "states_in_contact": float(coll.float().mean()),
+    }
+
+
+# --- files --------------------------------------------------------------------------------------
+
+def atomic_torch_save(obj, path: str | os.PathLike) -> None:
+    """torch.save to a temporary file in the same folder, then os.replace (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_dataset(data: dict, path: str | os.PathLike) -> None:
+    atomic_torch_save(data, path)
+
+
+def _normalise(d: dict) -> dict:
+    return json.loads(json.dumps(d))
+
+
+def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Keys (dotted) where two config dicts differ, e.g. ['substeps: 5 != 8']."""
+    a, b = _normalise(saved), _normalise(current)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: saved {va} != current {vb}")
+    return out
+
+
+def safe_torch_load(path: str | os.PathLike, what: str, how: str) -> dict:
+    """torch.load a dict; a missing or unreadable file raises an error naming it and `how` to make it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {path} not found; produce it with `{how}`")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, bad pickle, ...: torch raises many kinds
+        raise ValueError(f"{what} {path} is unreadable (truncated or not a torch file: "
+                         f"{type(e).__name__}); regenerate it with `{how}`") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{what} {path} does not hold a dict; regenerate it with `{how}`")
+    return obj
+
+
+def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> None:
+    saved = obj.get("scene_config")
+    if saved is None:
+        raise ValueError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
+    diff = config_differences(saved, scene.config.to_dict())
+    if diff:
+        raise ValueError(f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
+                         f"{'; ...' if len(diff) > 4 else ''}); regenerate it with `{how}`")
+
+
+def data_command(path, trajectories: int | str = "N", seed: int | str = "S") -> str:
+    return f"slide data --trajectories {trajectories} --seed {seed} --out {path}"
+
+
+def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:
+    """Load a dataset written by `save_dataset`, checking its format and (if given) the scene."""
+    how = data_command(path)
+    data = safe_torch_load(path, "interaction dataset", how)
+    if data.get("format") != DATA_FORMAT or any(k not in data for k in ARRAY_KEYS):
+        raise ValueError(f"interaction dataset {path} is not a {DATA_FORMAT} file; regenerate it with `{how}`")
+    dc = data["data_config"]
+    how = data_command(path, dc.get("trajectories", "N"), dc.get("seed", "S"))
+    if scene is not None:
+        check_scene_config(data, scene, path, "interaction dataset", how)
+    return data
+
+
+def default_scene_config() -> SceneConfig:
+    return SceneConfig()

@@ -1,0 +1,83 @@
+"""The one arm definition: CasADi and torch agree, energy is conserved, kinematics match finite differences."""
+import numpy as np
+import torch
+
+from slide.config import SceneConfig
+from safefilters.arm import (TORCH_OPS, ArmParams, CasadiArm, TorchArm, ee_jacobian, ee_jacobian_dot_qd,
+                             forward_dynamics, inverse_dynamics, kinematics)
+
+PARAMS = [ArmParams(), ArmParams(base=(0.1, 0.9), base_angle=np.pi, link_lengths=(0.3, 0.45),
+                                 link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0))]
+
+
+def random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-np.pi, np.pi, (n, 2)), rng.normal(0, 3, (n, 2))], 1)
+    u = rng.uniform(-20, 20, (n, 2))
+    return x, u
+
+
+def test_casadi_and_torch_dynamics_agree():
+    for p in PARAMS:
+        x, u = random_states(200)
+        ca_arm, t_arm = CasadiArm(p), TorchArm(p)
+        xdot_ca = np.asarray(ca_arm.derivative.map(200)(x.T, u.T)).T
+        xdot_t = t_arm.derivative(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+        np.testing.assert_allclose(xdot_t, xdot_ca, rtol=0, atol=1e-9)
+        step_ca = np.asarray(ca_arm.rk4_step(0.1, 5).map(200)(x.T, u.T)).T
+        step_t = t_arm.step(torch.from_numpy(x), torch.from_numpy(u), 0.1, 5).numpy()
+        np.testing.assert_allclose(step_t, step_ca, rtol=0, atol=1e-9)
+
+
+def test_inverse_dynamics_inverts_forward_dynamics():
+    p = PARAMS[1]
+    x, u = (torch.from_numpy(a) for a in random_states(100, 1))
+    qdd = forward_dynamics(p, *x.unbind(-1), *u.unbind(-1), TORCH_OPS)
+    u_back = inverse_dynamics(p, x[:, 1], x[:, 2], x[:, 3], *qdd, TORCH_OPS)
+    np.testing.assert_allclose(torch.stack(u_back, -1).numpy(), u.numpy(), atol=1e-10)
+
+
+def test_zero_torque_conserves_energy_over_10_s():
+    for p in PARAMS:
+        arm = TorchArm(p)
+        x0 = torch.from_numpy(random_states(50, 2)[0])
+        x, e0 = x0, arm.energy(x0)
+        for _ in range(100):  # 100 control periods of 0.1 s at the scene's substeps
+            x = arm.step(x, torch.zeros(50, 2, dtype=torch.float64), 0.1, SceneConfig().substeps)
+        rel = ((arm.energy(x) - e0).abs() / e0).max().item()
+        assert rel < 1e-3, rel
+
+
+def test_jacobians_match_finite_differences():
+    p = PARAMS[1]
+    x = torch.from_numpy(random_states(20, 3)[0])
+    q1, q2, qd1, qd2 = x.unbind(-1)
+    h = 1e-6
+    j = torch.stack([torch.stack(r, -1) for r in
+                     (ee_jacobian(p, q1, q2, TORCH_OPS)[:2], ee_jacobian(p, q1, q2, TORCH_OPS)[2:])], 1)
+    for k, (dq1, dq2) in enumerate(((h, 0), (0, h))):
+        plus = kinematics(p, q1 + dq1, q2 + dq2, TORCH_OPS)[2:]
+        minus = kinematics(p, q1 - dq1, q2 - dq2, TORCH_OPS)[2:]
+        fd = torch.stack([(a - b) / (2 * h) for a, b in zip(plus, minus)], -1)
+        np.testing.assert_allclose(j[:, :, k].numpy(), fd.numpy(), atol=1e-8)
+    # J̇ q̇ = d/dt (J q̇) at fixed q̇, along q(t) = q + t q̇
+    def jq(t):
+        j = ee_jacobian(p, q1 + t * qd1, q2 + t * qd2, TORCH_OPS)
+        return torch.stack([j[0] * qd1 + j[1] * qd2, j[2] * qd1 + j[3] * qd2], -1)
+    fd = (jq(h) - jq(-h)) / (2 * h)
+    np.testing.assert_allclose(torch.stack(ee_jacobian_dot_qd(p, q1, q2, qd1, qd2, TORCH_OPS), -1).numpy(),
+                               fd.numpy(), atol=1e-6)
+    # the symbolic CasADi Jacobian agrees with the analytic one
+    ca_j = CasadiArm(p).ee_jacobian
+    for i in range(5):
+        np.testing.assert_allclose(np.asarray(ca_j(x[i].numpy())), j[i].numpy(), atol=1e-12)
+
+
+def test_observation_layout():
+    arm = TorchArm(PARAMS[0])
+    x = torch.from_numpy(random_states(7, 4)[0])
+    obs = arm.observation(x)
+    assert obs.shape == (7, 12)
+    np.testing.assert_allclose(obs[:, 0].numpy(), np.cos(x[:, 0].numpy()))
+    np.testing.assert_allclose(obs[:, 3].numpy(), np.sin(x[:, 1].numpy()))
+    np.testing.assert_allclose(obs[:, 8:10].numpy(), arm.points(x)[2].numpy())

@@ -1,0 +1,62 @@
+"""Scene margins, observation and initial conditions."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from slide.config import SceneConfig
+from slide.scene import OBS_DIM, Scene, check_state
+
+
+def state(qr, qh):
+    x = torch.zeros(1, 8, dtype=torch.float64)
+    x[0, :2], x[0, 4:6] = torch.tensor(qr), torch.tensor(qh)
+    return x
+
+
+def test_failure_margin_positive_only_on_overlap(scene):
+    # both arms stretched straight toward each other: overlap (bases 0.9 apart, reach 0.7 each)
+    assert scene.failure_margin(state([math.pi / 2, 0.0], [math.pi / 2, 0.0])).item() > 0
+    # both folded back to their own sides: far apart; g = -(gap between capsules)
+    x = state([0.3, 2.5], [0.3, 2.5])
+    r, h = scene.links(x)
+    gap = min(np.linalg.norm(a - b) for a in r.reshape(-1, 2).numpy() for b in h.reshape(-1, 2).numpy())
+    g = scene.failure_margin(x).item()
+    assert g < 0 and -g <= gap - 0.08 + 1e-9
+
+
+def test_target_margin_zero_at_radius():
+    cfg = SceneConfig()
+    scene = Scene(cfg)
+    x = state([1.2, 0.7], [0.5, 0.5])
+    ee = scene.robot.points(x[:, :4])[2][0].numpy()
+    objects = (tuple(ee + [cfg.target_radius, 0.0]),) + cfg.objects[1:]
+    moved = Scene(SceneConfig(objects=objects))
+    assert abs(moved.target_margin(x).item()) < 1e-12
+
+
+def test_observation_is_24d_robot_first(scene):
+    x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
+    obs = scene.observe(x)
+    assert obs.shape == (5, OBS_DIM)
+    np.testing.assert_allclose(obs[:, 8:10].numpy(), scene.end_effectors(x)[0].numpy())
+    np.testing.assert_allclose(obs[:, 20:22].numpy(), scene.end_effectors(x)[1].numpy())
+
+
+def test_initial_states_are_free_at_rest_and_seeded(scene):
+    a = scene.sample_initial_states(300, torch.Generator().manual_seed(3))
+    b = scene.sample_initial_states(300, torch.Generator().manual_seed(3))
+    assert torch.equal(a, b)
+    assert (a[:, [2, 3, 6, 7]] == 0).all()
+    assert (scene.min_capsule_distance(a) > scene.config.init_clearance).all()
+    assert (scene.target_margin(a) > 0).all()
+
+
+def test_check_state_errors_name_the_problem():
+    with pytest.raises(ValueError, match=r"shape \(B, 8\)"):
+        check_state(np.zeros((3, 7)))
+    bad = np.zeros((3, 8))
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"NaN.*rows \[1\]"):
+        check_state(bad)
