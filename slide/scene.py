@@ -42,6 +42,10 @@ class Scene:
         self.robot_high = torch.as_tensor(config.robot.torque_high)
         self.human_low = torch.as_tensor(config.human.torque_low)
         self.human_high = torch.as_tensor(config.human.torque_high)
+        # arms with the same links share one batched integration (base and torque box do not
+        # enter the dynamics), halving the per-step op count
+        self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == \
+            (config.human.link_lengths, config.human.link_masses)
 
     # --- dynamics ---
     def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
@@ -49,6 +53,10 @@ class Scene:
         c = self.config
         u_r = torch.maximum(torch.minimum(u_robot.to(x.dtype), self.robot_high), self.robot_low)
         u_h = torch.maximum(torch.minimum(u_human.to(x.dtype), self.human_high), self.human_low)
+        if self._same_inertia:
+            n = x.shape[0]
+            both = self.robot.step(torch.cat([x[:, :4], x[:, 4:]]), torch.cat([u_r, u_h]), c.dt, c.substeps)
+            return torch.cat([both[:n], both[n:]], dim=-1)
         xr = self.robot.step(x[:, :4], u_r, c.dt, c.substeps)
         xh = self.human.step(x[:, 4:], u_h, c.dt, c.substeps)
         return torch.cat([xr, xh], dim=-1)

@@ -60,3 +60,12 @@ def test_check_state_errors_name_the_problem():
     bad[1, 2] = np.nan
     with pytest.raises(ValueError, match=r"NaN.*rows \[1\]"):
         check_state(bad)
+
+
+def test_fused_step_equals_separate_arm_steps(scene):
+    x = scene.sample_initial_states(16, torch.Generator().manual_seed(4))
+    x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64)
+    u_r, u_h = torch.randn(16, 2, dtype=torch.float64) * 5, torch.randn(16, 2, dtype=torch.float64) * 3
+    c = scene.config
+    sep = torch.cat([scene.robot.step(x[:, :4], u_r, c.dt, c.substeps), scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], 1)
+    torch.testing.assert_close(scene.step(x, u_r, u_h), sep, atol=1e-12, rtol=0)
