@@ -1,0 +1,49 @@
+"""Value-threshold safety filter: keep the nominal action while its worst-case value stays safe.
+
+Given a reach-avoid value `Q(x, u)` that already takes the adversary's worst response (V <= 0 is
+safe, the ISAACS/paper convention) and a fallback policy (the learned reach-avoid robot policy),
+the filter keeps `u_nom` where `Q(x, u_nom) <= threshold` and uses the fallback action elsewhere.
+A negative threshold leaves a margin for value-approximation error. The report carries the value
+of the nominal action and whether the fallback was used; actions are always finite and in the box.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .interface import STATUS_FALLBACK, STATUS_PASSTHROUGH, FilterReport, check_batch, clip_to_box
+
+ValueFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (state (B, n), action (B, m)) -> (B,)
+PolicyFn = Callable[[np.ndarray], np.ndarray]  # state (B, n) -> action (B, m)
+
+
+@dataclass(frozen=True)
+class ValueFilterConfig:
+    threshold: float = 0.0  # switch to the fallback when Q(x, u_nom) > threshold
+
+
+class ValueThresholdFilter:
+    """Least-restrictive switching filter on a learned worst-case value (SafetyFilter protocol)."""
+
+    def __init__(self, value: ValueFn, fallback: PolicyFn, low: np.ndarray, high: np.ndarray,
+                 config: ValueFilterConfig = ValueFilterConfig()):
+        self.value, self.fallback, self.config = value, fallback, config
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+
+    def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
+        state = check_batch("state", state)
+        nominal = check_batch("nominal action", nominal, self.low.size)
+        nominal = clip_to_box(nominal, self.low, self.high)
+        q = np.asarray(self.value(state, nominal), dtype=float).reshape(-1)
+        if q.shape[0] != state.shape[0]:
+            raise ValueError(f"value function returned {q.shape[0]} values for a batch of {state.shape[0]}")
+        unsafe = ~(q <= self.config.threshold)  # NaN values count as unsafe
+        action = nominal.copy()
+        if unsafe.any():
+            backup = np.asarray(self.fallback(state[unsafe]), dtype=float)
+            action[unsafe] = clip_to_box(backup, self.low, self.high)
+        status = np.where(unsafe, STATUS_FALLBACK, STATUS_PASSTHROUGH).astype(object)
+        report = FilterReport(intervened=unsafe, safety_value=q, solver_status=status, fallback_used=unsafe.copy())
+        return action, report
