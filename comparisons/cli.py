@@ -82,6 +82,16 @@ COMMANDS: list[Command] = [
     ("bench", "simulator, controller and evaluation benchmarks", _bench_args, _bench),
     ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
 ]
+from . import cmd_predictors as _cp  # noqa: E402  (issue 4: data and behaviour predictors)
+
+COMMANDS += [
+    ("data", "generate interaction rollouts for the behaviour predictors", _cp.data_args, _cp.data_run),
+    ("train-predictor", "train the marginal or conditional behaviour predictor", _cp.train_args, _cp.train_run),
+    ("eval-predictors", "Tables II and III and Fig. 4 on held-out data", _cp.eval_args, _cp.eval_run),
+]
+from . import cmd_policies as _pol  # noqa: E402  (issues 5-6: reach-avoid policies)
+
+COMMANDS += [("train-policy", "train a reach-avoid policy (robust-ra, marginal-ra, slide)", _pol.add_args, _pol.run)]
 
 
 def build_parser() -> argparse.ArgumentParser:

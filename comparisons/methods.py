@@ -17,9 +17,33 @@ def _nosafety(scene: Scene):
     return NominalController(scene)
 
 
+def _ssa(scene: Scene):
+    from safefilters.interface import Filtered
+    from safefilters.ssa import SSAConfig, SSAFilter
+
+    c = scene.config  # the human arm is the obstacle, its measured state in columns 4:8
+    return Filtered(NominalController(scene), SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7)))
+
+
+def _learned(method: str) -> MethodFactory:
+    """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
+
+    def factory(scene: Scene):
+        from slide.train_policy import PolicyController, load_policy
+
+        solver, game = load_policy(method)
+        return PolicyController(solver, game)
+
+    return factory
+
+
 # name -> factory; learned methods load their shipped checkpoints when built
 METHODS: dict[str, MethodFactory] = {
     "nosafety": _nosafety,
+    "ssa": _ssa,
+    "robust-ra": _learned("robust-ra"),
+    "marginal-ra": _learned("marginal-ra"),
+    "slide": _learned("slide"),
 }
 # the display names of the paper
 DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",

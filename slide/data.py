@@ -42,7 +42,6 @@ import torch
 
 from safefilters.computed_torque import torch_computed_torque
 
-from .config import SceneConfig
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
 
@@ -173,6 +172,22 @@ def atomic_torch_save(obj, path: str | os.PathLike) -> None:
     os.close(fd)
     try:
         torch.save(obj, tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:
+    """Write bytes through a temporary file and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -240,7 +255,3 @@ def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:
     if scene is not None:
         check_scene_config(data, scene, path, "interaction dataset", how)
     return data
-
-
-def default_scene_config() -> SceneConfig:
-    return SceneConfig()

@@ -77,6 +77,10 @@ class ArmGame:
     def failure_margin(self, state: Tensor) -> Tensor:
         return self.scene.failure_margin(state[:, :STATE_DIM]).float()
 
+    def track(self, state: Tensor | None, x: Tensor) -> Tensor:
+        """The game state at deployment after observing joint state x (the physical game: x itself)."""
+        return x
+
     def adversary_box(self, state: Tensor) -> tuple[Tensor, Tensor]:
         lo, hi = self.adversary_full_box()
         n = state.shape[0]

@@ -4,11 +4,10 @@ State ``x = (p, v)``, dynamics over one step ``dt`` with constant acceleration `
 
     p+ = p + v dt + a dt^2 / 2,     v+ = v + a dt,     |u| <= u_max (robot),  |d| <= d_max (adversary)
 
-Target: a box in (p, v) to the right of an obstacle box; failure: leaving the domain
-``|p| <= 1, |v| <= 1`` or entering the obstacle.  To pass the obstacle (p in [0, 0.25] with
-v in [-0.3, 0.5]) the robot must be fast, and must then shed speed before the target and the wall,
-against a disturbance that can take 40 % of its authority.  Margins are signed box distances
-(L-infinity form, 1-Lipschitz).
+Target: a box in (p, v) right of an obstacle box; failure: leaving the domain ``|p|, |v| <= 1``
+or entering the obstacle.  To pass the obstacle (p in [-0.2, 0.2] at any v <= 0.6) the robot must
+be fast, then shed speed before the target and the wall, against a disturbance that can take half
+its authority.  Margins are signed box distances (L-infinity form, Lipschitz).
 """
 from __future__ import annotations
 
@@ -27,14 +26,16 @@ class DoubleIntegratorParams:
 
     dt: float = 0.1
     u_max: float = 1.0  # robot acceleration bound
-    d_max: float = 0.4  # adversary (disturbance) acceleration bound
+    d_max: float = 0.5  # adversary (disturbance) acceleration bound
     p_lim: float = 1.0  # domain |p| <= p_lim
     v_lim: float = 1.0  # domain |v| <= v_lim
-    target_p: tuple[float, float] = (0.5, 0.8)
-    target_v: tuple[float, float] = (-0.25, 0.25)
-    obstacle_p: tuple[float, float] = (0.0, 0.25)
-    obstacle_v: tuple[float, float] = (-0.3, 0.5)
-    target_depth_gain: float = 1.0  # l is multiplied by this inside the target (sign-preserving)
+    target_p: tuple[float, float] = (0.4, 0.9)
+    target_v: tuple[float, float] = (-0.3, 0.3)
+    obstacle_p: tuple[float, float] = (-0.2, 0.2)
+    obstacle_v: tuple[float, float] = (-1.0, 0.6)
+    # l is multiplied by this inside the target. Sign-preserving, so the exact (undiscounted)
+    # reach-avoid set is unchanged; it shrinks the discounted solution's sign bias (see solve_grid).
+    target_depth_gain: float = 4.0
     max_steps: int = 100
 
 

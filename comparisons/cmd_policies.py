@@ -1,0 +1,25 @@
+"""`slide train-policy`: train Robust-RA, Marginal-RA or SLIDE and ship the checkpoint."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", required=True, help="robust-ra | marginal-ra | slide")
+    p.add_argument("--run-dir", default=None, help="training state, log and curve (default runs/<method>)")
+    p.add_argument("--out", default=None, help="shipped checkpoint folder (default paper_results/checkpoints/<method>)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
+
+
+def run(a: argparse.Namespace) -> None:
+    from slide.train_policy import check_method, train_policy
+
+    check_method(a.method)
+    command = "slide " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:2] == ["train-policy"] \
+        else f"slide train-policy --method {a.method}"
+    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command)
+    print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
+          f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

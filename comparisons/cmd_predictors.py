@@ -1,0 +1,112 @@
+"""CLI commands for interaction data and the behaviour predictors (issue 4).
+
+    slide data --trajectories 3000 --seed 0 --out runs/data/train.pt
+    slide data --trajectories 100 --seed 1 --out runs/data/test.pt
+    slide train-predictor --kind marginal --data runs/data/train.pt --out paper_results/checkpoints/predictors/marginal.pt
+    slide train-predictor --kind cbp --data runs/data/train.pt --out paper_results/checkpoints/predictors/cbp.pt
+    slide eval-predictors --data runs/data/test.pt --out paper_results
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+
+DEFAULT_CKPT = "paper_results/checkpoints/predictors/{kind}.pt"
+
+
+def _command_line(name: str, a: argparse.Namespace, add_args) -> str:
+    """The command that reproduces this run: required options plus those that differ from defaults."""
+    p = argparse.ArgumentParser()
+    add_args(p)
+    parts = ["slide", name]
+    for act in p._actions:
+        if not act.option_strings or act.dest == "help":
+            continue
+        v = getattr(a, act.dest)
+        if act.required or v != act.default:
+            parts += [act.option_strings[0], shlex.quote(str(v))]
+    return " ".join(parts)
+
+
+# --- data ---
+def data_args(p: argparse.ArgumentParser) -> None:
+    from slide.data import DataConfig
+
+    d = DataConfig()
+    p.add_argument("--trajectories", type=int, default=d.trajectories)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
+    p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
+                   help="per-step probability that the robot re-draws its goal")
+
+
+def data_run(a: argparse.Namespace) -> None:
+    from slide.data import DataConfig, generate_interactions, save_dataset, summary
+    from slide.scene import Scene
+
+    if a.trajectories <= 0:
+        raise ValueError(f"--trajectories must be positive, got {a.trajectories}")
+    t0 = time.time()
+    data = generate_interactions(Scene(), DataConfig(trajectories=a.trajectories, seed=a.seed,
+                                                     robot_goal_hazard=a.hazard), progress=sys.stderr.isatty())
+    data["command"] = _command_line("data", a, data_args)
+    save_dataset(data, a.out)
+    s = summary(data)
+    print(f"wrote {a.out} in {time.time() - t0:.1f} s: {s['trajectories']} trajectories, {s['points']} points, "
+          f"{100 * s['interactive_share']:.1f}% interactive, {s['human_goal_changes_per_trajectory']:.2f} human "
+          f"and {s['robot_goal_changes_per_trajectory']:.2f} robot goal changes per trajectory, "
+          f"{100 * s['trajectories_with_contact']:.0f}% of trajectories with arm contact")
+
+
+# --- train-predictor ---
+def train_args(p: argparse.ArgumentParser) -> None:
+    from slide.train_predictor import DEFAULT_DATA, TrainConfig
+
+    t = TrainConfig()
+    p.add_argument("--kind", required=True, choices=("marginal", "cbp"))
+    p.add_argument("--data", default=DEFAULT_DATA)
+    p.add_argument("--out", default=None, help=f"checkpoint path (default {DEFAULT_CKPT})")
+    p.add_argument("--epochs", type=int, default=t.epochs)
+    p.add_argument("--batch-size", type=int, default=t.batch_size)
+    p.add_argument("--lr", type=float, default=t.lr)
+    p.add_argument("--patience", type=int, default=t.patience)
+    p.add_argument("--max-minutes", type=float, default=t.max_minutes)
+    p.add_argument("--seed", type=int, default=t.seed)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (1: small matrices gain little from more, and cores are shared)")
+
+
+def train_run(a: argparse.Namespace) -> None:
+    import torch
+
+    from slide.train_predictor import TrainConfig, train_from_file
+
+    torch.set_num_threads(max(1, a.threads))
+
+    out = a.out or DEFAULT_CKPT.format(kind=a.kind)
+    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
+                      max_minutes=a.max_minutes, seed=a.seed)
+    meta = train_from_file(a.data, a.kind, out, cfg, command=_command_line("train-predictor", a, train_args))
+    m = meta["metrics"]
+    print(f"wrote {out} ({m['epochs_run']} epochs, {m['stop_reason']}, {meta['wall_time_s']:.0f} s); "
+          f"validation ADE {m['best_val']['ade']:.4f} m, FDE {m['best_val']['fde']:.4f} m")
+
+
+# --- eval-predictors ---
+def eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=None,
+                   help="held-out dataset file (default: regenerate the held-out set in memory, identical to "
+                        "`slide data --trajectories 100 --seed 1000`)")
+    p.add_argument("--marginal", default=DEFAULT_CKPT.format(kind="marginal"))
+    p.add_argument("--cbp", default=DEFAULT_CKPT.format(kind="cbp"))
+    p.add_argument("--out", default="paper_results", help="output folder")
+
+
+def eval_run(a: argparse.Namespace) -> None:
+    from .prediction_tables import write_prediction_tables
+
+    res = write_prediction_tables(a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args))
+    for f in res["files"]:
+        print(f"wrote {f}")

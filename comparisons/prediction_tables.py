@@ -1,0 +1,315 @@
+"""Tables II and III (open-loop prediction error, inferred control-bound size) and Fig. 4.
+
+`write_prediction_tables(out_dir, data, marginal, cbp)` evaluates both shipped predictors on the
+held-out trajectories (a file from `slide data`, or, with `data=None`, the default held-out set
+regenerated in memory: 100 trajectories, seed 1000) and writes
+
+    table2_prediction_error.{md,json}, table3_control_bounds.{md,json}, fig4_cbp_predictions.png
+
+JSON (both tables hold the same object):
+    {"marginal"|"cbp": {"all"|"interactive"|"non_interactive": {"ade", "fde", "bound_size": [j1, j2], "points"}}}
+ADE/FDE: metres, most likely mode; bound_size: mean width per joint (N·m) of the inferred bound.
+"""
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from slide.bounds import bound_size
+from slide.data import DataConfig, generate_interactions, load_dataset
+from slide.nominal import nominal_plan
+from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
+from slide.scene import Scene
+from slide.train_predictor import git_commit, load_predictor
+
+from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
+from .tables import atomic_write_text
+
+HELD_OUT = DataConfig(trajectories=100, seed=1000)
+SUBSETS = ("all", "interactive", "non_interactive")
+SUBSET_NAMES = {"all": "All data", "interactive": "Interactive", "non_interactive": "Non-interactive"}
+
+
+@torch.no_grad()
+def per_point_errors(model: BehaviorPredictor, data: dict, scene: Scene, batch: int = 8192) -> dict:
+    """ADE, FDE (P,), bound size (P, 2), interactive mask and trajectory index (P,) of every point."""
+    ex = dataset_examples(data, model.config)
+    f, y = ex["features"], ex["targets"]
+    ade, fde, size = [], [], []
+    for i in range(0, f.shape[0], batch):
+        fb = f[i:i + batch]
+        gmm = model.predict(fb)
+        now = model.current_human_ee(fb)
+        a, e = displacement_errors(gmm, y[i:i + batch, :, :2] + now[:, None])
+        lo, hi = model.bound(fb, scene.human_low, scene.human_high)
+        ade.append(a), fde.append(e), size.append(bound_size(lo, hi))
+    return {"ade": torch.cat(ade), "fde": torch.cat(fde), "bound_size": torch.cat(size),
+            "interactive": ex["interactive"], "trajectory": ex["trajectory"]}
+
+
+def summarise(points: dict) -> dict:
+    inter = points["interactive"]
+    out = {}
+    for name, m in (("all", torch.ones_like(inter)), ("interactive", inter), ("non_interactive", ~inter)):
+        k = int(m.sum())
+        out[name] = {
+            "ade": float(points["ade"][m].mean()) if k else float("nan"),
+            "fde": float(points["fde"][m].mean()) if k else float("nan"),
+            "bound_size": [float(v) for v in points["bound_size"][m].mean(0)] if k else [float("nan")] * 2,
+            "points": k,
+        }
+    return out
+
+
+def evaluate_predictor(model: BehaviorPredictor, data: dict, scene: Scene) -> dict:
+    """ADE, FDE and mean bound size per joint on all / interactive / non-interactive points."""
+    return summarise(per_point_errors(model, data, scene))
+
+
+def paired_difference(a: dict, b: dict, key: str, subset: str, reps: int = 2000, seed: int = 0):
+    """Mean of b[key] - a[key] over a subset's points, with a 95% bootstrap interval that resamples
+    whole trajectories (points of one trajectory are correlated)."""
+    inter = a["interactive"]
+    m = {"all": torch.ones_like(inter), "interactive": inter, "non_interactive": ~inter}[subset]
+    d = (b[key] - a[key]).double()
+    if d.ndim > 1:
+        d = d.mean(-1)
+    tr = a["trajectory"]
+    n = int(tr.max()) + 1
+    sums = torch.zeros(n, dtype=torch.float64).index_add_(0, tr[m], d[m])
+    counts = torch.zeros(n, dtype=torch.float64).index_add_(0, tr[m], torch.ones(int(m.sum()), dtype=torch.float64))
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randint(n, (reps, n), generator=g)
+    boot = sums[idx].sum(1) / counts[idx].sum(1).clamp_min(1)
+    lo, hi = torch.quantile(boot, torch.tensor([0.025, 0.975], dtype=torch.float64)).tolist()
+    return float(sums.sum() / counts.sum().clamp_min(1)), lo, hi
+
+
+def _fmt_err(r: dict) -> str:
+    return f"{r['ade']:.4f} ({r['fde']:.3f})"
+
+
+def _diff_lines(diffs: dict, key: str, unit: str) -> list[str]:
+    return [f"- {SUBSET_NAMES[sub]}: {v:+.4f} {unit} (95% interval over trajectories [{lo:+.4f}, {hi:+.4f}])"
+            for (k, sub), (v, lo, hi) in diffs.items() if k == key]
+
+
+def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> str:
+    pts = res["marginal"]
+    head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
+    lines = ["# Table II: open-loop prediction error, ADE (FDE) in metres", "",
+             "Most likely mode, human end effector over the next 1 s. Ours on the held-out set; "
+             "the paper's below (its point counts: " +
+             ", ".join(f"{SUBSET_NAMES[s].lower()} {TABLE2_POINTS[s]:,}" for s in SUBSETS) + ").", "",
+             head, "|" + "---|" * (len(SUBSETS) + 1)]
+    for kind in ("marginal", "cbp"):
+        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
+                     + " | ".join(_fmt_err(res[kind][s]) for s in SUBSETS) + " |")
+    for kind in ("marginal", "cbp"):
+        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
+                     + " | ".join(f"{TABLE2[kind][s][0]} ({TABLE2[kind][s][1]})" for s in SUBSETS) + " |")
+    if diffs:
+        lines += ["", "Paired difference CBP − marginal in FDE on the same points:"] + _diff_lines(diffs, "fde", "m")
+    return "\n".join(lines + ["", provenance, ""])
+
+
+def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None = None) -> str:
+    pts = res["marginal"]
+    head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
+    lines = ["# Table III: inferred human control-bound size per joint (N·m; the full range is 20)", "",
+             "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "
+             "modes of weight ≥ 0.05, clipped to [-10, 10]). Ours on the held-out set; the paper's below.", "",
+             head, "|" + "---|" * (len(SUBSETS) + 1)]
+    for kind in ("marginal", "cbp"):
+        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
+                     + " | ".join("[{:.1f}, {:.1f}]".format(*res[kind][s]["bound_size"]) for s in SUBSETS) + " |")
+    for kind in ("marginal", "cbp"):
+        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
+                     + " | ".join("[{}, {}]".format(*TABLE3[kind][s]) for s in SUBSETS) + " |")
+    if diffs:
+        lines += ["", "Paired difference CBP − marginal in bound size (mean of the two joints, N·m):"] + \
+            _diff_lines(diffs, "bound_size", "N·m")
+    return "\n".join(lines + ["", bench, "", provenance, ""])
+
+
+def time_bound(model: BehaviorPredictor, scene: Scene, n: int = 4096, repeats: int = 20) -> tuple[float, float]:
+    """(median, fastest) seconds for the bound of n states, from features (network forward included).
+
+    The fastest of the repeats is what the code costs; the median also shows contention on a
+    shared machine."""
+    f = torch.randn(n, model.config.input_dim) * model.x_std + model.x_mean
+    times = []
+    with torch.inference_mode():
+        model.bound(f, scene.human_low, scene.human_high)
+        for _ in range(repeats):
+            t = time.perf_counter()
+            model.bound(f, scene.human_low, scene.human_high)
+            times.append(time.perf_counter() - t)
+    return statistics.median(times), min(times)
+
+
+def bench_predictor_bound(quick: bool = False, path: str = "paper_results/checkpoints/predictors/cbp.pt"):
+    """Rows for `slide bench`: the bound for 4096 states (uses an untrained net if none is shipped)."""
+    from slide.predictors import PredictorConfig
+
+    scene = Scene()
+    try:
+        model = load_predictor(path, scene)
+        what = "shipped CBP"
+    except (FileNotFoundError, ValueError):
+        model, what = BehaviorPredictor(PredictorConfig(kind="cbp")).eval(), "untrained CBP"
+    med, best = time_bound(model, scene, 4096, 5 if quick else 20)
+    return [(f"inferred human control bound, 4096 states ({what}, forward included, "
+             f"{torch.get_num_threads()} threads)", f"{med * 1e3:.1f} ms/call (fastest {best * 1e3:.1f} ms)")]
+
+
+# --- Fig. 4 ----------------------------------------------------------------------------------------
+
+@torch.no_grad()
+def cbp_under_plans(model: BehaviorPredictor, scene: Scene, data: dict, traj: torch.Tensor, step: torch.Tensor,
+                    goals=None):
+    """The CBP's most likely human path (K, G, H, 2) and the plans (K, G, 20, 2), for points
+    (traj[k], step[k]) of a dataset under nominal plans toward each goal in `goals`."""
+    c = model.config
+    goals = list(range(scene.config.n_objects)) if goals is None else list(goals)
+    hist = (step[:, None] + torch.arange(-c.history_steps + 1, 1)[None]).clamp_min(0)
+    rh = data["robot_ee"][traj[:, None], hist]
+    hh = data["human_ee"][traj[:, None], hist]
+    x = data["state"][traj, step]
+    k = traj.numel()
+    paths, plans = [], []
+    for g in goals:
+        plan = nominal_plan(scene, x, c.plan_steps, torch.full((k,), g, dtype=torch.long))
+        f = make_features(rh, hh, scene.objects.float(), scene.object_classes.float(), plan.float())
+        paths.append(model.predict(f).most_likely()[..., :2])
+        plans.append(plan.float())
+    return torch.stack(paths, 1), torch.stack(plans, 1)
+
+
+def choose_fig4_state(model: BehaviorPredictor, scene: Scene, data: dict, stride: int = 5):
+    """The held-out point (away from contact) where the CBP's predictions under the four plans are
+    the most spread out (mean pairwise end-point distance). Returns (traj, step, spread, median)."""
+    n, p = data["state"].shape[0], int(data["episode_steps"]) - model.config.pred_steps
+    tr, st = torch.meshgrid(torch.arange(n), torch.arange(model.config.history_steps, p, stride), indexing="ij")
+    tr, st = tr.flatten(), st.flatten()
+    ok = ~data["collision"][tr, st]
+    tr, st = tr[ok], st[ok]
+    paths, _ = cbp_under_plans(model, scene, data, tr, st)
+    end = paths[:, :, -1]
+    spread = torch.cdist(end, end).mean((1, 2))
+    i = int(spread.argmax())
+    return int(tr[i]), int(st[i]), float(spread[i]), float(spread.median())
+
+
+def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr, st, spread, median = choose_fig4_state(model, scene, data)
+    paths, plans = cbp_under_plans(model, scene, data, torch.tensor([tr]), torch.tensor([st]))
+    x = data["state"][tr:tr + 1, st]
+    r_links, h_links = scene.links(x)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = plt.subplots(figsize=(5.5, 6))
+    ax.add_patch(plt.Rectangle((-0.55, 0.1), 1.1, 0.7, color="0.93", zorder=0))
+    for links, col, name in ((r_links[0], "0.25", "robot"), (h_links[0], "tab:brown", "human")):
+        pts = torch.cat([links[:, 0], links[-1:, 1]]).numpy()
+        ax.plot(pts[:, 0], pts[:, 1], "-o", color=col, lw=6, alpha=0.55, ms=5, solid_capstyle="round", label=name)
+    h0 = max(0, st - model.config.history_steps + 1)
+    for key, col in (("robot_ee", "0.25"), ("human_ee", "tab:brown")):
+        tr_hist = data[key][tr, h0:st + 1].numpy()
+        ax.plot(tr_hist[:, 0], tr_hist[:, 1], ":", color=col, lw=1.5)
+    for g, (obj, cls) in enumerate(zip(scene.objects.numpy(), scene.object_classes.tolist())):
+        ax.scatter(*obj, s=260, marker="s" if cls == 0 else "^", facecolor="none",
+                   edgecolor=colors[g], lw=2, zorder=3)
+        ax.annotate(f"{'mug' if cls == 0 else 'bottle'} {g}", obj, xytext=(0, -18), textcoords="offset points",
+                    ha="center", fontsize=8, color=colors[g])
+    for g in range(plans.shape[1]):
+        pl, pa = plans[0, g].numpy(), paths[0, g].numpy()
+        ax.plot(pl[:, 0], pl[:, 1], "--", color=colors[g], lw=1.5)
+        ax.plot(pa[:, 0], pa[:, 1], "-", color=colors[g], lw=2.5)
+        ax.scatter(*pa[-1], color=colors[g], s=30, zorder=4)
+    ax.plot([], [], "k--", lw=1.5, label="robot plan (2 s, nominal to goal)")
+    ax.plot([], [], "k-", lw=2.5, label="CBP most likely human path (1 s)")
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.6, 0.6)
+    ax.set_ylim(-0.05, 0.95)
+    ax.set_title(f"CBP predictions under four robot plans\n(held-out trajectory {tr}, t = {st * scene.config.dt:.1f} s)",
+                 fontsize=10)
+    ax.legend(loc="lower left", fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=130)
+    plt.close(fig)
+    os.replace(tmp, path)
+    ends = paths[0, :, -1]
+    return {"trajectory": tr, "step": st, "spread_m": spread, "median_spread_m": median,
+            "end_points": ends.tolist(), "human_goal": int(data["human_goal"][tr, st])}
+
+
+def write_prediction_tables(out_dir="paper_results", data=None,
+                            marginal="paper_results/checkpoints/predictors/marginal.pt",
+                            cbp="paper_results/checkpoints/predictors/cbp.pt", command: str | None = None) -> dict:
+    """Evaluate both predictors on held-out data; write Tables II/III (Markdown + JSON) and Fig. 4."""
+    scene = Scene()
+    t0 = time.time()
+    if data is None:
+        data_dict, data_desc = generate_interactions(scene, HELD_OUT), (
+            f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})")
+    elif isinstance(data, dict):
+        data_dict, data_desc = data, "a dataset passed in memory"
+    else:
+        data_dict = load_dataset(data, scene)
+        dc = data_dict["data_config"]
+        data_desc = f"`{data}` ({dc['trajectories']} trajectories, seed {dc['seed']})"
+    models = {"marginal": load_predictor(marginal, scene, "marginal"), "cbp": load_predictor(cbp, scene, "cbp")}
+    points = {k: per_point_errors(m, data_dict, scene) for k, m in models.items()}
+    res = {k: summarise(p) for k, p in points.items()}
+    diffs = {(key, sub): paired_difference(points["marginal"], points["cbp"], key, sub)
+             for key in ("fde", "bound_size") for sub in SUBSETS}
+    bench_ms = {k: [1e3 * v for v in time_bound(m, scene)] for k, m in models.items()}
+    share = res["cbp"]["interactive"]["points"] / res["cbp"]["all"]["points"]
+    command = command or "slide eval-predictors"
+    provenance = (f"Held-out data: {data_desc}; interactive share {100 * share:.1f}% (paper 17.5%). "
+                  f"Produced by `{command}` at commit `{git_commit()}` in {time.time() - t0:.0f} s. "
+                  f"Checkpoints: `{marginal}` (`{models['marginal'].meta['command']}`), "
+                  f"`{cbp}` (`{models['cbp'].meta['command']}`).")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    bench = (f"Bound for 4096 states from features (network forward included, {torch.get_num_threads()} "
+             f"thread(s), {os.cpu_count()} cores, load average {load:.1f}; median / fastest of 20): "
+             f"marginal {bench_ms['marginal'][0]:.1f} / {bench_ms['marginal'][1]:.1f} ms, "
+             f"CBP {bench_ms['cbp'][0]:.1f} / {bench_ms['cbp'][1]:.1f} ms.")
+    out = Path(out_dir)
+    files = []
+    text = json.dumps(res, indent=2) + "\n"
+    for name, md in (("table2_prediction_error", table2_markdown(res, provenance, diffs)),
+                     ("table3_control_bounds", table3_markdown(res, provenance, bench))):
+        atomic_write_text(out / f"{name}.json", text)
+        atomic_write_text(out / f"{name}.md", md)
+        files += [out / f"{name}.json", out / f"{name}.md"]
+    fig = save_fig4(models["cbp"], scene, data_dict, out / "fig4_cbp_predictions.png")
+    ends = "; ".join(f"goal {g}: ({e[0]:.3f}, {e[1]:.3f})" for g, e in enumerate(fig["end_points"]))
+    atomic_write_text(out / "fig4_cbp_predictions.md", "\n".join([
+        "# Fig. 4: the CBP's most likely mode under different robot plans", "",
+        "![CBP predictions](fig4_cbp_predictions.png)", "",
+        f"One held-out state (trajectory {fig['trajectory']}, t = {fig['step'] * scene.config.dt:.1f} s, "
+        f"the human heading for object {fig['human_goal']}); dashed: the robot's 2 s nominal plan "
+        "(`nominal_plan(scene, x, 20, goal)`) toward each of the four objects; solid, same colour: the "
+        "CBP's most likely human end-effector path over the next 1 s given that plan; dotted: the last 1 s.",
+        "", "The state is chosen by the script, not by hand: among held-out states away from contact "
+        "(every 5th step), the one where the four predicted end points are most spread out "
+        f"(mean pairwise distance {fig['spread_m']:.3f} m; the median state's is {fig['median_spread_m']:.3f} m).",
+        f"Predicted end points: {ends}.", "", provenance, ""]))
+    files += [out / "fig4_cbp_predictions.png", out / "fig4_cbp_predictions.md"]
+    return {"results": res, "diffs": {f"{k}/{s}": v for (k, s), v in diffs.items()}, "files": [str(f) for f in files], "bound_ms": bench_ms, "fig4": fig,
+            "interactive_share": share}

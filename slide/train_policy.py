@@ -1,0 +1,192 @@
+"""Train the reach-avoid policies (Robust-RA, Marginal-RA, SLIDE) and ship them as small checkpoints.
+
+A run lives in a run directory (`runs/<method>/`): the full training checkpoint with the replay
+buffer (written atomically as it goes, so `--resume` continues it to the same result), the metrics
+log (JSONL) and the learning curve. At the end the policy is exported without the training state
+to `paper_results/checkpoints/<method>/` with a `meta.json` (command, wall time, commit, configs,
+final metrics), so `slide evaluate --methods <method>` can load it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import torch
+
+from .games import ArmGame
+from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
+
+POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
+SHIPPED = Path("paper_results/checkpoints")
+
+# The arm game's solver settings. The paper's networks are 4-layer MLPs of width 256 (3 hidden
+# layers, depth=3 here); on this 2-core machine the
+# wall-time bars of the issues decide the sizes (see DESIGN.md Sec. 6 and the benchmark file).
+ARM_SOLVER = SolverConfig(
+    hidden=256, depth=3, n_envs=128, buffer_size=500_000, learning_starts=20_000, batch_size=256,
+    lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=30_000,
+    pretrain_robot_steps=15_000, pretrain_adversary_steps=5_000, alternate_steps=30_000,
+    adversary_block=2_500, robot_block=2_500, eval_envs=256, log_every=1_000, checkpoint_every=2_500,
+)
+# tiny sizes for tests and smoke runs
+QUICK_SOLVER = replace(ARM_SOLVER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
+                       batch_size=64, pretrain_robot_steps=40, pretrain_adversary_steps=20, alternate_steps=40,
+                       adversary_block=10, robot_block=10, eval_envs=8, eval_steps=20, log_every=20,
+                       checkpoint_every=40, gamma_anneal_steps=100)
+
+
+def check_method(method: str) -> str:
+    if method not in POLICY_METHODS:
+        raise ValueError(f"unknown policy method {method!r}; choose from {', '.join(POLICY_METHODS)}")
+    return method
+
+
+def make_game(method: str):
+    """The game each method is trained on."""
+    check_method(method)
+    if method == "robust-ra":
+        return ArmGame()
+    from .belief_games import BeliefGame  # Marginal-RA and SLIDE need the trained predictors
+
+    return BeliefGame.for_method(method)
+
+
+def train_command(method: str) -> str:
+    return f"slide train-policy --method {method}"
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
+                 resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
+                 progress: bool = True, command: str | None = None) -> dict:
+    """Train (or resume) a policy, export it, and return its meta record."""
+    check_method(method)
+    run = Path(run_dir or f"runs/{method}")
+    out = Path(out_dir or SHIPPED / method)
+    ckpt, log = run / "checkpoint.pt", run / "metrics.jsonl"
+    game = make_game(method)
+    if resume:
+        if not ckpt.is_file():
+            raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (start with `{train_command(method)}`)")
+        solver = ReachAvoidSolver.resume(ckpt, game)
+    else:
+        if ckpt.exists():
+            raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
+        run.mkdir(parents=True, exist_ok=True)
+        log.unlink(missing_ok=True)
+        cfg = config or (QUICK_SOLVER if quick else ARM_SOLVER)
+        solver = ReachAvoidSolver(game, cfg)
+    solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
+    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    meta = {
+        "method": method,
+        "command": command or train_command(method),
+        "wall_time_s": round(solver.wall_time, 1),
+        "commit": git_commit(),
+        "config": {"solver": asdict(solver.cfg), "game": game.config_dict()},
+        "grad_steps": solver.grad_steps,
+        "env_steps": solver.env_steps,
+        "final_metrics": records[-1] if records else {},
+    }
+    export_policy(solver, out, meta, log)
+    return meta
+
+
+def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path) -> None:
+    """Write the policy without its replay buffer and optimiser state, plus meta, log and curve."""
+    out.mkdir(parents=True, exist_ok=True)
+    sd = solver.state_dict()
+    sd["train"] = None
+    sd["optim"] = None
+    tmp = out / ".policy.pt.tmp"
+    torch.save(sd, tmp)
+    os.replace(tmp, out / "policy.pt")
+    if log.is_file():
+        shutil.copyfile(log, out / "metrics.jsonl")
+        plot_learning_curve(log, out / "learning_curve.png", meta["method"])
+    tmp = out / ".meta.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    os.replace(tmp, out / "meta.json")
+
+
+def load_policy(method: str, directory: str | os.PathLike | None = None) -> tuple[ReachAvoidSolver, object]:
+    """The shipped solver and its game; a missing checkpoint says which command trains it."""
+    check_method(method)
+    path = Path(directory or SHIPPED / method) / "policy.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
+    game = make_game(method)
+    try:
+        solver = ReachAvoidSolver.load(path)
+    except CheckpointError as e:
+        raise FileNotFoundError(f"{e}; retrain with `{train_command(method)}`") from None
+    if solver.obs_dim != game.obs_dim:
+        raise ValueError(f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
+                         f"{game.obs_dim}; retrain with `{train_command(method)}`")
+    return solver, game
+
+
+def plot_learning_curve(log: Path, png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    recs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    if not recs:
+        return
+    steps = [r["grad_steps"] for r in recs]
+    fig, axs = plt.subplots(1, 3, figsize=(12, 3.2))
+    axs[0].plot(steps, [r["critic_loss"] for r in recs])
+    axs[0].set_yscale("log")
+    axs[0].set_title("critic loss")
+    axs[1].plot(steps, [r.get("q_mean") for r in recs])
+    axs[1].set_title("mean Q (≤ 0: safe and reaching)")
+    for key, label in (("train_success_frac", "training episodes reached"),
+                       ("train_failure_frac", "training episodes failed"),
+                       ("success_vs_current", "eval vs current adversary"),
+                       ("success_vs_leaderboard_min", "eval vs strongest leaderboard adversary")):
+        pts = [(s, r[key]) for s, r in zip(steps, recs) if r.get(key) is not None]
+        if pts:
+            axs[2].plot(*zip(*pts), label=label)
+    axs[2].set_title("episode outcomes")
+    axs[2].legend()
+    for ax in axs:
+        ax.set_xlabel("gradient steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    tmp = png.with_name(f".{png.stem}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, png)
+
+
+class PolicyController:
+    """A trained reach-avoid robot policy as a controller on the scene (numpy state batch -> torques)."""
+
+    def __init__(self, solver: ReachAvoidSolver, game):
+        self.solver, self.game = solver, game
+        self._state = None
+
+    def reset(self, batch: int) -> None:
+        self._state = None
+
+    def game_state(self, state) -> torch.Tensor:
+        from .scene import check_state
+
+        self._state = self.game.track(self._state, check_state(state))
+        return self._state
+
+    def __call__(self, state) -> "np.ndarray":  # noqa: F821
+        obs = self.game.observe(self.game_state(state))
+        return self.solver.robot_policy(obs).double().numpy()

@@ -1,0 +1,213 @@
+"""Train a marginal or conditional behaviour predictor, save and load checkpoints.
+
+Adam on minibatches, a validation split by trajectory (points of one trajectory are strongly
+correlated, so they never straddle the split), early stopping on the validation loss (the best
+state is kept), a learning-rate halving on plateaus and a wall-time cap. The checkpoint holds the
+weights with the normalisation statistics, the predictor and training configs, the scene and data
+configs, the metrics and the wall time; it is written atomically.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from .data import atomic_torch_save, atomic_write_bytes, check_scene_config, load_dataset, safe_torch_load
+from .predictors import (BehaviorPredictor, PredictorConfig, check_kind, dataset_examples,
+                         displacement_errors, predictor_loss)
+from .scene import Scene
+
+CHECKPOINT_FORMAT = "slide-predictor/1"
+DEFAULT_DATA = "runs/data/train.pt"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 60
+    batch_size: int = 512
+    lr: float = 1e-3
+    val_fraction: float = 0.1
+    patience: int = 6  # epochs without a better validation loss before stopping
+    lr_patience: int = 2  # epochs without improvement before halving the learning rate
+    max_minutes: float = 15.0  # wall-time cap on training
+    seed: int = 0
+
+
+def train_command(kind: str, out, data=DEFAULT_DATA) -> str:
+    return f"slide train-predictor --kind {kind} --data {data} --out {out}"
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+    except Exception:
+        return "unknown"
+
+
+@torch.no_grad()
+def _evaluate(model: BehaviorPredictor, feats, targets, batch: int = 8192) -> dict:
+    tot = {"loss": 0.0, "nll": 0.0, "mse": 0.0, "ade": 0.0, "fde": 0.0}
+    n = feats.shape[0]
+    for i in range(0, n, batch):
+        f, y = feats[i:i + batch], targets[i:i + batch]
+        logits, mean, std = model(f)
+        loss, nll, mse = predictor_loss(logits, mean, std, model.normalise_targets(y))
+        gmm = model.predict(f)
+        now = model.current_human_ee(f)
+        ade, fde = displacement_errors(gmm, y[..., :2] + now[:, None])
+        k = f.shape[0]
+        for key, v in (("loss", loss), ("nll", nll), ("mse", mse), ("ade", ade.mean()), ("fde", fde.mean())):
+            tot[key] += float(v) * k
+    return {k: v / n for k, v in tot.items()}
+
+
+def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
+                    pcfg: PredictorConfig | None = None, progress: bool | None = None,
+                    log=print) -> tuple[BehaviorPredictor, dict]:
+    """Train on a dataset dict (from `load_dataset`); return the best model and its metrics."""
+    check_kind(kind)
+    t0 = time.time()
+    g = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    pcfg = pcfg or PredictorConfig(kind=kind, n_objects=len(data["scene_config"]["objects"]))
+    if pcfg.kind != kind:
+        raise ValueError(f"predictor config kind {pcfg.kind} != {kind}")
+    dc = data["data_config"]
+    for k in ("history_steps", "pred_steps", "plan_steps"):
+        if dc[k] != getattr(pcfg, k):
+            raise ValueError(f"dataset {k} = {dc[k]} but the predictor expects {getattr(pcfg, k)}")
+    n = data["state"].shape[0]
+    perm = torch.randperm(n, generator=g)
+    n_val = max(1, int(round(cfg.val_fraction * n))) if n > 1 else 0
+    val_tr, train_tr = perm[:n_val], perm[n_val:]
+    if train_tr.numel() == 0:
+        raise ValueError("the dataset is too small for a training/validation split")
+    tr = dataset_examples(data, pcfg, train_tr)
+    va = dataset_examples(data, pcfg, val_tr) if n_val else tr
+    model = BehaviorPredictor(pcfg)
+    model.set_statistics(tr["features"], tr["targets"])
+    x_train, y_train = tr["features"], tr["targets"]
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.lr_patience)
+    best, best_state, since_best, history = math.inf, None, 0, []
+    show = sys.stderr.isatty() if progress is None else progress
+    from tqdm import tqdm
+
+    bar = tqdm(range(cfg.epochs), desc=f"train {kind}", disable=not show)
+    stop_reason = "max epochs"
+    p = x_train.shape[0]
+    for epoch in bar:
+        model.train()
+        order = torch.randperm(p, generator=g)
+        run = 0.0
+        for i in range(0, p, cfg.batch_size):
+            idx = order[i:i + cfg.batch_size]
+            logits, mean, std = model(x_train[idx])
+            loss, _, _ = predictor_loss(logits, mean, std, model.normalise_targets(y_train[idx]))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            run += loss.item() * idx.numel()
+        model.eval()
+        val = _evaluate(model, va["features"], va["targets"])
+        sched.step(val["loss"])
+        row = {"epoch": epoch + 1, "train_loss": run / p, **{f"val_{k}": v for k, v in val.items()},
+               "lr": opt.param_groups[0]["lr"], "time_s": time.time() - t0}
+        history.append(row)
+        bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{val['loss']:.3f}", fde=f"{val['fde']:.3f}")
+        if not show and log is not None:
+            log(f"epoch {epoch + 1}: train {row['train_loss']:.4f} val {val['loss']:.4f} "
+                f"ade {val['ade']:.4f} fde {val['fde']:.4f} ({row['time_s']:.0f} s)")
+        if val["loss"] < best - 1e-4:
+            best, best_state, since_best = val["loss"], copy.deepcopy(model.state_dict()), 0
+        else:
+            since_best += 1
+        if since_best >= cfg.patience:
+            stop_reason = f"early stop (no better validation loss for {cfg.patience} epochs)"
+            break
+        if time.time() - t0 > 60 * cfg.max_minutes:
+            stop_reason = f"wall-time cap ({cfg.max_minutes} min)"
+            break
+    bar.close()
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    final = _evaluate(model, va["features"], va["targets"])
+    metrics = {
+        "train_trajectories": int(train_tr.numel()), "val_trajectories": int(n_val),
+        "train_points": int(p), "val_points": int(va["features"].shape[0]),
+        "epochs_run": len(history), "stop_reason": stop_reason,
+        "best_val": final, "history": history, "wall_time_s": time.time() - t0,
+    }
+    return model, metrics
+
+
+def save_predictor(model: BehaviorPredictor, path, *, scene_config: dict, data_config: dict,
+                   train_config: TrainConfig, metrics: dict, command: str) -> dict:
+    """Write the checkpoint atomically; return its metadata (also what meta.json holds)."""
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "kind": model.config.kind,
+        "command": command,
+        "commit": git_commit(),
+        "wall_time_s": float(metrics.get("wall_time_s", float("nan"))),
+        "predictor_config": model.config.to_dict(),
+        "train_config": asdict(train_config),
+        "scene_config": scene_config,
+        "data_config": data_config,
+        "metrics": metrics,
+    }
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    atomic_torch_save({**meta, "state_dict": state}, path)
+    return meta
+
+
+def load_predictor(path, scene: Scene | None = None, kind: str | None = None) -> BehaviorPredictor:
+    """Load a checkpoint; errors (missing, truncated, other scene, other kind) name the file and
+    the command that produces it."""
+    how = train_command(kind or "marginal|cbp", path)
+    ck = safe_torch_load(path, "predictor checkpoint", how)
+    if ck.get("format") != CHECKPOINT_FORMAT or "state_dict" not in ck or "predictor_config" not in ck:
+        raise ValueError(f"predictor checkpoint {path} is not a {CHECKPOINT_FORMAT} file; "
+                         f"produce it with `{how}`")
+    how = train_command(ck["kind"], path)
+    if kind is not None and ck["kind"] != kind:
+        raise ValueError(f"predictor checkpoint {path} holds a {ck['kind']} predictor, not {kind}; "
+                         f"produce one with `{train_command(kind, path)}`")
+    if scene is not None:
+        check_scene_config(ck, scene, path, "predictor checkpoint", how)
+    model = BehaviorPredictor(PredictorConfig.from_dict(ck["predictor_config"]))
+    try:
+        model.load_state_dict(ck["state_dict"])
+    except RuntimeError as e:
+        raise ValueError(f"predictor checkpoint {path} does not match the predictor architecture "
+                         f"({str(e).splitlines()[0]}); produce it with `{how}`") from None
+    model.eval()
+    model.meta = {k: v for k, v in ck.items() if k != "state_dict"}
+    return model
+
+
+def train_from_file(data_path, kind: str, out, cfg: TrainConfig = TrainConfig(), scene: Scene | None = None,
+                    progress: bool | None = None, command: str | None = None) -> dict:
+    """The `slide train-predictor` body: load, train, save checkpoint and `<out>.meta.json`."""
+    import json
+
+    scene = scene or Scene()
+    data = load_dataset(data_path, scene)
+    model, metrics = train_predictor(data, kind, cfg, progress=progress)
+    command = command or train_command(kind, out, data_path)
+    meta = save_predictor(model, out, scene_config=scene.config.to_dict(), data_config=data["data_config"],
+                          train_config=cfg, metrics=metrics, command=command)
+    short = {k: v for k, v in meta.items() if k != "metrics"}
+    short["metrics"] = {k: v for k, v in metrics.items() if k != "history"}
+    out = Path(out)
+    atomic_write_bytes(out.with_name(out.stem + ".meta.json"),
+                       (json.dumps(short, indent=2, sort_keys=True) + "\n").encode())
+    return short

@@ -1,0 +1,231 @@
+"""Interaction data, the marginal and conditional predictors, the inferred control bound (issue 4)."""
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from slide.bounds import control_bound, control_bound_from_torques
+from slide.data import DataConfig, generate_interactions, interactive_mask, load_dataset, save_dataset
+from slide.predictors import (GMM, BehaviorPredictor, PredictorConfig, belief_features, dataset_examples,
+                              gmm_nll, make_features)
+from slide.train_predictor import TrainConfig, load_predictor, save_predictor, train_predictor
+
+SHIPPED_CBP = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/predictors/cbp.pt"
+
+
+@pytest.fixture(scope="module")
+def tiny_data(scene):
+    return generate_interactions(scene, DataConfig(trajectories=6, seed=3))
+
+
+def test_data_shapes_and_determinism(scene, tiny_data):
+    d = tiny_data
+    c = DataConfig()
+    t = scene.config.steps + c.plan_steps - c.pred_steps  # 15 s + a 1 s tail for the 2 s plans
+    assert d["state"].shape == (6, t + 1, 8)
+    for k in ("robot_ee", "human_ee"):
+        assert d[k].shape == (6, t + 1, 2)
+    for k in ("robot_torque", "human_torque"):
+        assert d[k].shape == (6, t, 2)
+    assert d["human_goal"].shape == d["robot_goal"].shape == d["interactive"].shape == (6, t)
+    assert d["human_torque"].abs().max() <= 10.0
+    r_ee, h_ee = scene.end_effectors(d["state"][:, 7])
+    assert torch.allclose(d["human_ee"][:, 7], h_ee.float())
+    assert torch.equal(d["interactive"], interactive_mask(d["human_goal"]))
+    again = generate_interactions(scene, DataConfig(trajectories=6, seed=3))
+    assert torch.equal(again["state"], d["state"]) and torch.equal(again["human_goal"], d["human_goal"])
+
+
+def test_interactive_mask_hand_built():
+    goals = torch.tensor([[0, 0, 1, 1, 1, 2, 2, 2, 2], [3, 3, 3, 3, 3, 3, 3, 3, 0]])
+    m = interactive_mask(goals)
+    assert m[0].tolist() == [False, True, True, True, True, True, True, False, False]
+    assert m[1].tolist() == [False] * 7 + [True, True]
+
+
+def test_robot_follows_nominal_law(scene, tiny_data):
+    from safefilters.computed_torque import torch_computed_torque
+
+    c = scene.config
+    x, g = tiny_data["state"][:, 20], tiny_data["robot_goal"][:, 20]
+    u = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], scene.objects[g])
+    assert torch.allclose(tiny_data["robot_torque"][:, 20], u.float(), atol=1e-5)
+
+
+def test_examples_layout(tiny_data):
+    cfg = PredictorConfig(kind="cbp")
+    ex = dataset_examples(tiny_data, cfg)
+    assert ex["features"].shape == (6 * 140, cfg.input_dim)
+    i = 3 * 140 + 50  # trajectory 3, t = 50
+    f, y = ex["features"][i], ex["targets"][i]
+    assert torch.allclose(f[:20].view(10, 2), tiny_data["robot_ee"][3, 41:51])
+    assert torch.allclose(f[20:40].view(10, 2), tiny_data["human_ee"][3, 41:51])
+    assert torch.allclose(f[52:].view(20, 2), tiny_data["robot_ee"][3, 51:71])
+    assert torch.allclose(y[:, :2], tiny_data["human_ee"][3, 51:61] - tiny_data["human_ee"][3, 50])
+    assert torch.allclose(y[:, 2:], tiny_data["human_torque"][3, 50:60])
+    # before t = 9 the history is padded with the first state
+    assert torch.allclose(ex["features"][3 * 140 + 2, :20].view(10, 2)[:8], tiny_data["robot_ee"][3, 0].expand(8, 2))
+
+
+def test_gmm_nll_matches_torch_distributions():
+    g = torch.Generator().manual_seed(0)
+    b, m, h = 7, 5, 10
+    logits = torch.randn(b, m, generator=g)
+    mean = torch.randn(b, m, h, 4, generator=g)
+    std = torch.rand(b, m, h, 4, generator=g) + 0.1
+    y = torch.randn(b, h, 4, generator=g)
+    D = torch.distributions
+    ref = D.MixtureSameFamily(D.Categorical(logits=logits), D.Independent(D.Normal(mean, std), 2))
+    assert torch.allclose(gmm_nll(logits, mean, std, y), -ref.log_prob(y), atol=1e-4, rtol=1e-5)
+
+
+def _brute_bound(logits, mean, std, low, high, z, eps):
+    b, m, h, j = mean.shape
+    w = torch.softmax(logits, -1)
+    lo, hi = torch.empty(b, j), torch.empty(b, j)
+    for i in range(b):
+        keep = [k for k in range(m) if w[i, k] >= eps or k == int(w[i].argmax())]
+        for jj in range(j):
+            lows = [min(float(mean[i, k, t, jj] - z * std[i, k, t, jj]) for t in range(h)) for k in keep]
+            highs = [max(float(mean[i, k, t, jj] + z * std[i, k, t, jj]) for t in range(h)) for k in keep]
+            lo[i, jj] = min(max(min(lows), float(low[jj])), float(high[jj]))
+            hi[i, jj] = min(max(max(highs), float(low[jj])), float(high[jj]))
+    return lo, hi
+
+
+def test_bound_against_brute_force_and_inside_box(scene):
+    g = torch.Generator().manual_seed(1)
+    b, m, h = 40, 5, 10
+    logits = 3 * torch.randn(b, m, generator=g)
+    mean = 8 * torch.randn(b, m, h, 2, generator=g)
+    std = 2 * torch.rand(b, m, h, 2, generator=g) + 0.05
+    for z, eps in ((2.0, 0.05), (1.0, 0.3), (3.0, 0.0)):
+        lo, hi = control_bound_from_torques(logits, mean, std, scene.human_low, scene.human_high, z, eps)
+        rlo, rhi = _brute_bound(logits, mean, std, scene.human_low, scene.human_high, z, eps)
+        assert torch.allclose(lo, rlo, atol=1e-5) and torch.allclose(hi, rhi, atol=1e-5)
+        assert (lo >= -10).all() and (hi <= 10).all() and (lo <= hi).all()
+
+
+def test_fast_bound_equals_bound_of_gmm(scene, tiny_data):
+    torch.manual_seed(0)
+    model = BehaviorPredictor(PredictorConfig(kind="cbp")).eval()
+    ex = dataset_examples(tiny_data, model.config)
+    model.set_statistics(ex["features"], ex["targets"])
+    f = ex["features"][:300]
+    with torch.no_grad():
+        a = model.bound(f, scene.human_low, scene.human_high)
+        b = control_bound(model.predict(f), scene.human_low, scene.human_high, 2.0, 0.05)
+    assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+
+
+def test_predict_positions_absolute_and_belief(tiny_data):
+    torch.manual_seed(0)
+    model = BehaviorPredictor(PredictorConfig(kind="marginal")).eval()
+    ex = dataset_examples(tiny_data, model.config)
+    model.set_statistics(ex["features"], ex["targets"])
+    f = ex["features"][:50]
+    with torch.no_grad():
+        gmm = model.predict(f)
+        _, mean, _ = model(f)
+    rel = mean[..., :2] * model.y_std[:, :2] + model.y_mean[:, :2]
+    assert torch.allclose(gmm.positions - f[:, None, None, 38:40], rel, atol=1e-5)
+    bel = belief_features(gmm)
+    assert bel.shape == (50, 15)
+    assert torch.allclose(bel.view(50, 5, 3)[..., :2], gmm.positions[:, :, -1])
+    assert torch.allclose(bel.view(50, 5, 3)[..., 2].sum(-1), torch.ones(50))
+
+
+def test_cbp_output_depends_on_plan(scene):
+    torch.manual_seed(0)
+    model = BehaviorPredictor(PredictorConfig(kind="cbp")).eval()
+    x = scene.sample_initial_states(4, torch.Generator().manual_seed(0))
+    from slide.nominal import nominal_plan
+
+    r, h = scene.end_effectors(x)
+    hist = dict(robot_hist=r[:, None].expand(4, 10, 2), human_hist=h[:, None].expand(4, 10, 2),
+                objects=scene.objects, classes=scene.object_classes)
+    with torch.no_grad():
+        p0 = model.predict(make_features(**hist, plan=nominal_plan(scene, x, 20, torch.zeros(4, dtype=torch.long))))
+        p3 = model.predict(make_features(**hist, plan=nominal_plan(scene, x, 20, torch.full((4,), 3))))
+    assert (p0.mean - p3.mean).abs().max() > 1e-4
+
+
+@pytest.mark.skipif(not SHIPPED_CBP.exists(), reason="no shipped CBP checkpoint")
+def test_shipped_cbp_reacts_to_plans(scene):
+    """The trained CBP's predictions differ across robot plans (Fig. 4's claim), at held-out states."""
+    model = load_predictor(SHIPPED_CBP)
+    data = generate_interactions(scene, DataConfig(trajectories=20, seed=77))
+    from comparisons.prediction_tables import cbp_under_plans
+
+    tr = torch.arange(20).repeat_interleave(4)
+    st = torch.tensor([10, 30, 60, 90]).repeat(20)
+    paths, _ = cbp_under_plans(model, scene, data, tr, st)
+    end = paths[:, :, -1]
+    spread = torch.cdist(end, end).amax((1, 2))  # (K,) largest distance between two plans' end points
+    assert spread.median() > 0.01  # metres
+
+
+def test_loader_errors_name_file_and_command(tmp_path, scene, tiny_data):
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(FileNotFoundError, match=r"nope\.pt.*slide train-predictor"):
+        load_predictor(missing, scene)
+    model = BehaviorPredictor(PredictorConfig(kind="marginal"))
+    good = tmp_path / "m.pt"
+    save_predictor(model, good, scene_config=scene.config.to_dict(), data_config=tiny_data["data_config"],
+                   train_config=TrainConfig(), metrics={}, command="test")
+    assert load_predictor(good, scene, "marginal").config.kind == "marginal"
+    trunc = tmp_path / "trunc.pt"
+    trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ValueError, match=r"trunc\.pt.*(truncated|unreadable).*slide train-predictor --kind"):
+        load_predictor(trunc, scene)
+    other = scene.config.to_dict() | {"dt": 0.05}
+    bad = tmp_path / "other.pt"
+    save_predictor(model, bad, scene_config=other, data_config=tiny_data["data_config"],
+                   train_config=TrainConfig(), metrics={}, command="test")
+    with pytest.raises(ValueError, match=r"other\.pt.*different scene.*dt.*slide train-predictor --kind marginal"):
+        load_predictor(bad, scene)
+    with pytest.raises(ValueError, match=r"holds a marginal predictor.*--kind cbp"):
+        load_predictor(good, scene, "cbp")
+    # datasets
+    with pytest.raises(FileNotFoundError, match=r"d\.pt.*slide data"):
+        load_dataset(tmp_path / "d.pt", scene)
+    save_dataset({**tiny_data, "scene_config": other}, tmp_path / "d2.pt")
+    with pytest.raises(ValueError, match=r"d2\.pt.*different scene.*slide data --trajectories 6 --seed 3"):
+        load_dataset(tmp_path / "d2.pt", scene)
+
+
+def test_tiny_training_reduces_loss(tiny_data):
+    torch.manual_seed(0)
+    model, metrics = train_predictor(tiny_data, "cbp", TrainConfig(epochs=3, batch_size=128, patience=5),
+                                     progress=False, log=None)
+    h = metrics["history"]
+    assert len(h) == 3 and h[-1]["train_loss"] < h[0]["train_loss"]
+    assert metrics["val_trajectories"] == 1 and metrics["train_points"] == 5 * 140
+
+
+def test_cli_end_to_end(tmp_path, monkeypatch):
+    from comparisons.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["data", "--trajectories", "5", "--seed", "2", "--out", "runs/train.pt"]) == 0
+    assert main(["data", "--trajectories", "3", "--seed", "9", "--out", "runs/test.pt"]) == 0
+    for kind in ("marginal", "cbp"):
+        assert main(["train-predictor", "--kind", kind, "--data", "runs/train.pt", "--out", f"ck/{kind}.pt",
+                     "--epochs", "1", "--batch-size", "256"]) == 0
+        meta = json.loads(Path(f"ck/{kind}.meta.json").read_text())
+        assert meta["kind"] == kind and "wall_time_s" in meta and meta["command"].startswith("slide train-predictor")
+    assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/marginal.pt", "--cbp", "ck/cbp.pt",
+                 "--out", "res"]) == 0
+    t2 = json.loads(Path("res/table2_prediction_error.json").read_text())
+    assert set(t2) == {"marginal", "cbp"}
+    for kind in t2:
+        assert set(t2[kind]) == {"all", "interactive", "non_interactive"}
+        assert set(t2[kind]["all"]) == {"ade", "fde", "bound_size", "points"}
+        assert t2[kind]["all"]["points"] == 3 * 140
+        assert t2[kind]["interactive"]["points"] + t2[kind]["non_interactive"]["points"] == 3 * 140
+    assert Path("res/table3_control_bounds.md").read_text().count("paper") >= 2
+    assert Path("res/fig4_cbp_predictions.png").stat().st_size > 1000
+    # a missing checkpoint is one clear line, exit status 2
+    assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/none.pt", "--cbp", "ck/cbp.pt",
+                 "--out", "res"]) == 2
