@@ -35,10 +35,14 @@ class NominalController:
         return self.law(x[:, :4].numpy(), target.numpy())
 
 
-def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None) -> Tensor:
+def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None,
+                 substeps: int | None = None) -> Tensor:
     """Robot end-effector positions (B, steps, 2) over the next `steps` control periods when it
-    follows the nominal law toward `goal` (default: the closest object now), the human ignored."""
+    follows the nominal law toward `goal` (default: the closest object now), the human ignored.
+
+    `substeps` (default: the scene's) trades integration accuracy for speed in training loops."""
     c = scene.config
+    substeps = substeps or c.substeps
     xr = x[:, :4]
     if goal is None:
         goal = closest_object(scene, x)
@@ -46,6 +50,6 @@ def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None
     out = []
     for _ in range(steps):
         u = torch_computed_torque(c.robot, c.robot_gains, xr, target)
-        xr = scene.robot.step(xr, u, c.dt, c.substeps)
+        xr = scene.robot.step(xr, u, c.dt, substeps)
         out.append(scene.robot.points(xr)[2])
     return torch.stack(out, dim=1)

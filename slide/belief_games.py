@@ -1,0 +1,114 @@
+"""Belief-space reach-avoid games (paper Eq. 5): Marginal-RA and SLIDE.
+
+The extended state x_e = (x, b_R): the 24-D physical observation plus the 15-D belief (per GMM
+mode, the predicted human end effector at the horizon end and the mode weight), recomputed from
+the behaviour predictor at every step of every environment in one batched call. The adversary's
+admissible box per state is the predictor's inferred control bound (Eq. 3-4): the marginal
+predictor's for Marginal-RA; the CBP's, conditioned on the nominal robot plan toward the closest
+object, for SLIDE. The game state carries the 1 s end-effector history the predictor reads:
+columns 0-7 the joint state, then 10 robot and 10 human end-effector positions (oldest first).
+"""
+from __future__ import annotations
+
+import weakref
+from pathlib import Path
+
+import torch
+
+from .bounds import control_bound
+from .config import SceneConfig
+from .games import ArmGame, ResetConfig
+from .nominal import nominal_plan
+from .predictors import BehaviorPredictor, belief_features, make_features
+from .scene import OBS_DIM, STATE_DIM
+
+Tensor = torch.Tensor
+PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}
+PREDICTOR_DIR = Path("paper_results/checkpoints/predictors")
+PLAN_SUBSTEPS = 2  # RK4 substeps of the 2 s plan in training loops (< 1e-6 m from the scene's 8)
+BELIEF_DIM = 15
+
+
+class BeliefGame(ArmGame):
+    """The arm game on the extended state, the adversary boxed by a predictor's inferred bound."""
+
+    obs_dim = OBS_DIM + BELIEF_DIM
+
+    def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
+                 reset: ResetConfig = ResetConfig()):
+        super().__init__(scene_config, reset)
+        self.predictor = predictor.eval().requires_grad_(False)
+        self.hist = predictor.config.history_steps
+        self.plan_steps = predictor.config.plan_steps
+        self.conditional = predictor.config.kind == "cbp"
+        self._cache: tuple | None = None
+
+    @classmethod
+    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR) -> "BeliefGame":
+        from .train_predictor import load_predictor
+
+        kind = PREDICTOR_FOR[method]
+        game = ArmGame()  # for the scene the checkpoint is checked against
+        predictor = load_predictor(Path(directory) / f"{kind}.pt", game.scene, kind)
+        return cls(predictor)
+
+    def config_dict(self) -> dict:
+        return super().config_dict() | {"predictor": self.predictor.config.to_dict(),
+                                        "plan_substeps": PLAN_SUBSTEPS}
+
+    # --- state layout ---
+    def _with_history(self, x: Tensor, robot_hist: Tensor, human_hist: Tensor) -> Tensor:
+        return torch.cat([x, robot_hist.flatten(1), human_hist.flatten(1)], dim=1)
+
+    def _split(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        h = self.hist
+        x = state[:, :STATE_DIM]
+        rh = state[:, STATE_DIM:STATE_DIM + 2 * h].view(-1, h, 2)
+        hh = state[:, STATE_DIM + 2 * h:].view(-1, h, 2)
+        return x, rh, hh
+
+    def _fresh(self, x: Tensor) -> Tensor:
+        """History for arms that have been still: the current positions repeated (as in the data)."""
+        r, h = self.scene.end_effectors(x)
+        return self._with_history(x, r[:, None].repeat(1, self.hist, 1), h[:, None].repeat(1, self.hist, 1))
+
+    def _push(self, state: Tensor, x_next: Tensor) -> Tensor:
+        _, rh, hh = self._split(state)
+        r, h = self.scene.end_effectors(x_next)
+        return self._with_history(x_next, torch.cat([rh[:, 1:], r[:, None]], 1), torch.cat([hh[:, 1:], h[:, None]], 1))
+
+    # --- game protocol ---
+    def reset(self, n: int, generator: torch.Generator) -> Tensor:
+        return self._fresh(super().reset(n, generator))
+
+    def step(self, state: Tensor, u_robot: Tensor, u_adv: Tensor) -> Tensor:
+        return self._push(state, super().step(state[:, :STATE_DIM], u_robot, u_adv))
+
+    def track(self, state: Tensor | None, x: Tensor) -> Tensor:
+        return self._fresh(x) if state is None else self._push(state, x)
+
+    def features(self, state: Tensor) -> Tensor:
+        x, rh, hh = self._split(state)
+        plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS) if self.conditional else None
+        return make_features(rh, hh, self.scene.objects, self.scene.object_classes, plan)
+
+    @torch.no_grad()
+    def _predict(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(belief (n, 15), bound low, bound high), computed once per state tensor."""
+        # the same tensor object, unmodified (a weak reference cannot be fooled by a reused id)
+        hit = self._cache is not None and self._cache[0]() is state and self._cache[1] == state._version
+        if not hit:
+            gmm = self.predictor.predict(self.features(state))
+            c = self.predictor.config
+            lo, hi = control_bound(gmm, self.scene.human_low.float(), self.scene.human_high.float(),
+                                   c.bound_z, c.bound_epsilon)
+            self._cache = (weakref.ref(state), state._version, belief_features(gmm), lo, hi)
+        return self._cache[2:]
+
+    def observe(self, state: Tensor) -> Tensor:
+        belief, _, _ = self._predict(state)
+        return torch.cat([super().observe(state), belief.float()], dim=1)
+
+    def adversary_box(self, state: Tensor) -> tuple[Tensor, Tensor]:
+        _, lo, hi = self._predict(state)
+        return lo.float(), hi.float()
