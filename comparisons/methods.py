@@ -29,12 +29,23 @@ def _learned(method: str) -> MethodFactory:
     """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
 
     def factory(scene: Scene):
-        from slide.train_policy import PolicyController, load_policy
+        from slide.deploy import PolicyController
+        from slide.train_policy import load_policy
 
         solver, game = load_policy(method)
         return PolicyController(solver, game)
 
     return factory
+
+
+def _slide_filter(scene: Scene):
+    """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are safe."""
+    from safefilters.interface import Filtered
+    from slide.deploy import LearnedValueFilter
+    from slide.train_policy import load_policy
+
+    solver, game = load_policy("slide")
+    return Filtered(NominalController(scene), LearnedValueFilter(solver, game))
 
 
 # name -> factory; learned methods load their shipped checkpoints when built
@@ -44,7 +55,10 @@ METHODS: dict[str, MethodFactory] = {
     "robust-ra": _learned("robust-ra"),
     "marginal-ra": _learned("marginal-ra"),
     "slide": _learned("slide"),
+    "slide-filter": _slide_filter,
 }
+# what each learned method needs on disk, and the command that produces it
+NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"]}
 # the display names of the paper
 DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
            "slide": "SLIDE", "slide-filter": "SLIDE filter"}
@@ -63,3 +77,26 @@ def parse_methods(spec: str | list[str]) -> list[str]:
 
 def build(name: str, scene: Scene):
     return METHODS[parse_methods([name])[0]](scene)
+
+
+def missing_artifact(name: str) -> str | None:
+    """None if `name` (a method, or "predictors") can run from shipped files; else what to run."""
+    from pathlib import Path
+
+    from slide.train_policy import SHIPPED, train_command
+
+    if name == "predictors":
+        from slide.train_predictor import train_command as predictor_command
+
+        for kind in ("marginal", "cbp"):
+            path = SHIPPED / "predictors" / f"{kind}.pt"
+            if not path.is_file():
+                return f"no {path}; train it with `{predictor_command(kind, path)}`"
+        return None
+    needs = NEEDS.get(name, [])
+    if any(p in ("marginal-ra", "slide") for p in needs) and missing_artifact("predictors"):
+        return missing_artifact("predictors")
+    for policy in needs:
+        if not (Path(SHIPPED) / policy / "policy.pt").is_file():
+            return f"no {SHIPPED}/{policy}/policy.pt; train it with `{train_command(policy)}`"
+    return None

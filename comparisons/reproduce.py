@@ -1,8 +1,9 @@
 """`slide reproduce`: regenerate the paper's tables and figures into paper_results/.
 
 Every number is recomputed here from the shipped checkpoints; each artefact records the command,
-seed and commit that produced it. Methods whose checkpoints are not shipped yet are left out of
-the tables, and the report says which and how to train them.
+seed and commit that produced it. Methods whose checkpoints are missing are left out, and the
+report says which command trains them. Run twice, it writes identical tables (timings go to
+`reproduce_meta.json` only).
 """
 from __future__ import annotations
 
@@ -11,12 +12,17 @@ import subprocess
 import time
 from pathlib import Path
 
+import torch
+
 from slide.scene import Scene
 
-from .methods import METHODS
-from .tables import atomic_write_text, evaluate_methods, markdown_table, save_histogram, write_results
+from .evaluate import Outcomes, Trials, run_closed_loop
+from .methods import DISPLAY, build, missing_artifact
+from .paper_numbers import TABLE1, TABLE4
+from .tables import atomic_write_text, markdown_table, save_histogram, summarise_outcomes, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
+HUMANS = ["influenceable", "stubborn", "adversarial"]
 
 
 def git_commit() -> str:
@@ -27,32 +33,117 @@ def git_commit() -> str:
         return "unknown"
 
 
-def table1(out: Path, trials: int, seed: int) -> None:
-    """Table I (all available methods, influenceable human) and Fig. 3 (completion-time histogram)."""
-    scene = Scene()
-    methods = [m for m in TABLE1_METHODS if m in METHODS]
-    missing = [m for m in TABLE1_METHODS if m not in METHODS]
-    results, outcomes = evaluate_methods(methods, "influenceable", trials, seed, scene)
-    write_results(results, out / "table1_closed_loop.json")
-    command = f"slide reproduce --trials {trials} --seed {seed}"
-    md = ["# Table I: closed-loop results, influenceable human", "",
-          f"{trials} paired trials, seed {seed}. Ours beside the paper's.", "",
-          markdown_table(results),
-          f"Produced by `{command}` at commit `{git_commit()}`.", ""]
-    if missing:
-        md.append(f"Not in this table yet (not implemented in this checkout): {', '.join(missing)}.")
-    atomic_write_text(out / "table1_closed_loop.md", "\n".join(md) + "\n")
-    save_histogram(outcomes, scene.config.dt, out / "fig3_completion_times.png",
-                   f"Completion times, influenceable human, {trials} trials")
+class Reproduction:
+    """One reproduction run: shared trials, one output folder, a log of what was left out."""
+
+    def __init__(self, out: Path, trials: int, seed: int, progress: bool | None = None):
+        self.out, self.trials, self.seed, self.progress = out, trials, seed, progress
+        self.scene = Scene()
+        self.batch = Trials.sample(self.scene, trials, seed)
+        self.command = f"slide reproduce --trials {trials} --seed {seed}"
+        self.commit = git_commit()
+        self.skipped: dict[str, str] = {}
+        self.outcomes: dict[tuple[str, str], Outcomes] = {}
+
+    def provenance(self) -> str:
+        return f"Produced by `{self.command}` at commit `{self.commit}`."
+
+    def available(self, methods: list[str]) -> list[str]:
+        keep = []
+        for m in methods:
+            why = missing_artifact(m)
+            if why:
+                self.skipped[m] = why
+            else:
+                keep.append(m)
+        return keep
+
+    def run(self, method: str, human: str, record: bool = False) -> Outcomes:
+        key = (method, human)
+        if key not in self.outcomes or (record and not self.outcomes[key].trajectory):
+            self.outcomes[key] = run_closed_loop(self.scene, build(method, self.scene), human, self.batch,
+                                                 record=record, progress=self.progress, desc=f"{method} vs {human}")
+        return self.outcomes[key]
+
+    def results(self, methods: list[str], human: str) -> dict:
+        rows = {m: summarise_outcomes(self.run(m, human), self.scene.config.dt) for m in methods}
+        return {"human": human, "trials": self.trials, "seed": self.seed, "methods": rows}
+
+    # --- Table I and Fig. 3 ---
+    def table1(self) -> None:
+        methods = self.available(TABLE1_METHODS)
+        res = self.results(methods, "influenceable")
+        write_results(res, self.out / "table1_closed_loop.json")
+        md = ["# Table I: closed-loop results, influenceable human", "",
+              f"{self.trials} paired trials (the same initial conditions and human noise for every method), "
+              f"seed {self.seed}. Ours beside the paper's.", "", markdown_table(res, TABLE1), self.provenance(), ""]
+        md += self._skipped_lines(TABLE1_METHODS)
+        atomic_write_text(self.out / "table1_closed_loop.md", "\n".join(md) + "\n")
+        save_histogram({m: self.run(m, "influenceable") for m in methods}, self.scene.config.dt,
+                       self.out / "fig3_completion_times.png",
+                       f"Completion times, influenceable human, {self.trials} trials")
+
+    # --- Table IV ---
+    def table4(self) -> None:
+        if not self.available(["slide"]):
+            return
+        rows = {}
+        for human in HUMANS:
+            rows[human] = self.results(["slide"], human)["methods"]["slide"]
+        res = {"method": "slide", "trials": self.trials, "seed": self.seed, "humans": rows}
+        atomic_write_text(self.out / "table4_ood_humans.json", json.dumps(res, indent=2, sort_keys=True) + "\n")
+        table = {"human": "-", "trials": self.trials, "seed": self.seed, "methods": rows}
+        md = ["# Table IV: SLIDE against in- and out-of-distribution humans", "",
+              f"{self.trials} trials per human, seed {self.seed}; the same initial conditions for each.", "",
+              markdown_table(table, TABLE4).replace("| Method |", "| Human |"), self.provenance(), ""]
+        atomic_write_text(self.out / "table4_ood_humans.md", "\n".join(md) + "\n")
+
+    def _skipped_lines(self, names: list[str]) -> list[str]:
+        lines = [f"- {DISPLAY.get(m, m)}: {self.skipped[m]}" for m in names if m in self.skipped]
+        return (["Not in this table (checkpoint missing):", ""] + lines + [""]) if lines else []
+
+    # --- Tables II, III and Fig. 4 ---
+    def prediction_tables(self) -> None:
+        why = missing_artifact("predictors")
+        if why:
+            self.skipped["predictors"] = why
+            return
+        from .prediction_tables import write_prediction_tables
+
+        write_prediction_tables(str(self.out), command=self.command)
+
+    # --- Fig. 5 and Fig. 6 ---
+    def figures(self) -> None:
+        from .figures import fig5_rollouts, fig6_stubborn
+
+        methods = self.available(["slide", "marginal-ra", "robust-ra"])
+        if methods:
+            outs = {m: self.run(m, "influenceable", record=True) for m in methods}
+            fig5_rollouts(self.scene, outs, self.out / "fig5_rollouts.png", self.provenance())
+        if self.available(["slide"]):
+            fig6_stubborn(self.scene, self.run("slide", "stubborn", record=True), self.out / "fig6_stubborn.png",
+                          self.provenance())
 
 
-def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0) -> None:
+def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0, progress: bool | None = None) -> dict:
+    """Regenerate every table and figure whose checkpoints are present; return the run's record."""
+    t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    t = time.perf_counter()
-    table1(out, trials, seed)
+    r = Reproduction(out, trials, seed, progress)
+    timings = {}
+    for name, step in (("table1", r.table1), ("table4", r.table4), ("tables2_3", r.prediction_tables),
+                       ("figures", r.figures)):
+        t = time.perf_counter()
+        step()
+        timings[name] = round(time.perf_counter() - t, 1)
+    meta = {"command": r.command, "commit": r.commit, "seed": seed, "trials": trials,
+            "wall_time_s": round(time.perf_counter() - t0, 1), "step_wall_time_s": timings,
+            "skipped": r.skipped, "torch_threads": torch.get_num_threads()}
+    atomic_write_text(out / "reproduce_meta.json", json.dumps(meta, indent=2) + "\n")
     print((out / "table1_closed_loop.md").read_text())
-    atomic_write_text(out / "reproduce_meta.json", json.dumps(
-        {"command": f"slide reproduce --trials {trials} --seed {seed}", "commit": git_commit(),
-         "seed": seed, "trials": trials, "wall_time_s": round(time.perf_counter() - t, 1)}, indent=2) + "\n")
-    print(f"reproduce: wrote {out}/ in {time.perf_counter() - t:.1f} s")
+    for what, why in r.skipped.items():
+        print(f"skipped {what}: {why}")
+    print(f"reproduce: wrote {out}/ in {meta['wall_time_s']:.0f} s")
+    return meta
+

@@ -39,10 +39,16 @@ def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: in
     for name in names:
         out = run_closed_loop(scene, build(name, scene), human, batch, progress=progress, desc=name)
         outcomes[name] = out
-        rows[name] = out.summary(scene.config.dt) | {"human_switch_rate": float((out.human_switches > 0).mean())}
-        if out.interventions is not None and out.interventions.any():
-            rows[name]["intervention_share"] = float(out.interventions.sum() / out.end_step.sum())
+        rows[name] = summarise_outcomes(out, scene.config.dt)
     return {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows}, outcomes
+
+
+def summarise_outcomes(out: Outcomes, dt: float) -> dict:
+    """A results row: the rates and times, the human's switch rate, a filter's intervention share."""
+    row = out.summary(dt) | {"human_switch_rate": float((out.human_switches > 0).mean())}
+    if out.interventions is not None and out.interventions.any():
+        row["intervention_share"] = float(out.interventions.sum() / out.end_step.sum())
+    return row
 
 
 def _pct(x: float) -> str:

@@ -41,9 +41,11 @@ class ValueThresholdFilter:
             raise ValueError(f"value function returned {q.shape[0]} values for a batch of {state.shape[0]}")
         unsafe = ~(q <= self.config.threshold)  # NaN values count as unsafe
         action = nominal.copy()
-        if unsafe.any():
-            backup = np.asarray(self.fallback(state[unsafe]), dtype=float)
-            action[unsafe] = clip_to_box(backup, self.low, self.high)
+        if unsafe.any():  # the fallback sees the whole batch, so stateful policies stay consistent
+            backup = np.asarray(self.fallback(state), dtype=float)
+            if backup.shape != nominal.shape:
+                raise ValueError(f"fallback returned shape {backup.shape}, expected {nominal.shape}")
+            action[unsafe] = clip_to_box(backup[unsafe], self.low, self.high)
         status = np.where(unsafe, STATUS_FALLBACK, STATUS_PASSTHROUGH).astype(object)
         report = FilterReport(intervened=unsafe, safety_value=q, solver_status=status, fallback_used=unsafe.copy())
         return action, report

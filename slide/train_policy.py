@@ -169,24 +169,3 @@ def plot_learning_curve(log: Path, png: Path, title: str) -> None:
     fig.savefig(tmp, dpi=100)
     plt.close(fig)
     os.replace(tmp, png)
-
-
-class PolicyController:
-    """A trained reach-avoid robot policy as a controller on the scene (numpy state batch -> torques)."""
-
-    def __init__(self, solver: ReachAvoidSolver, game):
-        self.solver, self.game = solver, game
-        self._state = None
-
-    def reset(self, batch: int) -> None:
-        self._state = None
-
-    def game_state(self, state) -> torch.Tensor:
-        from .scene import check_state
-
-        self._state = self.game.track(self._state, check_state(state))
-        return self._state
-
-    def __call__(self, state) -> "np.ndarray":  # noqa: F821
-        obs = self.game.observe(self.game_state(state))
-        return self.solver.robot_policy(obs).double().numpy()
