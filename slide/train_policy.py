@@ -32,6 +32,11 @@ ARM_SOLVER = SolverConfig(
     pretrain_robot_steps=15_000, pretrain_adversary_steps=5_000, alternate_steps=30_000,
     adversary_block=2_500, robot_block=2_500, eval_envs=256, log_every=1_000, checkpoint_every=2_500,
 )
+# The belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s
+# nominal plan per step), so within the same wall-time bar they get fewer gradient steps.
+BELIEF_SOLVER = replace(ARM_SOLVER, pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000,
+                        alternate_steps=16_000, gamma_anneal_steps=24_000)
+SOLVERS = {"robust-ra": ARM_SOLVER, "marginal-ra": BELIEF_SOLVER, "slide": BELIEF_SOLVER}
 # tiny sizes for tests and smoke runs
 QUICK_SOLVER = replace(ARM_SOLVER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
                        batch_size=64, pretrain_robot_steps=40, pretrain_adversary_steps=20, alternate_steps=40,
@@ -84,7 +89,7 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
             raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
         run.mkdir(parents=True, exist_ok=True)
         log.unlink(missing_ok=True)
-        cfg = config or (QUICK_SOLVER if quick else ARM_SOLVER)
+        cfg = config or (QUICK_SOLVER if quick else SOLVERS[method])
         solver = ReachAvoidSolver(game, cfg)
     solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
     records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
