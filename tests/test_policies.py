@@ -1,0 +1,103 @@
+"""Reach-avoid policies on the scene: training, export, loading, deployment, belief games, errors."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from slide.belief_games import BeliefGame
+from slide.deploy import LearnedValueFilter, PolicyController
+from slide.nominal import nominal_plan
+from slide.predictors import BehaviorPredictor, PredictorConfig
+from slide.reach_avoid.game import validate_game
+from slide.train_policy import load_policy, train_policy
+
+
+@pytest.fixture(scope="module")
+def quick_policy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("robust")
+    meta = train_policy("robust-ra", root / "run", root / "out", quick=True, progress=False)
+    return root, meta
+
+
+def test_export_has_meta_curve_and_small_policy(quick_policy):
+    root, meta = quick_policy
+    out = root / "out"
+    saved = json.loads((out / "meta.json").read_text())
+    assert {"command", "wall_time_s", "commit", "config", "final_metrics"} <= set(saved)
+    assert saved["grad_steps"] == meta["grad_steps"] > 0
+    assert (out / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "policy.pt").stat().st_size < (root / "run" / "checkpoint.pt").stat().st_size
+
+
+def test_loaded_policy_is_a_controller_in_the_box(quick_policy, scene):
+    solver, game = load_policy("robust-ra", quick_policy[0] / "out")
+    ctrl = PolicyController(solver, game)
+    x = scene.sample_initial_states(32, torch.Generator().manual_seed(0)).numpy()
+    u = ctrl(x)
+    assert u.shape == (32, 2) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= 20.0 + 1e-6)
+
+
+def test_rerun_without_resume_refuses_and_resume_continues(quick_policy):
+    root, meta = quick_policy
+    with pytest.raises(ValueError, match="--resume"):
+        train_policy("robust-ra", root / "run", root / "out", quick=True, progress=False)
+    again = train_policy("robust-ra", root / "run", root / "out2", resume=True, progress=False)
+    assert again["grad_steps"] == meta["grad_steps"]  # the schedule was already complete
+
+
+def test_missing_checkpoint_names_the_training_command(tmp_path):
+    with pytest.raises(FileNotFoundError, match="slide train-policy --method robust-ra"):
+        load_policy("robust-ra", tmp_path)
+    (tmp_path / "policy.pt").write_bytes(b"truncated")
+    with pytest.raises(FileNotFoundError, match="slide train-policy --method robust-ra"):
+        load_policy("robust-ra", tmp_path)
+    with pytest.raises(ValueError, match="unknown policy method"):
+        load_policy("warp-ra", tmp_path)
+
+
+def test_value_filter_switches_where_the_critic_says(quick_policy, scene):
+    solver, game = load_policy("robust-ra", quick_policy[0] / "out")
+    f = LearnedValueFilter(solver, game)
+    x = scene.sample_initial_states(64, torch.Generator().manual_seed(1))
+    nominal = np.random.default_rng(0).uniform(-20, 20, (64, 2))
+    action, rep = f.filter(x.numpy(), nominal)
+    obs = game.observe(x)
+    u_adv = solver.adversary_policy(obs, *game.adversary_box(x))
+    q = solver.value(obs, torch.as_tensor(nominal, dtype=torch.float32), u_adv).numpy()
+    np.testing.assert_array_equal(rep.fallback_used, q > 0)
+    np.testing.assert_allclose(action[~rep.fallback_used], nominal[~rep.fallback_used])
+    np.testing.assert_allclose(action[rep.fallback_used], solver.robot_policy(obs).numpy()[rep.fallback_used], atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["marginal", "cbp"])
+def test_belief_game_contract(kind, scene):
+    game = BeliefGame(BehaviorPredictor(PredictorConfig(kind=kind)))
+    validate_game(game, n=6)
+    s = game.reset(6, torch.Generator().manual_seed(0))
+    obs = game.observe(s)
+    assert obs.shape == (6, 39)
+    lo, hi = game.adversary_box(s)
+    assert torch.all(lo >= -10) and torch.all(hi <= 10) and torch.all(lo <= hi)
+    # the history advances by one step with the new end effectors
+    s2 = game.step(s, torch.zeros(6, 2), torch.zeros(6, 2))
+    r_now, h_now = scene.end_effectors(s2[:, :8])
+    torch.testing.assert_close(s2[:, 8 + 18:8 + 20], r_now)
+    torch.testing.assert_close(s2[:, -2:], h_now)
+    torch.testing.assert_close(s2[:, 8:8 + 18], s[:, 10:8 + 20])
+
+
+def test_cbp_features_carry_the_nominal_plan_to_the_closest_object(scene):
+    game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")))
+    s = game.reset(5, torch.Generator().manual_seed(2))
+    plan = game.features(s)[:, -40:].view(5, 20, 2).double()
+    ref = nominal_plan(scene, s[:, :8], 20)  # the scene's own integrator
+    torch.testing.assert_close(plan, ref.float().double(), atol=1e-5, rtol=0)
+
+
+def test_belief_is_recomputed_after_the_state_changes():
+    game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")))
+    s = game.reset(4, torch.Generator().manual_seed(3))
+    a = game.observe(s).clone()
+    s[:, 8:28] += 0.05  # in place: the robot's history moved
+    assert not torch.allclose(game.observe(s)[:, 24:], a[:, 24:])
