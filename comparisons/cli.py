@@ -6,6 +6,7 @@ Each command is a pair (add its arguments, run it) registered in `COMMANDS`; a `
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Callable
 
@@ -105,7 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    torch.set_num_threads(min(2, torch.get_num_threads()))
+    # one thread unless told otherwise: the closed loop is many small tensor ops, and a second
+    # thread that must be woken for each costs far more than it gains (25x slower measured
+    # on 2 shared cores); set OMP_NUM_THREADS to override
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     args = build_parser().parse_args(argv)
     try:
         args.run(args)

@@ -20,26 +20,35 @@ Two parts, kept apart (SPARK-style: the safety index is a monitor, the filter on
   add their own constraints.
 
 Lie derivatives (what is kept). Let p(s) be the witness point on the robot link and h(t) the one on
-the obstacle link, r = p − h, d = |r|, n = r / d, v = ṗ − ḣ. The witness parameters s, t are held
-fixed when differentiating (the standard approximation: exact for ḋ by the envelope theorem, and
-for d̈ wherever the witness points sit at segment ends; at an interior witness point the term
-n·(∂ṗ/∂s) ṡ is dropped). Then
+the obstacle link, r = p − h, d = |r|, n = r / d, v = ṗ − ḣ (at fixed s, t). Then
 
-    ḋ = n·v,     d̈ = n·(p̈ − ḧ) + (|v|² − ḋ²) / d,
+    ḋ = n·v                                   (exact: envelope theorem),
+    d̈ = n·(p̈ − ḧ) + (|v|² − ḋ²) / d + W,      W = the witness-motion term below,
     p̈ = J_p(s) q̈ + J̇_p(s) q̇,   q̈ = M⁻¹(u − C q̇)  (affine in u),
     ḧ = J̇_h(t) q̇_h            (obstacle: measured velocity, zero joint acceleration),
 
-so `φ̇ = −2 d ḋ − k d̈` with `L_g φ = −k nᵀ J_p M⁻¹` and everything else in `L_f φ`. The obstacle's
-joint accelerations are taken as zero (its torques are unknown); its points keep the centripetal
-acceleration J̇ q̇ of an arm coasting at constant joint speed, which is exact kinematics for that
-assumption and costs nothing.
+so `φ̇ = −2 d ḋ − k d̈` with `L_g φ = −k nᵀ J_p(s) M⁻¹` and everything else in `L_f φ`.
+
+The standard approximation holds the witness parameters s, t fixed when differentiating
+(`witness_motion=False`): exact wherever the witness points sit at segment ends, but where one is
+interior (in the plane at most one is, unless the segments touch or are parallel) it drops
+W = (I − n nᵀ)(e_p ṡ − e_h ṫ)·v / d + n·(ė_p ṡ − ė_h ṫ), with e the link vectors and ṡ, ṫ from
+differentiating the optimality conditions r·e_p = 0, r·e_h = 0. W depends on the state only (not
+on u), so keeping it (the default, `witness_motion=True`) changes L_f φ only, and makes φ̇ the exact
+derivative of φ along the dynamics (tests check both forms against finite differences; on random
+near-contact states the fixed-witness form is off by up to ~5 in φ̇ units, the exact one by 1e-6).
+
+The obstacle's joint accelerations are taken as zero (its torques are unknown); its points keep
+the centripetal acceleration J̇ q̇ of an arm coasting at constant joint speed, which is exact
+kinematics for that assumption and costs nothing.
 
 Infeasible QPs (checked exactly per item by enumerating the vertices of the 2-D feasible polygon)
 are solved in their slack-relaxed form `min ||u − u_nom||²_W + ρ ||σ||², G u − σ ≤ h, σ ≥ 0, box`,
 with every row scaled to unit ‖L_g φ_i‖ first (the same half-planes; σ_i is then the torque-space
-distance to half-plane i, and OSQP converges in tens of iterations instead of thousands), reported as `STATUS_RELAXED` with `fallback_used` and the violation in `extras["violation"]`. If
-OSQP fails outright for an item, the emergency action is the box corner that minimises φ̇ of that
-item's most critical pair (bang-bang, u_j = u_min,j if (L_g φ)_j > 0 else u_max,j), reported as
+distance to half-plane i, and OSQP converges in tens of iterations instead of thousands), reported
+as `STATUS_RELAXED` with `fallback_used` and the violation (in φ̇ units) in `extras["violation"]`.
+If OSQP fails outright for an item, the emergency action is the box corner that minimises φ̇ of
+that item's most critical pair (bang-bang, u_j = u_min,j if (L_g φ)_j > 0 else u_max,j), reported as
 `STATUS_FAILED`. The nominal action is never returned silently for an item that needs the QP.
 
 This module imports neither `slide` nor `comparisons`.
@@ -67,25 +76,29 @@ BOX_TOL = 1e-9  # the final action is within this of the box (it is clipped, the
 
 @dataclass(frozen=True)
 class SSAConfig:
-    """Safety-index and QP parameters. Defaults are the ones tuned on the tabletop scene.
+    """Safety-index and QP parameters. The index defaults were tuned on the tabletop scene.
 
-    Tuned on 300 influenceable-human trials with seed 1 (not the reported seed 0) over
-    d_min in {0.02, 0.05, 0.1, 0.15}, k in {0.05, 0.1, 0.2, 0.4}, eta in {0.01, 0.05}: the chosen
-    values cut collisions the most among settings that still complete a majority of trials.
+    Tuning (never on the reported seed 0): closed-loop runs against the influenceable human, 500
+    trials of seed 1, over d_min in {0.02, 0.05, 0.08}, k in {0.02, 0.05, 0.1}, eta in
+    {0.05, 0.1, 0.2} (an earlier, coarser pass covered d_min up to 0.15, k up to 0.4, eta down to
+    0.01: larger k and d_min collided or timed out more); the five best by completion rate
+    (= reached an object without a collision) were rerun on 500 trials of seed 2, and the best over
+    both seeds was kept: d_min 0.05, k 0.05, eta 0.1 (2.3% collisions, 93.6% completions on those
+    1000 trials; NoSafety on seed 1: 21.2% collisions).
     """
 
-    d_min: float = 0.1  # m: capsule-surface clearance the index keeps (φ ≥ 0 inside it)
-    k: float = 0.2  # m·s: weight of ḋ in φ (larger reacts earlier to approach speed)
-    eta: float = 0.05  # m²/s: required decrease rate of φ where φ ≥ 0
+    d_min: float = 0.05  # m: capsule-surface clearance the index keeps (φ ≥ 0 inside it, at rest)
+    k: float = 0.05  # m·s: weight of the approach speed −ḋ in φ (larger reacts earlier)
+    eta: float = 0.1  # m²/s: required decrease rate of φ where φ ≥ 0
     weights: tuple = (1.0, 1.0)  # W: the diagonal (one weight per joint) or a full symmetric PD matrix
-    slack_weight: float = 1e4  # ρ: penalty on the squared slack of the relaxed (infeasible) QP
+    slack_weight: float = 100.0  # ρ on the squared slack (torque-space distance, N·m) of the relaxed QP
     eps_abs: float = 1e-8  # OSQP absolute tolerance (solutions are then polished)
     eps_rel: float = 1e-8  # OSQP relative tolerance
     max_iter: int = 20000  # OSQP iteration cap
     polish: bool = True  # OSQP solution polishing (exact active-set solve after ADMM)
     feasibility_tol: float = 1e-9  # relative tolerance of the exact per-item feasibility check
     constraint_tol: float = 1e-6  # a solved item's hard constraints must hold to this, else it is re-solved
-    layout: str = "block"  # "block": one block-diagonal OSQP problem per batch; "per_item": one per item
+    layout: str = "per_item"  # "per_item": one OSQP problem per item; "block": one block-diagonal problem
     witness_motion: bool = True  # keep the ṡ, ṫ terms of d̈ (exact); False: witness points held fixed
 
     def __post_init__(self):
@@ -96,11 +109,6 @@ class SSAConfig:
         if self.layout not in ("block", "per_item"):
             raise ValueError(f"layout must be 'block' or 'per_item', got {self.layout!r}")
         weight_matrix(self.weights, 2)  # validates
-
-    def with_(self, **changes) -> "SSAConfig":
-        from dataclasses import replace
-
-        return replace(self, **changes)
 
 
 def weight_matrix(weights, m: int) -> np.ndarray:
@@ -315,12 +323,26 @@ def feasible_2d(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarra
     u1 = (ai[..., 0] * bj - aj[..., 0] * bi) / det_s
     cand = np.stack([u0, u1], -1)  # (B, C, 2)
     resid = np.einsum("brm,bcm->bcr", a, cand) - b[:, None, :]
-    row_scale = 1.0 + np.abs(b)[:, None, :] + np.linalg.norm(a, axis=-1)[:, None, :] * np.abs(cand).max(-1, keepdims=True)
+    size = np.abs(cand).max(-1, keepdims=True)
+    row_scale = 1.0 + np.abs(b)[:, None, :] + np.linalg.norm(a, axis=-1)[:, None, :] * size
     inside = (resid <= tol * row_scale).all(-1) & ok
     return inside.any(-1)
 
 
 # --- OSQP problems, set up once per batch size -------------------------------------------------
+
+
+def _osqp_solve(solver) -> tuple[np.ndarray | None, int, int]:
+    """Solve; return (x, status value, iterations). Reads OSQP 1.x's extension object directly when
+    it is there: the public `solve()` copies every info field into a new namespace on each call,
+    which costs more than solving one of these QPs."""
+    ext = getattr(solver, "_solver", None)
+    if ext is not None and hasattr(ext, "solve") and hasattr(ext, "info") and hasattr(ext, "solution"):
+        ext.solve()
+        info = ext.info
+        return ext.solution.x, int(info.status_val), int(info.iter)
+    res = solver.solve(raise_error=False)
+    return res.x, int(res.info.status_val), int(res.info.iter)
 
 
 class _BlockQP:
@@ -379,12 +401,10 @@ class _BlockQP:
         up[:, p:p + m] = self.high
         up[:, p + m:] = np.where((use & relaxed)[:, None] & active, np.inf, 0.0)
         self.solver.update(q=q.ravel(), u=up.ravel(), Ax=self._ax)
-        res = self.solver.solve(raise_error=False)
-        x = np.full(n * nv, np.nan) if res.x is None else np.asarray(res.x, dtype=float)
+        x, status_val, iters = _osqp_solve(self.solver)
+        x = np.full(n * nv, np.nan) if x is None else np.array(x, dtype=float)  # a copy, not a view
         x = x.reshape(n, nv)
-        status = np.full(n, int(res.info.status_val))
-        iters = np.full(n, int(res.info.iter))
-        return x[:, :m], x[:, m:], status, iters
+        return x[:, :m], x[:, m:], np.full(n, status_val), np.full(n, iters)
 
 
 class _PerItemQP:
@@ -418,8 +438,9 @@ class SSAQP:
     """A batch of SSA QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`.
 
     The generic solver part of the filter (no arm, no index): give it the rows and it returns the
-    actions, per-item statuses and diagnostics. OSQP problems are set up once per batch size and
-    updated and warm-started on every call. Per item:
+    actions, per-item statuses and diagnostics. OSQP problems are set up once (per batch size for
+    the block layout, per item slot on its first QP for the per-item layout) and afterwards only
+    updated (q, u, A's values) and warm-started from the previous solution. Per item:
 
     - the nominal action is in the box and meets every active row (or no row is active): the
       nominal action itself, `STATUS_PASSTHROUGH`, no QP solved. With no active row and a nominal
@@ -444,7 +465,7 @@ class SSAQP:
         c = self.config
         return dict(verbose=False, eps_abs=c.eps_abs, eps_rel=c.eps_rel, max_iter=c.max_iter,
                     polishing=c.polish, polish_refine_iter=5, warm_starting=True, eps_prim_inf=1e-9,
-                    eps_dual_inf=1e-9)
+                    eps_dual_inf=1e-9, adaptive_rho_interval=25)  # 25: OSQP's 50 stalls on some items
 
     def problem(self, batch: int):
         """The OSQP problem(s) for this batch size, set up on first use and then reused."""
@@ -483,7 +504,8 @@ class SSAQP:
         need = active.any(1) & ~(in_box & meets)
         if need.any():
             gn, hn, usable, blocked = normalize_rows(g, h, active, low, high)
-            feasible = feasible_2d(gn, hn, usable, low, high, self.config.feasibility_tol) & ~blocked.any(1)
+            feasible = np.zeros(bsz, bool)
+            feasible[need] = self._feasible(gn[need], hn[need], usable[need], blocked[need])
             u_qp, it, done, relaxed = self._solve(bsz, need, gn, hn, usable, need & ~feasible, nominal, g, h, active)
             iters[need] = it[need]
             box_violation[need] = np.maximum(u_qp[need] - high, low - u_qp[need]).clip(min=0).max(axis=1)
@@ -506,6 +528,14 @@ class SSAQP:
         violation = np.where(active, resid, 0.0).clip(min=0).max(axis=1)
         return action, {"status": status, "fallback": fallback, "violation": violation, "residual": resid,
                         "box_violation": box_violation, "osqp_iter": iters}
+
+    def feasible(self, g: np.ndarray, h: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """Whether each item's hard QP is feasible (B,), the exact check the solver uses."""
+        gn, hn, usable, blocked = normalize_rows(g, h, active, self.low, self.high)
+        return self._feasible(gn, hn, usable, blocked)
+
+    def _feasible(self, gn, hn, usable, blocked):
+        return feasible_2d(gn, hn, usable, self.low, self.high, self.config.feasibility_tol) & ~blocked.any(1)
 
     def _solve(self, bsz, need, gn, hn, usable, relaxed, u_nom, g, h, active):
         """Solve the (row-normalised) QPs of `need`; accept an item when its answer meets its rows.
@@ -616,7 +646,7 @@ class SSAFilter:
         x = np.asarray(state_row, dtype=float).reshape(1, -1)
         _, g, h, active = self.constraints(x)
         if relaxed is None:
-            relaxed = not bool(feasible_2d(g, h, active, self.low, self.high, self.config.feasibility_tol)[0])
+            relaxed = not bool(self.qp.feasible(g, h, active)[0])
         return ssa_cvxpy_problem(g[0], h[0], active[0], np.asarray(nominal_row, float).reshape(-1), self.low,
                                  self.high, self.qp.w, relaxed=relaxed, slack_weight=self.config.slack_weight,
                                  extra_constraints=extra_constraints)
@@ -633,12 +663,13 @@ class SSACvxpyQP:
     constraints: list = field(default_factory=list)
 
     def solve(self, **kwargs) -> np.ndarray:
+        """Solve (kwargs go to cvxpy's `solve`); the optimal u, NaN if the solver found none."""
         self.problem.solve(**kwargs)
-        return np.asarray(self.u.value, dtype=float)
+        return np.full(self.u.shape, np.nan) if self.u.value is None else np.asarray(self.u.value, dtype=float)
 
 
 def ssa_cvxpy_problem(g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray, low: np.ndarray,
-                      high: np.ndarray, weights=(1.0, 1.0), relaxed: bool = False, slack_weight: float = 1e4,
+                      high: np.ndarray, weights=(1.0, 1.0), relaxed: bool = False, slack_weight: float = 100.0,
                       extra_constraints: Callable | None = None) -> SSACvxpyQP:
     """min ||u − u_nom||²_W (+ ρ||σ||²) s.t. g_k·u <= h_k (+ σ_k) for active k, low <= u <= high.
 

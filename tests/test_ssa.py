@@ -204,7 +204,6 @@ def test_block_and_per_item_layouts_agree():
 # --- property tests ------------------------------------------------------------------------------
 
 B = 6
-angles = st.floats(-3.2, 3.2, allow_nan=False)
 state_batches = arrays(np.float64, (B, 8), elements=st.floats(-3.5, 3.5, allow_nan=False, width=64))
 nominal_batches = arrays(np.float64, (B, 2), elements=st.floats(-40, 40, allow_nan=False, width=64))
 
@@ -331,17 +330,22 @@ def test_plugs_into_interface_wraps_controllers_and_chains():
     wrapped.reset(2)  # resets the filter's problems too
 
 
-def test_problem_is_set_up_once_per_batch_size(monkeypatch):
+@pytest.mark.parametrize("layout", ["block", "per_item"])
+def test_problem_is_set_up_once_then_updated(monkeypatch, layout):
     import osqp
 
     calls = []
     real = osqp.OSQP.setup
     monkeypatch.setattr(osqp.OSQP, "setup", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
-    f = SSAFilter(ROBOT, HUMAN, SSAConfig(d_min=0.3))
+    f = SSAFilter(ROBOT, HUMAN, SSAConfig(d_min=0.3, layout=layout))
     x = near_states(30, 13)
-    for k in range(4):
-        f.filter(x, np.full((30, 2), 2.0 * k))
-    assert len(calls) == 1 and f.qp.problem(30) is f.qp.problem(30)
+    f.filter(x, np.full((30, 2), 5.0))
+    first = len(calls)
+    assert first == 1 if layout == "block" else 1 <= first <= 30  # per item: one problem per item, on first use
+    for k in range(3):
+        _, rep = f.filter(x, np.full((30, 2), -5.0 * k))
+        assert (rep.solver_status != STATUS_PASSTHROUGH).any()
+    assert len(calls) <= (1 if layout == "block" else 30) and f.qp.problem(30) is f.qp.problem(30)
 
 
 def test_clear_errors_for_bad_input():
@@ -383,3 +387,14 @@ def test_ssa_registered_as_filtered_nominal():
     m = build("ssa", Scene())
     assert isinstance(m, Filtered) and isinstance(m.nominal, NominalController)
     assert isinstance(m.safety_filter, SSAFilter) and m.safety_filter.obstacle_columns == [4, 5, 6, 7]
+
+
+def test_closed_loop_ssa_collides_less_than_nosafety_on_paired_trials(scene):
+    from comparisons.evaluate import Trials, run_closed_loop
+    from comparisons.methods import build
+
+    trials = Trials.sample(scene, 200, 5)
+    base = run_closed_loop(scene, build("nosafety", scene), "influenceable", trials, progress=False)
+    safe = run_closed_loop(scene, build("ssa", scene), "influenceable", trials, progress=False)
+    assert safe.collision.sum() < 0.5 * base.collision.sum()
+    assert 0 < safe.interventions.sum() < safe.end_step.sum()
