@@ -34,8 +34,9 @@ ARM_SOLVER = SolverConfig(
 )
 # The belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s
 # nominal plan per step), so within the same wall-time bar they get fewer gradient steps.
-BELIEF_SOLVER = replace(ARM_SOLVER, pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000,
-                        alternate_steps=16_000, gamma_anneal_steps=24_000)
+BELIEF_SOLVER = replace(ARM_SOLVER, pretrain_robot_steps=8_000, pretrain_adversary_steps=3_000,
+                        alternate_steps=9_000, adversary_block=1_500, robot_block=1_500,
+                        gamma_anneal_steps=15_000)
 SOLVERS = {"robust-ra": ARM_SOLVER, "marginal-ra": BELIEF_SOLVER, "slide": BELIEF_SOLVER}
 # tiny sizes for tests and smoke runs
 QUICK_SOLVER = replace(ARM_SOLVER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
