@@ -63,10 +63,49 @@ def bench_evaluation(quick: bool) -> list[tuple[str, str]]:
     return [(f"`slide evaluate --methods nosafety --trials {trials}` (influenceable)", f"{wall:.1f} s wall")]
 
 
+def bench_ssa(quick: bool) -> list[tuple[str, str]]:
+    from .bench_ssa import benchmark_ssa
+
+    batch = 100 if quick else 1000
+    r = benchmark_ssa(batch=batch, steps=20 if quick else 150)["per_item"]
+    t = time.perf_counter()
+    from .tables import evaluate_methods
+
+    evaluate_methods("ssa", "influenceable", batch, 0, progress=False)
+    wall = time.perf_counter() - t
+    return [(f"SSA filter per step, batch {batch}", f"median {r['median_step_ms']:.1f} ms "
+             f"({r['median_us_per_item']:.1f} µs/item), p90 {r['p90_step_ms']:.1f} ms"),
+            ("SSA intervention share (steps of running trials)", f"{100 * r['intervention_share']:.1f}%"),
+            (f"`slide evaluate --methods ssa --trials {batch}` (influenceable)", f"{wall:.1f} s wall")]
+
+
+def bench_predictor(quick: bool) -> list[tuple[str, str]]:
+    from .prediction_tables import bench_predictor_bound
+
+    return bench_predictor_bound(quick)
+
+
+def bench_solver(quick: bool) -> list[tuple[str, str]]:
+    from slide.reach_avoid.solver import benchmark_update_speed
+    from slide.train_policy import ARM_SOLVER
+
+    rows = []
+    for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):
+        r = benchmark_update_speed(obs_dim=obs_dim, hidden=ARM_SOLVER.hidden, depth=ARM_SOLVER.depth,
+                                   batch_size=ARM_SOLVER.batch_size, n_envs=ARM_SOLVER.n_envs,
+                                   n_updates=20 if quick else 200, n_collect=5 if quick else 50)
+        rows.append((f"reach-avoid SAC update, {what}, {ARM_SOLVER.depth}x{ARM_SOLVER.hidden} MLPs, "
+                     f"batch {ARM_SOLVER.batch_size}", f"{r['grad_steps_per_s']:.1f} gradient steps/s"))
+    return rows
+
+
 SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Simulator", bench_simulator),
     ("Nominal controller", bench_nominal),
     ("Closed-loop evaluation", bench_evaluation),
+    ("Safe Set Algorithm", bench_ssa),
+    ("Behaviour predictor", bench_predictor),
+    ("Reach-avoid solver", bench_solver),
 ]
 
 
