@@ -79,6 +79,7 @@ class Reproduction:
               f"seed {self.seed}. Ours beside the paper's.", "", markdown_table(res, TABLE1), self.provenance(), ""]
         md += self._skipped_lines(TABLE1_METHODS)
         atomic_write_text(self.out / "table1_closed_loop.md", "\n".join(md) + "\n")
+        embed_in_readme(Path("README.md"), markdown_table(res, TABLE1) + "\n" + self.provenance())
         save_histogram({m: self.run(m, "influenceable") for m in methods}, self.scene.config.dt,
                        self.out / "fig3_completion_times.png",
                        f"Completion times, influenceable human, {self.trials} trials")
@@ -123,6 +124,17 @@ class Reproduction:
         if self.available(["slide"]):
             fig6_stubborn(self.scene, self.run("slide", "stubborn", record=True), self.out / "fig6_stubborn.png",
                           self.provenance())
+
+
+def embed_in_readme(readme: Path, text: str, name: str = "table1") -> None:
+    """Replace the README's block between `<!-- name:start -->` and `<!-- name:end -->`, if present."""
+    if not readme.is_file():
+        return
+    doc = readme.read_text()
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    if start in doc and end in doc:
+        head, rest = doc.split(start, 1)
+        atomic_write_text(readme, head + start + "\n" + text.strip() + "\n" + end + rest.split(end, 1)[1])
 
 
 def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0, progress: bool | None = None) -> dict:
