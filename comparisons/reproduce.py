@@ -79,7 +79,8 @@ class Reproduction:
               f"seed {self.seed}. Ours beside the paper's.", "", markdown_table(res, TABLE1), self.provenance(), ""]
         md += self._skipped_lines(TABLE1_METHODS)
         atomic_write_text(self.out / "table1_closed_loop.md", "\n".join(md) + "\n")
-        embed_in_readme(Path("README.md"), markdown_table(res, TABLE1) + "\n" + self.provenance())
+        if self.out.resolve() == Path("paper_results").resolve():  # the project's own results only
+            embed_in_readme(Path("README.md"), markdown_table(res, TABLE1) + "\n" + self.provenance())
         save_histogram({m: self.run(m, "influenceable") for m in methods}, self.scene.config.dt,
                        self.out / "fig3_completion_times.png",
                        f"Completion times, influenceable human, {self.trials} trials")
