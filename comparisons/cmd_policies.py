@@ -12,6 +12,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="shipped checkpoint folder (default paper_results/checkpoints/<method>)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
+    p.add_argument("--export-only", action="store_true",
+                   help="with --resume: export the run's last checkpoint without training further")
 
 
 def run(a: argparse.Namespace) -> None:
@@ -20,6 +22,9 @@ def run(a: argparse.Namespace) -> None:
     check_method(a.method)
     command = "slide " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:2] == ["train-policy"] \
         else f"slide train-policy --method {a.method}"
-    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command)
+    if a.export_only and not a.resume:
+        raise ValueError("--export-only needs --resume (it exports an existing run)")
+    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command,
+                        export_only=a.export_only)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

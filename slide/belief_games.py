@@ -89,8 +89,22 @@ class BeliefGame(ArmGame):
 
     def features(self, state: Tensor) -> Tensor:
         x, rh, hh = self._split(state)
-        plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS) if self.conditional else None
+        plan = self.plan(x) if self.conditional else None
         return make_features(rh, hh, self.scene.objects, self.scene.object_classes, plan)
+
+    def plan(self, x: Tensor) -> Tensor:
+        """The nominal 2 s plan to the closest object, cheaply integrated. Rows where the coarse
+        integration diverged (the arm spinning fast near a folded elbow, reachable under random
+        exploration torques) are recomputed with the scene's own integrator, and any row still
+        non-finite holds the current end effector, so no NaN ever reaches the replay buffer."""
+        plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS)
+        bad = ~torch.isfinite(plan).flatten(1).all(1)
+        if bad.any():
+            plan[bad] = nominal_plan(self.scene, x[bad], self.plan_steps)
+            still = ~torch.isfinite(plan).flatten(1).all(1)
+            if still.any():
+                plan[still] = self.scene.end_effectors(x[still])[0][:, None].expand(-1, self.plan_steps, -1)
+        return plan
 
     @torch.no_grad()
     def _predict(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -74,8 +74,11 @@ def git_commit() -> str:
 
 def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
                  resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
-                 progress: bool = True, command: str | None = None) -> dict:
-    """Train (or resume) a policy, export it, and return its meta record."""
+                 progress: bool = True, command: str | None = None, export_only: bool = False) -> dict:
+    """Train (or resume) a policy, export it, and return its meta record.
+
+    `export_only` (with `resume`) exports the run's last checkpoint as it stands, e.g. a run cut
+    short by a time limit; its meta then records fewer gradient steps than the schedule's."""
     check_method(method)
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
@@ -92,7 +95,8 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         log.unlink(missing_ok=True)
         cfg = config or (QUICK_SOLVER if quick else SOLVERS[method])
         solver = ReachAvoidSolver(game, cfg)
-    solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
+    if not export_only:
+        solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
     records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     meta = {
         "method": method,
@@ -101,6 +105,7 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         "commit": git_commit(),
         "config": {"solver": asdict(solver.cfg), "game": game.config_dict()},
         "grad_steps": solver.grad_steps,
+        "schedule_steps": solver.cfg.total_steps,
         "env_steps": solver.env_steps,
         "final_metrics": records[-1] if records else {},
     }

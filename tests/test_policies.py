@@ -101,3 +101,15 @@ def test_belief_is_recomputed_after_the_state_changes():
     a = game.observe(s).clone()
     s[:, 8:28] += 0.05  # in place: the robot's history moved
     assert not torch.allclose(game.observe(s)[:, 24:], a[:, 24:])
+
+
+def test_cbp_game_stays_finite_under_random_torques():
+    """Random exploration spins the light forearm fast; the coarse plan must never leak NaN."""
+    game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")))
+    gen = torch.Generator().manual_seed(0)
+    s = game.reset(256, gen)
+    for _ in range(15):
+        lo, hi = game.adversary_box(s)
+        assert torch.isfinite(game.observe(s)).all() and torch.isfinite(lo).all() and torch.isfinite(hi).all()
+        u = torch.rand(256, 2, generator=gen) * 40 - 20
+        s = game.step(s, u, lo + torch.rand(256, 2, generator=gen) * (hi - lo))
