@@ -1,7 +1,7 @@
 """CLI commands for interaction data and the behaviour predictors (issue 4).
 
     slide data --trajectories 3000 --seed 0 --out runs/data/train.pt
-    slide data --trajectories 100 --seed 1 --out runs/data/test.pt
+    slide data --trajectories 100 --seed 1000 --out runs/data/test.pt
     slide train-predictor --kind marginal --data runs/data/train.pt --out paper_results/checkpoints/predictors/marginal.pt
     slide train-predictor --kind cbp --data runs/data/train.pt --out paper_results/checkpoints/predictors/cbp.pt
     slide eval-predictors --data runs/data/test.pt --out paper_results
@@ -16,8 +16,9 @@ import time
 DEFAULT_CKPT = "paper_results/checkpoints/predictors/{kind}.pt"
 
 
-def _command_line(name: str, a: argparse.Namespace, add_args) -> str:
-    """The command that reproduces this run: required options plus those that differ from defaults."""
+def _command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out")) -> str:
+    """The command that reproduces this run: the inputs and outputs, required options and those
+    that differ from their defaults."""
     p = argparse.ArgumentParser()
     add_args(p)
     parts = ["slide", name]
@@ -25,7 +26,7 @@ def _command_line(name: str, a: argparse.Namespace, add_args) -> str:
         if not act.option_strings or act.dest == "help":
             continue
         v = getattr(a, act.dest)
-        if act.required or v != act.default:
+        if v is not None and (act.required or act.dest in always or v != act.default):
             parts += [act.option_strings[0], shlex.quote(str(v))]
     return " ".join(parts)
 
@@ -86,6 +87,7 @@ def train_run(a: argparse.Namespace) -> None:
     torch.set_num_threads(max(1, a.threads))
 
     out = a.out or DEFAULT_CKPT.format(kind=a.kind)
+    a.out = out
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
                       max_minutes=a.max_minutes, seed=a.seed)
     meta = train_from_file(a.data, a.kind, out, cfg, command=_command_line("train-predictor", a, train_args))
@@ -102,10 +104,15 @@ def eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--marginal", default=DEFAULT_CKPT.format(kind="marginal"))
     p.add_argument("--cbp", default=DEFAULT_CKPT.format(kind="cbp"))
     p.add_argument("--out", default="paper_results", help="output folder")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (the bound benchmark runs with these)")
 
 
 def eval_run(a: argparse.Namespace) -> None:
+    import torch
+
     from .prediction_tables import write_prediction_tables
+
+    torch.set_num_threads(max(1, a.threads))
 
     res = write_prediction_tables(a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args))
     for f in res["files"]:

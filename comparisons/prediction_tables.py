@@ -18,7 +18,6 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from slide.bounds import bound_size
@@ -116,6 +115,9 @@ def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> st
                      + " | ".join(f"{TABLE2[kind][s][0]} ({TABLE2[kind][s][1]})" for s in SUBSETS) + " |")
     if diffs:
         lines += ["", "Paired difference CBP − marginal in FDE on the same points:"] + _diff_lines(diffs, "fde", "m")
+        v, lo, hi = diffs[("fde", "interactive")]
+        lines += ["", "The paper's finding (CBP's FDE on interactive points below the marginal's): "
+                  + ("reproduced" if hi < 0 else "not reproduced") + f" here ({v:+.4f} m)."]
     return "\n".join(lines + ["", provenance, ""])
 
 
@@ -135,6 +137,9 @@ def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None =
     if diffs:
         lines += ["", "Paired difference CBP − marginal in bound size (mean of the two joints, N·m):"] + \
             _diff_lines(diffs, "bound_size", "N·m")
+        v, lo, hi = diffs[("bound_size", "all")]
+        lines += ["", "The paper's finding (CBP's bound smaller on all data): "
+                  + ("reproduced" if hi < 0 else "not reproduced") + f" here ({v:+.2f} N·m)."]
     return "\n".join(lines + ["", bench, "", provenance, ""])
 
 
@@ -262,7 +267,6 @@ def write_prediction_tables(out_dir="paper_results", data=None,
                             cbp="paper_results/checkpoints/predictors/cbp.pt", command: str | None = None) -> dict:
     """Evaluate both predictors on held-out data; write Tables II/III (Markdown + JSON) and Fig. 4."""
     scene = Scene()
-    t0 = time.time()
     if data is None:
         data_dict, data_desc = generate_interactions(scene, HELD_OUT), (
             f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})")
@@ -281,19 +285,17 @@ def write_prediction_tables(out_dir="paper_results", data=None,
     share = res["cbp"]["interactive"]["points"] / res["cbp"]["all"]["points"]
     command = command or "slide eval-predictors"
     provenance = (f"Held-out data: {data_desc}; interactive share {100 * share:.1f}% (paper 17.5%). "
-                  f"Produced by `{command}` at commit `{git_commit()}` in {time.time() - t0:.0f} s. "
+                  f"Produced by `{command}` at commit `{git_commit()}`. "
                   f"Checkpoints: `{marginal}` (`{models['marginal'].meta['command']}`), "
                   f"`{cbp}` (`{models['cbp'].meta['command']}`).")
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    bench = (f"Bound for 4096 states from features (network forward included, {torch.get_num_threads()} "
-             f"thread(s), {os.cpu_count()} cores, load average {load:.1f}; median / fastest of 20): "
-             f"marginal {bench_ms['marginal'][0]:.1f} / {bench_ms['marginal'][1]:.1f} ms, "
-             f"CBP {bench_ms['cbp'][0]:.1f} / {bench_ms['cbp'][1]:.1f} ms.")
+    # timings vary run to run, so they go to benchmarks.md (`slide bench`), not into the tables
+    bench = ("The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`); this run measured "
+             "it too, in the returned record.")
     out = Path(out_dir)
     files = []
     text = json.dumps(res, indent=2) + "\n"
     for name, md in (("table2_prediction_error", table2_markdown(res, provenance, diffs)),
-                     ("table3_control_bounds", table3_markdown(res, provenance, bench))):
+                     ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs))):
         atomic_write_text(out / f"{name}.json", text)
         atomic_write_text(out / f"{name}.md", md)
         files += [out / f"{name}.json", out / f"{name}.md"]

@@ -22,9 +22,8 @@ def control_bound_from_torques(logits: Tensor, mean: Tensor, std: Tensor, low: T
     """logits (B, M); torque mean and std (B, M, H, J) -> bound (low, high), each (B, J).
 
     `time_dim=-1` takes mean and std laid out (B, M, J, H) instead."""
-    zs = z * std
-    lo = (mean - zs).amin(dim=time_dim)  # (B, M, J): Eq. 3, time-wise min
-    hi = (mean + zs).amax(dim=time_dim)
+    lo = torch.sub(mean, std, alpha=z).amin(dim=time_dim)  # (B, M, J): Eq. 3, time-wise min
+    hi = torch.add(mean, std, alpha=z).amax(dim=time_dim)
     w = torch.softmax(logits, dim=-1)
     keep = w >= epsilon
     keep |= torch.nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).bool()

@@ -21,7 +21,7 @@ class HumanConfig:
 
     gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law
     torque_noise_std: float = 1.0  # N·m, Gaussian, per joint and step
-    belief_sigma: float = 12.0  # N·m: width of the Gaussian likelihood P(u_R | q_R, g)
+    belief_sigma: float = 2.0  # N·m: width of the Gaussian likelihood P(u_R | q_R, g)
     belief_floor: float = 0.01  # mixed in each step so a robot's change of goal can be noticed
     switch_threshold: float = 0.3  # the paper's: switch if the robot's likeliest goal has p > 0.3
 

@@ -13,8 +13,8 @@ goal and a random robot goal. Every control step (0.1 s):
 
 Contact: the scene has no contact physics (links pass through each other), and the rollouts
 continue through contact. That is a dataset of *behaviour*, not of safe trajectories; the file
-records `collision` per state so a user can filter. With the defaults about a third of the
-trajectories touch at some time (see `summary`).
+records `collision` per state so a user can filter. With the defaults (robot ignoring the human)
+the arms touch at some time in about 87% of trajectories and in about 16% of all states (`summary`).
 
 Time line. A trajectory has `episode_steps` = 150 labelled steps (15 s) plus a tail of
 `plan_steps - pred_steps` = 10 steps (1 s) that is only there so that every prediction point has
@@ -55,7 +55,7 @@ ARRAY_KEYS = ("state", "robot_ee", "human_ee", "robot_torque", "human_torque", "
 class DataConfig:
     """How a dataset was generated (saved beside it)."""
 
-    trajectories: int = 2000
+    trajectories: int = 3000
     seed: int = 0
     human_kind: str = "influenceable"
     robot_goal_hazard: float = 0.04  # per-step probability that the robot re-draws its goal
@@ -240,8 +240,10 @@ def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> No
                          f"{'; ...' if len(diff) > 4 else ''}); regenerate it with `{how}`")
 
 
-def data_command(path, trajectories: int | str = "N", seed: int | str = "S") -> str:
-    return f"slide data --trajectories {trajectories} --seed {seed} --out {path}"
+def data_command(path, trajectories: int | None = None, seed: int | None = None) -> str:
+    d = DataConfig()
+    return (f"slide data --trajectories {d.trajectories if trajectories is None else trajectories} "
+            f"--seed {d.seed if seed is None else seed} --out {path}")
 
 
 def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:
@@ -251,7 +253,7 @@ def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:
     if data.get("format") != DATA_FORMAT or any(k not in data for k in ARRAY_KEYS):
         raise ValueError(f"interaction dataset {path} is not a {DATA_FORMAT} file; regenerate it with `{how}`")
     dc = data["data_config"]
-    how = data_command(path, dc.get("trajectories", "N"), dc.get("seed", "S"))
+    how = data_command(path, dc.get("trajectories"), dc.get("seed"))
     if scene is not None:
         check_scene_config(data, scene, path, "interaction dataset", how)
     return data

@@ -21,7 +21,7 @@ per output dimension in normalised units.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -85,24 +85,6 @@ def make_features(robot_hist: Tensor, human_hist: Tensor, objects: Tensor, class
     if plan is not None:
         parts.append(plan.reshape(b, -1))
     return torch.cat([p.to(torch.float32) for p in parts], dim=1)
-
-
-class History:
-    """The last `steps` end-effector positions of both arms for a batch (deployment helper).
-
-    Initialised by repeating the first positions (the arms start at rest), as in the data."""
-
-    def __init__(self, robot_ee: Tensor, human_ee: Tensor, steps: int = 10):
-        self.robot = robot_ee[:, None].repeat(1, steps, 1).float()
-        self.human = human_ee[:, None].repeat(1, steps, 1).float()
-
-    def push(self, robot_ee: Tensor, human_ee: Tensor, mask: Tensor | None = None) -> None:
-        r = torch.cat([self.robot[:, 1:], robot_ee[:, None].float()], 1)
-        h = torch.cat([self.human[:, 1:], human_ee[:, None].float()], 1)
-        if mask is not None:
-            r = torch.where(mask[:, None, None], r, self.robot)
-            h = torch.where(mask[:, None, None], h, self.human)
-        self.robot, self.human = r, h
 
 
 @dataclass
@@ -225,33 +207,57 @@ class BehaviorPredictor(nn.Module):
         """The inferred human control bound (B, 2) x 2 from features, in one batched call.
 
         Only the mixture weights and the torque heads of the last layer are evaluated."""
+        _, lo, hi = self._fast_outputs(features, low, high, z, epsilon, belief=False)
+        return lo, hi
+
+    def belief_and_bound(self, features: Tensor, low: Tensor, high: Tensor, z: float | None = None,
+                         epsilon: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """(belief (B, 15) as `belief_features(predict(f))`, bound low, bound high) in one call,
+        evaluating only the heads they need (weights, end positions, torques)."""
+        return self._fast_outputs(features, low, high, z, epsilon, belief=True)
+
+    def _fast_outputs(self, features, low, high, z, epsilon, belief: bool):
         from .bounds import control_bound_from_torques
 
         c = self.config
         z = c.bound_z if z is None else z
         epsilon = c.bound_epsilon if epsilon is None else epsilon
-        w_idx = self._torque_head_index()
-        last = self.net[-1]
-        weight, bias = last.weight[w_idx], last.bias[w_idx]  # rows: logits, then (mode, mean|std, joint, step)
-        hidden = self.net[:-1]((features.to(torch.float32) - self.x_mean) / self.x_std)
-        out = F.linear(hidden, weight, bias)
+        features = features.to(torch.float32)
+        rows_mean, rows_std = self._torque_head_rows()
+        linears = [mod for mod in self.net if isinstance(mod, nn.Linear)]
+        first, last = linears[0], linears[-1]
+        # the input normalisation folded into the first layer; ReLUs in place (fewer big allocations)
+        w0 = first.weight / self.x_std
+        hidden = F.linear(features, w0, first.bias - w0 @ self.x_mean).relu_()
+        for lin in linears[1:-1]:
+            hidden = F.linear(hidden, lin.weight, lin.bias).relu_()
         m, h = c.modes, c.pred_steps
-        rest = out[:, m:].view(-1, m, 2, 2, h)  # (B, mode, mean|std, joint, step): time is contiguous
-        ys, ym = self.y_std[:, 2:].T, self.y_mean[:, 2:].T  # (joint, step)
-        mean = rest[:, :, 0] * ys + ym
-        std = (F.softplus(rest[:, :, 1]) + c.min_std) * ys
-        return control_bound_from_torques(out[:, :m], mean, std, low, high, z, epsilon, time_dim=-1)
+        # small products with contiguous outputs (elementwise kernels are much slower on strided views)
+        logits = F.linear(hidden, last.weight[:m], last.bias[:m])
+        bel = None
+        if belief:
+            rows_end = (torch.arange(m)[:, None] * (2 * h * CHANNELS) + (h - 1) * CHANNELS + torch.arange(2)) + m
+            end = F.linear(hidden, last.weight[rows_end.flatten()], last.bias[rows_end.flatten()]).view(-1, m, 2)
+            end = end * self.y_std[-1, :2] + self.y_mean[-1, :2] + self.current_human_ee(features)[:, None]
+            bel = torch.cat([end, torch.softmax(logits, -1)[..., None]], -1).flatten(1)
+        ys, ym = self.y_std[:, 2:].T.reshape(1, 1, 2, h), self.y_mean[:, 2:].T.reshape(1, 1, 2, h)
+        mean = F.linear(hidden, last.weight[rows_mean], last.bias[rows_mean]).view(-1, m, 2, h).mul_(ys).add_(ym)
+        std = F.softplus(F.linear(hidden, last.weight[rows_std], last.bias[rows_std])).view(-1, m, 2, h)
+        std.add_(c.min_std).mul_(ys)
+        lo, hi = control_bound_from_torques(logits, mean, std, low, high, z, epsilon, time_dim=-1)
+        return bel, lo, hi
 
-    def _torque_head_index(self) -> Tensor:
-        """Rows of the last layer for the mixture logits and the torque means and stds, ordered
-        (mode, mean|std, joint, step) so the bound's reductions over time run on contiguous memory."""
-        idx = getattr(self, "_torque_idx", None)
-        if idx is None:
+    def _torque_head_rows(self) -> tuple[Tensor, Tensor]:
+        """Rows of the last layer for the torque means and for the torque stds, each ordered
+        (mode, joint, step) so the bound's reductions over time run on contiguous memory."""
+        rows = getattr(self, "_torque_rows", None)
+        if rows is None:
             c = self.config
             m, h = c.modes, c.pred_steps
-            full = torch.arange(m * 2 * h * CHANNELS).view(m, 2, h, CHANNELS)[..., 2:] + m  # (m, 2, h, joint)
-            idx = self._torque_idx = torch.cat([torch.arange(m), full.transpose(-1, -2).flatten()])
-        return idx
+            full = torch.arange(m * 2 * h * CHANNELS).view(m, 2, h, CHANNELS)[..., 2:] + m  # (m, mean|std, h, joint)
+            full = full.transpose(-1, -2)  # (m, mean|std, joint, h)
+            rows = self._torque_rows = (full[:, 0].flatten(), full[:, 1].flatten())
+        return rows
 
 
 # --- examples from a dataset --------------------------------------------------------------------

@@ -7,7 +7,7 @@ import torch
 
 from slide.bounds import control_bound, control_bound_from_torques
 from slide.data import DataConfig, generate_interactions, interactive_mask, load_dataset, save_dataset
-from slide.predictors import (GMM, BehaviorPredictor, PredictorConfig, belief_features, dataset_examples,
+from slide.predictors import (BehaviorPredictor, PredictorConfig, belief_features, dataset_examples,
                               gmm_nll, make_features)
 from slide.train_predictor import TrainConfig, load_predictor, save_predictor, train_predictor
 
@@ -115,8 +115,12 @@ def test_fast_bound_equals_bound_of_gmm(scene, tiny_data):
     f = ex["features"][:300]
     with torch.no_grad():
         a = model.bound(f, scene.human_low, scene.human_high)
-        b = control_bound(model.predict(f), scene.human_low, scene.human_high, 2.0, 0.05)
+        gmm = model.predict(f)
+        b = control_bound(gmm, scene.human_low, scene.human_high, 2.0, 0.05)
+        bel, lo, hi = model.belief_and_bound(f, scene.human_low, scene.human_high)
     assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+    assert torch.allclose(lo, b[0], atol=1e-5) and torch.allclose(hi, b[1], atol=1e-5)
+    assert torch.allclose(bel, belief_features(gmm), atol=1e-5)
 
 
 def test_predict_positions_absolute_and_belief(tiny_data):

@@ -24,7 +24,7 @@ __all__ = ["DoubleIntegratorParams", "DoubleIntegratorGame", "GridSolution", "so
 class DoubleIntegratorParams:
     """Geometry and limits of the double-integrator game (SI-free toy units)."""
 
-    dt: float = 0.1
+    dt: float = 0.2
     u_max: float = 1.0  # robot acceleration bound
     d_max: float = 0.5  # adversary (disturbance) acceleration bound
     p_lim: float = 1.0  # domain |p| <= p_lim
@@ -33,10 +33,13 @@ class DoubleIntegratorParams:
     target_v: tuple[float, float] = (-0.3, 0.3)
     obstacle_p: tuple[float, float] = (-0.2, 0.2)
     obstacle_v: tuple[float, float] = (-1.0, 0.6)
-    # l is multiplied by this inside the target. Sign-preserving, so the exact (undiscounted)
-    # reach-avoid set is unchanged; it shrinks the discounted solution's sign bias (see solve_grid).
-    target_depth_gain: float = 4.0
-    max_steps: int = 100
+    # The safe side of both margins (l <= 0, g <= 0) is scaled by safe_gain and floored at
+    # -safe_floor.  Sign-preserving, so the exact reach-avoid set is unchanged; it lifts the small
+    # safe-side values (a first-entry depth of one step) above the solver's known positive biases,
+    # the discount's (1 - γ) sum_k l_k and the conservative twin-max critic target.
+    safe_gain: float = 20.0
+    safe_floor: float = 0.3
+    max_steps: int = 50
 
 
 def _box_margin(p, v, bp: tuple[float, float], bv: tuple[float, float]):
@@ -48,18 +51,25 @@ def _box_margin(p, v, bp: tuple[float, float], bv: tuple[float, float]):
     return ap.maximum(av) if isinstance(ap, Tensor) else np.maximum(ap, av)
 
 
+def _shape_safe_side(prm: DoubleIntegratorParams, m):
+    """m where m > 0, else max(safe_gain * m, -safe_floor): monotone, sign-preserving, Lipschitz."""
+    k, c = prm.safe_gain, prm.safe_floor
+    if isinstance(m, Tensor):
+        return torch.where(m > 0, m, (k * m).clamp(min=-c))
+    return np.where(m > 0, m, np.maximum(k * m, -c))
+
+
 def target_margin_pv(prm: DoubleIntegratorParams, p, v):
-    """l(p, v): <= 0 inside the target box (inside, scaled by ``target_depth_gain``)."""
-    m = _box_margin(p, v, prm.target_p, prm.target_v)
-    k = prm.target_depth_gain
-    return m.clamp(min=0) + k * m.clamp(max=0) if isinstance(m, Tensor) else np.maximum(m, 0) + k * np.minimum(m, 0)
+    """l(p, v): <= 0 inside the target box (safe side shaped, see DoubleIntegratorParams)."""
+    return _shape_safe_side(prm, _box_margin(p, v, prm.target_p, prm.target_v))
 
 
 def failure_margin_pv(prm: DoubleIntegratorParams, p, v):
-    """g(p, v): > 0 outside the domain or inside the obstacle."""
+    """g(p, v): > 0 outside the domain or inside the obstacle (safe side shaped)."""
     g_dom = _box_margin(p, v, (-prm.p_lim, prm.p_lim), (-prm.v_lim, prm.v_lim))
     g_obs = -_box_margin(p, v, prm.obstacle_p, prm.obstacle_v)
-    return g_dom.maximum(g_obs) if isinstance(g_dom, Tensor) else np.maximum(g_dom, g_obs)
+    m = g_dom.maximum(g_obs) if isinstance(g_dom, Tensor) else np.maximum(g_dom, g_obs)
+    return _shape_safe_side(prm, m)
 
 
 def step_pv(prm: DoubleIntegratorParams, p, v, a):
@@ -122,6 +132,7 @@ class GridSolution:
     gamma: float
     order: str
     params: dict
+    reach_steps: np.ndarray  # first iteration at which V <= 0 (worst-case steps to reach), -1 if never
 
     def states(self) -> np.ndarray:
         """All grid states as an (n_p * n_v, 2) array in ``value.ravel()`` order."""
@@ -131,20 +142,23 @@ class GridSolution:
 
 def solve_grid(
     params: DoubleIntegratorParams | None = None,
-    n: int = 201,
+    n: int = 200,
     n_actions: int = 41,
     gamma: float = 1.0,
     order: str = "minmax",
-    tol: float = 1e-7,
+    tol: float = 1e-6,
     max_iter: int = 5000,
 ) -> GridSolution:
-    """Reach-avoid value iteration on an n x n grid over the domain (independent of the learned solver).
+    """Reach-avoid value iteration on the n x n cell centres of the domain (independent of the solver).
 
     Backup, same terminal convention as the solver: at terminal nodes (l <= 0 or g > 0)
     ``V = max(l, g)``; elsewhere ``V = (1-γ) max(l, g) + γ max(g, min(l, min_u max_d V(x+)))``
     (γ = 1: the paper's Eq. 1; its sign equals Eq. 1 applied at terminal nodes too).
-    ``V(x+)`` is bilinear in the grid values; an ``x+`` outside the domain is a failure (terminal)
-    state, so its value ``max(l, g)`` is evaluated exactly instead.  The robot's action set is
+    Nodes are cell centres, so none lies on a set boundary (no exact ties V = 0).  ``V(x+)`` is
+    bilinear in the node values (nearest node in the half-cell rim inside the walls); an ``x+``
+    outside the domain is a failure (terminal) state, so its value ``max(l, g)`` is used exactly.
+    Iterates until the largest change is below ``tol`` (the sequence decreases monotonically from
+    ``max(l, g)``, so late changes only creep; ``converged`` and ``iterations`` report it).  The robot's action set is
     ``n_actions`` points on [-u_max, u_max]; the disturbance set uses the same spacing on
     [-d_max, d_max] (so a = u + d lies on one lattice).  ``order="maxmin"`` gives the value where
     the robot moves second (the other information pattern), for a discretisation diagnostic.
@@ -159,8 +173,8 @@ def solve_grid(
     if n_d < 1 or abs(n_d * du - prm.d_max) > 1e-9:
         raise ValueError(f"d_max={prm.d_max} must be a positive multiple of the action spacing {du}")
     a = -prm.u_max - prm.d_max + du * np.arange(n_actions + 2 * n_d)  # (J,) accelerations
-    p = np.linspace(-prm.p_lim, prm.p_lim, n)
-    v = np.linspace(-prm.v_lim, prm.v_lim, n)
+    p = -prm.p_lim + (np.arange(n) + 0.5) * (2 * prm.p_lim / n)
+    v = -prm.v_lim + (np.arange(n) + 0.5) * (2 * prm.v_lim / n)
     pp, vv = np.meshgrid(p, v, indexing="ij")
     l = target_margin_pv(prm, pp, vv)
     g = failure_margin_pv(prm, pp, vv)
@@ -180,6 +194,7 @@ def solve_grid(
     w = [(wi if di else 1 - wi) * (wj if dj else 1 - wj) for di in (0, 1) for dj in (0, 1)]
 
     value = vmax.copy()
+    reach_steps = np.where(value <= 0, 0, -1)
     converged, it = False, 0
     for it in range(1, max_iter + 1):
         flat = value.ravel()
@@ -195,8 +210,9 @@ def solve_grid(
         new = np.where(terminal, vmax, new)
         delta = np.abs(new - value).max()
         value = new
+        reach_steps[(value <= 0) & (reach_steps < 0)] = it
         if delta < tol:
             converged = True
             break
     return GridSolution(p=p, v=v, value=value, iterations=it, converged=converged, gamma=gamma,
-                        order=order, params=asdict(prm))
+                        order=order, params=asdict(prm), reach_steps=reach_steps)

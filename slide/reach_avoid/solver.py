@@ -76,6 +76,9 @@ class SolverConfig:
     lr_actor: float = 3e-4
     lr_alpha: float = 3e-4
     tau: float = 0.005  # Polyak rate of the target critic, every gradient step
+    # twin reduction in the critic target: mean + w |Q1 - Q2| / 2, i.e. w = 1 the max (conservative
+    # for the minimising robot, ISAACS), w = 0 the mean, w = -1 the min
+    target_twin_weight: float = 1.0
     actor_every: int = 2  # actor and temperature updates every this many gradient steps
     grad_clip: float = 0.0  # max gradient norm per network; 0 = no clipping
     # entropy (measured in the normalised action space [-1, 1]^d)
@@ -129,6 +132,8 @@ class SolverConfig:
             raise ValueError(f"p_current_adversary must be in [0, 1], got {self.p_current_adversary}")
         if self.alpha_robot <= 0 or self.alpha_adversary <= 0:
             raise ValueError("initial temperatures must be > 0")
+        if not -1.0 <= self.target_twin_weight <= 1.0:
+            raise ValueError(f"target_twin_weight must be in [-1, 1], got {self.target_twin_weight}")
         if self.batch_size > self.buffer_size or self.learning_starts > self.buffer_size:
             raise ValueError("batch_size and learning_starts must not exceed buffer_size")
 
@@ -211,10 +216,10 @@ def _check_tensor(name: str, t: Any, shape: tuple[int | None, ...]) -> Tensor:
 
 
 class _Frozen:
-    """Context manager: no gradients into a module's parameters."""
+    """Context manager: no gradients into these parameters."""
 
-    def __init__(self, module: torch.nn.Module) -> None:
-        self.params = list(module.parameters())
+    def __init__(self, params: list[Tensor]) -> None:
+        self.params = params
 
     def __enter__(self) -> None:
         for p in self.params:
@@ -260,6 +265,9 @@ class ReachAvoidSolver:
             self.robot = SquashedGaussianActor(self.obs_dim, self.robot_dim, **net).to(dev)
             self.adversary = SquashedGaussianActor(self.obs_dim, self.adv_dim, **net).to(dev)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self._params = {"critic": list(self.critic.parameters()), "robot": list(self.robot.parameters()),
+                        "adversary": list(self.adversary.parameters()),
+                        "critic_target": list(self.critic_target.parameters())}
         self.log_alpha = {
             "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
             "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
@@ -271,8 +279,8 @@ class ReachAvoidSolver:
             "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha),
             "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha),
         }
-        self.leaderboard: list[dict] = []  # {"actor": module, "score": float, "born": int}
-        self._lb_modules: list[SquashedGaussianActor] = []
+        self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
+        self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
         self.grad_steps = 0
         self.env_steps = 0
         self.wall_time = 0.0
@@ -435,10 +443,11 @@ class ReachAvoidSolver:
                 a_a2_unit, _ = self.adversary.sample(b["next_obs"], self.rng)
             _, a_a2 = self._adv_to_full(a_a2_unit, b["next_low"], b["next_high"])
             q1t, q2t = self.critic_target(b["next_obs"], a_r2, a_a2)
-            y = reach_avoid_target(b["l"], b["g"], torch.maximum(q1t, q2t), b["terminal"], gamma)
+            q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
+            y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma)
         q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-        self._step_opt("critic", critic_loss, list(self.critic.parameters()))
+        self._step_opt("critic", critic_loss, self._params["critic"])
         ch = self._chunk
         ch["critic_loss"] += float(critic_loss.detach())
         ch["q_mean"] += float(q1.detach().mean())
@@ -448,27 +457,26 @@ class ReachAvoidSolver:
             target_h = c.target_entropy_per_dim
             if phase in ("robot", "alt_robot"):
                 a_r, logp = self.robot.sample(b["obs"], self.rng)
-                with _Frozen(self.critic):
+                with _Frozen(self._params["critic"]):
                     q1, q2 = self.critic(b["obs"], a_r, b["a_a"])
                     loss = (torch.maximum(q1, q2) + self._alpha("robot") * logp).mean()
-                    self._step_opt("robot", loss, list(self.robot.parameters()))
+                    self._step_opt("robot", loss, self._params["robot"])
                 self._update_alpha("robot", logp.detach(), target_h * self.robot_dim)
                 ch["robot_loss"] += float(loss.detach())
                 ch["n_robot"] += 1
             else:
                 a_unit, logp = self.adversary.sample(b["obs"], self.rng)
                 _, a_a = self._adv_to_full(a_unit, b["low"], b["high"])
-                with _Frozen(self.critic):
+                with _Frozen(self._params["critic"]):
                     q1, q2 = self.critic(b["obs"], b["a_r"], a_a)
                     loss = (-torch.minimum(q1, q2) + self._alpha("adversary") * logp).mean()
-                    self._step_opt("adversary", loss, list(self.adversary.parameters()))
+                    self._step_opt("adversary", loss, self._params["adversary"])
                 self._update_alpha("adversary", logp.detach(), target_h * self.adv_dim)
                 ch["adversary_loss"] += float(loss.detach())
                 ch["n_adversary"] += 1
 
         with torch.no_grad():
-            for pt, p in zip(self.critic_target.parameters(), self.critic.parameters()):
-                pt.lerp_(p, c.tau)
+            torch._foreach_lerp_(self._params["critic_target"], self._params["critic"], c.tau)
         self.grad_steps += 1
 
     def _update_alpha(self, who: str, logp: Tensor, target_entropy: float) -> None:
@@ -543,7 +551,8 @@ class ReachAvoidSolver:
 
         Logging, checkpoints and ``until`` take effect at batched-env-step boundaries, so a run
         stopped at ``until`` and resumed from its checkpoint ends bitwise equal to an uninterrupted
-        run (CPU, same thread count).
+        run (CPU, same thread count), log records included (wall times aside).  A checkpoint is
+        written at the end whenever ``checkpoint_path`` is given.
         """
         c = self.cfg
         if not self._train_ready:
@@ -570,7 +579,7 @@ class ReachAvoidSolver:
                     self._update(self.phase_at(self.grad_steps))
                     bar.update(1)
                 self.wall_time = wall0 + time.perf_counter() - t0
-                if self.grad_steps >= next_log or self.grad_steps >= stop:
+                if self.grad_steps >= next_log or self.grad_steps >= c.total_steps:
                     if self._chunk["n_critic"]:
                         rec = self._log_record(self._last_eval)
                         records.append(rec)

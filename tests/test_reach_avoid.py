@@ -1,0 +1,300 @@
+"""Reach-avoid solver: backup, terminal handling, projection, checkpoints, and the known-answer game."""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from slide.reach_avoid import (CheckpointError, ReachAvoidSolver, SolverConfig, gamma_at,
+                               reach_avoid_target, validate_game)
+from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
+from slide.reach_avoid.networks import SquashedGaussianActor, to_box
+
+torch.set_num_threads(1)
+
+
+def tiny_config(**kw) -> SolverConfig:
+    base = dict(hidden=16, depth=1, n_envs=8, buffer_size=4096, learning_starts=64, batch_size=32,
+                pretrain_robot_steps=20, pretrain_adversary_steps=20, alternate_steps=60,
+                adversary_block=10, robot_block=10, leaderboard_size=2, eval_envs=8, eval_steps=10,
+                gamma_anneal_steps=50, log_every=25, updates_per_iter=2)
+    base.update(kw)
+    return SolverConfig(**base)
+
+
+class CounterGame:
+    """x counts steps; the target is x >= reach (never if reach is None); the failure never happens."""
+
+    obs_dim, robot_action_dim, adversary_action_dim = 1, 1, 1
+
+    def __init__(self, reach: float | None, max_steps: int) -> None:
+        self.reach, self.max_steps = reach, max_steps
+
+    def robot_box(self):
+        return torch.tensor([-1.0]), torch.tensor([1.0])
+
+    def adversary_full_box(self):
+        return torch.tensor([-2.0]), torch.tensor([2.0])
+
+    def adversary_box(self, state):
+        # a per-state box inside the full box: [-(1 + x/10), 0.5] clipped to [-2, 2]
+        lo = (-(1.0 + state[:, :1] / 10)).clamp(min=-2.0)
+        return lo, torch.full_like(lo, 0.5)
+
+    def reset(self, n, generator):
+        return torch.zeros(n, 1)
+
+    def step(self, state, u_robot, u_adv):
+        return state + 1.0
+
+    def observe(self, state):
+        return state / 10
+
+    def target_margin(self, state):
+        if self.reach is None:
+            return torch.ones(state.shape[0])
+        return self.reach - state[:, 0]
+
+    def failure_margin(self, state):
+        return -torch.ones(state.shape[0])
+
+
+# ---------------------------------------------------------------------------- backup
+def test_backup_matches_hand_computed_values():
+    l = torch.tensor([0.5, 0.3, 0.3, -0.2, 0.5])
+    g = torch.tensor([-0.2, -0.5, -0.1, -0.4, 0.1])
+    q = torch.tensor([-0.1, 0.8, -0.7, 5.0, -5.0])
+    term = torch.tensor([False, False, False, True, True])
+    y = reach_avoid_target(l, g, q, term, gamma=0.9)
+    # 0.1*0.5 + 0.9*max(-0.2, min(0.5, -0.1)) ; 0.1*0.3 + 0.9*max(-0.5, min(0.3, 0.8));
+    # 0.1*0.3 + 0.9*max(-0.1, min(0.3, -0.7)) ; terminal max(l, g) twice
+    expected = torch.tensor([0.05 - 0.09, 0.03 + 0.27, 0.03 - 0.09, -0.2, 0.5])
+    torch.testing.assert_close(y, expected)
+
+
+def test_backup_fixed_point_is_reach_avoid_value_for_gamma_one():
+    # A state in the target that stays safe keeps V = l; one that will fail keeps V >= g.
+    l, g = torch.tensor([-0.3, 0.4]), torch.tensor([-0.5, 0.2])
+    y = reach_avoid_target(l, g, torch.tensor([-0.3, -1.0]), torch.tensor([False, False]), 1.0)
+    torch.testing.assert_close(y, torch.tensor([-0.3, 0.2]))
+
+
+def test_gamma_schedule_anneals_monotonically():
+    cfg = tiny_config(gamma_start=0.9, gamma_end=0.999, gamma_anneal_steps=100)
+    gs = [gamma_at(cfg, k) for k in range(0, 150, 10)]
+    assert gs[0] == pytest.approx(0.9) and gs[-1] == pytest.approx(0.999)
+    assert all(b >= a for a, b in zip(gs, gs[1:]))
+    assert gamma_at(cfg, 50) == pytest.approx(1 - 0.1 * 0.01 ** 0.5)
+
+
+# ---------------------------------------------------------------------------- terminals
+def test_target_transition_is_terminal_and_env_resets():
+    s = ReachAvoidSolver(CounterGame(reach=3.0, max_steps=50), tiny_config(n_envs=1, learning_starts=0))
+    s._init_training()
+    for _ in range(9):
+        s._collect(None)
+    b = s.buffer.data
+    xs = (b["obs"][:9, 0] * 10).round().tolist()
+    assert xs == [0, 1, 2, 3, 0, 1, 2, 3, 0]  # reset right after the terminal transition
+    assert b["terminal"][:9].tolist() == [x >= 3 for x in xs]
+    torch.testing.assert_close(b["l"][:9], 3.0 - torch.tensor(xs))
+    # the critic target of a terminal row ignores the bootstrap entirely
+    y = reach_avoid_target(b["l"][:4], b["g"][:4], torch.full((4,), -9.0), b["terminal"][:4], 0.9)
+    assert y[3] == pytest.approx(max(0.0, -1.0))
+
+
+def test_time_limit_is_a_truncation_not_a_terminal():
+    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=4), tiny_config(n_envs=2, learning_starts=0))
+    s._init_training()
+    for _ in range(6):
+        s._collect(None)
+    b = s.buffer.data
+    assert not b["terminal"][:12].any()
+    obs = (b["obs"][:12:2, 0] * 10).round().tolist()
+    nxt = (b["next_obs"][:12:2, 0] * 10).round().tolist()
+    assert obs == [0, 1, 2, 3, 0, 1]
+    assert nxt == [1, 2, 3, 4, 1, 2]  # the truncated transition keeps its true next state (bootstrap)
+
+
+# ---------------------------------------------------------------------------- projection
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-5, 5), st.floats(0, 3), st.floats(-1, 1)), min_size=1, max_size=20))
+def test_to_box_keeps_actions_in_per_state_box(rows):
+    lo = torch.tensor([[r[0]] for r in rows])
+    hi = lo + torch.tensor([[r[1]] for r in rows])
+    a = torch.tensor([[r[2]] for r in rows])
+    u = to_box(a, lo, hi)
+    assert ((u >= lo - 1e-6) & (u <= hi + 1e-6)).all()
+    assert torch.allclose(to_box(-torch.ones_like(a), lo, hi), lo)
+    assert torch.allclose(to_box(torch.ones_like(a), lo, hi), hi)
+
+
+def test_collected_and_queried_adversary_actions_respect_per_state_box():
+    game = CounterGame(reach=None, max_steps=30)
+    s = ReachAvoidSolver(game, tiny_config(n_envs=4, learning_starts=0))
+    s._init_training()
+    for phase in (None, "robot", "adversary", "alt_robot", "alt_adversary"):
+        for _ in range(5):
+            s._collect(phase)
+    b = s.buffer.data
+    n = s.buffer.size
+    lo_full, hi_full = game.adversary_full_box()
+    u = lo_full + (b["a_a"][:n] + 1) / 2 * (hi_full - lo_full)  # stored normalised by the full box
+    lo, hi = game.adversary_box(b["obs"][:n] * 10)
+    assert ((u >= lo - 1e-5) & (u <= hi + 1e-5)).all()
+    obs = torch.linspace(0, 3, 7)[:, None]
+    lo, hi = game.adversary_box(obs * 10)
+    ua = s.adversary_policy(obs, lo, hi)
+    assert ((ua >= lo) & (ua <= hi)).all()
+    ur = s.robot_policy(obs, deterministic=False, generator=torch.Generator().manual_seed(0))
+    assert ((ur >= -1) & (ur <= 1)).all()
+
+
+def test_squashed_gaussian_log_prob_matches_change_of_variables():
+    actor = SquashedGaussianActor(3, 2, hidden=8, depth=1)
+    obs = torch.randn(5, 3, generator=torch.Generator().manual_seed(1))
+    a, logp = actor.sample(obs, torch.Generator().manual_seed(2))
+    mean, log_std = actor._dist(obs)
+    pre = torch.atanh(a.clamp(-1 + 1e-6, 1 - 1e-6))
+    ref = torch.distributions.Normal(mean, log_std.exp()).log_prob(pre) - torch.log1p(-a.pow(2))
+    torch.testing.assert_close(logp, ref.sum(-1), rtol=1e-3, atol=1e-3)
+
+
+# ---------------------------------------------------------------------------- checkpoints
+def _all_params(s: ReachAvoidSolver) -> list[torch.Tensor]:
+    out = [p.detach().clone() for m in (s.critic, s.critic_target, s.robot, s.adversary) for p in m.parameters()]
+    out += [v.detach().clone() for v in s.log_alpha.values()]
+    out += [p.detach().clone() for m in s._lb_modules for p in m.parameters()]
+    return out
+
+
+def test_resume_reproduces_an_uninterrupted_run(tmp_path):
+    game = DoubleIntegratorGame()
+    cfg = tiny_config()
+    straight = ReachAvoidSolver(game, cfg)
+    rec_a = straight.train(progress=False)
+    ck = tmp_path / "run.pt"
+    first = ReachAvoidSolver(game, cfg)
+    rec_first = first.train(until=cfg.total_steps // 2, checkpoint_path=ck, progress=False)
+    assert first.grad_steps < cfg.total_steps
+    assert [p.name for p in tmp_path.iterdir()] == ["run.pt"]  # atomic write left no temp file
+    resumed = ReachAvoidSolver.resume(ck, game)
+    rec_b = resumed.train(progress=False)
+    assert resumed.grad_steps == straight.grad_steps == cfg.total_steps
+    assert resumed.env_steps == straight.env_steps
+    assert len(straight.leaderboard) >= 1
+    assert resumed.leaderboard == straight.leaderboard
+    for a, b in zip(_all_params(straight), _all_params(resumed), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(straight.buffer.data["obs"], resumed.buffer.data["obs"])
+    drop_time = lambda recs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in recs]  # noqa: E731
+    assert drop_time(rec_a) == drop_time(rec_first + rec_b)
+    assert len(rec_a) == cfg.total_steps // cfg.log_every
+
+
+def test_save_load_roundtrip_without_game(tmp_path):
+    game = DoubleIntegratorGame()
+    s = ReachAvoidSolver(game, tiny_config(pretrain_robot_steps=10, pretrain_adversary_steps=0,
+                                           alternate_steps=0))
+    s.train(progress=False)
+    p = tmp_path / "sub" / "policy.pt"
+    s.save(p)
+    t = ReachAvoidSolver.load(p)
+    obs = torch.rand(6, 2) * 2 - 1
+    torch.testing.assert_close(s.state_value(obs), t.state_value(obs))
+    torch.testing.assert_close(s.robot_policy(obs), t.robot_policy(obs))
+    assert t.cfg == s.cfg
+    with pytest.raises(ValueError, match="game"):
+        t.train()
+
+
+def test_missing_and_truncated_checkpoints_raise_clear_errors(tmp_path):
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        ReachAvoidSolver.load(missing)
+    s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config())
+    good = tmp_path / "good.pt"
+    s.save(good)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(good.read_bytes()[: os.path.getsize(good) // 2])
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        ReachAvoidSolver.load(bad)
+    junk = tmp_path / "junk.pt"
+    torch.save({"hello": 1}, junk)
+    with pytest.raises(CheckpointError, match="junk.pt"):
+        ReachAvoidSolver.load(junk)
+
+
+def test_public_inputs_are_validated():
+    s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config())
+    with pytest.raises(ValueError, match="shape"):
+        s.state_value(torch.zeros(3, 5))
+    with pytest.raises(ValueError, match="NaN"):
+        s.robot_policy(torch.tensor([[0.0, math.nan]]))
+    with pytest.raises(ValueError, match="Tensor"):
+        s.state_value(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="u_adv"):
+        s.value(torch.zeros(2, 2), torch.zeros(2, 1), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="low"):
+        s.adversary_policy(torch.zeros(2, 2), torch.ones(2, 1), torch.zeros(2, 1))
+    with pytest.raises(ValueError, match="gamma"):
+        SolverConfig(gamma_start=0.99, gamma_end=0.9).validate()
+    with pytest.raises(ValueError, match="hidden"):
+        ReachAvoidSolver(DoubleIntegratorGame(), SolverConfig(hidden=0))
+
+
+def test_games_are_validated():
+    validate_game(DoubleIntegratorGame())
+    validate_game(CounterGame(reach=3.0, max_steps=5))
+
+    class Broken(CounterGame):
+        def failure_margin(self, state):
+            return torch.zeros(state.shape[0], 1)
+
+    with pytest.raises(ValueError, match="failure_margin"):
+        validate_game(Broken(reach=3.0, max_steps=5))
+
+
+# ---------------------------------------------------------------------------- known answer
+def test_grid_value_has_expected_signs():
+    sol = solve_grid(n=40, n_actions=21)
+    V = sol.value
+    i = lambda x: int(np.argmin(np.abs(sol.p - x)))  # noqa: E731
+    assert V[i(0.65), i(0.0)] <= 0  # inside the target
+    assert V[i(0.0), i(0.0)] > 0  # inside the obstacle
+    assert V[i(0.95), i(0.9)] > 0  # too fast to stop before the wall
+    assert V[i(-0.9), i(0.0)] <= 0  # room to speed up over the obstacle, then brake
+    assert 0.3 < (V <= 0).mean() < 0.8
+    assert sol.converged
+
+
+def sign_agreement(solver: ReachAvoidSolver, n: int = 100) -> float:
+    """Fraction of the n x n grid states (cell centres, none on a set boundary, none excluded)
+    where the learned state value and the grid value agree on V <= 0."""
+    ref = solve_grid(solver.game.params, n=n, n_actions=21)
+    pts = torch.tensor(ref.states(), dtype=torch.float32)
+    learned = solver.state_value(pts).numpy().reshape(n, n)
+    return float(((learned <= 0) == (ref.value <= 0)).mean())
+
+
+DI_TEST_CONFIG = dict(hidden=64, depth=2, n_envs=64, buffer_size=300_000, learning_starts=5_000,
+                      batch_size=256, lr_critic=1e-3, lr_actor=1e-3, lr_alpha=1e-3, tau=0.05,
+                      pretrain_robot_steps=6_000, pretrain_adversary_steps=3_000, alternate_steps=9_000,
+                      adversary_block=1_500, robot_block=1_500, gamma_anneal_steps=12_000,
+                      eval_envs=128, log_every=3_000)
+
+
+@pytest.mark.slow
+def test_learned_value_matches_grid_reach_avoid_set():
+    t0 = time.perf_counter()
+    solver = ReachAvoidSolver(DoubleIntegratorGame(), SolverConfig(seed=0, **DI_TEST_CONFIG))
+    solver.train(progress=False)
+    frac = sign_agreement(solver)
+    print(f"sign agreement {frac:.4f} in {time.perf_counter() - t0:.0f} s")
+    assert frac >= 0.90
