@@ -15,11 +15,10 @@ from pathlib import Path
 
 import torch
 
-from .bounds import control_bound
 from .config import SceneConfig
 from .games import ArmGame, ResetConfig
 from .nominal import nominal_plan
-from .predictors import BehaviorPredictor, belief_features, make_features
+from .predictors import BehaviorPredictor, make_features
 from .scene import OBS_DIM, STATE_DIM
 
 Tensor = torch.Tensor
@@ -112,11 +111,9 @@ class BeliefGame(ArmGame):
         # the same tensor object, unmodified (a weak reference cannot be fooled by a reused id)
         hit = self._cache is not None and self._cache[0]() is state and self._cache[1] == state._version
         if not hit:
-            gmm = self.predictor.predict(self.features(state))
-            c = self.predictor.config
-            lo, hi = control_bound(gmm, self.scene.human_low.float(), self.scene.human_high.float(),
-                                   c.bound_z, c.bound_epsilon)
-            self._cache = (weakref.ref(state), state._version, belief_features(gmm), lo, hi)
+            belief, lo, hi = self.predictor.belief_and_bound(self.features(state), self.scene.human_low.float(),
+                                                             self.scene.human_high.float())
+            self._cache = (weakref.ref(state), state._version, belief, lo, hi)
         return self._cache[2:]
 
     def observe(self, state: Tensor) -> Tensor:
