@@ -16,7 +16,7 @@ import torch
 from slide.nominal import NominalController
 from slide.scene import Scene
 
-from .tables import atomic_write_text
+from slide.io import atomic_write_text
 
 
 def _median_time(fn: Callable[[], object], repeats: int) -> float:

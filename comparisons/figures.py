@@ -3,18 +3,17 @@ SLIDE against a stubborn human with the CBP's modes (Fig. 6). The trial shown is
 stated rule, never by hand, and written beside the figure."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from slide.config import CLASS_NAMES
+from slide.io import atomic_write_text, save_figure
 from slide.scene import Scene
 
 from .evaluate import Outcomes
 from .methods import DISPLAY
-from .tables import atomic_write_text
 
 OBJECT_COLOURS = ("goldenrod", "tab:blue", "tab:orange", "tab:cyan")
 
@@ -26,13 +25,6 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _save(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
 
 
 def draw_scene(ax, scene: Scene) -> None:
@@ -95,8 +87,7 @@ def fig5_rollouts(scene: Scene, outs: dict[str, Outcomes], path: Path, provenanc
     axs[0][0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"Closed loop from one initial condition (trial {i}); robot grey, human red")
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
     atomic_write_text(path.with_suffix(".md"), "\n".join([
         "# Fig. 5: closed-loop rollouts from one initial condition", "", f"![rollouts]({path.name})", "",
         f"Trial {i} of the Table I batch (influenceable human). Rule: among trials every shown method "
@@ -138,8 +129,7 @@ def fig6_stubborn(scene: Scene, out: Outcomes, path: Path, provenance: str) -> i
                  "purple: CBP mode end points (size = weight)", fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
     atomic_write_text(path.with_suffix(".md"), "\n".join([
         "# Fig. 6: SLIDE against a stubborn (non-influenceable) human", "", f"![stubborn]({path.name})", "",
         f"Trial {i} of the Table IV stubborn batch. Rule: a completed trial whose final object differs from "

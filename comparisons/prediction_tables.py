@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from slide.bounds import bound_size
+from slide.io import atomic_write_text, save_figure
 from slide.data import DataConfig, generate_interactions, load_dataset
 from slide.nominal import nominal_plan
 from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
@@ -28,7 +29,6 @@ from slide.scene import Scene
 from slide.train_predictor import git_commit, load_predictor
 
 from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
-from .tables import atomic_write_text
 
 HELD_OUT = DataConfig(trajectories=100, seed=1000)
 SUBSETS = ("all", "interactive", "non_interactive")
@@ -251,12 +251,7 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
                  fontsize=10)
     ax.legend(loc="lower left", fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=130)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=130)
     ends = paths[0, :, -1]
     return {"trajectory": tr, "step": st, "spread_m": spread, "median_spread_m": median,
             "end_points": ends.tolist(), "human_goal": int(data["human_goal"][tr, st])}

@@ -19,7 +19,9 @@ from slide.scene import Scene
 from .evaluate import Outcomes, Trials, run_closed_loop
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
-from .tables import atomic_write_text, markdown_table, save_histogram, summarise_outcomes, write_results
+from slide.io import atomic_write_text
+
+from .tables import markdown_table, save_histogram, summarise_outcomes, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 HUMANS = ["influenceable", "stubborn", "adversarial"]

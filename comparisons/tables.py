@@ -3,30 +3,16 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from slide.io import atomic_write_text, save_figure
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop
 from .methods import DISPLAY, build, parse_methods
 from .paper_numbers import TABLE1
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a file so that a reader never sees it half-written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: int,
@@ -95,12 +81,7 @@ def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.Path
     ax.set_title(title or "Closed-loop completion times")
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 def write_results(results: dict, path: str | os.PathLike) -> None:

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from .games import ArmGame
+from .io import atomic_torch_save, atomic_write_text, save_figure
 from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
 
 POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
@@ -119,15 +120,11 @@ def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path) ->
     sd = solver.state_dict()
     sd["train"] = None
     sd["optim"] = None
-    tmp = out / ".policy.pt.tmp"
-    torch.save(sd, tmp)
-    os.replace(tmp, out / "policy.pt")
+    atomic_torch_save(sd, out / "policy.pt")
     if log.is_file():
         shutil.copyfile(log, out / "metrics.jsonl")
         plot_learning_curve(log, out / "learning_curve.png", meta["method"])
-    tmp = out / ".meta.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2, default=str) + "\n")
-    os.replace(tmp, out / "meta.json")
+    atomic_write_text(out / "meta.json", json.dumps(meta, indent=2, default=str) + "\n")
 
 
 def load_policy(method: str, directory: str | os.PathLike | None = None) -> tuple[ReachAvoidSolver, object]:
@@ -176,7 +173,4 @@ def plot_learning_curve(log: Path, png: Path, title: str) -> None:
         ax.set_xlabel("gradient steps")
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = png.with_name(f".{png.stem}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, png)
+    save_figure(fig, png, dpi=100)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from .data import atomic_torch_save, atomic_write_bytes, check_scene_config, load_dataset, safe_torch_load
+from .data import check_scene_config, load_dataset, safe_torch_load
+from .io import atomic_torch_save, atomic_write_bytes
 from .predictors import (BehaviorPredictor, PredictorConfig, check_kind, dataset_examples,
                          displacement_errors, predictor_loss)
 from .scene import Scene
