@@ -16,7 +16,14 @@ from slide.reach_avoid import (CheckpointError, ReachAvoidSolver, SolverConfig, 
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
-torch.set_num_threads(1)
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Single-threaded, as the timings and the bitwise resume check assume; restored afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def tiny_config(**kw) -> SolverConfig:
@@ -212,6 +219,10 @@ def test_save_load_roundtrip_without_game(tmp_path):
     assert t.cfg == s.cfg
     with pytest.raises(ValueError, match="game"):
         t.train()
+    small = tmp_path / "policy_only.pt"
+    s.save(small, training_state=False)
+    assert os.path.getsize(small) < os.path.getsize(p)
+    torch.testing.assert_close(ReachAvoidSolver.load(small, DoubleIntegratorGame()).state_value(obs), s.state_value(obs))
 
 
 def test_missing_and_truncated_checkpoints_raise_clear_errors(tmp_path):

@@ -41,6 +41,7 @@ from torch import Tensor
 from torch.nn import functional as F
 from tqdm import tqdm
 
+from ..io import atomic_torch_save
 from .game import ReachAvoidGame
 from .networks import SquashedGaussianActor, TwinCritic, from_box, to_box
 
@@ -697,20 +698,12 @@ class ReachAvoidSolver:
             }
         return sd
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write a checkpoint atomically (temp file in the same folder, then os.replace)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            with open(tmp, "wb") as f:
-                torch.save(self.state_dict(), f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+    def save(self, path: str | os.PathLike, training_state: bool = True) -> None:
+        """Write a checkpoint atomically; ``training_state=False`` keeps only what queries need."""
+        sd = self.state_dict()
+        if not training_state:  # no optimisers, replay buffer or environment states
+            sd["optim"], sd["train"] = None, None
+        atomic_torch_save(sd, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, game: ReachAvoidGame | None = None,
