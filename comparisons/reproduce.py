@@ -102,6 +102,19 @@ class Reproduction:
               markdown_table(table, TABLE4).replace("| Method |", "| Human |"), self.provenance(), ""]
         atomic_write_text(self.out / "table4_ood_humans.md", "\n".join(md) + "\n")
 
+    # --- beyond the paper: every method against the out-of-distribution humans ---
+    def ood_all_methods(self) -> None:
+        methods = self.available(TABLE1_METHODS)
+        md = ["# Every method against the stubborn and adversarial humans (beyond the paper)", "",
+              f"{self.trials} paired trials per human, seed {self.seed}, the same initial conditions as Table I.", ""]
+        out = {}
+        for human in HUMANS[1:]:
+            res = self.results(methods, human)
+            out[human] = res
+            md += [f"## {human.capitalize()} human", "", markdown_table(res, None), ""]
+        atomic_write_text(self.out / "ood_all_methods.json", json.dumps(out, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(self.out / "ood_all_methods.md", "\n".join(md + [self.provenance(), ""]))
+
     def _skipped_lines(self, names: list[str]) -> list[str]:
         lines = [f"- {DISPLAY.get(m, m)}: {self.skipped[m]}" for m in names if m in self.skipped]
         return (["Not in this table (checkpoint missing):", ""] + lines + [""]) if lines else []
@@ -147,8 +160,8 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
     out.mkdir(parents=True, exist_ok=True)
     r = Reproduction(out, trials, seed, progress)
     timings = {}
-    for name, step in (("table1", r.table1), ("table4", r.table4), ("tables2_3", r.prediction_tables),
-                       ("figures", r.figures)):
+    for name, step in (("table1", r.table1), ("table4", r.table4), ("ood_all_methods", r.ood_all_methods),
+                       ("tables2_3", r.prediction_tables), ("figures", r.figures)):
         t = time.perf_counter()
         step()
         timings[name] = round(time.perf_counter() - t, 1)
