@@ -93,16 +93,13 @@ class BeliefGame(ArmGame):
 
     def plan(self, x: Tensor) -> Tensor:
         """The nominal 2 s plan to the closest object, cheaply integrated. Rows where the coarse
-        integration diverged (the arm spinning fast near a folded elbow, reachable under random
-        exploration torques) are recomputed with the scene's own integrator, and any row still
-        non-finite holds the current end effector, so no NaN ever reaches the replay buffer."""
+        integration diverged (the forearm spinning at tens of rad/s, reachable only under random
+        exploration torques) hold the current end effector instead, so no NaN reaches the replay
+        buffer. (Recomputing them with the scene's integrator made SLIDE steps 3-5x slower.)"""
         plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS)
         bad = ~torch.isfinite(plan).flatten(1).all(1)
         if bad.any():
-            plan[bad] = nominal_plan(self.scene, x[bad], self.plan_steps)
-            still = ~torch.isfinite(plan).flatten(1).all(1)
-            if still.any():
-                plan[still] = self.scene.end_effectors(x[still])[0][:, None].expand(-1, self.plan_steps, -1)
+            plan[bad] = self.scene.end_effectors(x[bad])[0][:, None].expand(-1, self.plan_steps, -1).to(plan.dtype)
         return plan
 
     @torch.no_grad()
