@@ -60,7 +60,8 @@ def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
 
 def print_table(results: dict) -> None:
     print(f"human: {results['human']}, trials: {results['trials']}, seed: {results['seed']}")
-    print(markdown_table(results))
+    # the paper's Table I is for the influenceable human only
+    print(markdown_table(results, TABLE1 if results["human"] == "influenceable" else None))
 
 
 def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.PathLike, title: str = "") -> None:
