@@ -26,7 +26,8 @@ from slide.data import DataConfig, generate_interactions, load_dataset
 from slide.nominal import nominal_plan
 from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
 from slide.scene import Scene
-from slide.train_predictor import git_commit, load_predictor
+from slide.io import git_commit
+from slide.train_predictor import load_predictor
 
 from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
 

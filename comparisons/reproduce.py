@@ -8,7 +8,6 @@ report says which command trains them. Run twice, it writes identical tables (ti
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -19,20 +18,12 @@ from slide.scene import Scene
 from .evaluate import Outcomes, Trials, run_closed_loop
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
-from slide.io import atomic_write_text
+from slide.io import atomic_write_text, git_commit
 
 from .tables import markdown_table, save_histogram, summarise_outcomes, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 HUMANS = ["influenceable", "stubborn", "adversarial"]
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 class Reproduction:

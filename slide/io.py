@@ -5,6 +5,7 @@ Everything goes to a temporary file in the destination folder, then `os.replace`
 from __future__ import annotations
 
 import os
+import subprocess
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -46,3 +47,12 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
         _atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png"))
     finally:
         plt.close(fig)
+
+
+def git_commit() -> str:
+    """The checkout's HEAD, recorded beside every artefact ("unknown" outside a git checkout)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+    except Exception:
+        return "unknown"

@@ -11,14 +11,13 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
 
 from .games import ArmGame
-from .io import atomic_torch_save, atomic_write_text, save_figure
+from .io import atomic_torch_save, atomic_write_text, git_commit, save_figure
 from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
 
 POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
@@ -64,13 +63,6 @@ def make_game(method: str):
 
 def train_command(method: str) -> str:
     return f"slide train-policy --method {method}"
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import math
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -20,6 +19,7 @@ import torch
 
 from .data import check_scene_config, load_dataset, safe_torch_load
 from .io import atomic_torch_save, atomic_write_bytes
+from .io import git_commit
 from .predictors import (BehaviorPredictor, PredictorConfig, check_kind, dataset_examples,
                          displacement_errors, predictor_loss)
 from .scene import Scene
@@ -42,14 +42,6 @@ class TrainConfig:
 
 def train_command(kind: str, out, data=DEFAULT_DATA) -> str:
     return f"slide train-predictor --kind {kind} --data {data} --out {out}"
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
-    except Exception:
-        return "unknown"
 
 
 @torch.no_grad()
