@@ -1,4 +1,4 @@
-"""The two-link planar arm without gravity: `M(q) q̈ + C(q, q̇) q̇ = B u`.
+"""The two-link planar arm without gravity: `M(q) q̈ + C(q, q̇) q̇ = B u`, |q̇_i| <= ω_i.
 
 One definition of the arm, written once over a math backend (`sin`, `cos` and elementwise
 arithmetic), and evaluated both symbolically with CasADi (controllers, Jacobians) and batched with
@@ -27,6 +27,10 @@ class ArmParams:
     link_masses: tuple[float, float] = (5.0, 5.0)
     link_radius: float = 0.04
     torque_limit: tuple[float, float] = (20.0, 20.0)
+    # rad/s per joint (None = unlimited): the drives hold each joint's speed within ±ω, as the
+    # safety-rated speed limit of a collaborative robot does. Applied after every integration
+    # substep; a torque-speed curve with this limit made the ODE too stiff for RK4 at 8 substeps.
+    max_joint_speed: tuple[float, float] | None = None
 
     @property
     def torque_low(self) -> np.ndarray:
@@ -53,8 +57,15 @@ class ArmParams:
 
 # --- backend-generic formulas (the one definition) ---------------------------------------------
 
-TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos)
-CASADI_OPS = SimpleNamespace(sin=ca.sin, cos=ca.cos)
+TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos,
+                            clip=lambda z, lo, hi: torch.clamp(z, min=lo, max=hi))
+CASADI_OPS = SimpleNamespace(sin=ca.sin, cos=ca.cos,
+                             clip=lambda z, lo, hi: ca.fmin(ca.fmax(z, lo), hi))
+
+
+def limit_speed(qd: Any, w: Any, ops: Any) -> Any:
+    """Joint speeds q̇ held within ±ω (elementwise; ω = None leaves them alone)."""
+    return qd if w is None else ops.clip(qd, -w, w)
 
 
 def mass_matrix_entries(p: ArmParams, q2: Any, ops: Any) -> tuple[Any, Any, Any]:
@@ -127,23 +138,34 @@ class TorchArm:
 
     def __init__(self, params: ArmParams):
         self.params = params
+        w = params.max_joint_speed
+        self.speed_limit = None if w is None else torch.tensor(w, dtype=torch.float64)
 
     def acceleration(self, x: Tensor, u: Tensor) -> Tensor:
         qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS)
         return torch.stack(qdd, dim=-1)
 
-    def derivative(self, x: Tensor, u: Tensor) -> Tensor:
-        return torch.cat([x[:, 2:4], self.acceleration(x, u)], dim=-1)
+    def derivative(self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None) -> Tensor:
+        """ẋ = (q̇ within the speed limit, q̈): inside an RK4 step the joints never move faster
+        than the drives allow, which keeps coarse substeps accurate when a joint is at its limit."""
+        w = self.speed_limit if speed_limit is None else speed_limit
+        return torch.cat([limit_speed(x[:, 2:4], w, TORCH_OPS), self.acceleration(x, u)], dim=-1)
 
-    def step(self, x: Tensor, u: Tensor, dt: float, substeps: int = 1) -> Tensor:
-        """Advance by dt with `substeps` RK4 steps, torque held constant (zero-order hold)."""
+    def step(self, x: Tensor, u: Tensor, dt: float, substeps: int = 1,
+             speed_limit: Tensor | None = None) -> Tensor:
+        """Advance by dt with `substeps` RK4 steps, torque held constant (zero-order hold), joint
+        speeds limited after each. `speed_limit` ((2,) or (B, 2)) overrides the arm's own, so two
+        arms with the same links but different drives can share one integration."""
+        w = self.speed_limit if speed_limit is None else speed_limit
         h = dt / substeps
         for _ in range(substeps):
-            k1 = self.derivative(x, u)
-            k2 = self.derivative(x + 0.5 * h * k1, u)
-            k3 = self.derivative(x + 0.5 * h * k2, u)
-            k4 = self.derivative(x + h * k3, u)
+            k1 = self.derivative(x, u, w)
+            k2 = self.derivative(x + 0.5 * h * k1, u, w)
+            k3 = self.derivative(x + 0.5 * h * k2, u, w)
+            k4 = self.derivative(x + h * k3, u, w)
             x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+            if w is not None:
+                x = torch.cat([x[:, :2], limit_speed(x[:, 2:4], w, TORCH_OPS)], dim=-1)
         return x
 
     def points(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -190,7 +212,8 @@ class CasadiArm:
         self.u = ca.SX.sym("u", 2)
         q1, q2, qd1, qd2 = (self.x[i] for i in range(4))
         qdd = forward_dynamics(self.params, q1, q2, qd1, qd2, self.u[0], self.u[1], CASADI_OPS)
-        self.xdot = ca.vertcat(qd1, qd2, *qdd)
+        w = self.params.max_joint_speed or (None, None)
+        self.xdot = ca.vertcat(limit_speed(qd1, w[0], CASADI_OPS), limit_speed(qd2, w[1], CASADI_OPS), *qdd)
         ex, ey, px, py = kinematics(self.params, q1, q2, CASADI_OPS)
         self.elbow_expr, self.ee_expr = ca.vertcat(ex, ey), ca.vertcat(px, py)
         self.derivative = ca.Function("arm_xdot", [self.x, self.u], [self.xdot])
@@ -208,4 +231,7 @@ class CasadiArm:
             k3 = self.derivative(x + 0.5 * h * k2, self.u)
             k4 = self.derivative(x + h * k3, self.u)
             x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+            w = self.params.max_joint_speed
+            if w is not None:
+                x = ca.vertcat(x[:2], *(limit_speed(x[2 + i], w[i], CASADI_OPS) for i in range(2)))
         return ca.Function("arm_step", [self.x, self.u], [x])

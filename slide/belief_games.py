@@ -10,6 +10,7 @@ columns 0-7 the joint state, then 10 robot and 10 human end-effector positions (
 """
 from __future__ import annotations
 
+import time
 import weakref
 from pathlib import Path
 
@@ -24,7 +25,10 @@ from .scene import OBS_DIM, STATE_DIM
 Tensor = torch.Tensor
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}
 PREDICTOR_DIR = Path("paper_results/checkpoints/predictors")
-PLAN_SUBSTEPS = 2  # RK4 substeps of the 2 s plan in training loops (< 1e-6 m from the scene's 8)
+# RK4 substeps of the 2 s plan in training loops. Against the scene's 8, on 512 training resets:
+# 4 substeps err by 0.35 mm on average and 7 mm at most (2 substeps: 1.1 mm, 24 mm), because the
+# joint speed limit bends the trajectory at a time a coarse step cannot place exactly.
+PLAN_SUBSTEPS = 4
 BELIEF_DIM = 15
 
 
@@ -41,6 +45,7 @@ class BeliefGame(ArmGame):
         self.plan_steps = predictor.config.plan_steps
         self.conditional = predictor.config.kind == "cbp"
         self._cache: tuple | None = None
+        self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
     def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR) -> "BeliefGame":
@@ -88,14 +93,16 @@ class BeliefGame(ArmGame):
 
     def features(self, state: Tensor) -> Tensor:
         x, rh, hh = self._split(state)
+        t = time.perf_counter()
         plan = self.plan(x) if self.conditional else None
+        self.timers["plan"] += time.perf_counter() - t
         return make_features(rh, hh, self.scene.objects, self.scene.object_classes, plan)
 
     def plan(self, x: Tensor) -> Tensor:
         """The nominal 2 s plan to the closest object, cheaply integrated. Rows where the coarse
-        integration diverged (the forearm spinning at tens of rad/s, reachable only under random
-        exploration torques) hold the current end effector instead, so no NaN reaches the replay
-        buffer. (Recomputing them with the scene's integrator made SLIDE steps 3-5x slower.)"""
+        integration diverged (it did before the scene had joint speed limits, with the forearm
+        spinning at tens of rad/s under random exploration torques) hold the current end
+        effector instead, so no NaN can reach the replay buffer."""
         plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS)
         bad = ~torch.isfinite(plan).flatten(1).all(1)
         if bad.any():
@@ -108,8 +115,11 @@ class BeliefGame(ArmGame):
         # the same tensor object, unmodified (a weak reference cannot be fooled by a reused id)
         hit = self._cache is not None and self._cache[0]() is state and self._cache[1] == state._version
         if not hit:
-            belief, lo, hi = self.predictor.belief_and_bound(self.features(state), self.scene.human_low.float(),
+            feats = self.features(state)
+            t = time.perf_counter()
+            belief, lo, hi = self.predictor.belief_and_bound(feats, self.scene.human_low.float(),
                                                              self.scene.human_high.float())
+            self.timers["predictor"] += time.perf_counter() - t
             self._cache = (weakref.ref(state), state._version, belief, lo, hi)
         return self._cache[2:]
 

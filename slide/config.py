@@ -30,8 +30,13 @@ class HumanConfig:
 class SceneConfig:
     """Two 2-link arms facing each other across a table, four objects between them."""
 
-    robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0))
-    human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0))
+    # A speed-limited collaborative robot (0.75 rad/s no-load joint speed: it needs 1.5-2 s to reach
+    # an object, so it cannot simply outrun the person) facing a person whose joints are limited
+    # to human-like speeds (3 rad/s; the simulated human's own reaching peaks near 2 rad/s).
+    robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
+                                 max_joint_speed=(0.75, 0.75))
+    human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
+                                 max_joint_speed=(3.0, 3.0))
     objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close

@@ -62,6 +62,9 @@ class ArmGame:
         if nb:
             xb = self._broad_scene.sample_initial_states(nb, generator)
             xb[:, [2, 3, 6, 7]] = c.broad_velocity_std * torch.randn(nb, 4, generator=generator, dtype=xb.dtype)
+            for arm, cols in ((self.scene.robot, [2, 3]), (self.scene.human, [6, 7])):  # reachable speeds only
+                if arm.speed_limit is not None:
+                    xb[:, cols] = torch.clamp(xb[:, cols], -arm.speed_limit, arm.speed_limit)
             x[broad] = xb
         return x
 

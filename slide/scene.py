@@ -43,9 +43,10 @@ class Scene:
         self.human_low = torch.as_tensor(config.human.torque_low)
         self.human_high = torch.as_tensor(config.human.torque_high)
         # arms with the same links share one batched integration (base and torque box do not
-        # enter the dynamics), halving the per-step op count
+        # enter the rigid-body dynamics; each half keeps its own speed limit), halving the op count
         self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == \
             (config.human.link_lengths, config.human.link_masses)
+        self._fused_limits: dict[int, Tensor | None] = {}
 
     # --- dynamics ---
     def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
@@ -55,11 +56,23 @@ class Scene:
         u_h = torch.maximum(torch.minimum(u_human.to(x.dtype), self.human_high), self.human_low)
         if self._same_inertia:
             n = x.shape[0]
-            both = self.robot.step(torch.cat([x[:, :4], x[:, 4:]]), torch.cat([u_r, u_h]), c.dt, c.substeps)
+            both = self.robot.step(torch.cat([x[:, :4], x[:, 4:]]), torch.cat([u_r, u_h]), c.dt, c.substeps,
+                                   self._limits_for(n))
             return torch.cat([both[:n], both[n:]], dim=-1)
         xr = self.robot.step(x[:, :4], u_r, c.dt, c.substeps)
         xh = self.human.step(x[:, 4:], u_h, c.dt, c.substeps)
         return torch.cat([xr, xh], dim=-1)
+
+    def _limits_for(self, n: int) -> Tensor | None:
+        """Per-row joint speed limits (2n, 2) for the fused step: robot rows, then human rows."""
+        if n not in self._fused_limits:
+            if len(self._fused_limits) > 8:
+                self._fused_limits.clear()
+            inf = torch.full((2,), torch.inf, dtype=torch.float64)
+            r, h = (a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
+            both = torch.cat([r.expand(n, 2), h.expand(n, 2)])
+            self._fused_limits[n] = None if torch.isinf(both).all() else both
+        return self._fused_limits[n]
 
     # --- geometry ---
     def links(self, x: Tensor) -> tuple[Tensor, Tensor]:

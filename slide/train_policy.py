@@ -100,6 +100,10 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         "grad_steps": solver.grad_steps,
         "schedule_steps": solver.cfg.total_steps,
         "env_steps": solver.env_steps,
+        # where the wall time went (seconds) and the whole-run rates
+        "time_split_s": solver.time_breakdown(),
+        "grad_steps_per_s": round(solver.grad_steps / max(solver.wall_time, 1e-9), 2),
+        "env_steps_per_s": round(solver.env_steps / max(solver.wall_time, 1e-9), 1),
         "final_metrics": records[-1] if records else {},
     }
     export_policy(solver, out, meta, log)

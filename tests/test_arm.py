@@ -7,7 +7,8 @@ from safefilters.arm import (TORCH_OPS, ArmParams, CasadiArm, TorchArm, ee_jacob
                              forward_dynamics, inverse_dynamics, kinematics)
 
 PARAMS = [ArmParams(), ArmParams(base=(0.1, 0.9), base_angle=np.pi, link_lengths=(0.3, 0.45),
-                                 link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0))]
+                                 link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0)),
+          ArmParams(max_joint_speed=(0.75, 2.0))]
 
 
 def random_states(n, seed=0):
@@ -38,7 +39,7 @@ def test_inverse_dynamics_inverts_forward_dynamics():
 
 
 def test_zero_torque_conserves_energy_over_10_s():
-    for p in PARAMS:
+    for p in [p for p in PARAMS if p.max_joint_speed is None]:  # the speed limit removes energy
         arm = TorchArm(p)
         x0 = torch.from_numpy(random_states(50, 2)[0])
         x, e0 = x0, arm.energy(x0)
@@ -81,3 +82,40 @@ def test_observation_layout():
     np.testing.assert_allclose(obs[:, 0].numpy(), np.cos(x[:, 0].numpy()))
     np.testing.assert_allclose(obs[:, 3].numpy(), np.sin(x[:, 1].numpy()))
     np.testing.assert_allclose(obs[:, 8:10].numpy(), arm.points(x)[2].numpy())
+
+
+def test_speed_limit_clips_each_substep_and_leaves_slow_motion_alone():
+    """Closed form: one substep below the limit is plain RK4; above it the speed is exactly ±ω."""
+    p, free = ArmParams(max_joint_speed=(0.75, 0.75)), ArmParams()
+    x = torch.tensor([[0.3, 0.5, 0.1, -0.2], [0.3, 0.5, 0.74, -0.74]], dtype=torch.float64)
+    u = torch.tensor([[1.0, -1.0], [20.0, -20.0]], dtype=torch.float64)
+    limited, plain = TorchArm(p).step(x, u, 0.0125), TorchArm(free).step(x, u, 0.0125)
+    torch.testing.assert_close(limited[0], plain[0], rtol=0, atol=0)
+    assert plain[1, 2] > 0.75 and plain[1, 3] < -0.75
+    torch.testing.assert_close(limited[1], torch.cat([plain[1, :2], torch.tensor([0.75, -0.75], dtype=torch.float64)]))
+
+
+def test_speed_limited_arm_cannot_be_driven_past_its_no_load_speed():
+    p = ArmParams(max_joint_speed=(0.75, 0.75))
+    arm = TorchArm(p)
+    x = torch.zeros(64, 4, dtype=torch.float64)
+    x[:, :2] = torch.rand(64, 2, generator=torch.Generator().manual_seed(0)) * 6 - 3
+    u = torch.tensor([[20.0, -20.0]], dtype=torch.float64).expand(64, 2)
+    for _ in range(30):  # 3 s of full torque
+        x = arm.step(x, u, 0.1, 8)
+    assert x[:, 2:].abs().max() <= 0.75 + 1e-12, x[:, 2:].abs().max()
+    assert x[:, 2].max() > 0.6  # and they do get close to it
+
+
+def test_fused_scene_step_keeps_each_arm_its_own_motor():
+    from slide.scene import Scene
+    scene = Scene(SceneConfig())
+    x = scene.sample_initial_states(16, torch.Generator().manual_seed(1))
+    x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64)
+    u_r = torch.full((16, 2), 20.0, dtype=torch.float64)
+    u_h = torch.full((16, 2), -10.0, dtype=torch.float64)
+    fused = scene.step(x, u_r, u_h)
+    c = scene.config
+    separate = torch.cat([scene.robot.step(x[:, :4], u_r, c.dt, c.substeps),
+                          scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], -1)
+    torch.testing.assert_close(fused, separate, rtol=0, atol=1e-12)

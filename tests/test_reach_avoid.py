@@ -200,7 +200,7 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path):
     for a, b in zip(_all_params(straight), _all_params(resumed), strict=True):
         assert torch.equal(a, b)
     assert torch.equal(straight.buffer.data["obs"], resumed.buffer.data["obs"])
-    drop_time = lambda recs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in recs]  # noqa: E731
+    drop_time = lambda recs: [{k: v for k, v in r.items() if k not in ("wall_time_s", "time_split_s")} for r in recs]  # noqa: E731
     assert drop_time(rec_a) == drop_time(rec_first + rec_b)
     assert len(rec_a) == cfg.total_steps // cfg.log_every
 

@@ -289,6 +289,9 @@ class ReachAvoidSolver:
         self.env_steps = 0
         self.wall_time = 0.0
         self.eval_count = 0
+        # seconds spent acting (actor sampling), in the game (step, observe, box, resets), in
+        # gradient steps and in leaderboard evaluations; the game may split its share (`timers`)
+        self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0}
         self._train_ready = False
 
     # ------------------------------------------------------------------ schedule
@@ -374,6 +377,7 @@ class ReachAvoidSolver:
         """One batched env step: act, store n_envs transitions, reset finished envs in place."""
         c, game = self.cfg, self.game
         n = c.n_envs
+        t_act = time.perf_counter()
         obs, low, high = self._obs, self._low, self._high
         if phase is None:  # warm-up: both players uniform
             a_r = self._uniform(n, self.robot_dim)
@@ -391,6 +395,8 @@ class ReachAvoidSolver:
             a_a_unit, _ = self.adversary.sample(obs, self.rng)
         u_r = to_box(a_r, self.robot_low, self.robot_high)
         u_a, a_a = self._adv_to_full(a_a_unit, low, high)
+        t_env = time.perf_counter()
+        self.time_split["act"] += t_env - t_act
 
         next_state = game.step(self.env_state, u_r, u_a)
         next_obs = game.observe(next_state).to(self.device, torch.float32).clone()
@@ -421,6 +427,7 @@ class ReachAvoidSolver:
             if phase == "alt_robot":
                 self._draw_adversaries(rows)
         self.env_steps += n
+        self.time_split["env"] += time.perf_counter() - t_env
 
     # ------------------------------------------------------------------ updates
     def _alpha(self, who: str) -> Tensor:
@@ -578,9 +585,13 @@ class ReachAvoidSolver:
                 for _ in range(c.updates_per_iter):
                     if self.grad_steps >= c.total_steps:
                         break
+                    t_up = time.perf_counter()
                     if self._leaderboard_due(self.grad_steps):
                         self._last_eval = self._update_leaderboard()
+                        t_eval, t_up = t_up, time.perf_counter()
+                        self.time_split["evaluate"] += t_up - t_eval
                     self._update(self.phase_at(self.grad_steps))
+                    self.time_split["update"] += time.perf_counter() - t_up
                     bar.update(1)
                 self.wall_time = wall0 + time.perf_counter() - t0
                 if self.grad_steps >= next_log or self.grad_steps >= c.total_steps:
@@ -617,9 +628,21 @@ class ReachAvoidSolver:
             "train_episodes": ch["episodes"], "train_success_frac": ch["successes"] / ends,
             "train_failure_frac": ch["failures"] / ends, "train_timeout_frac": ch["timeouts"] / ends,
             "wall_time_s": round(self.wall_time, 3),
+            "time_split_s": self.time_breakdown(),
         }
         rec.update(last_eval)
         return rec
+
+    def time_breakdown(self) -> dict[str, float]:
+        """Cumulative seconds per part of training: act, env (split by the game's own `timers`
+        where it keeps them, e.g. predictor and plan, the rest being simulation), update, evaluate."""
+        out = dict(self.time_split)
+        timers = dict(getattr(self.game, "timers", None) or {})
+        if timers:
+            env = out.pop("env")
+            out.update(timers)
+            out["simulate"] = env - sum(timers.values())
+        return {k: round(v, 3) for k, v in out.items()}
 
     # ------------------------------------------------------------------ public queries
     def _check_obs(self, obs: Tensor) -> Tensor:
@@ -686,7 +709,9 @@ class ReachAvoidSolver:
             "optim": {k: o.state_dict() for k, o in self.opt.items()},
             "leaderboard": [dict(m, actor=a.state_dict()) for m, a in zip(self.leaderboard, self._lb_modules)],
             "counters": {"grad_steps": self.grad_steps, "env_steps": self.env_steps,
-                         "wall_time": self.wall_time, "eval_count": self.eval_count},
+                         "wall_time": self.wall_time, "eval_count": self.eval_count,
+                         "time_split": dict(self.time_split),
+                         "game_timers": dict(getattr(self.game, "timers", None) or {})},
             "train": None,
         }
         if self._train_ready:
@@ -749,6 +774,9 @@ class ReachAvoidSolver:
         cnt = sd["counters"]
         self.grad_steps, self.env_steps = int(cnt["grad_steps"]), int(cnt["env_steps"])
         self.wall_time, self.eval_count = float(cnt["wall_time"]), int(cnt["eval_count"])
+        self.time_split.update(cnt.get("time_split", {}))
+        if game is not None and getattr(game, "timers", None) is not None:
+            game.timers.update(cnt.get("game_timers", {}))
         tr = sd["train"]
         if game is not None and tr is not None:
             if tr["buffer"] is None:
