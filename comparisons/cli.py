@@ -69,12 +69,61 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="paper_results")
     p.add_argument("--trials", type=_positive_int, default=1000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--retrain", action="store_true",
+                   help="first run the whole pipeline from nothing: data, predictors, the three policies "
+                        "(hours; the plan and its estimate are printed before anything runs)")
+    p.add_argument("--jobs", type=_positive_int, default=2, help="with --retrain: stages run at once")
+    p.add_argument("--dry-run", action="store_true", help="with --retrain: print the plan and estimate only")
 
 
 def _reproduce(a: argparse.Namespace) -> None:
     from .reproduce import reproduce
 
-    reproduce(a.out, trials=a.trials, seed=a.seed)
+    stage_times = None
+    if a.dry_run and not a.retrain:
+        raise ValueError("--dry-run only applies to --retrain")
+    if a.retrain:
+        from .retrain import retrain
+
+        stage_times = retrain(a.jobs, dry_run=a.dry_run)
+        if a.dry_run:
+            return
+    reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times)
+
+
+# --- calibrate-filter ---
+def _calibrate_args(p: argparse.ArgumentParser) -> None:
+    from .calibrate_filter import DEFAULT_THRESHOLDS
+
+    p.add_argument("--seeds", default="1,2", help="calibration seeds (never 0, the tables' seed)")
+    p.add_argument("--trials", type=_positive_int, default=1000, help="trials per seed")
+    p.add_argument("--thresholds", default=",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS))
+    p.add_argument("--tolerance", type=float, default=0.005,
+                   help="allowed collision rate above SLIDE's own (0.005 = half a point)")
+    p.add_argument("--out", default="paper_results/slide_filter_calibration.md")
+
+
+def _calibrate(a: argparse.Namespace) -> None:
+    from slide.io import atomic_write_text
+
+    from .calibrate_filter import FILTER_FILE, calibrate, sweep_table
+
+    try:
+        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+        thresholds = [float(t) for t in a.thresholds.split(",") if t.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds and --thresholds must be comma-separated numbers, got {a.seeds!r}, "
+                         f"{a.thresholds!r}") from None
+    command = (f"slide calibrate-filter --seeds {a.seeds} --trials {a.trials} --thresholds {a.thresholds} "
+               f"--tolerance {a.tolerance:g}")
+    rec = calibrate(seeds, a.trials, thresholds, a.tolerance, command=command)
+    md = ["# SLIDE filter: threshold calibration", "",
+          f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
+          f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.", "",
+          f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{FILTER_FILE}`.", "",
+          sweep_table(rec), "", f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.", ""]
+    atomic_write_text(a.out, "\n".join(md))
+    print("\n".join(md))
 
 
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], None]]
@@ -82,6 +131,8 @@ COMMANDS: list[Command] = [
     ("evaluate", "closed-loop evaluation of methods against a simulated human", _evaluate_args, _evaluate),
     ("bench", "simulator, controller and evaluation benchmarks", _bench_args, _bench),
     ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
+    ("calibrate-filter", "choose the SLIDE value filter's threshold on calibration seeds", _calibrate_args,
+     _calibrate),
 ]
 from . import cmd_predictors as _cp  # noqa: E402  (issue 4: data and behaviour predictors)
 

@@ -39,13 +39,16 @@ def _learned(method: str) -> MethodFactory:
 
 
 def _slide_filter(scene: Scene):
-    """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are safe."""
+    """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are
+    safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run)."""
     from safefilters.interface import Filtered
     from slide.deploy import LearnedValueFilter
     from slide.train_policy import load_policy
 
+    from .calibrate_filter import load_filter_config
+
     solver, game = load_policy("slide")
-    return Filtered(NominalController(scene), LearnedValueFilter(solver, game))
+    return Filtered(NominalController(scene), LearnedValueFilter(solver, game, load_filter_config()[0]))
 
 
 # name -> factory; learned methods load their shipped checkpoints when built

@@ -144,8 +144,11 @@ def embed_in_readme(readme: Path, text: str, name: str = "table1") -> None:
         atomic_write_text(readme, head + start + "\n" + text.strip() + "\n" + end + rest.split(end, 1)[1])
 
 
-def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0, progress: bool | None = None) -> dict:
-    """Regenerate every table and figure whose checkpoints are present; return the run's record."""
+def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0, progress: bool | None = None,
+              retrain_wall_time_s: dict[str, float] | None = None) -> dict:
+    """Regenerate every table and figure whose checkpoints are present; return the run's record.
+
+    `retrain_wall_time_s`: the stage times of a `--retrain` that produced the checkpoints."""
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,6 +162,8 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
     meta = {"command": r.command, "commit": r.commit, "seed": seed, "trials": trials,
             "wall_time_s": round(time.perf_counter() - t0, 1), "step_wall_time_s": timings,
             "skipped": r.skipped, "torch_threads": torch.get_num_threads()}
+    if retrain_wall_time_s is not None:
+        meta["retrain_wall_time_s"] = retrain_wall_time_s
     atomic_write_text(out / "reproduce_meta.json", json.dumps(meta, indent=2) + "\n")
     print((out / "table1_closed_loop.md").read_text())
     for what, why in r.skipped.items():

@@ -1,0 +1,93 @@
+"""`slide calibrate-filter`: choose the SLIDE value filter's threshold on calibration seeds.
+
+The filter keeps NoSafety's torque while SLIDE's worst-case value of it is at most a threshold.
+Threshold 0 is the value's own sign; a learned value is only approximately right, so the
+threshold is chosen, never on the evaluation seed: on calibration seeds (default 1 and 2) every
+candidate runs against the influenceable human, and the largest threshold (the least
+intervention) whose collision rate is at most SLIDE's own plus `tolerance` wins. The choice, the
+sweep and the command are written beside the SLIDE checkpoint (`filter.json`), which the
+"slide-filter" method reads; without that file it uses threshold 0 and says so.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from safefilters.interface import Filtered
+from safefilters.value_filter import ValueFilterConfig
+from slide.deploy import LearnedValueFilter
+from slide.io import atomic_write_text, git_commit
+from slide.nominal import NominalController
+from slide.scene import Scene
+from slide.train_policy import SHIPPED, load_policy
+
+from .evaluate import Trials, run_closed_loop
+from .tables import summarise_outcomes
+
+FILTER_FILE = SHIPPED / "slide" / "filter.json"
+DEFAULT_THRESHOLDS = (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1, 0.2)
+
+
+def load_filter_config(path: Path = FILTER_FILE) -> tuple[ValueFilterConfig, str]:
+    """The calibrated config and where it came from (a missing file gives threshold 0)."""
+    if not path.is_file():
+        return ValueFilterConfig(), f"threshold 0 (uncalibrated: run `slide calibrate-filter` to write {path})"
+    rec = json.loads(path.read_text())
+    return ValueFilterConfig(threshold=float(rec["threshold"])), f"threshold {rec['threshold']} from {path}"
+
+
+def choose_threshold(sweep: dict[float, dict], reference_collision: float, tolerance: float) -> tuple[float, bool]:
+    """(threshold, feasible): the largest threshold whose collision rate is within `tolerance` of
+    the reference; if none is, the smallest threshold tried (the most cautious) and False."""
+    allowed = [th for th, r in sweep.items() if r["collision_rate"] <= reference_collision + tolerance]
+    return (max(allowed), True) if allowed else (min(sweep), False)
+
+
+def calibrate(seeds: list[int], trials: int, thresholds: list[float], tolerance: float,
+              out: Path = FILTER_FILE, command: str = "slide calibrate-filter") -> dict:
+    if 0 in seeds:
+        raise ValueError("seed 0 is the evaluation seed of the tables; calibrate on other seeds")
+    if not thresholds:
+        raise ValueError("no thresholds to try")
+    t0 = time.perf_counter()
+    scene = Scene()
+    solver, game = load_policy("slide")
+    batches = [Trials.sample(scene, trials, s) for s in seeds]
+
+    def rates(make) -> dict:
+        rows = [summarise_outcomes(run_closed_loop(scene, make(), "influenceable", b, progress=False), scene.config.dt)
+                for b in batches]
+        return {k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in rows[0]} | {
+            "intervention_share": float(np.mean([r.get("intervention_share", 0.0) for r in rows]))}
+
+    from slide.deploy import PolicyController
+
+    reference = rates(lambda: PolicyController(solver, game))
+    sweep = {}
+    for th in sorted(thresholds):
+        sweep[th] = rates(lambda th=th: Filtered(NominalController(scene),
+                                                 LearnedValueFilter(solver, game, ValueFilterConfig(threshold=th))))
+    chosen, feasible = choose_threshold(sweep, reference["collision_rate"], tolerance)
+    rec = {"threshold": chosen, "rule": f"largest threshold with collision rate <= SLIDE's + {tolerance:g} "
+                                        f"on the calibration seeds (else the smallest tried)",
+           "feasible": feasible, "seeds": seeds, "trials_per_seed": trials, "slide": reference,
+           "sweep": {f"{th:g}": r for th, r in sweep.items()}, "command": command, "commit": git_commit(),
+           "wall_time_s": round(time.perf_counter() - t0, 1)}
+    atomic_write_text(out, json.dumps(rec, indent=2) + "\n")
+    return rec
+
+
+def sweep_table(rec: dict) -> str:
+    """The calibration sweep as Markdown."""
+    lines = ["| Threshold | Collision | Completion | Time (s) | Intervention share |", "|---|---|---|---|---|"]
+    s = rec["slide"]
+    lines.append(f"| SLIDE policy (reference) | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% "
+                 f"| {s['completion_time_mean']:.2f} | - |")
+    for th, r in rec["sweep"].items():
+        mark = " (chosen)" if float(th) == rec["threshold"] else ""
+        lines.append(f"| {th}{mark} | {100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% "
+                     f"| {r['completion_time_mean']:.2f} | {100 * r['intervention_share']:.1f}% |")
+    return "\n".join(lines)

@@ -1,0 +1,135 @@
+"""`slide reproduce --retrain`: the whole pipeline from nothing, then the tables.
+
+data -> marginal and CBP predictors -> Robust-RA, Marginal-RA and SLIDE -> the SLIDE filter's
+threshold -> `slide reproduce`.
+Each stage is the CLI command a user would type (so its checkpoint's meta records exactly that
+command), run as a subprocess, at most `jobs` at a time, each as soon as what it needs exists.
+Before anything runs, the plan is printed with an estimate of every stage and of the whole.
+An interrupted retrain started again resumes the policy runs from their checkpoints.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from slide.train_policy import SHIPPED, SOLVERS
+from slide.train_predictor import TrainConfig
+
+# Fallback rates (whole-run gradient steps per second, one thread, 2-core machine) for when no
+# shipped meta.json records a measured one; each is the measured rate of an earlier run.
+FALLBACK_STEPS_PER_S = {"robust-ra": 25.0, "marginal-ra": 14.0, "slide": 10.0}
+
+
+@dataclass
+class Stage:
+    name: str
+    argv: list[str]
+    needs: list[str] = field(default_factory=list)
+    estimate_s: float = 60.0
+
+
+def policy_rate(method: str) -> float:
+    """Measured gradient steps per second of the shipped run, else the fallback."""
+    meta = SHIPPED / method / "meta.json"
+    try:
+        rate = float(json.loads(meta.read_text())["grad_steps_per_s"])
+        return rate if rate > 0 else FALLBACK_STEPS_PER_S[method]
+    except (OSError, KeyError, ValueError):
+        return FALLBACK_STEPS_PER_S[method]
+
+
+def plan_stages(run_root: Path, data: Path) -> list[Stage]:
+    slide = [sys.executable, "-m", "comparisons.cli"]
+    predictor_s = TrainConfig().max_minutes * 60  # each predictor stops at its cap or earlier
+    stages = [Stage("data", slide + ["data", "--trajectories", "3000", "--seed", "0", "--out", str(data)],
+                    estimate_s=30)]
+    for kind in ("marginal", "cbp"):
+        stages.append(Stage(f"predictor-{kind}", slide + ["train-predictor", "--kind", kind, "--data", str(data)],
+                            ["data"], predictor_s))
+    for method, needs in (("robust-ra", []), ("marginal-ra", ["predictor-marginal"]), ("slide", ["predictor-cbp"])):
+        run_dir = run_root / method
+        argv = slide + ["train-policy", "--method", method, "--run-dir", str(run_dir)]
+        if (run_dir / "checkpoint.pt").is_file():
+            argv.append("--resume")
+        stages.append(Stage(method, argv, needs, SOLVERS[method].total_steps / policy_rate(method)))
+    stages.append(Stage("slide-filter", slide + ["calibrate-filter"], ["slide"], 120))
+    return stages
+
+
+def schedule(stages: list[Stage], jobs: int) -> dict[str, tuple[float, float]]:
+    """(start, end) of each stage, estimated, when stages start in list order as soon as their
+    needs are done and a job slot is free."""
+    done: dict[str, tuple[float, float]] = {}
+    running: list[tuple[float, str]] = []
+    now, todo = 0.0, list(stages)
+    while todo:
+        ready = [s for s in todo if all(n in done and done[n][1] <= now for n in s.needs)]
+        if ready and len(running) < jobs:
+            s = ready[0]
+            todo.remove(s)
+            done[s.name] = (now, now + s.estimate_s)
+            running.append((now + s.estimate_s, s.name))
+            continue
+        running.sort()
+        now = running.pop(0)[0]
+    return done
+
+
+def _fmt(seconds: float) -> str:
+    return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
+
+
+def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False) -> dict[str, float]:
+    """Run every stage (at most `jobs` at once); return the measured wall time of each."""
+    if jobs <= 0:
+        raise ValueError(f"jobs must be a positive integer, got {jobs}")
+    root = Path(run_root)
+    data = root / "data" / "train.pt"
+    stages = plan_stages(root, data)
+    est = schedule(stages, jobs)
+    total = max(e for _, e in est.values())
+    print(f"slide reproduce --retrain: {len(stages)} stages, at most {jobs} at a time; estimated "
+          f"{_fmt(total)} before the tables (the tables take about 1 min more):")
+    for s in stages:
+        start, end = est[s.name]
+        print(f"  {s.name:<20} ~{_fmt(s.estimate_s):>7}  (from ~{_fmt(start)})  {' '.join(s.argv[3:])}")
+    print(f"logs: {root}/logs/<stage>.log", flush=True)
+    if dry_run:
+        return {}
+    return run_stages(stages, jobs, root / "logs")
+
+
+def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float]:
+    """Run the stages as subprocesses, at most `jobs` at once, each once its needs are done;
+    stop them all at the first failure, naming it and its log."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
+    pending, running, finished = list(stages), {}, {}
+    t0 = time.perf_counter()
+    while pending or running:
+        for s in [s for s in pending if all(n in finished for n in s.needs)][:max(0, jobs - len(running))]:
+            pending.remove(s)
+            log = open(log_dir / f"{s.name}.log", "w")
+            running[s.name] = (subprocess.Popen(s.argv, stdout=log, stderr=subprocess.STDOUT, env=env),
+                               time.perf_counter(), log)
+            print(f"[{_fmt(time.perf_counter() - t0)}] started {s.name}", flush=True)
+        time.sleep(1.0)
+        for name, (proc, t_start, log) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            log.close()
+            del running[name]
+            if proc.returncode != 0:
+                for other, _, other_log in running.values():
+                    other.terminate()
+                    other_log.close()
+                raise RuntimeError(f"stage {name} failed (exit {proc.returncode}); see {log_dir}/{name}.log. "
+                                   f"Run `slide reproduce --retrain` again to resume the policy runs.")
+            finished[name] = round(time.perf_counter() - t_start, 1)
+            print(f"[{_fmt(time.perf_counter() - t0)}] finished {name} in {_fmt(finished[name])}", flush=True)
+    return finished
