@@ -18,7 +18,7 @@ import torch
 
 from .config import SceneConfig
 from .games import ArmGame, ResetConfig
-from .nominal import nominal_plan
+from .nominal import CompiledStep, nominal_plan, nominal_step
 from .predictors import BehaviorPredictor, make_features
 from .scene import OBS_DIM, STATE_DIM
 
@@ -38,8 +38,11 @@ class BeliefGame(ArmGame):
     obs_dim = OBS_DIM + BELIEF_DIM
 
     def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
-                 reset: ResetConfig = ResetConfig()):
+                 reset: ResetConfig = ResetConfig(), compile_plan: bool = False):
         super().__init__(scene_config, reset)
+        # the 2 s plan is most of a SLIDE step's cost; training compiles it (same numbers, ~7x faster)
+        step = nominal_step(self.scene, PLAN_SUBSTEPS)
+        self._plan_step = CompiledStep(step) if compile_plan else step
         self.predictor = predictor.eval().requires_grad_(False)
         self.hist = predictor.config.history_steps
         self.plan_steps = predictor.config.plan_steps
@@ -48,13 +51,13 @@ class BeliefGame(ArmGame):
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
-    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR) -> "BeliefGame":
+    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, compile_plan: bool = False) -> "BeliefGame":
         from .train_predictor import load_predictor
 
         kind = PREDICTOR_FOR[method]
         game = ArmGame()  # for the scene the checkpoint is checked against
         predictor = load_predictor(Path(directory) / f"{kind}.pt", game.scene, kind)
-        return cls(predictor)
+        return cls(predictor, compile_plan=compile_plan)
 
     def config_dict(self) -> dict:
         return super().config_dict() | {"predictor": self.predictor.config.to_dict(),
@@ -103,7 +106,7 @@ class BeliefGame(ArmGame):
         integration diverged (it did before the scene had joint speed limits, with the forearm
         spinning at tens of rad/s under random exploration torques) hold the current end
         effector instead, so no NaN can reach the replay buffer."""
-        plan = nominal_plan(self.scene, x, self.plan_steps, substeps=PLAN_SUBSTEPS)
+        plan = nominal_plan(self.scene, x, self.plan_steps, step=self._plan_step)
         bad = ~torch.isfinite(plan).flatten(1).all(1)
         if bad.any():
             plan[bad] = self.scene.end_effectors(x[bad])[0][:, None].expand(-1, self.plan_steps, -1).to(plan.dtype)

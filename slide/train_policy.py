@@ -32,12 +32,10 @@ ARM_SOLVER = SolverConfig(
     pretrain_robot_steps=15_000, pretrain_adversary_steps=5_000, alternate_steps=30_000,
     adversary_block=2_500, robot_block=2_500, eval_envs=256, log_every=1_000, checkpoint_every=2_500,
 )
-# The belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s
-# nominal plan per step), so within the same wall-time bar they get fewer gradient steps.
-BELIEF_SOLVER = replace(ARM_SOLVER, pretrain_robot_steps=8_000, pretrain_adversary_steps=3_000,
-                        alternate_steps=9_000, adversary_block=1_500, robot_block=1_500,
-                        gamma_anneal_steps=15_000)
-SOLVERS = {"robust-ra": ARM_SOLVER, "marginal-ra": BELIEF_SOLVER, "slide": BELIEF_SOLVER}
+# One schedule for all three methods, so their tables compare policies trained equally long. The
+# belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s nominal
+# plan, compiled in training), but fit the 90-minute bar at this size (benchmarks.md).
+SOLVERS = {"robust-ra": ARM_SOLVER, "marginal-ra": ARM_SOLVER, "slide": ARM_SOLVER}
 # tiny sizes for tests and smoke runs
 QUICK_SOLVER = replace(ARM_SOLVER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
                        batch_size=64, pretrain_robot_steps=40, pretrain_adversary_steps=20, alternate_steps=40,
@@ -51,14 +49,16 @@ def check_method(method: str) -> str:
     return method
 
 
-def make_game(method: str):
-    """The game each method is trained on."""
+def make_game(method: str, training: bool = False):
+    """The game each method is trained on; `training` compiles SLIDE's nominal plan (unless the
+    environment sets SLIDE_NO_COMPILE=1), which pays off over a training run but not a test."""
     check_method(method)
     if method == "robust-ra":
         return ArmGame()
     from .belief_games import BeliefGame  # Marginal-RA and SLIDE need the trained predictors
 
-    return BeliefGame.for_method(method)
+    compile_plan = training and method == "slide" and os.environ.get("SLIDE_NO_COMPILE") != "1"
+    return BeliefGame.for_method(method, compile_plan=compile_plan)
 
 
 def train_command(method: str) -> str:
@@ -76,7 +76,7 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
     ckpt, log = run / "checkpoint.pt", run / "metrics.jsonl"
-    game = make_game(method)
+    game = make_game(method, training=not (quick or export_only))
     if resume:
         if not ckpt.is_file():
             raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (start with `{train_command(method)}`)")

@@ -113,3 +113,22 @@ def test_cbp_game_stays_finite_under_random_torques():
         assert torch.isfinite(game.observe(s)).all() and torch.isfinite(lo).all() and torch.isfinite(hi).all()
         u = torch.rand(256, 2, generator=gen) * 40 - 20
         s = game.step(s, u, lo + torch.rand(256, 2, generator=gen) * (hi - lo))
+
+
+def test_compiled_plan_step_falls_back_to_eager_loudly(scene):
+    import warnings
+
+    from slide.nominal import CompiledStep, nominal_plan, nominal_step
+
+    def broken_compiler(f):
+        def run(*a):
+            raise RuntimeError("no C++ compiler")
+        return run
+
+    step = CompiledStep(nominal_step(scene, 4), compiler=broken_compiler)
+    x = scene.sample_initial_states(3, torch.Generator().manual_seed(0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = nominal_plan(scene, x, 5, step=step)
+    assert sum("running it eagerly" in str(w.message) for w in caught) == 1  # warned once, not per step
+    torch.testing.assert_close(plan, nominal_plan(scene, x, 5, substeps=4), rtol=0, atol=0)
