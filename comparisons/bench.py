@@ -99,6 +99,61 @@ def bench_solver(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
+def bench_games(quick: bool) -> list[tuple[str, str]]:
+    """One training env step of each game (step, observation, adversary box, margins) at the
+    solver's batch; the belief games with an untrained predictor of the right shape (the cost
+    does not depend on the weights), SLIDE's plan eager and, at full size, compiled."""
+    from slide.belief_games import BeliefGame
+    from slide.games import ArmGame
+    from slide.predictors import BehaviorPredictor, PredictorConfig
+    from slide.train_policy import ARM_SOLVER
+
+    n = ARM_SOLVER.n_envs
+    games = [("Robust-RA (arm game)", ArmGame()),
+             ("Marginal-RA (belief game, marginal predictor)", BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")))),
+             ("SLIDE (belief game, CBP + 2 s nominal plan, eager)", BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp"))))]
+    if not quick:
+        games.append(("SLIDE (belief game, CBP + 2 s nominal plan, compiled as in training)",
+                      BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), compile_plan=True)))
+    rows = []
+    for what, game in games:
+        state = game.reset(n, torch.Generator().manual_seed(0))
+        u = torch.zeros(n, 2)
+
+        def one():
+            s = game.step(state, u, u)
+            game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
+
+        if getattr(game, "_plan_step", None) is not None and not quick:
+            one()  # compile (if compiled) outside the timing
+        dt = _median_time(one, 3 if quick else 20)
+        rows.append((f"game step, {what}, {n} envs", f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.1f} ms/step)"))
+    return rows
+
+
+def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
+    """What the shipped training runs measured (their meta.json): wall time, rates, time split."""
+    import json
+
+    from slide.train_policy import POLICY_METHODS, SHIPPED
+
+    rows = []
+    for method in POLICY_METHODS:
+        meta_path = SHIPPED / method / "meta.json"
+        if not meta_path.is_file():
+            rows.append((method, f"no {meta_path}"))
+            continue
+        m = json.loads(meta_path.read_text())
+        wall = m["wall_time_s"]
+        split = m.get("time_split_s") or {}
+        parts = ", ".join(f"{k} {100 * v / wall:.0f}%" for k, v in sorted(split.items(), key=lambda kv: -kv[1]))
+        rows.append((f"`{m['command']}` (shipped run)",
+                     f"{m['grad_steps']:,} gradient steps in {wall / 60:.1f} min: "
+                     f"{m['grad_steps'] / wall:.1f} gradient steps/s, {m['env_steps'] / wall:,.0f} env steps/s"
+                     + (f"; time: {parts}" if parts else "")))
+    return rows
+
+
 SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Simulator", bench_simulator),
     ("Nominal controller", bench_nominal),
@@ -106,6 +161,8 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Safe Set Algorithm", bench_ssa),
     ("Behaviour predictor", bench_predictor),
     ("Reach-avoid solver", bench_solver),
+    ("Training games", bench_games),
+    ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),
 ]
 
 
