@@ -19,6 +19,10 @@ Two parts, kept apart (SPARK-style: the safety index is a monitor, the filter on
   updated and warm-started. `ssa_cvxpy_problem` builds the same QP in cvxpy for users who want to
   add their own constraints.
 
+The Lie derivatives are those of the rigid-body arm. An arm's drive speed limit
+(`ArmParams.max_joint_speed`) is not modelled: it only bites at the limit, where the QP's answer
+is usually a brake (which the limit never blocks); this is part of what makes this SSA "naive".
+
 Lie derivatives (what is kept). Let p(s) be the witness point on the robot link and h(t) the one on
 the obstacle link, r = p − h, d = |r|, n = r / d, v = ṗ − ḣ (at fixed s, t). Then
 

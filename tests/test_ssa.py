@@ -74,10 +74,16 @@ def _coast_torque(arm, x: torch.Tensor) -> torch.Tensor:
 
 
 def _rollout(x: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Both arms simulated for dt (negative: backwards) with the scene's RK4; obstacle coasting."""
+    """Both arms simulated for dt (negative: backwards) with the scene's RK4; obstacle coasting.
+
+    The index models the rigid-body arm: the drives' joint speed limit (which these random
+    speeds exceed) is not part of φ̇, so it is left out of the reference too."""
+    from dataclasses import replace
+
     xt, ut = torch.as_tensor(x), torch.as_tensor(u)
-    xr = TorchArm(ROBOT).step(xt[:, :4], ut, dt, 4)
-    xo = TorchArm(HUMAN).step(xt[:, 4:], _coast_torque(HUMAN, xt[:, 4:]), dt, 4)
+    xr = TorchArm(replace(ROBOT, max_joint_speed=None)).step(xt[:, :4], ut, dt, 4)
+    human = replace(HUMAN, max_joint_speed=None)
+    xo = TorchArm(human).step(xt[:, 4:], _coast_torque(human, xt[:, 4:]), dt, 4)
     return xr.numpy(), xo.numpy()
 
 
