@@ -30,13 +30,14 @@ class HumanConfig:
 class SceneConfig:
     """Two 2-link arms facing each other across a table, four objects between them."""
 
-    # A speed-limited collaborative robot (0.75 rad/s no-load joint speed: it needs 1.5-2 s to reach
-    # an object, so it cannot simply outrun the person) facing a person whose joints are limited
-    # to human-like speeds (3 rad/s; the simulated human's own reaching peaks near 2 rad/s).
+    # Both arms' joints are speed-limited to 1 rad/s (a collaborative robot's drives; a person's
+    # reaching at a deliberate pace), so neither can outrun the other: the robot's time-optimal
+    # reach takes about 1.2 s, and against a faster person (3 rad/s, measured) no object can be
+    # reached robustly at all, while an unlimited 20 N·m robot reached any in 0.35 s unopposed.
     robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
-                                 max_joint_speed=(0.75, 0.75))
+                                 max_joint_speed=(1.0, 1.0))
     human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
-                                 max_joint_speed=(3.0, 3.0))
+                                 max_joint_speed=(1.0, 1.0))
     objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close

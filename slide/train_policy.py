@@ -28,9 +28,9 @@ SHIPPED = Path("paper_results/checkpoints")
 # wall-time bars of the issues decide the sizes (see DESIGN.md Sec. 6 and the benchmark file).
 ARM_SOLVER = SolverConfig(
     hidden=256, depth=3, n_envs=128, buffer_size=500_000, learning_starts=20_000, batch_size=256,
-    lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=30_000,
-    pretrain_robot_steps=15_000, pretrain_adversary_steps=5_000, alternate_steps=30_000,
-    adversary_block=2_500, robot_block=2_500, eval_envs=256, log_every=1_000, checkpoint_every=2_500,
+    lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=25_000,
+    pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000, alternate_steps=24_000,
+    adversary_block=2_000, robot_block=2_000, eval_envs=256, log_every=1_000, checkpoint_every=2_000,
 )
 # One schedule for all three methods, so their tables compare policies trained equally long. The
 # belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s nominal
