@@ -14,6 +14,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
     p.add_argument("--export-only", action="store_true",
                    help="with --resume: export the run's last checkpoint without training further")
+    p.add_argument("--extend", type=int, default=0, metavar="STEPS",
+                   help="with --resume: lengthen the alternating phase by STEPS gradient steps")
 
 
 def run(a: argparse.Namespace) -> None:
@@ -25,6 +27,6 @@ def run(a: argparse.Namespace) -> None:
     if a.export_only and not a.resume:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
     meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command,
-                        export_only=a.export_only)
+                        export_only=a.export_only, extend=a.extend)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

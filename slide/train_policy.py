@@ -67,11 +67,14 @@ def train_command(method: str) -> str:
 
 def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
                  resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
-                 progress: bool = True, command: str | None = None, export_only: bool = False) -> dict:
+                 progress: bool = True, command: str | None = None, export_only: bool = False,
+                 extend: int = 0) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     `export_only` (with `resume`) exports the run's last checkpoint as it stands, e.g. a run cut
-    short by a time limit; its meta then records fewer gradient steps than the schedule's."""
+    short by a time limit; its meta then records fewer gradient steps than the schedule's.
+    `extend` (with `resume`) lengthens the alternating phase by that many gradient steps, as if
+    the run had been scheduled that long from the start."""
     check_method(method)
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
@@ -81,7 +84,11 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         if not ckpt.is_file():
             raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (start with `{train_command(method)}`)")
         solver = ReachAvoidSolver.resume(ckpt, game)
+        if extend:
+            solver.extend(extend)
     else:
+        if extend:
+            raise ValueError("--extend continues an existing run: pass --resume too")
         if ckpt.exists():
             raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
         run.mkdir(parents=True, exist_ok=True)

@@ -205,6 +205,25 @@ def test_resume_reproduces_an_uninterrupted_run(tmp_path):
     assert len(rec_a) == cfg.total_steps // cfg.log_every
 
 
+def test_extended_run_equals_a_run_scheduled_that_long(tmp_path):
+    game = DoubleIntegratorGame()
+    # the short schedule ends on a log boundary, so the two runs' logs aggregate the same steps
+    long = ReachAvoidSolver(game, tiny_config(alternate_steps=80, log_every=20))
+    rec_long = long.train(progress=False)
+    short = ReachAvoidSolver(game, tiny_config(alternate_steps=40, log_every=20))
+    rec_short = short.train(checkpoint_path=tmp_path / "run.pt", progress=False)
+    extended = ReachAvoidSolver.resume(tmp_path / "run.pt", game)
+    extended.extend(40)
+    rec_ext = extended.train(progress=False)
+    assert extended.grad_steps == long.grad_steps == 120 and extended.cfg == long.cfg
+    for a, b in zip(_all_params(long), _all_params(extended), strict=True):
+        assert torch.equal(a, b)
+    drop_time = lambda recs: [{k: v for k, v in r.items() if k not in ("wall_time_s", "time_split_s")} for r in recs]  # noqa: E731
+    assert drop_time(rec_long) == drop_time(rec_short + rec_ext)
+    with pytest.raises(ValueError, match="positive"):
+        extended.extend(0)
+
+
 def test_save_load_roundtrip_without_game(tmp_path):
     game = DoubleIntegratorGame()
     s = ReachAvoidSolver(game, tiny_config(pretrain_robot_steps=10, pretrain_adversary_steps=0,

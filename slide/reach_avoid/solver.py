@@ -796,6 +796,14 @@ class ReachAvoidSolver:
         """Load an interrupted run to continue it with ``train()``."""
         return cls.load(path, game=game)
 
+    def extend(self, steps: int) -> None:
+        """Lengthen the alternating phase by ``steps``. Nothing before the old end depends on the
+        schedule's length, so a run extended and resumed ends exactly where a run scheduled that
+        long from the start would (a test checks this)."""
+        if steps <= 0:
+            raise ValueError(f"extend needs a positive number of gradient steps, got {steps}")
+        self.cfg = dataclasses.replace(self.cfg, alternate_steps=self.cfg.alternate_steps + int(steps))
+
 
 # ---------------------------------------------------------------------- micro-benchmark
 class _LinearGame:
