@@ -85,14 +85,18 @@ def test_observation_layout():
 
 
 def test_speed_limit_clips_each_substep_and_leaves_slow_motion_alone():
-    """Closed form: one substep below the limit is plain RK4; above it the speed is exactly ±ω."""
+    """Closed form: a substep well below the limit is plain RK4; one that starts at the limit ends
+    exactly at ±ω, having moved each joint by at most ω·h."""
     p, free = ArmParams(max_joint_speed=(0.75, 0.75)), ArmParams()
-    x = torch.tensor([[0.3, 0.5, 0.1, -0.2], [0.3, 0.5, 0.74, -0.74]], dtype=torch.float64)
+    x = torch.tensor([[0.3, 0.5, 0.1, -0.2], [0.3, 0.5, 0.75, -0.75]], dtype=torch.float64)
     u = torch.tensor([[1.0, -1.0], [20.0, -20.0]], dtype=torch.float64)
-    limited, plain = TorchArm(p).step(x, u, 0.0125), TorchArm(free).step(x, u, 0.0125)
+    h = 0.0125
+    limited, plain = TorchArm(p).step(x, u, h), TorchArm(free).step(x, u, h)
     torch.testing.assert_close(limited[0], plain[0], rtol=0, atol=0)
     assert plain[1, 2] > 0.75 and plain[1, 3] < -0.75
-    torch.testing.assert_close(limited[1], torch.cat([plain[1, :2], torch.tensor([0.75, -0.75], dtype=torch.float64)]))
+    torch.testing.assert_close(limited[1, 2:], torch.tensor([0.75, -0.75], dtype=torch.float64), rtol=0, atol=0)
+    moved = (limited[1, :2] - x[1, :2]).abs()
+    assert torch.all(moved <= 0.75 * h + 1e-15) and torch.all(moved > 0.7 * h)
 
 
 def test_speed_limited_arm_cannot_be_driven_past_its_no_load_speed():
