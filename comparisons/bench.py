@@ -128,6 +128,10 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
             one()  # compile (if compiled) outside the timing
         dt = _median_time(one, 3 if quick else 20)
         rows.append((f"game step, {what}, {n} envs", f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.1f} ms/step)"))
+    gen = torch.Generator().manual_seed(1)
+    dt = _median_time(lambda: games[0][1].reset(5, gen), 5 if quick else 50)
+    rows.append(("reset of 5 finished envs (rejection sampling, 8 candidates per state and round)",
+                 f"{dt * 1e3:.1f} ms/call"))
     return rows
 
 

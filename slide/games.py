@@ -16,6 +16,9 @@ from .config import SceneConfig
 from .scene import OBS_DIM, STATE_DIM, Scene
 
 Tensor = torch.Tensor
+# rejection-sampling candidates per reset state and round: a training step resets a few envs, and
+# one round of 8 candidates costs far less than the several rounds of one (measured in bench)
+RESET_OVERSAMPLE = 8
 
 
 @dataclass(frozen=True)
@@ -57,10 +60,10 @@ class ArmGame:
     def reset(self, n: int, generator: torch.Generator) -> Tensor:
         c = self.reset_config
         broad = torch.rand(n, generator=generator) < c.broad_share
-        x = self.scene.sample_initial_states(n, generator)
+        x = self.scene.sample_initial_states(n, generator, RESET_OVERSAMPLE)
         nb = int(broad.sum())
         if nb:
-            xb = self._broad_scene.sample_initial_states(nb, generator)
+            xb = self._broad_scene.sample_initial_states(nb, generator, RESET_OVERSAMPLE)
             xb[:, [2, 3, 6, 7]] = c.broad_velocity_std * torch.randn(nb, 4, generator=generator, dtype=xb.dtype)
             for arm, cols in ((self.scene.robot, [2, 3]), (self.scene.human, [6, 7])):  # reachable speeds only
                 if arm.speed_limit is not None:

@@ -129,23 +129,30 @@ class Scene:
         return torch.stack(depths, -1).max(dim=-1).values
 
     # --- initial conditions ---
-    def sample_initial_states(self, n: int, generator: torch.Generator) -> Tensor:
-        """Random collision-free configurations of both arms at rest, robot not yet at an object."""
+    def sample_initial_states(self, n: int, generator: torch.Generator, oversample: int = 1) -> Tensor:
+        """Random collision-free configurations of both arms at rest, robot not yet at an object.
+
+        Rejection sampling; `oversample` candidates per wanted state and round (the first valid
+        one is kept) trades a larger batch for fewer rounds. 1 is the evaluation's stream."""
         c = self.config
         out = torch.empty(n, STATE_DIM, dtype=torch.float64)
         todo = torch.arange(n)
+        k = int(oversample)
         for _ in range(1000):
             m = todo.numel()
-            u = torch.rand(m, 4, generator=generator, dtype=torch.float64)
+            u = torch.rand(m, k, 4, generator=generator, dtype=torch.float64).view(m * k, 4)
             sh, el = c.init_shoulder, c.init_elbow
             q = torch.stack([sh[0] + (sh[1] - sh[0]) * u[:, 0], el[0] + (el[1] - el[0]) * u[:, 1],
                              sh[0] + (sh[1] - sh[0]) * u[:, 2], el[0] + (el[1] - el[0]) * u[:, 3]], -1)
-            x = torch.zeros(m, STATE_DIM, dtype=torch.float64)
+            x = torch.zeros(m * k, STATE_DIM, dtype=torch.float64)
             x[:, [0, 1, 4, 5]] = q
             ok = ((self.min_capsule_distance(x) > c.init_clearance) & (self.target_margin(x) > 0.05)
-                  & (self.depth_into_table(x) <= c.init_max_depth))
-            out[todo[ok]] = x[ok]
-            todo = todo[~ok]
+                  & (self.depth_into_table(x) <= c.init_max_depth)).view(m, k)
+            found = ok.any(dim=1)
+            first = ok.to(torch.int8).argmax(dim=1)  # the first valid candidate of each row
+            x = x.view(m, k, STATE_DIM)[torch.arange(m), first]
+            out[todo[found]] = x[found]
+            todo = todo[~found]
             if todo.numel() == 0:
                 return out
         raise RuntimeError("could not sample collision-free initial states; check init ranges in SceneConfig")

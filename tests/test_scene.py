@@ -44,13 +44,23 @@ def test_observation_is_24d_robot_first(scene):
     np.testing.assert_allclose(obs[:, 20:22].numpy(), scene.end_effectors(x)[1].numpy())
 
 
-def test_initial_states_are_free_at_rest_and_seeded(scene):
-    a = scene.sample_initial_states(300, torch.Generator().manual_seed(3))
-    b = scene.sample_initial_states(300, torch.Generator().manual_seed(3))
+@pytest.mark.parametrize("oversample", [1, 8])
+def test_initial_states_are_free_at_rest_and_seeded(scene, oversample):
+    a = scene.sample_initial_states(300, torch.Generator().manual_seed(3), oversample)
+    b = scene.sample_initial_states(300, torch.Generator().manual_seed(3), oversample)
     assert torch.equal(a, b)
     assert (a[:, [2, 3, 6, 7]] == 0).all()
     assert (scene.min_capsule_distance(a) > scene.config.init_clearance).all()
     assert (scene.target_margin(a) > 0).all()
+    assert (scene.depth_into_table(a) <= scene.config.init_max_depth).all()
+
+
+def test_oversampling_keeps_the_initial_state_distribution(scene):
+    """Both draw from the same constrained uniform law: compare moments over many states."""
+    a = scene.sample_initial_states(4000, torch.Generator().manual_seed(5), 1)[:, [0, 1, 4, 5]]
+    b = scene.sample_initial_states(4000, torch.Generator().manual_seed(6), 8)[:, [0, 1, 4, 5]]
+    se = (a.var(0) / 4000 + b.var(0) / 4000).sqrt()
+    assert ((a.mean(0) - b.mean(0)).abs() < 4 * se).all(), (a.mean(0), b.mean(0))
 
 
 def test_check_state_errors_name_the_problem():
