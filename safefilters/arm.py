@@ -28,8 +28,9 @@ class ArmParams:
     link_radius: float = 0.04
     torque_limit: tuple[float, float] = (20.0, 20.0)
     # rad/s per joint (None = unlimited): the drives hold each joint's speed within ±ω, as the
-    # safety-rated speed limit of a collaborative robot does. Applied after every integration
-    # substep; a torque-speed curve with this limit made the ODE too stiff for RK4 at 8 substeps.
+    # safety-rated speed limit of a collaborative robot does: positions advance at the limited
+    # speed inside each RK4 stage and speeds are clipped after every substep (a torque-speed curve
+    # with this limit made the ODE too stiff for RK4 at 8 substeps).
     max_joint_speed: tuple[float, float] | None = None
 
     @property
