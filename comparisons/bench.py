@@ -124,9 +124,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
             s = game.step(state, u, u)
             game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
 
-        if getattr(game, "_plan_step", None) is not None and not quick:
-            one()  # compile (if compiled) outside the timing
-        dt = _median_time(one, 3 if quick else 20)
+        dt = _median_time(one, 3 if quick else 20)  # its warm-up call compiles the compiled plan
         rows.append((f"game step, {what}, {n} envs", f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.1f} ms/step)"))
     gen = torch.Generator().manual_seed(1)
     dt = _median_time(lambda: games[0][1].reset(5, gen), 5 if quick else 50)

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from safefilters.arm import TORCH_OPS, limit_speed
+
 from .config import SceneConfig
 from .scene import OBS_DIM, STATE_DIM, Scene
 
@@ -66,8 +68,7 @@ class ArmGame:
             xb = self._broad_scene.sample_initial_states(nb, generator, RESET_OVERSAMPLE)
             xb[:, [2, 3, 6, 7]] = c.broad_velocity_std * torch.randn(nb, 4, generator=generator, dtype=xb.dtype)
             for arm, cols in ((self.scene.robot, [2, 3]), (self.scene.human, [6, 7])):  # reachable speeds only
-                if arm.speed_limit is not None:
-                    xb[:, cols] = torch.clamp(xb[:, cols], -arm.speed_limit, arm.speed_limit)
+                xb[:, cols] = limit_speed(xb[:, cols], arm.speed_limit, TORCH_OPS)
             x[broad] = xb
         return x
 

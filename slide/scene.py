@@ -46,7 +46,9 @@ class Scene:
         # enter the rigid-body dynamics; each half keeps its own speed limit), halving the op count
         self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == \
             (config.human.link_lengths, config.human.link_masses)
-        self._fused_limits: dict[int, Tensor | None] = {}
+        inf = torch.full((2,), torch.inf, dtype=torch.float64)
+        self._fused_limits = None if self.robot.speed_limit is None and self.human.speed_limit is None else \
+            tuple(a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
 
     # --- dynamics ---
     def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
@@ -65,14 +67,10 @@ class Scene:
 
     def _limits_for(self, n: int) -> Tensor | None:
         """Per-row joint speed limits (2n, 2) for the fused step: robot rows, then human rows."""
-        if n not in self._fused_limits:
-            if len(self._fused_limits) > 8:
-                self._fused_limits.clear()
-            inf = torch.full((2,), torch.inf, dtype=torch.float64)
-            r, h = (a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
-            both = torch.cat([r.expand(n, 2), h.expand(n, 2)])
-            self._fused_limits[n] = None if torch.isinf(both).all() else both
-        return self._fused_limits[n]
+        if self._fused_limits is None:
+            return None
+        r, h = self._fused_limits
+        return torch.cat([r.expand(n, 2), h.expand(n, 2)])
 
     # --- geometry ---
     def links(self, x: Tensor) -> tuple[Tensor, Tensor]:
