@@ -31,6 +31,10 @@ ARM_SOLVER = SolverConfig(
     lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=25_000,
     pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000, alternate_steps=24_000,
     adversary_block=2_000, robot_block=2_000, eval_envs=256, log_every=1_000, checkpoint_every=2_000,
+    # terminal values ±0.05 (m): without it the learned value was positive at 96% of start states
+    # (Robust-RA, seed 1) although the robot won 70% of rollouts; with it 74%, no start state with
+    # V <= 0 collided, and collisions fell from 6.8% to 5.5% (pilot, 1000 trials, seed 1)
+    terminal_margin=0.05,
 )
 # One schedule for all three methods, so their tables compare policies trained equally long. The
 # belief games cost more per environment step (a predictor forward and, for SLIDE, a 2 s nominal

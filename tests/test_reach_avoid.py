@@ -85,6 +85,25 @@ def test_backup_matches_hand_computed_values():
     torch.testing.assert_close(y, expected)
 
 
+def test_terminal_margin_moves_only_terminal_targets_away_from_zero():
+    # rows: continuing; reached (l <= 0); failed (g > 0); reached and failed in one step (failure wins)
+    l = torch.tensor([0.5, -0.01, 0.2, -0.02])
+    g = torch.tensor([-0.2, -0.3, 0.004, 0.001])
+    q = torch.tensor([-0.1, 5.0, -5.0, -5.0])
+    term = torch.tensor([False, True, True, True])
+    y = reach_avoid_target(l, g, q, term, gamma=0.9, terminal_margin=0.05)
+    expected = torch.tensor([0.05 - 0.09, -0.01 - 0.05, 0.2 + 0.05, 0.001 + 0.05])
+    torch.testing.assert_close(y, expected)
+    # the sign of every terminal target is the sign of max(l, g): the reach-avoid set is unchanged
+    plain = reach_avoid_target(l, g, q, term, gamma=0.9)
+    assert torch.equal(torch.sign(y[term]), torch.sign(plain[term]))
+
+
+def test_terminal_margin_is_validated():
+    with pytest.raises(ValueError, match="terminal_margin"):
+        tiny_config(terminal_margin=-0.1).validate()
+
+
 def test_backup_fixed_point_is_reach_avoid_value_for_gamma_one():
     # A state in the target that stays safe keeps V = l; one that will fail keeps V >= g.
     l, g = torch.tensor([-0.3, 0.4]), torch.tensor([-0.5, 0.2])
