@@ -31,18 +31,22 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="results JSON path")
     p.add_argument("--histogram", default=None, help="completion-time histogram PNG path")
+    p.add_argument("--policy-dir", action="append", default=None, metavar="METHOD=DIR",
+                   help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
+                        "instead of paper_results/checkpoints/; repeatable")
 
 
 def _evaluate(a: argparse.Namespace) -> None:
     from slide.humans import check_human_kind
     from slide.scene import Scene
 
-    from .methods import parse_methods
+    from .methods import parse_methods, parse_policy_dirs
     from .tables import evaluate_methods, print_table, save_histogram, write_results
 
     parse_methods(a.methods), check_human_kind(a.human)  # fail before any work
+    dirs = parse_policy_dirs(a.policy_dir)
     scene = Scene()
-    results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene)
+    results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
     print_table(results)
     if a.out:
         write_results(results, a.out)

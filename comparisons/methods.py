@@ -5,19 +5,20 @@ A method is a name and a factory `(scene) -> controller`; a controller maps a nu
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Callable
 
 from slide.nominal import NominalController
 from slide.scene import Scene
 
-MethodFactory = Callable[[Scene], object]
+MethodFactory = Callable[..., object]  # (scene, policy_dir=None) -> controller
 
 
-def _nosafety(scene: Scene):
+def _nosafety(scene: Scene, policy_dir=None):
     return NominalController(scene)
 
 
-def _ssa(scene: Scene):
+def _ssa(scene: Scene, policy_dir=None):
     from safefilters.interface import Filtered
     from safefilters.ssa import SSAConfig, SSAFilter
 
@@ -28,27 +29,29 @@ def _ssa(scene: Scene):
 def _learned(method: str) -> MethodFactory:
     """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
 
-    def factory(scene: Scene):
+    def factory(scene: Scene, policy_dir=None):
         from slide.deploy import PolicyController
         from slide.train_policy import load_policy
 
-        solver, game = load_policy(method)
+        solver, game = load_policy(method, policy_dir)
         return PolicyController(solver, game)
 
     return factory
 
 
-def _slide_filter(scene: Scene):
+def _slide_filter(scene: Scene, policy_dir=None):
     """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are
-    safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run)."""
+    safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run).
+    `policy_dir` swaps the SLIDE checkpoint (and reads its own filter.json if it has one)."""
     from safefilters.interface import Filtered
     from slide.deploy import LearnedValueFilter
     from slide.train_policy import load_policy
 
     from .calibrate_filter import load_filter_config
 
-    solver, game = load_policy("slide")
-    return Filtered(NominalController(scene), LearnedValueFilter(solver, game, load_filter_config()[0]))
+    solver, game = load_policy("slide", policy_dir)
+    config = load_filter_config(Path(policy_dir) / "filter.json")[0] if policy_dir else load_filter_config()[0]
+    return Filtered(NominalController(scene), LearnedValueFilter(solver, game, config))
 
 
 # name -> factory; learned methods load their shipped checkpoints when built
@@ -78,8 +81,27 @@ def parse_methods(spec: str | list[str]) -> list[str]:
     return names
 
 
-def build(name: str, scene: Scene):
-    return METHODS[parse_methods([name])[0]](scene)
+def build(name: str, scene: Scene, policy_dir: str | None = None):
+    """The controller of method `name`; `policy_dir` loads a learned method's checkpoint from
+    there (e.g. a run's export) instead of paper_results/checkpoints/."""
+    name = parse_methods([name])[0]
+    if policy_dir is not None and name not in NEEDS:
+        raise ValueError(f"{name} has no checkpoint to load: --policy-dir applies to {', '.join(NEEDS)}")
+    return METHODS[name](scene, policy_dir)
+
+
+def parse_policy_dirs(specs: list[str] | None) -> dict[str, str]:
+    """['robust-ra=runs/x/export', ...] -> {'robust-ra': 'runs/x/export'}, with clear errors."""
+    out: dict[str, str] = {}
+    for spec in specs or []:
+        method, sep, directory = spec.partition("=")
+        method = method.strip().lower()
+        if not sep or not directory:
+            raise ValueError(f"--policy-dir expects METHOD=DIR, got {spec!r}")
+        if method not in NEEDS:
+            raise ValueError(f"--policy-dir: {method!r} has no checkpoint; choose from {', '.join(NEEDS)}")
+        out[method] = directory
+    return out
 
 
 def missing_artifact(name: str) -> str | None:

@@ -16,17 +16,24 @@ from .paper_numbers import TABLE1
 
 
 def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: int,
-                     scene: Scene | None = None, progress: bool | None = None) -> tuple[dict, dict[str, Outcomes]]:
-    """Run each method on the same trials; return the results JSON object and per-trial outcomes."""
+                     scene: Scene | None = None, progress: bool | None = None,
+                     policy_dirs: dict[str, str] | None = None) -> tuple[dict, dict[str, Outcomes]]:
+    """Run each method on the same trials; return the results JSON object and per-trial outcomes.
+    `policy_dirs` maps a learned method to a checkpoint directory other than the shipped one."""
+    policy_dirs = policy_dirs or {}
     scene = scene or Scene()
     names = parse_methods(methods)
     batch = Trials.sample(scene, trials, seed)
     outcomes, rows = {}, {}
     for name in names:
-        out = run_closed_loop(scene, build(name, scene), human, batch, progress=progress, desc=name)
+        out = run_closed_loop(scene, build(name, scene, policy_dirs.get(name)), human, batch,
+                              progress=progress, desc=name)
         outcomes[name] = out
         rows[name] = summarise_outcomes(out, scene.config.dt)
-    return {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows}, outcomes
+    results = {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows}
+    if policy_dirs:
+        results["policy_dirs"] = dict(policy_dirs)
+    return results, outcomes
 
 
 def summarise_outcomes(out: Outcomes, dt: float) -> dict:

@@ -46,6 +46,32 @@ def test_rerun_without_resume_refuses_and_resume_continues(quick_policy):
     assert again["grad_steps"] == meta["grad_steps"]  # the schedule was already complete
 
 
+def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, scene):
+    from comparisons.methods import parse_policy_dirs
+    from comparisons.tables import evaluate_methods
+
+    out = str(quick_policy[0] / "out")
+    dirs = parse_policy_dirs([f"Robust-RA={out}"])
+    assert dirs == {"robust-ra": out}
+    results, outcomes = evaluate_methods("robust-ra", "influenceable", 6, 0, scene, progress=False, policy_dirs=dirs)
+    assert results["policy_dirs"] == dirs
+    # the same trials with that checkpoint loaded by hand give the same outcomes
+    from comparisons.evaluate import Trials, run_closed_loop
+    solver, game = load_policy("robust-ra", out)
+    by_hand = run_closed_loop(scene, PolicyController(solver, game), "influenceable", Trials.sample(scene, 6, 0),
+                              progress=False)
+    np.testing.assert_array_equal(outcomes["robust-ra"].end_step, by_hand.end_step)
+
+
+@pytest.mark.parametrize("spec, match", [("robust-ra", "METHOD=DIR"), ("ssa=x", "has no checkpoint"),
+                                         ("warp=x", "has no checkpoint")])
+def test_bad_policy_dir_specs_are_named(spec, match):
+    from comparisons.methods import parse_policy_dirs
+
+    with pytest.raises(ValueError, match=match):
+        parse_policy_dirs([spec])
+
+
 def test_missing_checkpoint_names_the_training_command(tmp_path):
     with pytest.raises(FileNotFoundError, match="slide train-policy --method robust-ra"):
         load_policy("robust-ra", tmp_path)
