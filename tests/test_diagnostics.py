@@ -1,0 +1,36 @@
+"""The diagnostic scripts' measurements against closed-form bounds."""
+import importlib.util
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from safefilters.arm import TorchArm
+
+_spec = importlib.util.spec_from_file_location(
+    "bound_binding_check", Path(__file__).resolve().parents[1] / "scripts" / "bound_binding_check.py")
+bound_binding_check = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bound_binding_check)
+
+
+def test_box_actions_are_the_corners_edges_and_centre():
+    lo, hi = torch.tensor([[-2.0, 0.0]]), torch.tensor([[4.0, 1.0]])
+    a = bound_binding_check.box_actions(lo, hi)[0]
+    assert a.shape == (9, 2)
+    assert {tuple(r) for r in a.tolist()} == {(x, y) for x in (-2.0, 1.0, 4.0) for y in (0.0, 0.5, 1.0)}
+
+
+def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box(scene):
+    c = scene.config
+    x = torch.tensor([[0.4, 1.0, 0.0, 0.0], [1.2, -0.8, 0.0, 0.0]], dtype=torch.float64)
+    full = bound_binding_check.box_actions(scene.human_low[None].expand(2, 2), scene.human_high[None].expand(2, 2))
+    limited = bound_binding_check.joint_reach(TorchArm(c.human), x, full, c.dt, c.substeps)
+    # from rest, a joint limited to w rad/s moves at most w * 1 s either way: area <= (2 w)^2
+    w = c.human.max_joint_speed
+    assert (limited <= 4 * w[0] * w[1] + 1e-9).all() and (limited > 0.5 * 4 * w[0] * w[1]).all()
+    # a zero-width box at zero torque leaves a resting arm where it is
+    zero = torch.zeros(2, 9, 2, dtype=torch.float64)
+    assert (bound_binding_check.joint_reach(TorchArm(c.human), x, zero, c.dt, c.substeps) < 1e-12).all()
+    # without the limit the same box reaches farther
+    free = bound_binding_check.joint_reach(TorchArm(replace(c.human, max_joint_speed=None)), x, full, c.dt, c.substeps)
+    assert (free > limited).all()
