@@ -32,6 +32,10 @@ class ArmParams:
     # speed inside each RK4 stage and speeds are clipped after every substep (a torque-speed curve
     # with this limit made the ODE too stiff for RK4 at 8 substeps).
     max_joint_speed: tuple[float, float] | None = None
+    # N·m·s/rad per joint: viscous drive friction, τ_f = −b q̇ (0 = frictionless rigid body). With it
+    # a held torque τ settles near speed τ/b, so a torque box bounds speed, not only acceleration.
+    # RK4 stays stable while h·b·λ_max(M⁻¹) < 2.78 (h the substep): keep b modest on light links.
+    joint_friction: tuple[float, float] = (0.0, 0.0)
 
     @property
     def torque_low(self) -> np.ndarray:
@@ -84,19 +88,21 @@ def coriolis_terms(p: ArmParams, q2: Any, qd1: Any, qd2: Any, ops: Any) -> tuple
 
 
 def forward_dynamics(p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any) -> tuple[Any, Any]:
-    """Joint accelerations q̈ = M⁻¹ (u − C q̇), with B = I."""
+    """Joint accelerations q̈ = M⁻¹ (u − C q̇ − b q̇), with B = I (b: viscous friction, often 0)."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
     c1, c2 = coriolis_terms(p, q2, qd1, qd2, ops)
-    r1, r2 = u1 - c1, u2 - c2
+    b1, b2 = p.joint_friction
+    r1, r2 = u1 - c1 - b1 * qd1, u2 - c2 - b2 * qd2
     det = m11 * m22 - m12 * m12
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 def inverse_dynamics(p: ArmParams, q2, qd1, qd2, a1, a2, ops: Any) -> tuple[Any, Any]:
-    """Torques u = M(q) a + C(q, q̇) q̇ that produce joint accelerations a."""
+    """Torques u = M(q) a + C(q, q̇) q̇ + b q̇ that produce joint accelerations a."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
     c1, c2 = coriolis_terms(p, q2, qd1, qd2, ops)
-    return m11 * a1 + m12 * a2 + c1, m12 * a1 + m22 * a2 + c2
+    b1, b2 = p.joint_friction
+    return m11 * a1 + m12 * a2 + c1 + b1 * qd1, m12 * a1 + m22 * a2 + c2 + b2 * qd2
 
 
 def kinematics(p: ArmParams, q1, q2, ops: Any) -> tuple[Any, Any, Any, Any]:

@@ -8,7 +8,8 @@ from safefilters.arm import (TORCH_OPS, ArmParams, CasadiArm, TorchArm, ee_jacob
 
 PARAMS = [ArmParams(), ArmParams(base=(0.1, 0.9), base_angle=np.pi, link_lengths=(0.3, 0.45),
                                  link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0)),
-          ArmParams(max_joint_speed=(0.75, 2.0))]
+          ArmParams(max_joint_speed=(0.75, 2.0)),
+          ArmParams(link_masses=(20.0, 20.0), joint_friction=(20.0, 10.0))]
 
 
 def random_states(n, seed=0):
@@ -31,15 +32,28 @@ def test_casadi_and_torch_dynamics_agree():
 
 
 def test_inverse_dynamics_inverts_forward_dynamics():
-    p = PARAMS[1]
-    x, u = (torch.from_numpy(a) for a in random_states(100, 1))
-    qdd = forward_dynamics(p, *x.unbind(-1), *u.unbind(-1), TORCH_OPS)
-    u_back = inverse_dynamics(p, x[:, 1], x[:, 2], x[:, 3], *qdd, TORCH_OPS)
-    np.testing.assert_allclose(torch.stack(u_back, -1).numpy(), u.numpy(), atol=1e-10)
+    for p in (PARAMS[1], PARAMS[3]):
+        x, u = (torch.from_numpy(a) for a in random_states(100, 1))
+        qdd = forward_dynamics(p, *x.unbind(-1), *u.unbind(-1), TORCH_OPS)
+        u_back = inverse_dynamics(p, x[:, 1], x[:, 2], x[:, 3], *qdd, TORCH_OPS)
+        np.testing.assert_allclose(torch.stack(u_back, -1).numpy(), u.numpy(), atol=1e-10)
+
+
+def test_viscous_friction_dissipates_power_b_qd_squared():
+    # power balance of a rigid body with viscous joints: dE/dt = u·q̇ − Σ b_i q̇_i²
+    p = PARAMS[3]
+    arm = TorchArm(p)
+    x, u = (torch.from_numpy(a) for a in random_states(64, 4))
+    h = 1e-5
+    de_dt = (arm.energy(arm.step(x, u, h, 1)) - arm.energy(arm.step(x, u, -h, 1))) / (2 * h)
+    b = torch.tensor(p.joint_friction, dtype=torch.float64)
+    expected = (u * x[:, 2:]).sum(-1) - (b * x[:, 2:] ** 2).sum(-1)
+    np.testing.assert_allclose(de_dt.numpy(), expected.numpy(), rtol=1e-5, atol=1e-5)
 
 
 def test_zero_torque_conserves_energy_over_10_s():
-    for p in [p for p in PARAMS if p.max_joint_speed is None]:  # the speed limit removes energy
+    # the speed limit and friction remove energy
+    for p in [p for p in PARAMS if p.max_joint_speed is None and not any(p.joint_friction)]:
         arm = TorchArm(p)
         x0 = torch.from_numpy(random_states(50, 2)[0])
         x, e0 = x0, arm.energy(x0)
