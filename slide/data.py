@@ -41,6 +41,7 @@ import torch
 
 from safefilters.computed_torque import torch_computed_torque
 
+from .config import SceneConfig
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
 
@@ -174,14 +175,20 @@ def _normalise(d: dict) -> dict:
     return json.loads(json.dumps(d))
 
 
-def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
-    """Keys (dotted) where two config dicts differ, e.g. ['substeps: 5 != 8']."""
+def config_differences(saved: dict, current: dict, prefix: str = "", added: dict | None = None) -> list[str]:
+    """Keys (dotted) where two config dicts differ, e.g. ['substeps: 5 != 8'].
+
+    `added` holds the defaults of the code that reads `saved`: a key missing from `saved` (an
+    option added after it was written) counts as its default there, because an added option's
+    default must reproduce the behaviour from before it existed.
+    """
     a, b = _normalise(saved), _normalise(current)
+    d = _normalise(added) if added is not None else {}
     out = []
     for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
+        va, vb = a.get(k, d.get(k, "<missing>")), b.get(k, "<missing>")
         if isinstance(va, dict) and isinstance(vb, dict):
-            out += config_differences(va, vb, f"{prefix}{k}.")
+            out += config_differences(va, vb, f"{prefix}{k}.", d.get(k) if isinstance(d.get(k), dict) else None)
         elif va != vb:
             out.append(f"{prefix}{k}: saved {va} != current {vb}")
     return out
@@ -206,7 +213,7 @@ def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> No
     saved = obj.get("scene_config")
     if saved is None:
         raise ValueError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
-    diff = config_differences(saved, scene.config.to_dict())
+    diff = config_differences(saved, scene.config.to_dict(), added=SceneConfig().to_dict())
     if diff:
         raise ValueError(f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
                          f"{'; ...' if len(diff) > 4 else ''}); regenerate it with `{how}`")

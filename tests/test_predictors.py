@@ -233,3 +233,19 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
     # a missing checkpoint is one clear line, exit status 2
     assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/none.pt", "--cbp", "ck/cbp.pt",
                  "--out", "res"]) == 2
+
+
+def test_an_option_added_after_an_artefact_was_saved_counts_as_its_default():
+    from slide.config import SceneConfig
+    from slide.data import config_differences
+
+    current = SceneConfig().to_dict()
+    old = json.loads(json.dumps(current))
+    del old["robot"]["joint_friction"]  # written before the option existed
+    assert config_differences(old, current, added=SceneConfig().to_dict()) == []
+    # without the defaults the missing key is a difference, and so is a non-default current value
+    assert config_differences(old, current) == ["robot.joint_friction: saved <missing> != current [0.0, 0.0]"]
+    rubbery = json.loads(json.dumps(current))
+    rubbery["robot"]["joint_friction"] = [5.0, 5.0]
+    assert config_differences(old, rubbery, added=SceneConfig().to_dict()) == [
+        "robot.joint_friction: saved [0.0, 0.0] != current [5.0, 5.0]"]
