@@ -41,16 +41,26 @@ def data_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
     p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
                    help="per-step probability that the robot re-draws its goal")
+    _scene_arg(p)
+
+
+def _scene_arg(p: argparse.ArgumentParser) -> None:
+    from slide.config import SCENES
+
+    p.add_argument("--scene", default="speed-limited",
+                   help=f"named scene ({' | '.join(SCENES)}); artefacts record it and loaders check it")
 
 
 def data_run(a: argparse.Namespace) -> None:
+    from slide.config import scene_config
     from slide.data import DataConfig, generate_interactions, save_dataset, summary
     from slide.scene import Scene
 
     if a.trajectories <= 0:
         raise ValueError(f"--trajectories must be positive, got {a.trajectories}")
+    scene = Scene(scene_config(a.scene))
     t0 = time.time()
-    data = generate_interactions(Scene(), DataConfig(trajectories=a.trajectories, seed=a.seed,
+    data = generate_interactions(scene, DataConfig(trajectories=a.trajectories, seed=a.seed,
                                                      robot_goal_hazard=a.hazard), progress=sys.stderr.isatty())
     data["command"] = _command_line("data", a, data_args)
     save_dataset(data, a.out)
@@ -77,20 +87,25 @@ def train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (1: small matrices gain little from more, and cores are shared)")
+    _scene_arg(p)
 
 
 def train_run(a: argparse.Namespace) -> None:
     import torch
 
+    from slide.config import scene_config
+    from slide.scene import Scene
     from slide.train_predictor import TrainConfig, train_from_file
 
     torch.set_num_threads(max(1, a.threads))
+    scene = Scene(scene_config(a.scene))
 
     out = a.out or DEFAULT_CKPT.format(kind=a.kind)
     a.out = out
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
                       max_minutes=a.max_minutes, seed=a.seed)
-    meta = train_from_file(a.data, a.kind, out, cfg, command=_command_line("train-predictor", a, train_args))
+    meta = train_from_file(a.data, a.kind, out, cfg, scene=scene,
+                           command=_command_line("train-predictor", a, train_args))
     m = meta["metrics"]
     print(f"wrote {out} ({m['epochs_run']} epochs, {m['stop_reason']}, {meta['wall_time_s']:.0f} s); "
           f"validation ADE {m['best_val']['ade']:.4f} m, FDE {m['best_val']['fde']:.4f} m")

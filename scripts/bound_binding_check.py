@@ -9,6 +9,9 @@ corners, edge midpoints and centre), inferred box over full box. It does so with
 limits and, for comparison, with the same arms unlimited (the paper's torque-bounded dynamics).
 
     python scripts/bound_binding_check.py --trials 200 --seed 1 --out paper_results/diagnostics/bound_binding.md
+
+`--scene viscous --predictors DIR` measures the candidate scene with viscous drives instead (its
+predictors trained with `slide data --scene viscous` and `slide train-predictor --scene viscous`).
 """
 from __future__ import annotations
 
@@ -23,8 +26,10 @@ import torch
 from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
 from safefilters.arm import TorchArm
-from slide.belief_games import BeliefGame
+from slide.belief_games import PREDICTOR_DIR, BeliefGame
+from slide.config import SCENES, scene_config
 from slide.scene import Scene
+from slide.train_predictor import load_predictor
 
 HORIZON_STEPS = 10  # 1 s, the predictor's horizon
 
@@ -55,6 +60,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--every", type=int, default=5, help="sample a state every this many control steps")
     ap.add_argument("--out", default=None, help="also write the report (Markdown) here")
+    ap.add_argument("--scene", default="speed-limited", help=" | ".join(SCENES))
+    ap.add_argument("--predictors", default=str(PREDICTOR_DIR), help="folder with marginal.pt and cbp.pt for that scene")
     args = ap.parse_args()
     lines: list[str] = []
 
@@ -64,18 +71,21 @@ def main() -> None:
 
     torch.set_num_threads(1)
 
-    scene = Scene()
+    scene = Scene(scene_config(args.scene))
     c = scene.config
     trials = Trials.sample(scene, args.trials, args.seed)
     out = run_closed_loop(scene, build("nosafety", scene), "influenceable", trials, record=True, progress=False)
     traj = torch.as_tensor(out.trajectory["state"])  # (B, T+1, 8)
     full_lo, full_hi = scene.human_low[None], scene.human_high[None]
-    arms = {"speed-limited (the scene)": TorchArm(c.human),
-            "unlimited (paper-style)": TorchArm(replace(c.human, max_joint_speed=None))}
-    say(f"{args.trials} NoSafety trials vs the influenceable human, seed {args.seed}; "
+    arms = {f"{args.scene} (the scene)": TorchArm(c.human)}
+    if c.human.max_joint_speed is not None:
+        arms["unlimited (paper-style)"] = TorchArm(replace(c.human, max_joint_speed=None))
+    s = out.summary(c.dt)
+    say(f"Scene `{args.scene}`: {args.trials} NoSafety trials vs the influenceable human, seed {args.seed} "
+        f"({100 * s['collision_rate']:.1f}% collisions, {s['completion_time_mean']:.2f} s); "
         f"states every {args.every} steps while the trial runs")
-    for method in ("marginal-ra", "slide"):
-        game = BeliefGame.for_method(method)
+    for method, kind in (("marginal-ra", "marginal"), ("slide", "cbp")):
+        game = BeliefGame(load_predictor(Path(args.predictors) / f"{kind}.pt", scene, kind), scene_config=c)
         state, xs, los, his = None, [], [], []
         for t in range(traj.shape[1] - 1):
             state = game.track(state, traj[:, t])

@@ -6,7 +6,7 @@ loader compares it against the scene it is used with.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from safefilters.arm import ArmParams
 from safefilters.computed_torque import PDGains
@@ -62,3 +62,26 @@ class SceneConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def viscous_drive_scene() -> SceneConfig:
+    """A candidate scene for issue 6 (not the paper default yet): no hard speed limit, but viscous
+    drives on 20 kg links, so a held torque τ settles near speed τ/b (1 rad/s at either arm's
+    largest torque). A torque box then bounds the human's speed, which the 1 rad/s limit does not:
+    see `scripts/bound_binding_check.py --scene viscous`. RK4 at 8 substeps stays stable here
+    (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78); 10 kg links at the same b diverge."""
+    base = SceneConfig()
+    return replace(base,
+                   robot=replace(base.robot, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(20.0, 20.0)),
+                   human=replace(base.human, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(10.0, 10.0)))
+
+
+# named scenes for the commands that take --scene; "speed-limited" is the default everywhere
+SCENES = {"speed-limited": SceneConfig, "viscous": viscous_drive_scene}
+
+
+def scene_config(name: str) -> SceneConfig:
+    """The named scene's config, with a clear error for an unknown name."""
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}; choose from {', '.join(SCENES)}")
+    return SCENES[name]()

@@ -137,3 +137,21 @@ def test_fused_scene_step_keeps_each_arm_its_own_motor():
     separate = torch.cat([scene.robot.step(x[:, :4], u_r, c.dt, c.substeps),
                           scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], -1)
     torch.testing.assert_close(fused, separate, rtol=0, atol=1e-12)
+
+
+def test_viscous_drive_scene_dissipates_and_stays_stable_at_its_substeps():
+    # with zero torque a viscous arm only loses energy, every control period, and RK4 at the
+    # scene's substeps must not blow up on its stiffest (most folded) configurations
+    from slide.config import viscous_drive_scene
+
+    c = viscous_drive_scene()
+    for p in (c.robot, c.human):
+        arm = TorchArm(p)
+        x = torch.from_numpy(random_states(200, 5)[0])
+        e = arm.energy(x)
+        for _ in range(20):
+            x = arm.step(x, torch.zeros(200, 2, dtype=torch.float64), c.dt, c.substeps)
+            e_next = arm.energy(x)
+            assert torch.isfinite(x).all() and (e_next <= e + 1e-9).all()
+            e = e_next
+        assert (e < 0.1 * arm.energy(torch.from_numpy(random_states(200, 5)[0]))).all()  # 2 s of friction

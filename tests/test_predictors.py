@@ -249,3 +249,21 @@ def test_an_option_added_after_an_artefact_was_saved_counts_as_its_default():
     rubbery["robot"]["joint_friction"] = [5.0, 5.0]
     assert config_differences(old, rubbery, added=SceneConfig().to_dict()) == [
         "robot.joint_friction: saved [0.0, 0.0] != current [5.0, 5.0]"]
+
+
+def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
+    from comparisons.cli import main
+    from slide.config import scene_config
+    from slide.data import load_dataset
+    from slide.scene import Scene
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["data", "--scene", "viscous", "--trajectories", "2", "--out", "v.pt"]) == 0
+    data = load_dataset("v.pt", Scene(scene_config("viscous")))
+    assert list(data["scene_config"]["robot"]["joint_friction"]) == [20.0, 20.0]
+    assert "--scene viscous" in data["command"]
+    # the default scene refuses the viscous dataset, naming the difference
+    with pytest.raises(ValueError, match="different scene.*joint_friction"):
+        load_dataset("v.pt", Scene())
+    assert main(["data", "--scene", "warp", "--trajectories", "2", "--out", "w.pt"]) == 2
+    assert "unknown scene 'warp'" in capsys.readouterr().err
