@@ -1,0 +1,63 @@
+"""Does a learned value certify its start states? A diagnostic for issues 5 and 7.
+
+For each trial's start state, V(x0) = Q(x0, π_R(x0), π_H(x0)) with the trained adversary projected
+into the game's admissible box; V <= 0 claims the robot reaches an object without a collision
+whatever the (admissible) human does. This script rolls the policy out against a simulated human
+and reports how often the claim held: collisions among starts with V(x0) <= 0 and with V(x0) > 0.
+
+    python scripts/value_certificate_check.py --method robust-ra --seed 1
+    python scripts/value_certificate_check.py --method slide --seed 2 --policy-dir runs/slide/export
+"""
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from comparisons.evaluate import Trials, run_closed_loop
+from slide.deploy import PolicyController
+from slide.humans import check_human_kind
+from slide.scene import Scene
+from slide.train_policy import POLICY_METHODS, load_policy
+
+
+@torch.no_grad()
+def start_values(solver, game, states: torch.Tensor) -> torch.Tensor:
+    """V(x0) (B,) at the policies' own actions, the adversary's inside its admissible box."""
+    game_state = game.track(None, states)
+    obs = game.observe(game_state)
+    lo, hi = game.adversary_box(game_state)
+    return solver.value(obs, solver.robot_policy(obs), solver.adversary_policy(obs, lo, hi))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", default="robust-ra", choices=POLICY_METHODS)
+    ap.add_argument("--human", default="influenceable")
+    ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--policy-dir", default=None, help="checkpoint folder (default: the shipped one)")
+    args = ap.parse_args()
+    check_human_kind(args.human)
+    torch.set_num_threads(1)
+
+    scene = Scene()
+    solver, game = load_policy(args.method, args.policy_dir)
+    trials = Trials.sample(scene, args.trials, args.seed)
+    v0 = start_values(solver, game, trials.states).numpy()
+    out = run_closed_loop(scene, PolicyController(solver, game), args.human, trials, progress=False)
+    col = out.collision
+    safe = v0 <= 0
+    print(f"{args.method} vs the {args.human} human, {args.trials} trials, seed {args.seed}: "
+          f"{100 * col.mean():.1f}% collisions, {100 * out.completion.mean():.1f}% completions")
+    print(f"start states the value certifies (V(x0) <= 0): {safe.sum()} ({100 * safe.mean():.1f}%), "
+          f"of which collided: {col[safe].sum()}")
+    print(f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
+          f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)")
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (FileNotFoundError, ValueError) as e:  # a missing checkpoint or a bad name: one line
+        raise SystemExit(f"value_certificate_check: error: {e}") from None
