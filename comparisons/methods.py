@@ -47,10 +47,10 @@ def _slide_filter(scene: Scene, policy_dir=None):
     from slide.deploy import LearnedValueFilter
     from slide.train_policy import load_policy
 
-    from .calibrate_filter import load_filter_config
+    from .calibrate_filter import FILTER_FILE, load_filter_config
 
     solver, game = load_policy("slide", policy_dir)
-    config = load_filter_config(Path(policy_dir) / "filter.json")[0] if policy_dir else load_filter_config()[0]
+    config = load_filter_config(Path(policy_dir) / "filter.json" if policy_dir else FILTER_FILE)[0]
     return Filtered(NominalController(scene), LearnedValueFilter(solver, game, config))
 
 

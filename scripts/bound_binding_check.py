@@ -29,7 +29,6 @@ from safefilters.arm import TorchArm
 from slide.belief_games import PREDICTOR_DIR, BeliefGame
 from slide.config import SCENES, scene_config
 from slide.scene import Scene
-from slide.train_predictor import load_predictor
 
 HORIZON_STEPS = 10  # 1 s, the predictor's horizon
 
@@ -84,8 +83,8 @@ def main() -> None:
     say(f"Scene `{args.scene}`: {args.trials} NoSafety trials vs the influenceable human, seed {args.seed} "
         f"({100 * s['collision_rate']:.1f}% collisions, {s['completion_time_mean']:.2f} s); "
         f"states every {args.every} steps while the trial runs")
-    for method, kind in (("marginal-ra", "marginal"), ("slide", "cbp")):
-        game = BeliefGame(load_predictor(Path(args.predictors) / f"{kind}.pt", scene, kind), scene_config=c)
+    for method in ("marginal-ra", "slide"):
+        game = BeliefGame.for_method(method, args.predictors, scene_config=c)
         state, xs, los, his = None, [], [], []
         for t in range(traj.shape[1] - 1):
             state = game.track(state, traj[:, t])

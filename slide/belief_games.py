@@ -51,13 +51,15 @@ class BeliefGame(ArmGame):
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
-    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, compile_plan: bool = False) -> "BeliefGame":
+    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, compile_plan: bool = False,
+                   scene_config: SceneConfig = SceneConfig()) -> "BeliefGame":
+        """The method's belief game on `scene_config`, with that scene's predictor from `directory`."""
         from .train_predictor import load_predictor
 
         kind = PREDICTOR_FOR[method]
-        game = ArmGame()  # for the scene the checkpoint is checked against
+        game = ArmGame(scene_config)  # for the scene the checkpoint is checked against
         predictor = load_predictor(Path(directory) / f"{kind}.pt", game.scene, kind)
-        return cls(predictor, compile_plan=compile_plan)
+        return cls(predictor, scene_config, compile_plan=compile_plan)
 
     def config_dict(self) -> dict:
         return super().config_dict() | {"predictor": self.predictor.config.to_dict(),

@@ -7,8 +7,9 @@ DESIGN.md Sec. 6):
 * margins ``l`` (target: l <= 0) and ``g`` (failure: g > 0) are taken at the state where a
   transition *starts*; a transition is *terminal* when that state is in the target or failure set,
   and its critic target is ``max(l, g)``, moved ``terminal_margin`` further from zero (up in the
-  failure set, down in the target; 0 by default, 0.05 on the arm games).  An episode ends after its terminal transition or at the
-  time limit; the time limit is a truncation, so that transition still bootstraps.
+  failure set, down in the target; 0 by default, 0.05 on the arm games).  An episode ends after
+  its terminal transition or at the time limit; the time limit is a truncation, so that
+  transition still bootstraps.
 * non-terminal target: ``y = (1-γ) max(l, g) + γ max(g, min(l, Q'))`` with ``Q'`` the larger of the
   two target critics at the next state (default ``target_twin_weight=1``), next actions drawn
   from the current actors.  The robot minimises, so the larger twin is the pessimistic
