@@ -87,11 +87,13 @@ def coriolis_terms(p: ArmParams, q2: Any, qd1: Any, qd2: Any, ops: Any) -> tuple
     return h * qd2 * (2 * qd1 + qd2), -h * qd1 * qd1
 
 
-def forward_dynamics(p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any) -> tuple[Any, Any]:
-    """Joint accelerations q̈ = M⁻¹ (u − C q̇ − b q̇), with B = I (b: viscous friction, often 0)."""
+def forward_dynamics(p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any,
+                     friction: tuple[Any, Any] | None = None) -> tuple[Any, Any]:
+    """Joint accelerations q̈ = M⁻¹ (u − C q̇ − b q̇), with B = I (b: viscous friction, often 0;
+    `friction` overrides the arm's b, e.g. per batch row when two arms share one integration)."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
     c1, c2 = coriolis_terms(p, q2, qd1, qd2, ops)
-    b1, b2 = p.joint_friction
+    b1, b2 = p.joint_friction if friction is None else friction
     r1, r2 = u1 - c1 - b1 * qd1, u2 - c2 - b2 * qd2
     det = m11 * m22 - m12 * m12
     return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
@@ -148,28 +150,30 @@ class TorchArm:
         w = params.max_joint_speed
         self.speed_limit = None if w is None else torch.tensor(w, dtype=torch.float64)
 
-    def acceleration(self, x: Tensor, u: Tensor) -> Tensor:
-        qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS)
+    def acceleration(self, x: Tensor, u: Tensor, friction: Tensor | None = None) -> Tensor:
+        b = None if friction is None else (friction[..., 0], friction[..., 1])
+        qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS, b)
         return torch.stack(qdd, dim=-1)
 
-    def derivative(self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None) -> Tensor:
+    def derivative(self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None,
+                   friction: Tensor | None = None) -> Tensor:
         """ẋ = (q̇ within the speed limit, q̈): inside an RK4 step the joints never move faster
         than the drives allow, which keeps coarse substeps accurate when a joint is at its limit."""
         w = self.speed_limit if speed_limit is None else speed_limit
-        return torch.cat([limit_speed(x[:, 2:4], w, TORCH_OPS), self.acceleration(x, u)], dim=-1)
+        return torch.cat([limit_speed(x[:, 2:4], w, TORCH_OPS), self.acceleration(x, u, friction)], dim=-1)
 
     def step(self, x: Tensor, u: Tensor, dt: float, substeps: int = 1,
-             speed_limit: Tensor | None = None) -> Tensor:
+             speed_limit: Tensor | None = None, friction: Tensor | None = None) -> Tensor:
         """Advance by dt with `substeps` RK4 steps, torque held constant (zero-order hold), joint
-        speeds limited after each. `speed_limit` ((2,) or (B, 2)) overrides the arm's own, so two
-        arms with the same links but different drives can share one integration."""
+        speeds limited after each. `speed_limit` and `friction` ((2,) or (B, 2)) override the arm's
+        drives, so two arms with the same links but different drives can share one integration."""
         w = self.speed_limit if speed_limit is None else speed_limit
         h = dt / substeps
         for _ in range(substeps):
-            k1 = self.derivative(x, u, w)
-            k2 = self.derivative(x + 0.5 * h * k1, u, w)
-            k3 = self.derivative(x + 0.5 * h * k2, u, w)
-            k4 = self.derivative(x + h * k3, u, w)
+            k1 = self.derivative(x, u, w, friction)
+            k2 = self.derivative(x + 0.5 * h * k1, u, w, friction)
+            k3 = self.derivative(x + 0.5 * h * k2, u, w, friction)
+            k4 = self.derivative(x + h * k3, u, w, friction)
             x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
             if w is not None:
                 x = torch.cat([x[:, :2], limit_speed(x[:, 2:4], w, TORCH_OPS)], dim=-1)

@@ -43,7 +43,8 @@ class Scene:
         self.human_low = torch.as_tensor(config.human.torque_low)
         self.human_high = torch.as_tensor(config.human.torque_high)
         # arms with the same links share one batched integration (base and torque box do not
-        # enter the rigid-body dynamics; each half keeps its own speed limit), halving the op count
+        # enter the rigid-body dynamics; each half keeps its own drives: speed limit and viscous
+        # friction, passed per row), halving the op count
         self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == \
             (config.human.link_lengths, config.human.link_masses)
         inf = torch.full((2,), torch.inf, dtype=torch.float64)
@@ -59,7 +60,7 @@ class Scene:
         if self._same_inertia:
             n = x.shape[0]
             both = self.robot.step(torch.cat([x[:, :4], x[:, 4:]]), torch.cat([u_r, u_h]), c.dt, c.substeps,
-                                   self._limits_for(n))
+                                   self._limits_for(n), self._friction_for(n))
             return torch.cat([both[:n], both[n:]], dim=-1)
         xr = self.robot.step(x[:, :4], u_r, c.dt, c.substeps)
         xh = self.human.step(x[:, 4:], u_h, c.dt, c.substeps)
@@ -71,6 +72,14 @@ class Scene:
             return None
         r, h = self._fused_limits
         return torch.cat([r.expand(n, 2), h.expand(n, 2)])
+
+    def _friction_for(self, n: int) -> Tensor | None:
+        """Per-row viscous friction (2n, 2) for the fused step, or None where both arms' agree."""
+        r, h = self.config.robot.joint_friction, self.config.human.joint_friction
+        if r == h:
+            return None
+        rows = torch.tensor([r, h], dtype=torch.float64)
+        return rows.repeat_interleave(n, dim=0)
 
     # --- geometry ---
     def links(self, x: Tensor) -> tuple[Tensor, Tensor]:
