@@ -34,9 +34,14 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-dir", action="append", default=None, metavar="METHOD=DIR",
                    help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
                         "instead of paper_results/checkpoints/; repeatable")
+    from slide.config import DEFAULT_SCENE, SCENES
+
+    p.add_argument("--scene", default=DEFAULT_SCENE,
+                   help=f"named scene ({' | '.join(SCENES)}); learned methods must have been trained on it")
 
 
 def _evaluate(a: argparse.Namespace) -> None:
+    from slide.config import scene_config
     from slide.humans import check_human_kind
     from slide.scene import Scene
 
@@ -45,7 +50,7 @@ def _evaluate(a: argparse.Namespace) -> None:
 
     parse_methods(a.methods), check_human_kind(a.human)  # fail before any work
     dirs = parse_policy_dirs(a.policy_dir)
-    scene = Scene()
+    scene = Scene(scene_config(a.scene))
     results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
     print_table(results)
     if a.out:

@@ -45,9 +45,9 @@ def data_args(p: argparse.ArgumentParser) -> None:
 
 
 def _scene_arg(p: argparse.ArgumentParser) -> None:
-    from slide.config import SCENES
+    from slide.config import DEFAULT_SCENE, SCENES
 
-    p.add_argument("--scene", default="speed-limited",
+    p.add_argument("--scene", default=DEFAULT_SCENE,
                    help=f"named scene ({' | '.join(SCENES)}); artefacts record it and loaders check it")
 
 

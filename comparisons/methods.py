@@ -33,7 +33,7 @@ def _learned(method: str) -> MethodFactory:
         from slide.deploy import PolicyController
         from slide.train_policy import load_policy
 
-        solver, game = load_policy(method, policy_dir)
+        solver, game = load_policy(method, policy_dir, scene.config)
         return PolicyController(solver, game)
 
     return factory
@@ -49,7 +49,7 @@ def _slide_filter(scene: Scene, policy_dir=None):
 
     from .calibrate_filter import FILTER_FILE, load_filter_config
 
-    solver, game = load_policy("slide", policy_dir)
+    solver, game = load_policy("slide", policy_dir, scene.config)
     config = load_filter_config(Path(policy_dir) / "filter.json" if policy_dir else FILTER_FILE)[0]
     return Filtered(NominalController(scene), LearnedValueFilter(solver, game, config))
 

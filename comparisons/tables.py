@@ -30,7 +30,8 @@ def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: in
                               progress=progress, desc=name)
         outcomes[name] = out
         rows[name] = summarise_outcomes(out, scene.config.dt)
-    results = {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows}
+    results = {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows,
+               "scene_config": scene.config.to_dict()}
     if policy_dirs:
         results["policy_dirs"] = dict(policy_dirs)
     return results, outcomes

@@ -5,13 +5,14 @@ predictor's inferred bound instead of the full [-10, 10] N·m box. This script t
 NoSafety trials against the influenceable human, asks each predictor for its bound there (as the
 belief games do), and measures how much of the human's 1 s reach the bound removes: the area of
 the joint-space box spanned by the joint angles reached under 9 constant torques (the box's
-corners, edge midpoints and centre), inferred box over full box. It does so with the scene's joint speed
-limits and, for comparison, with the same arms unlimited (the paper's torque-bounded dynamics).
+corners, edge midpoints and centre), inferred box over full box. It does so with the scene's own
+arms and, for comparison, with the same arms without any joint speed limit (the paper's purely
+torque-bounded dynamics; on the default viscous scene, which has no speed limit, the two agree).
 
-    python scripts/bound_binding_check.py --trials 200 --seed 1 --out paper_results/diagnostics/bound_binding.md
+    python scripts/bound_binding_check.py --trials 200 --seed 1 --out paper_results/diagnostics/bound_binding_viscous.md
 
-`--scene viscous --predictors DIR` measures the candidate scene with viscous drives instead (its
-predictors trained with `slide data --scene viscous` and `slide train-predictor --scene viscous`).
+`--scene speed-limited --predictors paper_results/checkpoints/speed-limited/predictors` measures
+the first sessions' speed-limited scene (paper_results/diagnostics/bound_binding.md).
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
 from safefilters.arm import TorchArm
 from slide.belief_games import PREDICTOR_DIR, BeliefGame
-from slide.config import SCENES, scene_config
+from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.scene import Scene
 
 HORIZON_STEPS = 10  # 1 s, the predictor's horizon
@@ -59,7 +60,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--every", type=int, default=5, help="sample a state every this many control steps")
     ap.add_argument("--out", default=None, help="also write the report (Markdown) here")
-    ap.add_argument("--scene", default="speed-limited", help=" | ".join(SCENES))
+    ap.add_argument("--scene", default=DEFAULT_SCENE, help=" | ".join(SCENES))
     ap.add_argument("--predictors", default=str(PREDICTOR_DIR), help="folder with marginal.pt and cbp.pt for that scene")
     args = ap.parse_args()
     lines: list[str] = []

@@ -25,10 +25,10 @@ from .scene import OBS_DIM, STATE_DIM
 Tensor = torch.Tensor
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}
 PREDICTOR_DIR = Path("paper_results/checkpoints/predictors")
-# RK4 substeps of the 2 s plan in training loops. Against the scene's 8, on 512 training resets:
-# 4 substeps err by 0.35 mm on average and 7 mm at most (2 substeps: 1.1 mm, 24 mm), because the
-# joint speed limit bends the trajectory at a time a coarse step cannot place exactly.
-PLAN_SUBSTEPS = 4
+# RK4 substeps of the 2 s plan in training loops. Against the scene's 8, on 512 training resets
+# (end-effector error, mean / max): 6 substeps 0.006 / 0.35 mm; 5: 0.1 / 11 mm; 4: 3 / 181 mm,
+# because RK4 nears its stability edge on the viscous drives (h·b·λ_max(M⁻¹) ≈ 3.1 at 4).
+PLAN_SUBSTEPS = 6
 BELIEF_DIM = 15
 
 

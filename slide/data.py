@@ -41,7 +41,7 @@ import torch
 
 from safefilters.computed_torque import torch_computed_torque
 
-from .config import SceneConfig
+from .config import ADDED_OPTIONS, SceneConfig
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
 
@@ -213,7 +213,7 @@ def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> No
     saved = obj.get("scene_config")
     if saved is None:
         raise ValueError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
-    diff = config_differences(saved, scene.config.to_dict(), added=SceneConfig().to_dict())
+    diff = config_differences(saved, scene.config.to_dict(), added=ADDED_OPTIONS)
     if diff:
         raise ValueError(f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
                          f"{'; ...' if len(diff) > 4 else ''}); regenerate it with `{how}`")

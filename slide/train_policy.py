@@ -16,6 +16,8 @@ from pathlib import Path
 
 import torch
 
+from .config import ADDED_OPTIONS, SceneConfig
+from .data import config_differences
 from .games import ArmGame
 from .io import atomic_torch_save, atomic_write_text, git_commit, save_figure
 from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
@@ -53,16 +55,19 @@ def check_method(method: str) -> str:
     return method
 
 
-def make_game(method: str, training: bool = False):
-    """The game each method is trained on; `training` compiles SLIDE's nominal plan (unless the
-    environment sets SLIDE_NO_COMPILE=1), which pays off over a training run but not a test."""
+def make_game(method: str, training: bool = False, scene_config: SceneConfig | None = None,
+              predictor_dir: str | os.PathLike | None = None):
+    """The game each method is trained on, on `scene_config` (default: the default scene), its
+    predictor from `predictor_dir` (default: the shipped ones); `training` compiles SLIDE's nominal
+    plan (unless SLIDE_NO_COMPILE=1), which pays off over a training run but not a test."""
     check_method(method)
+    scene_config = scene_config or SceneConfig()
     if method == "robust-ra":
-        return ArmGame()
-    from .belief_games import BeliefGame  # Marginal-RA and SLIDE need the trained predictors
+        return ArmGame(scene_config)
+    from .belief_games import PREDICTOR_DIR, BeliefGame  # Marginal-RA and SLIDE need the trained predictors
 
     compile_plan = training and method == "slide" and os.environ.get("SLIDE_NO_COMPILE") != "1"
-    return BeliefGame.for_method(method, compile_plan=compile_plan)
+    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, compile_plan, scene_config)
 
 
 def train_command(method: str) -> str:
@@ -134,13 +139,22 @@ def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path) ->
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=2, default=str) + "\n")
 
 
-def load_policy(method: str, directory: str | os.PathLike | None = None) -> tuple[ReachAvoidSolver, object]:
-    """The shipped solver and its game; a missing checkpoint says which command trains it."""
+def load_policy(method: str, directory: str | os.PathLike | None = None,
+                scene_config: SceneConfig | None = None) -> tuple[ReachAvoidSolver, object]:
+    """The solver in `directory` (default: the shipped one) and its game on `scene_config`
+    (default: the default scene), which must be the scene its meta.json records. A belief game
+    takes its predictor from a `predictors/` folder beside `directory` when there is one (so an
+    archived set of checkpoints stays together), else the shipped one. A missing checkpoint says
+    which command trains it."""
     check_method(method)
-    path = Path(directory or SHIPPED / method) / "policy.pt"
+    folder = Path(directory or SHIPPED / method)
+    path = folder / "policy.pt"
     if not path.is_file():
         raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
-    game = make_game(method)
+    scene_config = scene_config or SceneConfig()
+    check_policy_scene(folder, method, scene_config)
+    beside = folder.parent / "predictors"
+    game = make_game(method, scene_config=scene_config, predictor_dir=beside if beside.is_dir() else None)
     try:
         solver = ReachAvoidSolver.load(path)
     except CheckpointError as e:
@@ -149,6 +163,23 @@ def load_policy(method: str, directory: str | os.PathLike | None = None) -> tupl
         raise ValueError(f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
                          f"{game.obs_dim}; retrain with `{train_command(method)}`")
     return solver, game
+
+
+def check_policy_scene(folder: Path, method: str, scene_config: SceneConfig) -> None:
+    """Refuse a policy whose meta.json records another scene than `scene_config`, naming the
+    differences (a policy without a meta.json, e.g. a bare run export, is not checked)."""
+    meta = folder / "meta.json"
+    if not meta.is_file():
+        return
+    saved = json.loads(meta.read_text()).get("config", {}).get("game", {}).get("scene")
+    if saved is None:
+        return
+    diff = config_differences(saved, scene_config.to_dict(), added=ADDED_OPTIONS)
+    if diff:
+        raise ValueError(f"{folder} holds a {method} policy trained on a different scene "
+                         f"({'; '.join(diff[:3])}{'; ...' if len(diff) > 3 else ''}); evaluate it on its "
+                         f"own scene (e.g. `slide evaluate --scene speed-limited`) or retrain with "
+                         f"`{train_command(method)}`")
 
 
 def plot_learning_curve(log: Path, png: Path, title: str) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 import torch
 
 from safefilters.arm import TorchArm
+from slide.scene import Scene
 
 _spec = importlib.util.spec_from_file_location(
     "bound_binding_check", Path(__file__).resolve().parents[1] / "scripts" / "bound_binding_check.py")
@@ -20,8 +21,11 @@ def test_box_actions_are_the_corners_edges_and_centre():
     assert {tuple(r) for r in a.tolist()} == {(x, y) for x in (-2.0, 1.0, 4.0) for y in (0.0, 0.5, 1.0)}
 
 
-def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box(scene):
-    c = scene.config
+def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box():
+    from slide.config import speed_limited_scene
+
+    c = speed_limited_scene()
+    scene = Scene(c)
     x = torch.tensor([[0.4, 1.0, 0.0, 0.0], [1.2, -0.8, 0.0, 0.0]], dtype=torch.float64)
     full = bound_binding_check.box_actions(scene.human_low[None].expand(2, 2), scene.human_high[None].expand(2, 2))
     limited = bound_binding_check.joint_reach(TorchArm(c.human), x, full, c.dt, c.substeps)
