@@ -347,3 +347,24 @@ def test_learned_value_matches_grid_reach_avoid_set():
     frac = sign_agreement(solver)
     print(f"sign agreement {frac:.4f} in {time.perf_counter() - t0:.0f} s")
     assert frac >= 0.90
+
+
+def test_time_breakdown_counts_the_games_timers_only_inside_env_steps():
+    # a game whose timer also runs outside env steps (a first-reset compile) must not push the
+    # simulation share negative: the split is attributed per env step, and sums to env
+    class TimedGame(DoubleIntegratorGame):
+        def __init__(self):
+            super().__init__()
+            self.timers = {"plan": 100.0}  # as if 100 s had been spent before training began
+
+        def step(self, x, u_r, u_a):
+            self.timers["plan"] += 1e-3
+            return super().step(x, u_r, u_a)
+
+    solver = ReachAvoidSolver(TimedGame(), tiny_config())
+    solver.train(progress=False)
+    split = solver.time_breakdown()
+    steps = solver.env_steps // solver.cfg.n_envs
+    assert split["plan"] == pytest.approx(1e-3 * steps, rel=1e-6, abs=1e-9)
+    assert split["simulate"] >= 0
+    assert split["plan"] + split["simulate"] == pytest.approx(solver.time_split["env"], abs=1e-3)

@@ -413,6 +413,7 @@ class ReachAvoidSolver:
         u_a, a_a = self._adv_to_full(a_a_unit, low, high)
         t_env = time.perf_counter()
         self.time_split["act"] += t_env - t_act
+        game_t0 = dict(getattr(game, "timers", None) or {})
 
         next_state = game.step(self.env_state, u_r, u_a)
         next_obs = game.observe(next_state).to(self.device, torch.float32).clone()
@@ -444,6 +445,8 @@ class ReachAvoidSolver:
                 self._draw_adversaries(rows)
         self.env_steps += n
         self.time_split["env"] += time.perf_counter() - t_env
+        for k, v in (getattr(game, "timers", None) or {}).items():  # the game's parts of this env step
+            self.time_split[f"env.{k}"] = self.time_split.get(f"env.{k}", 0.0) + v - game_t0.get(k, 0.0)
 
     # ------------------------------------------------------------------ updates
     def _alpha(self, who: str) -> Tensor:
@@ -650,14 +653,16 @@ class ReachAvoidSolver:
         return rec
 
     def time_breakdown(self) -> dict[str, float]:
-        """Cumulative seconds per part of training: act, env (split by the game's own `timers`
-        where it keeps them, e.g. predictor and plan, the rest being simulation), update, evaluate."""
+        """Cumulative seconds per part of training: act, env, update, evaluate. Where the game keeps
+        its own `timers` (e.g. predictor and plan), env is split into those and the rest,
+        "simulate"; only their time inside env steps counts (a compile at the first reset, or
+        the game's share of leaderboard evaluations, stays out of them)."""
         out = dict(self.time_split)
-        timers = dict(getattr(self.game, "timers", None) or {})
-        if timers:
+        parts = {k[len("env."):]: out.pop(k) for k in list(out) if k.startswith("env.")}
+        if parts:
             env = out.pop("env")
-            out.update(timers)
-            out["simulate"] = env - sum(timers.values())
+            out.update(parts)
+            out["simulate"] = env - sum(parts.values())
         return {k: round(v, 3) for k, v in out.items()}
 
     # ------------------------------------------------------------------ public queries
