@@ -161,7 +161,8 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
         timings[name] = round(time.perf_counter() - t, 1)
     meta = {"command": r.command, "commit": r.commit, "seed": seed, "trials": trials,
             "wall_time_s": round(time.perf_counter() - t0, 1), "step_wall_time_s": timings,
-            "skipped": r.skipped, "torch_threads": torch.get_num_threads()}
+            "skipped": r.skipped, "torch_threads": torch.get_num_threads(),
+            "scene_config": r.scene.config.to_dict()}
     if retrain_wall_time_s is not None:
         meta["retrain_wall_time_s"] = retrain_wall_time_s
     atomic_write_text(out / "reproduce_meta.json", json.dumps(meta, indent=2) + "\n")
