@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import sys
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
@@ -12,21 +11,39 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="shipped checkpoint folder (default paper_results/checkpoints/<method>)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
+    p.add_argument("--seed", type=int, default=None,
+                   help="solver seed (networks, actions, resets); default: the method's config, 0")
     p.add_argument("--export-only", action="store_true",
                    help="with --resume: export the run's last checkpoint without training further")
     p.add_argument("--extend", type=int, default=0, metavar="STEPS",
                    help="with --resume: lengthen the alternating phase by STEPS gradient steps")
 
 
+def _command(a: argparse.Namespace) -> str:
+    """The train-policy command line that reproduces this run, rebuilt from its arguments."""
+    parts = ["slide", "train-policy", "--method", a.method]
+    for flag, value in (("--run-dir", a.run_dir), ("--out", a.out), ("--seed", a.seed)):
+        if value is not None:
+            parts += [flag, str(value)]
+    parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only)) if on]
+    if a.extend:
+        parts += ["--extend", str(a.extend)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
 def run(a: argparse.Namespace) -> None:
-    from slide.train_policy import check_method, train_policy
+    from dataclasses import replace
+
+    from slide.train_policy import QUICK_SOLVER, SOLVERS, check_method, train_policy
 
     check_method(a.method)
-    command = "slide " + " ".join(shlex.quote(x) for x in sys.argv[1:]) if sys.argv[1:2] == ["train-policy"] \
-        else f"slide train-policy --method {a.method}"
+    if a.seed is not None and a.resume:
+        raise ValueError("--seed starts a new run; a resumed run keeps its own seed")
+    config = None if a.seed is None else replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], seed=a.seed)
+    command = _command(a)
     if a.export_only and not a.resume:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
-    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command,
+    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command, config=config,
                         export_only=a.export_only, extend=a.extend)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

@@ -180,3 +180,16 @@ def test_compiled_plan_step_falls_back_to_eager_loudly(scene):
         plan = nominal_plan(scene, x, 5, step=step)
     assert sum("running it eagerly" in str(w.message) for w in caught) == 1  # warned once, not per step
     torch.testing.assert_close(plan, nominal_plan(scene, x, 5, substeps=4), rtol=0, atol=0)
+
+
+def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
+    from comparisons.cli import main
+
+    out = tmp_path / "out"
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3",
+                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["solver"]["seed"] == 3 and "--seed 3" in meta["command"]
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--resume",
+                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
+    assert "keeps its own seed" in capsys.readouterr().err
