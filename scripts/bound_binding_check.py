@@ -7,12 +7,12 @@ belief games do), and measures how much of the human's 1 s reach the bound remov
 the joint-space box spanned by the joint angles reached under 9 constant torques (the box's
 corners, edge midpoints and centre), inferred box over full box. It does so with the scene's own
 arms and, for comparison, with the same arms without any joint speed limit (the paper's purely
-torque-bounded dynamics; on the default viscous scene, which has no speed limit, the two agree).
+torque-bounded dynamics; on the viscous scene, which has no speed limit, the two agree).
 
-    python scripts/bound_binding_check.py --trials 200 --seed 1 --out paper_results/diagnostics/bound_binding_viscous.md
+    python scripts/bound_binding_check.py --trials 200 --seed 1 --out paper_results/diagnostics/bound_binding.md
 
-`--scene speed-limited --predictors paper_results/checkpoints/speed-limited/predictors` measures
-the first sessions' speed-limited scene (paper_results/diagnostics/bound_binding.md).
+`--scene viscous --predictors paper_results/checkpoints/viscous/predictors` measures the viscous
+scene with its own predictors (paper_results/diagnostics/bound_binding_viscous.md).
 """
 from __future__ import annotations
 

@@ -25,11 +25,16 @@ from .scene import OBS_DIM, STATE_DIM
 Tensor = torch.Tensor
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}
 PREDICTOR_DIR = Path("paper_results/checkpoints/predictors")
-# RK4 substeps of the 2 s plan in training loops. Against the scene's 8, on 512 training resets
-# (end-effector error, mean / max): 6 substeps 0.006 / 0.35 mm; 5: 0.1 / 11 mm; 4: 3 / 181 mm,
-# because RK4 nears its stability edge on the viscous drives (h·b·λ_max(M⁻¹) ≈ 3.1 at 4).
-PLAN_SUBSTEPS = 6
 BELIEF_DIM = 15
+
+
+def plan_substeps(config: SceneConfig) -> int:
+    """RK4 substeps of the 2 s nominal plan in training loops. End-effector error against the
+    scene's 8 on 512 training resets (mean / max): speed-limited scene, 4 substeps 0.35 / 7 mm
+    (2: 1.1 / 24 mm; the speed limit bends the path where a coarse step cannot place it); viscous
+    drives, 6 substeps 0.006 / 0.35 mm (5: 0.1 / 11 mm; 4: 3 / 181 mm, RK4 near its stability
+    edge, h·b·λ_max(M⁻¹) ≈ 3.1)."""
+    return 6 if any(config.robot.joint_friction) else 4
 
 
 class BeliefGame(ArmGame):
@@ -41,7 +46,8 @@ class BeliefGame(ArmGame):
                  reset: ResetConfig = ResetConfig(), compile_plan: bool = False):
         super().__init__(scene_config, reset)
         # the 2 s plan is most of a SLIDE step's cost; training compiles it (same numbers, ~7x faster)
-        step = nominal_step(self.scene, PLAN_SUBSTEPS)
+        self.plan_substeps = plan_substeps(scene_config)
+        step = nominal_step(self.scene, self.plan_substeps)
         self._plan_step = CompiledStep(step) if compile_plan else step
         self.predictor = predictor.eval().requires_grad_(False)
         self.hist = predictor.config.history_steps
@@ -63,7 +69,7 @@ class BeliefGame(ArmGame):
 
     def config_dict(self) -> dict:
         return super().config_dict() | {"predictor": self.predictor.config.to_dict(),
-                                        "plan_substeps": PLAN_SUBSTEPS}
+                                        "plan_substeps": self.plan_substeps}
 
     # --- state layout ---
     def _with_history(self, x: Tensor, robot_hist: Tensor, human_hist: Tensor) -> Tensor:

@@ -30,15 +30,15 @@ class HumanConfig:
 class SceneConfig:
     """Two 2-link arms facing each other across a table, four objects between them."""
 
-    # Both arms have viscous drives on 20 kg links and no hard speed limit: a held torque τ settles
-    # near joint speed τ/b, at most 1 rad/s for either arm, so a torque box bounds the person's
-    # speed (it is what SLIDE's inferred bound acts on). The earlier hard 1 rad/s limit made the
-    # bounds non-binding (a few N·m already reach the limit): paper_results/diagnostics/bound_binding*.md.
-    # RK4 at 8 substeps is stable here (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78); 10 kg links at b = 20 diverge.
+    # Both arms' joints are speed-limited to 1 rad/s (a collaborative robot's drives; a person's
+    # reaching at a deliberate pace), so neither can outrun the other: the robot's time-optimal
+    # reach takes about 1.2 s, and against a faster person (3 rad/s, measured) no object can be
+    # reached robustly at all, while an unlimited 20 N·m robot reached any in 0.35 s unopposed.
+    # `viscous_drive_scene()` is the measured alternative (see there and the README).
     robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
-                                 link_masses=(20.0, 20.0), joint_friction=(20.0, 20.0))
+                                 max_joint_speed=(1.0, 1.0))
     human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
-                                 link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
+                                 max_joint_speed=(1.0, 1.0))
     objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close
@@ -65,25 +65,28 @@ class SceneConfig:
         return asdict(self)
 
 
-def speed_limited_scene() -> SceneConfig:
-    """The scene of the first three sessions: 5 kg frictionless links with both arms' joints hard
-    limited to 1 rad/s. Influence matters there, but the inferred bounds almost never bind
-    (they contain zero torque in >99% of states), so Robust-RA, Marginal-RA and SLIDE play nearly
-    the same game: paper_results/diagnostics/bound_binding.md."""
+def viscous_drive_scene() -> SceneConfig:
+    """The alternative scene: viscous drives on 20 kg links (b = 20 N·m·s/rad robot, 10 human) and
+    no hard speed limit, so a held torque τ settles near joint speed τ/b (about 1 rad/s at either
+    arm's largest torque) and a torque box bounds the human's speed. On the default scene the
+    inferred bounds hardly bind (paper_results/diagnostics/bound_binding.md); here they do
+    (bound_binding_viscous.md), yet the policies retrained on it were no faster and collided more
+    (paper_results/viscous/). RK4 at 8 substeps is stable here (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78);
+    10 kg links at b = 20 diverge."""
     base = SceneConfig()
     return replace(base,
-                   robot=replace(base.robot, link_masses=(5.0, 5.0), max_joint_speed=(1.0, 1.0), joint_friction=(0.0, 0.0)),
-                   human=replace(base.human, link_masses=(5.0, 5.0), max_joint_speed=(1.0, 1.0), joint_friction=(0.0, 0.0)))
+                   robot=replace(base.robot, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(20.0, 20.0)),
+                   human=replace(base.human, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(10.0, 10.0)))
 
 
 # Options added to the scene after artefacts were first saved, each with the value that reproduces
 # the behaviour from before it existed: a saved config without one is read with this value (not
-# with today's default, which may differ: the default scene's drives became viscous later).
+# with today's default, which may differ).
 ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)}}
 
-# named scenes for the commands that take --scene; "viscous" (SceneConfig()) is the default everywhere
-SCENES = {"viscous": SceneConfig, "speed-limited": speed_limited_scene}
-DEFAULT_SCENE = "viscous"
+# named scenes for the commands that take --scene; "speed-limited" (SceneConfig()) is the default everywhere
+SCENES = {"speed-limited": SceneConfig, "viscous": viscous_drive_scene}
+DEFAULT_SCENE = "speed-limited"
 
 
 def scene_config(name: str) -> SceneConfig:

@@ -178,7 +178,7 @@ def check_policy_scene(folder: Path, method: str, scene_config: SceneConfig) -> 
     if diff:
         raise ValueError(f"{folder} holds a {method} policy trained on a different scene "
                          f"({'; '.join(diff[:3])}{'; ...' if len(diff) > 3 else ''}); evaluate it on its "
-                         f"own scene (e.g. `slide evaluate --scene speed-limited`) or retrain with "
+                         f"own scene (`slide evaluate --scene NAME`) or retrain with "
                          f"`{train_command(method)}`")
 
 

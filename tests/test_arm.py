@@ -139,12 +139,12 @@ def test_fused_scene_step_keeps_each_arm_its_own_motor():
     torch.testing.assert_close(fused, separate, rtol=0, atol=1e-12)
 
 
-def test_default_viscous_scene_dissipates_and_stays_stable_at_its_substeps():
+def test_viscous_drive_scene_dissipates_and_stays_stable_at_its_substeps():
     # with zero torque a viscous arm only loses energy, every control period, and RK4 at the
     # scene's substeps must not blow up on its stiffest (most folded) configurations
-    from slide.config import SceneConfig
+    from slide.config import viscous_drive_scene
 
-    c = SceneConfig()
+    c = viscous_drive_scene()
     assert all(b > 0 for b in c.robot.joint_friction + c.human.joint_friction)
     for p in (c.robot, c.human):
         arm = TorchArm(p)

@@ -22,9 +22,9 @@ def test_box_actions_are_the_corners_edges_and_centre():
 
 
 def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box():
-    from slide.config import speed_limited_scene
+    from slide.config import SceneConfig
 
-    c = speed_limited_scene()
+    c = SceneConfig()
     scene = Scene(c)
     x = torch.tensor([[0.4, 1.0, 0.0, 0.0], [1.2, -0.8, 0.0, 0.0]], dtype=torch.float64)
     full = bound_binding_check.box_actions(scene.human_low[None].expand(2, 2), scene.human_high[None].expand(2, 2))

@@ -57,7 +57,7 @@ def test_cli_json_is_byte_identical_for_the_same_seed(tmp_path, capsys):
     assert paths[0].read_bytes() == paths[1].read_bytes()
     r = json.loads(paths[0].read_text())
     assert set(r) == {"human", "trials", "seed", "methods", "scene_config"}
-    assert r["scene_config"]["robot"]["joint_friction"] == [20.0, 20.0]  # the default (viscous) scene
+    assert r["scene_config"]["robot"]["max_joint_speed"] == [1.0, 1.0]  # the default (speed-limited) scene
     assert {"collision_rate", "completion_rate", "timeout_rate", "completion_time_mean",
             "completion_time_std"} <= set(r["methods"]["nosafety"])
 
@@ -106,13 +106,13 @@ def test_evaluate_methods_pairs_rows(scene):
     assert list(res["methods"]) == ["nosafety"]
 
 
-def test_archived_speed_limited_policies_run_on_their_scene_and_are_refused_on_another(tmp_path, capsys):
-    archive = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/speed-limited"
+def test_viscous_scene_policies_run_on_their_scene_and_are_refused_on_another(tmp_path, capsys):
+    archive = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
     dirs = ["--policy-dir", f"robust-ra={archive / 'robust-ra'}", "--policy-dir", f"slide={archive / 'slide'}"]
     out = tmp_path / "r.json"
-    assert main(["evaluate", "--scene", "speed-limited", "--methods", "robust-ra,slide", "--trials", "4",
+    assert main(["evaluate", "--scene", "viscous", "--methods", "robust-ra,slide", "--trials", "4",
                  "--out", str(out)] + dirs) == 0
-    assert json.loads(out.read_text())["scene_config"]["robot"]["max_joint_speed"] == [1.0, 1.0]
+    assert json.loads(out.read_text())["scene_config"]["robot"]["joint_friction"] == [20.0, 20.0]
     capsys.readouterr()
     assert main(["evaluate", "--methods", "robust-ra", "--trials", "4"] + dirs[:2]) == 2
     assert "trained on a different scene" in capsys.readouterr().err

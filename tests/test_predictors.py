@@ -236,17 +236,17 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
 
 
 def test_an_option_added_after_an_artefact_was_saved_counts_as_its_value_from_before():
-    from slide.config import ADDED_OPTIONS, SceneConfig, speed_limited_scene
+    from slide.config import ADDED_OPTIONS, SceneConfig, viscous_drive_scene
     from slide.data import config_differences
 
-    current = speed_limited_scene().to_dict()  # frictionless, as every arm was before the option
+    current = SceneConfig().to_dict()  # frictionless, as every arm was before the option
     old = json.loads(json.dumps(current))
     del old["robot"]["joint_friction"]  # written before the option existed
     assert config_differences(old, current, added=ADDED_OPTIONS) == []
     # without it the missing key is a difference, and so is a value other than the one from before
     assert config_differences(old, current) == ["robot.joint_friction: saved <missing> != current [0.0, 0.0]"]
     assert "robot.joint_friction: saved [0.0, 0.0] != current [20.0, 20.0]" in \
-        config_differences(old, SceneConfig().to_dict(), added=ADDED_OPTIONS)
+        config_differences(old, viscous_drive_scene().to_dict(), added=ADDED_OPTIONS)
 
 
 def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
@@ -256,11 +256,11 @@ def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
     from slide.scene import Scene
 
     monkeypatch.chdir(tmp_path)
-    assert main(["data", "--scene", "speed-limited", "--trajectories", "2", "--out", "v.pt"]) == 0
-    data = load_dataset("v.pt", Scene(scene_config("speed-limited")))
-    assert list(data["scene_config"]["robot"]["max_joint_speed"]) == [1.0, 1.0]
-    assert "--scene speed-limited" in data["command"]
-    # the default (viscous) scene refuses the speed-limited dataset, naming the difference
+    assert main(["data", "--scene", "viscous", "--trajectories", "2", "--out", "v.pt"]) == 0
+    data = load_dataset("v.pt", Scene(scene_config("viscous")))
+    assert list(data["scene_config"]["robot"]["joint_friction"]) == [20.0, 20.0]
+    assert "--scene viscous" in data["command"]
+    # the default (speed-limited) scene refuses the viscous dataset, naming the difference
     with pytest.raises(ValueError, match="different scene.*joint_friction"):
         load_dataset("v.pt", Scene())
     assert main(["data", "--scene", "warp", "--trajectories", "2", "--out", "w.pt"]) == 2
