@@ -357,14 +357,14 @@ def test_time_breakdown_counts_the_games_timers_only_inside_env_steps():
             super().__init__()
             self.timers = {"plan": 100.0}  # as if 100 s had been spent before training began
 
-        def step(self, x, u_r, u_a):
-            self.timers["plan"] += 1e-3
-            return super().step(x, u_r, u_a)
+        def step(self, x, u_r, u_a):  # times a part of its step, as the belief games do
+            t = time.perf_counter()
+            out = super().step(x, u_r, u_a)
+            self.timers["plan"] += time.perf_counter() - t
+            return out
 
     solver = ReachAvoidSolver(TimedGame(), tiny_config())
     solver.train(progress=False)
     split = solver.time_breakdown()
-    steps = solver.env_steps // solver.cfg.n_envs
-    assert split["plan"] == pytest.approx(1e-3 * steps, rel=1e-6, abs=1e-9)
-    assert split["simulate"] >= 0
+    assert 0 < split["plan"] < 100 and split["simulate"] >= 0
     assert split["plan"] + split["simulate"] == pytest.approx(solver.time_split["env"], abs=1e-3)
