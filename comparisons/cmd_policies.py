@@ -13,6 +13,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
     p.add_argument("--seed", type=int, default=None,
                    help="solver seed (networks, actions, resets); default: the method's config, 0")
+    p.add_argument("--failure-buffer", type=float, default=0.0, metavar="M",
+                   help="train with arms closer than M metres counted as a collision (evaluation unchanged)")
     p.add_argument("--export-only", action="store_true",
                    help="with --resume: export the run's last checkpoint without training further")
     p.add_argument("--extend", type=int, default=0, metavar="STEPS",
@@ -28,6 +30,8 @@ def _command(a: argparse.Namespace) -> str:
     parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only)) if on]
     if a.extend:
         parts += ["--extend", str(a.extend)]
+    if a.failure_buffer:
+        parts += ["--failure-buffer", str(a.failure_buffer)]
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -44,6 +48,6 @@ def run(a: argparse.Namespace) -> None:
     if a.export_only and not a.resume:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
     meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command, config=config,
-                        export_only=a.export_only, extend=a.extend)
+                        export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

@@ -43,8 +43,8 @@ class BeliefGame(ArmGame):
     obs_dim = OBS_DIM + BELIEF_DIM
 
     def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
-                 reset: ResetConfig = ResetConfig(), compile_plan: bool = False):
-        super().__init__(scene_config, reset)
+                 reset: ResetConfig = ResetConfig(), compile_plan: bool = False, failure_buffer: float = 0.0):
+        super().__init__(scene_config, reset, failure_buffer)
         # the 2 s plan is most of a SLIDE step's cost; training compiles it (same numbers, ~7x faster)
         self.plan_substeps = plan_substeps(scene_config)
         step = nominal_step(self.scene, self.plan_substeps)
@@ -58,14 +58,14 @@ class BeliefGame(ArmGame):
 
     @classmethod
     def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, compile_plan: bool = False,
-                   scene_config: SceneConfig = SceneConfig()) -> "BeliefGame":
+                   scene_config: SceneConfig = SceneConfig(), failure_buffer: float = 0.0) -> "BeliefGame":
         """The method's belief game on `scene_config`, with that scene's predictor from `directory`."""
         from .train_predictor import load_predictor
 
         kind = PREDICTOR_FOR[method]
         game = ArmGame(scene_config)  # for the scene the checkpoint is checked against
         predictor = load_predictor(Path(directory) / f"{kind}.pt", game.scene, kind)
-        return cls(predictor, scene_config, compile_plan=compile_plan)
+        return cls(predictor, scene_config, compile_plan=compile_plan, failure_buffer=failure_buffer)
 
     def config_dict(self) -> dict:
         return super().config_dict() | {"predictor": self.predictor.config.to_dict(),

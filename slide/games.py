@@ -44,14 +44,22 @@ class ArmGame:
     robot_action_dim = 2
     adversary_action_dim = 2
 
-    def __init__(self, scene_config: SceneConfig = SceneConfig(), reset: ResetConfig = ResetConfig()):
+    def __init__(self, scene_config: SceneConfig = SceneConfig(), reset: ResetConfig = ResetConfig(),
+                 failure_buffer: float = 0.0):
+        """`failure_buffer` (m) counts arms closer than this as failed in the game (g = buffer −
+        capsule distance), so a policy learns to keep that clearance; the scene's own collision
+        test, which every evaluation uses, is unchanged."""
+        if not (failure_buffer >= 0 and math.isfinite(failure_buffer)):
+            raise ValueError(f"failure_buffer must be a finite distance >= 0 (m), got {failure_buffer}")
         self.scene = Scene(scene_config)
         self.reset_config = reset
+        self.failure_buffer = float(failure_buffer)
         self.max_steps = scene_config.steps
         self._broad_scene = Scene(_broad(scene_config, reset))
 
     def config_dict(self) -> dict:
-        return {"game": type(self).__name__, "scene": self.scene.config.to_dict(), "reset": asdict(self.reset_config)}
+        return {"game": type(self).__name__, "scene": self.scene.config.to_dict(), "reset": asdict(self.reset_config),
+                "failure_buffer": self.failure_buffer}
 
     def robot_box(self) -> tuple[Tensor, Tensor]:
         return self.scene.robot_low.float(), self.scene.robot_high.float()
@@ -82,7 +90,7 @@ class ArmGame:
         return self.scene.target_margin(state[:, :STATE_DIM]).float()
 
     def failure_margin(self, state: Tensor) -> Tensor:
-        return self.scene.failure_margin(state[:, :STATE_DIM]).float()
+        return (self.scene.failure_margin(state[:, :STATE_DIM]) + self.failure_buffer).float()
 
     def track(self, state: Tensor | None, x: Tensor) -> Tensor:
         """The game state at deployment after observing joint state x (the physical game: x itself)."""

@@ -56,18 +56,18 @@ def check_method(method: str) -> str:
 
 
 def make_game(method: str, training: bool = False, scene_config: SceneConfig | None = None,
-              predictor_dir: str | os.PathLike | None = None):
+              predictor_dir: str | os.PathLike | None = None, failure_buffer: float = 0.0):
     """The game each method is trained on, on `scene_config` (default: the default scene), its
     predictor from `predictor_dir` (default: the shipped ones); `training` compiles SLIDE's nominal
     plan (unless SLIDE_NO_COMPILE=1), which pays off over a training run but not a test."""
     check_method(method)
     scene_config = scene_config or SceneConfig()
     if method == "robust-ra":
-        return ArmGame(scene_config)
+        return ArmGame(scene_config, failure_buffer=failure_buffer)
     from .belief_games import PREDICTOR_DIR, BeliefGame  # Marginal-RA and SLIDE need the trained predictors
 
     compile_plan = training and method == "slide" and os.environ.get("SLIDE_NO_COMPILE") != "1"
-    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, compile_plan, scene_config)
+    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, compile_plan, scene_config, failure_buffer)
 
 
 def train_command(method: str) -> str:
@@ -77,7 +77,7 @@ def train_command(method: str) -> str:
 def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
                  resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
                  progress: bool = True, command: str | None = None, export_only: bool = False,
-                 extend: int = 0) -> dict:
+                 extend: int = 0, failure_buffer: float = 0.0) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     `export_only` (with `resume`) exports the run's last checkpoint as it stands, e.g. a run cut
@@ -88,7 +88,7 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
     ckpt, log = run / "checkpoint.pt", run / "metrics.jsonl"
-    game = make_game(method, training=not (quick or export_only))
+    game = make_game(method, training=not (quick or export_only), failure_buffer=failure_buffer)
     if resume:
         if not ckpt.is_file():
             raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (start with `{train_command(method)}`)")
@@ -154,7 +154,8 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     scene_config = scene_config or SceneConfig()
     check_policy_scene(folder, method, scene_config)
     beside = folder.parent / "predictors"
-    game = make_game(method, scene_config=scene_config, predictor_dir=beside if beside.is_dir() else None)
+    game = make_game(method, scene_config=scene_config, predictor_dir=beside if beside.is_dir() else None,
+                     failure_buffer=recorded_failure_buffer(folder))
     try:
         solver = ReachAvoidSolver.load(path)
     except CheckpointError as e:
@@ -163,6 +164,15 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
         raise ValueError(f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
                          f"{game.obs_dim}; retrain with `{train_command(method)}`")
     return solver, game
+
+
+def recorded_failure_buffer(folder: Path) -> float:
+    """The game's failure buffer the policy in `folder` was trained with (0 where none is recorded),
+    so its value keeps the meaning it was trained with."""
+    meta = folder / "meta.json"
+    if not meta.is_file():
+        return 0.0
+    return float(json.loads(meta.read_text()).get("config", {}).get("game", {}).get("failure_buffer", 0.0))
 
 
 def check_policy_scene(folder: Path, method: str, scene_config: SceneConfig) -> None:

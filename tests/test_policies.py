@@ -193,3 +193,28 @@ def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
     assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--resume",
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
     assert "keeps its own seed" in capsys.readouterr().err
+
+
+def test_failure_buffer_moves_the_games_failure_boundary_by_exactly_the_buffer(scene):
+    from slide.games import ArmGame
+
+    x = scene.sample_initial_states(64, torch.Generator().manual_seed(0))
+    distance = scene.min_capsule_distance(x)  # the scene's collision test: distance < 0
+    buffered = ArmGame(failure_buffer=0.03)
+    torch.testing.assert_close(buffered.failure_margin(x), (0.03 - distance).float())
+    torch.testing.assert_close(ArmGame().failure_margin(x), (-distance).float())
+    assert buffered.config_dict()["failure_buffer"] == 0.03
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="failure_buffer"):
+            ArmGame(failure_buffer=bad)
+
+
+def test_a_policy_trained_with_a_failure_buffer_is_loaded_with_it(tmp_path):
+    from comparisons.cli import main
+
+    out = tmp_path / "out"
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--failure-buffer", "0.02",
+                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["game"]["failure_buffer"] == 0.02 and "--failure-buffer 0.02" in meta["command"]
+    assert load_policy("robust-ra", out)[1].failure_buffer == 0.02
