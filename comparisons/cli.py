@@ -34,10 +34,9 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-dir", action="append", default=None, metavar="METHOD=DIR",
                    help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
                         "instead of paper_results/checkpoints/; repeatable")
-    from slide.config import DEFAULT_SCENE, SCENES
+    from .cmd_predictors import scene_arg
 
-    p.add_argument("--scene", default=DEFAULT_SCENE,
-                   help=f"named scene ({' | '.join(SCENES)}); learned methods must have been trained on it")
+    scene_arg(p)
 
 
 def _evaluate(a: argparse.Namespace) -> None:

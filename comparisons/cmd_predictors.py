@@ -41,10 +41,11 @@ def data_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
     p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
                    help="per-step probability that the robot re-draws its goal")
-    _scene_arg(p)
+    scene_arg(p)
 
 
-def _scene_arg(p: argparse.ArgumentParser) -> None:
+def scene_arg(p: argparse.ArgumentParser) -> None:
+    """The --scene option of every command that builds a scene (data, predictors, evaluate)."""
     from slide.config import DEFAULT_SCENE, SCENES
 
     p.add_argument("--scene", default=DEFAULT_SCENE,
@@ -87,7 +88,7 @@ def train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (1: small matrices gain little from more, and cores are shared)")
-    _scene_arg(p)
+    scene_arg(p)
 
 
 def train_run(a: argparse.Namespace) -> None:

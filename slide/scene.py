@@ -50,6 +50,9 @@ class Scene:
         inf = torch.full((2,), torch.inf, dtype=torch.float64)
         self._fused_limits = None if self.robot.speed_limit is None and self.human.speed_limit is None else \
             tuple(a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
+        b_r, b_h = config.robot.joint_friction, config.human.joint_friction
+        self._fused_friction = None if b_r == b_h else \
+            (torch.tensor(b_r, dtype=torch.float64), torch.tensor(b_h, dtype=torch.float64))
 
     # --- dynamics ---
     def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
@@ -75,11 +78,10 @@ class Scene:
 
     def _friction_for(self, n: int) -> Tensor | None:
         """Per-row viscous friction (2n, 2) for the fused step, or None where both arms' agree."""
-        r, h = self.config.robot.joint_friction, self.config.human.joint_friction
-        if r == h:
+        if self._fused_friction is None:
             return None
-        rows = torch.tensor([r, h], dtype=torch.float64)
-        return rows.repeat_interleave(n, dim=0)
+        r, h = self._fused_friction
+        return torch.cat([r.expand(n, 2), h.expand(n, 2)])
 
     # --- geometry ---
     def links(self, x: Tensor) -> tuple[Tensor, Tensor]:

@@ -166,22 +166,22 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     return solver, game
 
 
+def recorded_game_config(folder: Path) -> dict:
+    """The game config in the policy's meta.json ({} for a bare export without one)."""
+    meta = folder / "meta.json"
+    return json.loads(meta.read_text()).get("config", {}).get("game", {}) if meta.is_file() else {}
+
+
 def recorded_failure_buffer(folder: Path) -> float:
     """The game's failure buffer the policy in `folder` was trained with (0 where none is recorded),
     so its value keeps the meaning it was trained with."""
-    meta = folder / "meta.json"
-    if not meta.is_file():
-        return 0.0
-    return float(json.loads(meta.read_text()).get("config", {}).get("game", {}).get("failure_buffer", 0.0))
+    return float(recorded_game_config(folder).get("failure_buffer", 0.0))
 
 
 def check_policy_scene(folder: Path, method: str, scene_config: SceneConfig) -> None:
     """Refuse a policy whose meta.json records another scene than `scene_config`, naming the
-    differences (a policy without a meta.json, e.g. a bare run export, is not checked)."""
-    meta = folder / "meta.json"
-    if not meta.is_file():
-        return
-    saved = json.loads(meta.read_text()).get("config", {}).get("game", {}).get("scene")
+    differences (a policy without a recorded scene, e.g. a bare run export, is not checked)."""
+    saved = recorded_game_config(folder).get("scene")
     if saved is None:
         return
     diff = config_differences(saved, scene_config.to_dict(), added=ADDED_OPTIONS)
