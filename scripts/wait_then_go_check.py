@@ -7,21 +7,23 @@ often than rushing, a cautious, slower Robust-RA (the paper's 2.6 s) has nothing
 
     python scripts/wait_then_go_check.py [--trials 512] [--seed 5]
 """
+from __future__ import annotations
+
 import argparse
-import numpy as np, torch
-from slide.train_policy import load_policy
+import sys
+
+import numpy as np
+import torch
+
 from slide.nominal import NominalController
 from slide.scene import STATE_DIM
-solver, game = load_policy("robust-ra")
-nominal = NominalController(game.scene)
-ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-ap.add_argument("--trials", type=int, default=512)
-ap.add_argument("--seed", type=int, default=5)
-args = ap.parse_args()
-n = args.trials
-def rollout(robot, seed=args.seed):
+from slide.train_policy import load_policy
+
+
+def rollout(solver, game, robot, n: int, seed: int) -> tuple[float, float, float]:
+    """Fractions (reach, fail, timeout) of `robot(state, obs, t)` against the learned adversary."""
     s = game.scene.sample_initial_states(n, torch.Generator().manual_seed(seed))  # as in the tables
-    out = torch.zeros(n, dtype=torch.long)  # 0 running, 1 reach, 2 fail
+    out = torch.zeros(n, dtype=torch.long)  # 0 running, 1 reached, 2 failed
     for t in range(game.max_steps + 1):
         l, g = game.target_margin(s), game.failure_margin(s)
         live = out == 0
@@ -32,20 +34,38 @@ def rollout(robot, seed=args.seed):
         obs = game.observe(s).float()
         with torch.no_grad():
             u_a = solver.adversary_policy(obs, *game.adversary_box(s))
-            u_r = robot(s, obs, t)
-        s = game.step(s, torch.as_tensor(u_r, dtype=s.dtype), u_a.to(s.dtype))
-    return [(out == k).float().mean().item() for k in (1, 2, 0)]
-def learned(s, obs, t):
-    return solver.robot_policy(obs)
-def wait_then_go(T):
-    def f(s, obs, t):
+            u_r = torch.as_tensor(robot(s, obs, t), dtype=s.dtype)
+        s = game.step(s, u_r, u_a.to(s.dtype))
+    return tuple((out == k).float().mean().item() for k in (1, 2, 0))
+
+
+def wait_then_go(game, wait_s: float):
+    """NoSafety's reach after braking to a hold for `wait_s` seconds."""
+    nominal, dt = NominalController(game.scene), game.scene.config.dt
+
+    def robot(s, obs, t):
         x = s[:, :STATE_DIM].numpy()
-        u = nominal(x)
-        if t * game.scene.config.dt < T:
-            u = np.clip(-8.0 * x[:, 2:4], -20, 20)  # brake and hold
-        return u
-    return f
-print("robot strategy vs learned adversary: reach / fail / timeout")
-print("learned Robust-RA robot", rollout(learned))
-for T in (0.0, 0.5, 1.0, 2.0, 4.0):
-    print(f"wait {T} s then nominal", rollout(wait_then_go(T)))
+        return np.clip(-8.0 * x[:, 2:4], -20, 20) if t * dt < wait_s else nominal(x)
+
+    return robot
+
+
+def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=512)
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--waits", default="0,0.5,1,2,4", help="comma-separated hold times (s)")
+    args = ap.parse_args(argv)
+    solver, game = load_policy("robust-ra")
+    results = {"learned Robust-RA robot": rollout(solver, game, lambda s, obs, t: solver.robot_policy(obs),
+                                                  args.trials, args.seed)}
+    for w in (float(v) for v in args.waits.split(",")):
+        results[f"wait {w} s then nominal"] = rollout(solver, game, wait_then_go(game, w), args.trials, args.seed)
+    print("robot strategy vs learned adversary: reach / fail / timeout")
+    for name, r in results.items():
+        print(f"{name:<26} {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f}")
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

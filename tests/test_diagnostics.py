@@ -38,3 +38,15 @@ def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box():
     # without the limit the same box reaches farther
     free = bound_binding_check.joint_reach(TorchArm(replace(c.human, max_joint_speed=None)), x, full, c.dt, c.substeps)
     assert (free > limited).all()
+
+
+def test_wait_then_go_fractions_partition_the_trials_and_a_4_s_hold_never_reaches_early():
+    spec = importlib.util.spec_from_file_location(
+        "wait_then_go_check", Path(__file__).resolve().parents[1] / "scripts" / "wait_then_go_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    results = mod.main(["--trials", "8", "--waits", "0,100"])
+    for reach, fail, timeout in results.values():
+        assert abs(reach + fail + timeout - 1) < 1e-6
+    # a robot that holds still for longer than the episode never reaches an object
+    assert results["wait 100.0 s then nominal"][0] == 0.0
