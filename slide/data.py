@@ -41,7 +41,7 @@ import torch
 
 from safefilters.computed_torque import torch_computed_torque
 
-from .config import ADDED_OPTIONS, SceneConfig
+from .config import ADDED_OPTIONS
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
 
@@ -178,9 +178,8 @@ def _normalise(d: dict) -> dict:
 def config_differences(saved: dict, current: dict, prefix: str = "", added: dict | None = None) -> list[str]:
     """Keys (dotted) where two config dicts differ, e.g. ['substeps: 5 != 8'].
 
-    `added` holds the defaults of the code that reads `saved`: a key missing from `saved` (an
-    option added after it was written) counts as its default there, because an added option's
-    default must reproduce the behaviour from before it existed.
+    `added` holds options added after `saved` was written, each with its value from before it
+    existed (e.g. `slide.config.ADDED_OPTIONS`): a key missing from `saved` counts as that value.
     """
     a, b = _normalise(saved), _normalise(current)
     d = _normalise(added) if added is not None else {}

@@ -152,10 +152,12 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
     scene_config = scene_config or SceneConfig()
-    check_policy_scene(folder, method, scene_config)
+    recorded = recorded_game_config(folder)
+    check_policy_scene(recorded, folder, method, scene_config)
     beside = folder.parent / "predictors"
+    # the failure buffer it was trained with (0 where none is recorded), so its value keeps its meaning
     game = make_game(method, scene_config=scene_config, predictor_dir=beside if beside.is_dir() else None,
-                     failure_buffer=recorded_failure_buffer(folder))
+                     failure_buffer=float(recorded.get("failure_buffer", 0.0)))
     try:
         solver = ReachAvoidSolver.load(path)
     except CheckpointError as e:
@@ -172,16 +174,10 @@ def recorded_game_config(folder: Path) -> dict:
     return json.loads(meta.read_text()).get("config", {}).get("game", {}) if meta.is_file() else {}
 
 
-def recorded_failure_buffer(folder: Path) -> float:
-    """The game's failure buffer the policy in `folder` was trained with (0 where none is recorded),
-    so its value keeps the meaning it was trained with."""
-    return float(recorded_game_config(folder).get("failure_buffer", 0.0))
-
-
-def check_policy_scene(folder: Path, method: str, scene_config: SceneConfig) -> None:
-    """Refuse a policy whose meta.json records another scene than `scene_config`, naming the
-    differences (a policy without a recorded scene, e.g. a bare run export, is not checked)."""
-    saved = recorded_game_config(folder).get("scene")
+def check_policy_scene(recorded: dict, folder: Path, method: str, scene_config: SceneConfig) -> None:
+    """Refuse a policy whose recorded game config names another scene than `scene_config`, naming
+    the differences (a policy without a recorded scene, e.g. a bare run export, is not checked)."""
+    saved = recorded.get("scene")
     if saved is None:
         return
     diff = config_differences(saved, scene_config.to_dict(), added=ADDED_OPTIONS)
