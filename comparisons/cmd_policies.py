@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from .cmd_predictors import scene_arg
+
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", required=True, help="robust-ra | marginal-ra | slide")
@@ -15,6 +17,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="solver seed (networks, actions, resets); default: the method's config, 0")
     p.add_argument("--failure-buffer", type=float, default=0.0, metavar="M",
                    help="train with arms closer than M metres counted as a collision (evaluation unchanged)")
+    p.add_argument("--failure-penalty", type=float, default=None, metavar="P",
+                   help="raise a collision's terminal value by P (SolverConfig.failure_penalty; default the method's)")
+    p.add_argument("--predictors", default=None, metavar="DIR",
+                   help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
+    scene_arg(p)
     p.add_argument("--export-only", action="store_true",
                    help="with --resume: export the run's last checkpoint without training further")
     p.add_argument("--extend", type=int, default=0, metavar="STEPS",
@@ -23,8 +30,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def _command(a: argparse.Namespace) -> str:
     """The train-policy command line that reproduces this run, rebuilt from its arguments."""
+    from slide.config import DEFAULT_SCENE
+
     parts = ["slide", "train-policy", "--method", a.method]
-    for flag, value in (("--run-dir", a.run_dir), ("--out", a.out), ("--seed", a.seed)):
+    for flag, value in (("--run-dir", a.run_dir), ("--out", a.out), ("--seed", a.seed),
+                        ("--failure-penalty", a.failure_penalty), ("--predictors", a.predictors)):
         if value is not None:
             parts += [flag, str(value)]
     parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only)) if on]
@@ -32,22 +42,27 @@ def _command(a: argparse.Namespace) -> str:
         parts += ["--extend", str(a.extend)]
     if a.failure_buffer:
         parts += ["--failure-buffer", str(a.failure_buffer)]
+    if a.scene != DEFAULT_SCENE:
+        parts += ["--scene", a.scene]
     return " ".join(shlex.quote(p) for p in parts)
 
 
 def run(a: argparse.Namespace) -> None:
     from dataclasses import replace
 
+    from slide.config import scene_config
     from slide.train_policy import QUICK_SOLVER, SOLVERS, check_method, train_policy
 
     check_method(a.method)
-    if a.seed is not None and a.resume:
-        raise ValueError("--seed starts a new run; a resumed run keeps its own seed")
-    config = None if a.seed is None else replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], seed=a.seed)
+    changes = {k: v for k, v in (("seed", a.seed), ("failure_penalty", a.failure_penalty)) if v is not None}
+    if changes and a.resume:
+        raise ValueError("--seed and --failure-penalty start a new run; a resumed run keeps its own config")
+    config = replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], **changes) if changes else None
     command = _command(a)
     if a.export_only and not a.resume:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
     meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command, config=config,
-                        export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer)
+                        export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer,
+                        scene_config=scene_config(a.scene), predictor_dir=a.predictors)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

@@ -77,18 +77,21 @@ def train_command(method: str) -> str:
 def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
                  resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
                  progress: bool = True, command: str | None = None, export_only: bool = False,
-                 extend: int = 0, failure_buffer: float = 0.0) -> dict:
+                 extend: int = 0, failure_buffer: float = 0.0, scene_config: SceneConfig | None = None,
+                 predictor_dir: str | os.PathLike | None = None) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     `export_only` (with `resume`) exports the run's last checkpoint as it stands, e.g. a run cut
     short by a time limit; its meta then records fewer gradient steps than the schedule's.
     `extend` (with `resume`) lengthens the alternating phase by that many gradient steps, as if
-    the run had been scheduled that long from the start."""
+    the run had been scheduled that long from the start. `scene_config` (default: the default scene)
+    and `predictor_dir` (the belief games' predictors, trained on that scene) are as in `make_game`."""
     check_method(method)
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
     ckpt, log = run / "checkpoint.pt", run / "metrics.jsonl"
-    game = make_game(method, training=not (quick or export_only), failure_buffer=failure_buffer)
+    game = make_game(method, training=not (quick or export_only), scene_config=scene_config,
+                     predictor_dir=predictor_dir, failure_buffer=failure_buffer)
     if resume:
         if not ckpt.is_file():
             raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (start with `{train_command(method)}`)")

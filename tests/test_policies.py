@@ -1,5 +1,7 @@
 """Reach-avoid policies on the scene: training, export, loading, deployment, belief games, errors."""
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,7 +194,7 @@ def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
     assert meta["config"]["solver"]["seed"] == 3 and "--seed 3" in meta["command"]
     assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--resume",
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
-    assert "keeps its own seed" in capsys.readouterr().err
+    assert "keeps its own config" in capsys.readouterr().err
 
 
 def test_failure_buffer_moves_the_games_failure_boundary_by_exactly_the_buffer(scene):
@@ -218,3 +220,29 @@ def test_a_policy_trained_with_a_failure_buffer_is_loaded_with_it(tmp_path):
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["game"]["failure_buffer"] == 0.02 and "--failure-buffer 0.02" in meta["command"]
     assert load_policy("robust-ra", out)[1].failure_buffer == 0.02
+
+
+def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(tmp_path, capsys):
+    # a viscous-scene SLIDE policy with its own predictors: the meta records the scene, the
+    # penalty and a command that names both; it loads on its scene and is refused on the default
+    from comparisons.cli import main
+    from slide.config import viscous_drive_scene
+
+    predictors = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors"
+    out = tmp_path / "set" / "slide"
+    shutil.copytree(predictors, tmp_path / "set" / "predictors")
+    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
+                 "--predictors", str(predictors), "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["solver"]["failure_penalty"] == 0.3
+    assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
+    assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
+    solver, game = load_policy("slide", out, viscous_drive_scene())
+    assert solver.cfg.failure_penalty == 0.3 and game.scene.config == viscous_drive_scene()
+    with pytest.raises(ValueError, match="different scene"):
+        load_policy("slide", out)
+    # the default scene's predictors are refused on the viscous scene, naming the scene
+    capsys.readouterr()
+    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous",
+                 "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "o2")]) == 2
+    assert "scene" in capsys.readouterr().err

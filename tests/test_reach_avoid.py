@@ -104,6 +104,22 @@ def test_terminal_margin_is_validated():
         tiny_config(terminal_margin=-0.1).validate()
 
 
+def test_failure_penalty_raises_only_failed_terminal_targets():
+    # same rows as above: only the failed rows (g > 0) move, by margin + penalty; signs unchanged
+    l = torch.tensor([0.5, -0.01, 0.2, -0.02])
+    g = torch.tensor([-0.2, -0.3, 0.004, 0.001])
+    q = torch.tensor([-0.1, 5.0, -5.0, -5.0])
+    term = torch.tensor([False, True, True, True])
+    y = reach_avoid_target(l, g, q, term, gamma=0.9, terminal_margin=0.05, failure_penalty=0.3)
+    expected = torch.tensor([0.05 - 0.09, -0.01 - 0.05, 0.2 + 0.35, 0.001 + 0.35])
+    torch.testing.assert_close(y, expected)
+    # with it a shallow collision near an object costs more than keeping clear 0.3 m away
+    assert y[3] > 0.3
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="failure_penalty"):
+            tiny_config(failure_penalty=bad).validate()
+
+
 def test_backup_fixed_point_is_reach_avoid_value_for_gamma_one():
     # A state in the target that stays safe keeps V = l; one that will fail keeps V >= g.
     l, g = torch.tensor([-0.3, 0.4]), torch.tensor([-0.5, 0.2])

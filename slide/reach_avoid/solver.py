@@ -102,6 +102,12 @@ class SolverConfig:
     # at γ = 0.99 a 12-step reach from 0.3 m gathers about +0.02, more than a collision's penetration,
     # so the learned sign said "unsafe" for 96% of start states and avoidance barely paid. 0 = off.
     terminal_margin: float = 0.0
+    # Added on top of terminal_margin to a collision's terminal value (sign unchanged, so {V <= 0}
+    # is too). It sets what the policy does where it cannot win: a collision ends with g (a few
+    # mm of penetration) + margins, while keeping clear leaves l (tenths of a metre to the nearest
+    # object); without a penalty the cheaper loss is a shallow collision near an object, i.e. rush.
+    # With a penalty above the table's l, keeping clear is the cheaper loss. 0 = off.
+    failure_penalty: float = 0.0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -140,6 +146,8 @@ class SolverConfig:
                              f"got {self.gamma_start}, {self.gamma_end}")
         if not (self.terminal_margin >= 0.0 and math.isfinite(self.terminal_margin)):
             raise ValueError(f"terminal_margin must be a finite number >= 0, got {self.terminal_margin}")
+        if not (self.failure_penalty >= 0.0 and math.isfinite(self.failure_penalty)):
+            raise ValueError(f"failure_penalty must be a finite number >= 0, got {self.failure_penalty}")
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not 0.0 <= self.p_current_adversary <= 1.0:
@@ -159,18 +167,19 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
 
 
 def reach_avoid_target(l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float,
-                       terminal_margin: float = 0.0) -> Tensor:
+                       terminal_margin: float = 0.0, failure_penalty: float = 0.0) -> Tensor:
     """Discounted reach-avoid critic target (ISAACS "reach-avoid" mode), elementwise.
 
     ``y = (1-γ) max(l, g) + γ max(g, min(l, q_next))``, and ``y = max(l, g) ± terminal_margin``
     where ``terminal`` (+ in the failure set, g > 0, which wins over a same-step reach; − in the
-    target). The margin moves terminal values away from zero without changing their sign, so the
-    reach-avoid set {V <= 0} of the undiscounted game is unchanged; see ``SolverConfig``.
+    target), and a failure's raised by ``failure_penalty`` more. Both move terminal values away
+    from zero without changing their sign, so the reach-avoid set {V <= 0} of the undiscounted game
+    is unchanged; see ``SolverConfig``.
     """
     stop = torch.maximum(l, g)
     cont = (1.0 - gamma) * stop + gamma * torch.maximum(g, torch.minimum(l, q_next))
-    if terminal_margin:
-        stop = stop + torch.where(g > 0, terminal_margin, -terminal_margin)
+    if terminal_margin or failure_penalty:
+        stop = stop + torch.where(g > 0, terminal_margin + failure_penalty, -terminal_margin)
     return torch.where(terminal, stop, cont)
 
 
@@ -474,7 +483,8 @@ class ReachAvoidSolver:
             _, a_a2 = self._adv_to_full(a_a2_unit, b["next_low"], b["next_high"])
             q1t, q2t = self.critic_target(b["next_obs"], a_r2, a_a2)
             q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
-            y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin)
+            y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin,
+                                   c.failure_penalty)
         q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self._step_opt("critic", critic_loss, self._params["critic"])
