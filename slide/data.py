@@ -215,7 +215,8 @@ def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> No
     diff = config_differences(saved, scene.config.to_dict(), added=ADDED_OPTIONS)
     if diff:
         raise ValueError(f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
-                         f"{'; ...' if len(diff) > 4 else ''}); regenerate it with `{how}`")
+                         f"{'; ...' if len(diff) > 4 else ''}); use one made for this scene (commands that load "
+                         f"it take --scene NAME, and train-policy --predictors DIR) or regenerate it with `{how}`")
 
 
 def data_command(path, trajectories: int | None = None, seed: int | None = None) -> str:

@@ -245,4 +245,4 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     capsys.readouterr()
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous",
                  "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "o2")]) == 2
-    assert "scene" in capsys.readouterr().err
+    assert "different scene" in (err := capsys.readouterr().err) and "--predictors DIR" in err
