@@ -7,6 +7,7 @@ and reports how often the claim held: collisions among starts with V(x0) <= 0 an
 
     python scripts/value_certificate_check.py --method robust-ra --seed 1
     python scripts/value_certificate_check.py --method slide --seed 2 --policy-dir runs/slide/export
+    python scripts/value_certificate_check.py --scene viscous --policy-dir paper_results/checkpoints/viscous/robust-ra
 """
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import argparse
 
 import torch
 
+from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
+from slide.config import scene_config
 from slide.deploy import PolicyController
 from slide.humans import check_human_kind
 from slide.scene import Scene
@@ -30,19 +33,20 @@ def start_values(solver, game, states: torch.Tensor) -> torch.Tensor:
     return solver.value(obs, solver.robot_policy(obs), solver.adversary_policy(obs, lo, hi))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict[str, int]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--method", default="robust-ra", choices=POLICY_METHODS)
     ap.add_argument("--human", default="influenceable")
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--policy-dir", default=None, help="checkpoint folder (default: the shipped one)")
-    args = ap.parse_args()
+    scene_arg(ap)
+    args = ap.parse_args(argv)
     check_human_kind(args.human)
     torch.set_num_threads(1)
 
-    scene = Scene()
-    solver, game = load_policy(args.method, args.policy_dir)
+    scene = Scene(scene_config(args.scene))
+    solver, game = load_policy(args.method, args.policy_dir, scene.config)
     trials = Trials.sample(scene, args.trials, args.seed)
     v0 = start_values(solver, game, trials.states).numpy()
     out = run_closed_loop(scene, PolicyController(solver, game), args.human, trials, progress=False)
@@ -54,6 +58,9 @@ def main() -> None:
           f"of which collided: {col[safe].sum()}")
     print(f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
           f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)")
+    return {"certified": int(safe.sum()), "certified_collided": int(col[safe].sum()),
+            "uncertified": int((~safe).sum()), "uncertified_collided": int(col[~safe].sum()),
+            "collisions": int(col.sum())}
 
 
 if __name__ == "__main__":

@@ -50,3 +50,24 @@ def test_wait_then_go_fractions_partition_the_trials_and_a_4_s_hold_never_reache
         assert abs(reach + fail + timeout - 1) < 1e-6
     # a robot that holds still for longer than the episode never reaches an object
     assert results["wait 100.0 s then nominal"][0] == 0.0
+
+
+def test_value_certificate_check_partitions_the_trials_and_matches_evaluate(tmp_path):
+    # on the viscous archive: certified and uncertified starts partition the trials, and the
+    # script's collisions are those of `slide evaluate` on the same scene, trials and seed
+    import json
+
+    from comparisons.cli import main as cli
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("value_certificate_check", root / "scripts" / "value_certificate_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    policy = str(root / "paper_results/checkpoints/viscous/robust-ra")
+    r = mod.main(["--scene", "viscous", "--policy-dir", policy, "--trials", "40", "--seed", "3"])
+    assert r["certified"] + r["uncertified"] == 40
+    assert r["certified_collided"] + r["uncertified_collided"] == r["collisions"]
+    out = tmp_path / "r.json"
+    assert cli(["evaluate", "--scene", "viscous", "--methods", "robust-ra", "--policy-dir", f"robust-ra={policy}",
+                "--trials", "40", "--seed", "3", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["methods"]["robust-ra"]["collision_rate"] == r["collisions"] / 40
