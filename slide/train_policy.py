@@ -125,6 +125,8 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         "env_steps_per_s": round(solver.env_steps / max(solver.wall_time, 1e-9), 1),
         "final_metrics": records[-1] if records else {},
     }
+    if predictor_dir is not None:  # the belief games' predictors, for load_policy to find again
+        meta["predictor_dir"] = str(predictor_dir)
     export_policy(solver, out, meta, log)
     return meta
 
@@ -147,8 +149,9 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     """The solver in `directory` (default: the shipped one) and its game on `scene_config`
     (default: the default scene), which must be the scene its meta.json records. A belief game
     takes its predictor from a `predictors/` folder beside `directory` when there is one (so an
-    archived set of checkpoints stays together), else the shipped one. A missing checkpoint says
-    which command trains it."""
+    archived set of checkpoints stays together), else from the folder it was trained with
+    (`--predictors`, recorded in meta.json) if that exists, else the shipped one. A missing
+    checkpoint says which command trains it."""
     check_method(method)
     folder = Path(directory or SHIPPED / method)
     path = folder / "policy.pt"
@@ -157,9 +160,8 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     scene_config = scene_config or SceneConfig()
     recorded = recorded_game_config(folder)
     check_policy_scene(recorded, folder, method, scene_config)
-    beside = folder.parent / "predictors"
     # the failure buffer it was trained with (0 where none is recorded), so its value keeps its meaning
-    game = make_game(method, scene_config=scene_config, predictor_dir=beside if beside.is_dir() else None,
+    game = make_game(method, scene_config=scene_config, predictor_dir=_predictor_dir(folder),
                      failure_buffer=float(recorded.get("failure_buffer", 0.0)))
     try:
         solver = ReachAvoidSolver.load(path)
@@ -169,6 +171,16 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
         raise ValueError(f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
                          f"{game.obs_dim}; retrain with `{train_command(method)}`")
     return solver, game
+
+
+def _predictor_dir(folder: Path) -> Path | None:
+    """Where a policy's belief game finds its predictors (see `load_policy`); None = the shipped ones."""
+    beside = folder.parent / "predictors"
+    if beside.is_dir():
+        return beside
+    meta = folder / "meta.json"
+    trained = json.loads(meta.read_text()).get("predictor_dir") if meta.is_file() else None
+    return Path(trained) if trained and Path(trained).is_dir() else None
 
 
 def recorded_game_config(folder: Path) -> dict:

@@ -224,19 +224,21 @@ def test_a_policy_trained_with_a_failure_buffer_is_loaded_with_it(tmp_path):
 
 def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(tmp_path, capsys):
     # a viscous-scene SLIDE policy with its own predictors: the meta records the scene, the
-    # penalty and a command that names both; it loads on its scene and is refused on the default
+    # penalty, the predictors and a command that names them; it loads on its scene (finding the
+    # recorded predictors, none lying beside it) and is refused on the default
     from comparisons.cli import main
     from slide.config import viscous_drive_scene
 
-    predictors = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors"
+    predictors = tmp_path / "viscous-predictors"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
     out = tmp_path / "set" / "slide"
-    shutil.copytree(predictors, tmp_path / "set" / "predictors")
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
                  "--predictors", str(predictors), "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["solver"]["failure_penalty"] == 0.3
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
+    assert meta["predictor_dir"] == str(predictors)
     solver, game = load_policy("slide", out, viscous_drive_scene())
     assert solver.cfg.failure_penalty == 0.3 and game.scene.config == viscous_drive_scene()
     with pytest.raises(ValueError, match="different scene"):

@@ -106,7 +106,8 @@ class SolverConfig:
     # is too). It sets what the policy does where it cannot win: a collision ends with g (a few
     # mm of penetration) + margins, while keeping clear leaves l (tenths of a metre to the nearest
     # object); without a penalty the cheaper loss is a shallow collision near an object, i.e. rush.
-    # With a penalty above the table's l, keeping clear is the cheaper loss. 0 = off.
+    # With a penalty above the table's l, keeping clear is the cheaper loss. 0 = off (the shipped
+    # policies): at 0.3 on the viscous scene Robust-RA collided more, not less (README, Status).
     failure_penalty: float = 0.0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
