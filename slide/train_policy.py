@@ -158,10 +158,11 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
     scene_config = scene_config or SceneConfig()
-    recorded = recorded_game_config(folder)
+    meta = policy_meta(folder)
+    recorded = meta.get("config", {}).get("game", {})
     check_policy_scene(recorded, folder, method, scene_config)
     # the failure buffer it was trained with (0 where none is recorded), so its value keeps its meaning
-    game = make_game(method, scene_config=scene_config, predictor_dir=_predictor_dir(folder),
+    game = make_game(method, scene_config=scene_config, predictor_dir=_predictor_dir(folder, meta),
                      failure_buffer=float(recorded.get("failure_buffer", 0.0)))
     try:
         solver = ReachAvoidSolver.load(path)
@@ -173,20 +174,19 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     return solver, game
 
 
-def _predictor_dir(folder: Path) -> Path | None:
+def _predictor_dir(folder: Path, meta: dict) -> Path | None:
     """Where a policy's belief game finds its predictors (see `load_policy`); None = the shipped ones."""
     beside = folder.parent / "predictors"
     if beside.is_dir():
         return beside
-    meta = folder / "meta.json"
-    trained = json.loads(meta.read_text()).get("predictor_dir") if meta.is_file() else None
+    trained = meta.get("predictor_dir")
     return Path(trained) if trained and Path(trained).is_dir() else None
 
 
-def recorded_game_config(folder: Path) -> dict:
-    """The game config in the policy's meta.json ({} for a bare export without one)."""
+def policy_meta(folder: Path) -> dict:
+    """The policy's meta.json ({} for a bare export without one)."""
     meta = folder / "meta.json"
-    return json.loads(meta.read_text()).get("config", {}).get("game", {}) if meta.is_file() else {}
+    return json.loads(meta.read_text()) if meta.is_file() else {}
 
 
 def check_policy_scene(recorded: dict, folder: Path, method: str, scene_config: SceneConfig) -> None:
