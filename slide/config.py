@@ -79,13 +79,22 @@ def viscous_drive_scene() -> SceneConfig:
                    human=replace(base.human, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(10.0, 10.0)))
 
 
+def fast_robot_scene() -> SceneConfig:
+    """The viscous scene with the paper's asymmetry made real: "the robot has larger control
+    authority than the human" (Sec. V). The robot's drives have half the damping (b = 10), so its
+    largest torque (20 N·m) settles near 2 rad/s, twice the human's (10 N·m at b = 10); the
+    torque boxes stay the paper's, and a torque box still bounds the human's speed."""
+    base = viscous_drive_scene()
+    return replace(base, robot=replace(base.robot, joint_friction=(10.0, 10.0)))
+
+
 # Options added to the scene after artefacts were first saved, each with the value that reproduces
 # the behaviour from before it existed: a saved config without one is read with this value (not
 # with today's default, which may differ).
 ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)}}
 
 # named scenes for the commands that take --scene; "speed-limited" (SceneConfig()) is the default everywhere
-SCENES = {"speed-limited": SceneConfig, "viscous": viscous_drive_scene}
+SCENES = {"speed-limited": SceneConfig, "viscous": viscous_drive_scene, "fast-robot": fast_robot_scene}
 DEFAULT_SCENE = "speed-limited"
 
 

@@ -156,3 +156,19 @@ def test_viscous_drive_scene_dissipates_and_stays_stable_at_its_substeps():
             assert torch.isfinite(x).all() and (e_next <= e + 1e-9).all()
             e = e_next
         assert (e < 0.1 * arm.energy(torch.from_numpy(random_states(200, 5)[0]))).all()  # 2 s of friction
+
+
+def test_fast_robot_scene_gives_the_robot_twice_the_humans_top_speed():
+    # a held shoulder torque τ on a viscous drive settles where friction takes it all, q̇ = τ / b:
+    # 20 / 10 = 2 rad/s for the robot, 10 / 10 = 1 rad/s for the human (paper Sec. V: the robot
+    # has the larger control authority), same torque boxes as the other scenes
+    from slide.config import fast_robot_scene, viscous_drive_scene
+
+    c = fast_robot_scene()
+    assert c.robot.torque_limit == viscous_drive_scene().robot.torque_limit
+    for p in (c.robot, c.human):
+        arm, x = TorchArm(p), torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64)
+        u = torch.tensor([[p.torque_limit[0], 0.0]], dtype=torch.float64)
+        for _ in range(60):
+            x = arm.step(x, u, c.dt, c.substeps)
+        assert abs(x[0, 2].item() - p.torque_limit[0] / p.joint_friction[0]) < 0.03 * p.torque_limit[0] / p.joint_friction[0]
