@@ -28,7 +28,7 @@ the obstacle link, r = p − h, d = |r|, n = r / d, v = ṗ − ḣ (at fixed s,
 
     ḋ = n·v                                   (exact: envelope theorem),
     d̈ = n·(p̈ − ḧ) + (|v|² − ḋ²) / d + W,      W = the witness-motion term below,
-    p̈ = J_p(s) q̈ + J̇_p(s) q̇,   q̈ = M⁻¹(u − C q̇)  (affine in u),
+    p̈ = J_p(s) q̈ + J̇_p(s) q̇,   q̈ = M⁻¹(u − C q̇ − b q̇)  (affine in u; b the drives' friction),
     ḧ = J̇_h(t) q̇_h            (obstacle: measured velocity, zero joint acceleration),
 
 so `φ̇ = −2 d ḋ − k d̈` with `L_g φ = −k nᵀ J_p(s) M⁻¹` and everything else in `L_f φ`.

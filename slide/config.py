@@ -30,15 +30,16 @@ class HumanConfig:
 class SceneConfig:
     """Two 2-link arms facing each other across a table, four objects between them."""
 
-    # Both arms' joints are speed-limited to 1 rad/s (a collaborative robot's drives; a person's
-    # reaching at a deliberate pace), so neither can outrun the other: the robot's time-optimal
-    # reach takes about 1.2 s, and against a faster person (3 rad/s, measured) no object can be
-    # reached robustly at all, while an unlimited 20 N·m robot reached any in 0.35 s unopposed.
-    # `viscous_drive_scene()` is the measured alternative (see there and the README).
+    # Viscous drives (M q̈ + C q̇ + b q̇ = u) on 20 kg links: a held torque τ settles near joint speed
+    # τ/b, so the torque boxes bound speed, and the robot has the larger control authority (paper
+    # Sec. V): 20 N·m at b = 10 gives it about 2 rad/s, the human's 10 N·m at b = 10 about 1 rad/s.
+    # Measured alternatives, both named scenes: `speed_limited_scene()` (1 rad/s limits on both
+    # arms: neither outruns the other, and the inferred bounds hardly bind) and
+    # `viscous_drive_scene()` (equal top speeds; the bounds bind). README, "The scene".
     robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
-                                 max_joint_speed=(1.0, 1.0))
+                                 link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
     human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
-                                 max_joint_speed=(1.0, 1.0))
+                                 link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
     objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close
@@ -65,27 +66,35 @@ class SceneConfig:
         return asdict(self)
 
 
-def viscous_drive_scene() -> SceneConfig:
-    """The alternative scene: viscous drives on 20 kg links (b = 20 N·m·s/rad robot, 10 human) and
-    no hard speed limit, so a held torque τ settles near joint speed τ/b (about 1 rad/s at either
-    arm's largest torque) and a torque box bounds the human's speed. On the default scene the
-    inferred bounds hardly bind (paper_results/diagnostics/bound_binding.md); here they do
-    (bound_binding_viscous.md), yet the policies retrained on it were no faster and collided more
-    (paper_results/viscous/). RK4 at 8 substeps is stable here (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78);
-    10 kg links at b = 20 diverge."""
+def fast_robot_scene(robot_speed: float = 2.0) -> SceneConfig:
+    """The default scene with the robot's top joint speed set to `robot_speed` rad/s (its damping
+    b = 20 N·m / robot_speed); the human's stays 1 rad/s. 2.0 is `SceneConfig()` itself."""
+    if not (math.isfinite(robot_speed) and robot_speed > 0):
+        raise ValueError(f"robot_speed must be a positive number of rad/s, got {robot_speed}")
     base = SceneConfig()
-    return replace(base,
-                   robot=replace(base.robot, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(20.0, 20.0)),
-                   human=replace(base.human, link_masses=(20.0, 20.0), max_joint_speed=None, joint_friction=(10.0, 10.0)))
+    b = base.robot.torque_limit[0] / robot_speed
+    return replace(base, robot=replace(base.robot, joint_friction=(b, b)))
 
 
-def fast_robot_scene() -> SceneConfig:
-    """The viscous scene with the paper's asymmetry made real: "the robot has larger control
-    authority than the human" (Sec. V). The robot's drives have half the damping (b = 10), so its
-    largest torque (20 N·m) settles near 2 rad/s, twice the human's (10 N·m at b = 10); the
-    torque boxes stay the paper's, and a torque box still bounds the human's speed."""
-    base = viscous_drive_scene()
-    return replace(base, robot=replace(base.robot, joint_friction=(10.0, 10.0)))
+def viscous_drive_scene() -> SceneConfig:
+    """Equal authority: the robot's drives as damped as its torque is large (b = 20), so both arms
+    top out near 1 rad/s. The inferred bounds bind here (paper_results/diagnostics/
+    bound_binding_viscous.md), yet the policies retrained on it collided in 6-7% of trials and SLIDE
+    was not the fastest (paper_results/viscous/). RK4 at 8 substeps is stable here
+    (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78); 10 kg links at b = 20 diverge."""
+    return fast_robot_scene(robot_speed=1.0)
+
+
+def speed_limited_scene() -> SceneConfig:
+    """The earlier default: 5 kg frictionless links whose joints are speed-limited to 1 rad/s on both
+    arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
+    outrun the other; a time-optimal reach takes the robot about 1.2 s. Under the limit the
+    inferred torque bounds leave the human 94-95% of its reach (diagnostics/bound_binding.md), and
+    Robust-RA collided in 5-6% of trials (paper_results/checkpoints/speed-limited/)."""
+    base = SceneConfig()
+    arms = {name: replace(getattr(base, name), link_masses=(5.0, 5.0), joint_friction=(0.0, 0.0),
+                          max_joint_speed=(1.0, 1.0)) for name in ("robot", "human")}
+    return replace(base, **arms)
 
 
 # Options added to the scene after artefacts were first saved, each with the value that reproduces
@@ -93,9 +102,10 @@ def fast_robot_scene() -> SceneConfig:
 # with today's default, which may differ).
 ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)}}
 
-# named scenes for the commands that take --scene; "speed-limited" (SceneConfig()) is the default everywhere
-SCENES = {"speed-limited": SceneConfig, "viscous": viscous_drive_scene, "fast-robot": fast_robot_scene}
-DEFAULT_SCENE = "speed-limited"
+# named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
+SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
+          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4)}
+DEFAULT_SCENE = "fast-robot"
 
 
 def scene_config(name: str) -> SceneConfig:

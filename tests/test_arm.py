@@ -1,5 +1,6 @@
 """The one arm definition: CasADi and torch agree, energy is conserved, kinematics match finite differences."""
 import numpy as np
+import pytest
 import torch
 
 from slide.config import SceneConfig
@@ -172,3 +173,17 @@ def test_fast_robot_scene_gives_the_robot_twice_the_humans_top_speed():
         for _ in range(60):
             x = arm.step(x, u, c.dt, c.substeps)
         assert abs(x[0, 2].item() - p.torque_limit[0] / p.joint_friction[0]) < 0.03 * p.torque_limit[0] / p.joint_friction[0]
+
+
+def test_named_scenes_differ_only_in_the_arms_drives():
+    from dataclasses import replace
+
+    from slide.config import SCENES, SceneConfig, fast_robot_scene, scene_config
+
+    assert fast_robot_scene() == SceneConfig() == scene_config("fast-robot")
+    assert scene_config("viscous").robot.joint_friction == (20.0, 20.0)  # 20 N·m / 1 rad/s
+    for name in SCENES:  # the table, objects, timing and humans are shared by every scene
+        c = scene_config(name)
+        assert replace(c, robot=SceneConfig().robot, human=SceneConfig().human) == SceneConfig()
+    with pytest.raises(ValueError, match="robot_speed"):
+        fast_robot_scene(robot_speed=0.0)

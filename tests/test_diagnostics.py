@@ -3,6 +3,8 @@ import importlib.util
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+import pytest
 import torch
 
 from safefilters.arm import TorchArm
@@ -22,9 +24,9 @@ def test_box_actions_are_the_corners_edges_and_centre():
 
 
 def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box():
-    from slide.config import SceneConfig
+    from slide.config import speed_limited_scene
 
-    c = SceneConfig()
+    c = speed_limited_scene()
     scene = Scene(c)
     x = torch.tensor([[0.4, 1.0, 0.0, 0.0], [1.2, -0.8, 0.0, 0.0]], dtype=torch.float64)
     full = bound_binding_check.box_actions(scene.human_low[None].expand(2, 2), scene.human_high[None].expand(2, 2))
@@ -71,3 +73,21 @@ def test_value_certificate_check_partitions_the_trials_and_matches_evaluate(tmp_
     assert cli(["evaluate", "--scene", "viscous", "--methods", "robust-ra", "--policy-dir", f"robust-ra={policy}",
                 "--trials", "40", "--seed", "3", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["methods"]["robust-ra"]["collision_rate"] == r["collisions"] / 40
+
+
+def test_paired_times_compare_only_trials_every_method_completes():
+    spec = importlib.util.spec_from_file_location(
+        "paired_times_check", Path(__file__).resolve().parents[1] / "scripts" / "paired_times_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    steps = {"slide": np.array([10, 12, 5, 7]), "robust-ra": np.array([11, 12, 9, 3])}
+    done = {"slide": np.array([True, True, True, True]), "robust-ra": np.array([True, True, True, False])}
+    res = mod.paired_times(steps, done, dt=0.1)
+    # by hand: trials 0-2 count; SLIDE 1.0 / 1.2 / 0.5 s, Robust-RA 1.1 / 1.2 / 0.9 s
+    assert res["trials_all_complete"] == 3
+    assert res["versus"]["robust-ra"]["faster"] == pytest.approx(2 / 3)
+    assert res["versus"]["robust-ra"]["slower"] == 0.0
+    assert res["versus"]["robust-ra"]["mean_difference_s"] == pytest.approx(-0.5 / 3)
+    assert res["methods"]["robust-ra"]["behind_fastest_0.2s"] == pytest.approx(1 / 3)  # 0.9 s vs 0.5 s
+    assert res["methods"]["slide"]["behind_fastest_0.2s"] == 0.0
+    assert res["methods"]["slide"]["median"] == pytest.approx(1.0) and res["methods"]["robust-ra"]["max"] == pytest.approx(1.2)

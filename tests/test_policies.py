@@ -87,23 +87,24 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
 def test_a_policy_from_another_scene_is_refused_naming_the_difference(quick_policy, tmp_path):
     import shutil
 
-    from slide.config import SceneConfig, viscous_drive_scene
+    from slide.config import SceneConfig, speed_limited_scene, viscous_drive_scene
 
     out = tmp_path / "robust-ra"
     shutil.copytree(quick_policy[0] / "out", out)
     load_policy("robust-ra", out)  # its own scene: fine
-    with pytest.raises(ValueError, match=r"different scene \(human.joint_friction.*slide evaluate --scene"):
+    with pytest.raises(ValueError, match=r"different scene \(robot.joint_friction.*slide evaluate --scene"):
         load_policy("robust-ra", out, viscous_drive_scene())
-    # a meta.json written before joint friction existed reads it as 0 (frictionless), not as today's default
+    # a meta.json written before joint friction existed reads it as 0 (frictionless), not as today's
+    # default: such a policy belongs to the frictionless speed-limited scene, and the default refuses it
     meta = json.loads((out / "meta.json").read_text())
-    meta["config"]["game"]["scene"] = json.loads(json.dumps(SceneConfig().to_dict()))
+    meta["config"]["game"]["scene"] = json.loads(json.dumps(speed_limited_scene().to_dict()))
     for arm in ("robot", "human"):
         del meta["config"]["game"]["scene"][arm]["joint_friction"]
     (out / "meta.json").write_text(json.dumps(meta))
-    solver, game = load_policy("robust-ra", out)
-    assert game.scene.config == SceneConfig()
-    with pytest.raises(ValueError, match="different scene"):
-        load_policy("robust-ra", out, viscous_drive_scene())
+    solver, game = load_policy("robust-ra", out, speed_limited_scene())
+    assert game.scene.config == speed_limited_scene() != SceneConfig()
+    with pytest.raises(ValueError, match="different scene.*joint_friction: saved \\[0.0, 0.0\\]"):
+        load_policy("robust-ra", out)
 
 
 def test_value_filter_switches_where_the_critic_says(quick_policy, scene):

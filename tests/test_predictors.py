@@ -236,10 +236,10 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
 
 
 def test_an_option_added_after_an_artefact_was_saved_counts_as_its_value_from_before():
-    from slide.config import ADDED_OPTIONS, SceneConfig, viscous_drive_scene
+    from slide.config import ADDED_OPTIONS, speed_limited_scene, viscous_drive_scene
     from slide.data import config_differences
 
-    current = SceneConfig().to_dict()  # frictionless, as every arm was before the option
+    current = speed_limited_scene().to_dict()  # frictionless, as every arm was before the option
     old = json.loads(json.dumps(current))
     del old["robot"]["joint_friction"]  # written before the option existed
     assert config_differences(old, current, added=ADDED_OPTIONS) == []
@@ -260,7 +260,7 @@ def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
     data = load_dataset("v.pt", Scene(scene_config("viscous")))
     assert list(data["scene_config"]["robot"]["joint_friction"]) == [20.0, 20.0]
     assert "--scene viscous" in data["command"]
-    # the default (speed-limited) scene refuses the viscous dataset, naming the difference
+    # the default (fast-robot) scene refuses the viscous dataset, naming the difference
     with pytest.raises(ValueError, match="different scene.*joint_friction"):
         load_dataset("v.pt", Scene())
     assert main(["data", "--scene", "warp", "--trajectories", "2", "--out", "w.pt"]) == 2
