@@ -89,7 +89,7 @@ def speed_limited_scene() -> SceneConfig:
     """The earlier default: 5 kg frictionless links whose joints are speed-limited to 1 rad/s on both
     arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
     outrun the other; a time-optimal reach takes the robot about 1.2 s. Under the limit the
-    inferred torque bounds leave the human 94-95% of its reach (diagnostics/bound_binding.md), and
+    inferred torque bounds leave the human 94-95% of its reach (bound_binding_speed_limited.md), and
     Robust-RA collided in 5-6% of trials (paper_results/checkpoints/speed-limited/)."""
     base = SceneConfig()
     arms = {name: replace(getattr(base, name), link_masses=(5.0, 5.0), joint_friction=(0.0, 0.0),
