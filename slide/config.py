@@ -72,8 +72,8 @@ def fast_robot_scene(robot_speed: float = 2.0) -> SceneConfig:
     if not (math.isfinite(robot_speed) and robot_speed > 0):
         raise ValueError(f"robot_speed must be a positive number of rad/s, got {robot_speed}")
     base = SceneConfig()
-    b = base.robot.torque_limit[0] / robot_speed
-    return replace(base, robot=replace(base.robot, joint_friction=(b, b)))
+    b = tuple(t / robot_speed for t in base.robot.torque_limit)  # per joint: top speed τ_max / b
+    return replace(base, robot=replace(base.robot, joint_friction=b))
 
 
 def viscous_drive_scene() -> SceneConfig:
