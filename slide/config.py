@@ -24,6 +24,14 @@ class HumanConfig:
     belief_sigma: float = 2.0  # N·m: width of the Gaussian likelihood P(u_R | q_R, g)
     belief_floor: float = 0.01  # mixed in each step so a robot's change of goal can be noticed
     switch_threshold: float = 0.3  # the paper's: switch if the robot's likeliest goal has p > 0.3
+    # the largest torque per joint the human uses by choice (a comfortable effort, noise included);
+    # None: its arm's whole torque box. The physics and Robust-RA's adversary keep the whole box.
+    effort_limit: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        e = self.effort_limit
+        if e is not None and not (len(e) == 2 and all(math.isfinite(v) and v > 0 for v in e)):
+            raise ValueError(f"effort_limit must be None or two positive torques (N·m), got {e}")
 
 
 @dataclass(frozen=True)
@@ -85,6 +93,17 @@ def viscous_drive_scene() -> SceneConfig:
     return fast_robot_scene(robot_speed=1.0)
 
 
+def capable_human_scene() -> SceneConfig:
+    """The default scene with a human who could move much faster than it does: its arm's torque box
+    is ±18 N·m (about 1.8 rad/s, still below the robot's 2), but it reaches with at most 10 N·m
+    (about 1 rad/s, exactly the default human's motion). Robust-RA must guard against the whole box,
+    the predictors learn the typical effort: the paper's premise that a best-effort adversary is far
+    too pessimistic (Sec. IV), which the default scene lacks (its human already uses its whole box)."""
+    base = SceneConfig()
+    return replace(base, human=replace(base.human, torque_limit=(18.0, 18.0)),
+                   human_model=replace(base.human_model, effort_limit=(10.0, 10.0)))
+
+
 def speed_limited_scene() -> SceneConfig:
     """The earlier default: 5 kg frictionless links whose joints are speed-limited to 1 rad/s on both
     arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
@@ -100,11 +119,12 @@ def speed_limited_scene() -> SceneConfig:
 # Options added to the scene after artefacts were first saved, each with the value that reproduces
 # the behaviour from before it existed: a saved config without one is read with this value (not
 # with today's default, which may differ).
-ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)}}
+ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)},
+                 "human_model": {"effort_limit": None}}
 
 # named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
 SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
-          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4)}
+          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene}
 DEFAULT_SCENE = "fast-robot"
 
 

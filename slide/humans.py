@@ -48,7 +48,11 @@ class SimulatedHuman:
         target = self.scene.objects[self.goal]
         u = torch_computed_torque(self.scene.config.human, self.cfg.gains, xh, target)
         noise = torch.randn(u.shape, generator=self.generator, dtype=u.dtype) * self.cfg.torque_noise_std
-        return torch.maximum(torch.minimum(u + noise, self.scene.human_high), self.scene.human_low)
+        u = u + noise
+        if self.cfg.effort_limit is not None:  # the effort it chooses, inside what its arm can do
+            effort = torch.as_tensor(self.cfg.effort_limit, dtype=u.dtype)
+            u = torch.maximum(torch.minimum(u, effort), -effort)
+        return torch.maximum(torch.minimum(u, self.scene.human_high), self.scene.human_low)
 
     def goal_likelihoods(self, x: Tensor, u_robot: Tensor) -> Tensor:
         """Log P(u_R | q_R, g) for every object g, (B, G), up to a constant."""

@@ -175,15 +175,20 @@ def test_fast_robot_scene_gives_the_robot_twice_the_humans_top_speed():
         assert abs(x[0, 2].item() - p.torque_limit[0] / p.joint_friction[0]) < 0.03 * p.torque_limit[0] / p.joint_friction[0]
 
 
-def test_named_scenes_differ_only_in_the_arms_drives():
+def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
     from dataclasses import replace
 
     from slide.config import SCENES, SceneConfig, fast_robot_scene, scene_config
 
-    assert fast_robot_scene() == SceneConfig() == scene_config("fast-robot")
+    d = SceneConfig()
+    assert fast_robot_scene() == d == scene_config("fast-robot")
     assert scene_config("viscous").robot.joint_friction == (20.0, 20.0)  # 20 N·m / 1 rad/s
-    for name in SCENES:  # the table, objects, timing and humans are shared by every scene
+    for name in SCENES:  # the table, objects, timing and the humans' rules are shared by every scene
         c = scene_config(name)
-        assert replace(c, robot=SceneConfig().robot, human=SceneConfig().human) == SceneConfig()
+        assert replace(c, robot=d.robot, human=d.human,
+                       human_model=replace(c.human_model, effort_limit=None)) == d
+    capable = scene_config("capable-human")  # only the human's box and its chosen effort differ
+    assert capable.robot == d.robot and capable.human.torque_limit == (18.0, 18.0)
+    assert capable.human_model.effort_limit == d.human.torque_limit
     with pytest.raises(ValueError, match="robot_speed"):
         fast_robot_scene(robot_speed=0.0)

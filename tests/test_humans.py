@@ -94,3 +94,38 @@ def test_belief_concentrates_on_the_goal_the_robot_heads_to(scene):
 def test_unknown_kind_is_a_clear_error(scene):
     with pytest.raises(ValueError, match="unknown human 'lazy'"):
         make(scene, "lazy", 0)
+
+
+def test_capable_human_reaches_with_its_effort_while_its_arm_and_adversary_keep_the_whole_box():
+    from safefilters.computed_torque import torch_computed_torque
+    from slide.config import capable_human_scene
+    from slide.games import ArmGame
+    from slide.scene import Scene
+
+    scene = Scene(capable_human_scene())
+    c = scene.config
+    n = 256
+    x = scene.sample_initial_states(n, torch.Generator().manual_seed(3))
+    goals = torch.randint(4, (n,), generator=torch.Generator().manual_seed(4))
+    h = SimulatedHuman(scene, "influenceable", goals, torch.Generator().manual_seed(5))
+    u = h.act(x)
+    # reference: the PD law plus the same noise, clipped to ±10 by hand
+    pd = torch_computed_torque(c.human, c.human_model.gains, x[:, 4:], scene.objects[goals])
+    noise = torch.randn(pd.shape, generator=torch.Generator().manual_seed(5), dtype=pd.dtype) * c.human_model.torque_noise_std
+    torch.testing.assert_close(u, (pd + noise).clamp(-10.0, 10.0))
+    assert u.abs().max() <= 10.0 and (pd + noise).abs().max() > 10.0  # the limit acted
+    # the arm itself still takes 18 N·m, and Robust-RA's adversary gets the whole box
+    u_r = torch.zeros(1, 2, dtype=x.dtype)
+    fast = scene.step(x[:1], u_r, torch.full((1, 2), 18.0, dtype=x.dtype))
+    slow = scene.step(x[:1], u_r, torch.full((1, 2), 10.0, dtype=x.dtype))
+    assert (fast[:, 6:8] - slow[:, 6:8]).abs().max() > 0.1  # 8 N·m more moves the arm measurably faster
+    lo, hi = ArmGame(c).adversary_box(torch.zeros(2, 24))
+    assert hi.tolist() == [[18.0, 18.0]] * 2 and lo.tolist() == [[-18.0, -18.0]] * 2
+
+
+def test_a_bad_effort_limit_is_refused_by_name():
+    from slide.config import HumanConfig
+
+    for bad in [(0.0, 10.0), (float("nan"), 10.0), (10.0,)]:
+        with pytest.raises(ValueError, match="effort_limit"):
+            HumanConfig(effort_limit=bad)

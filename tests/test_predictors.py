@@ -247,6 +247,8 @@ def test_an_option_added_after_an_artefact_was_saved_counts_as_its_value_from_be
     assert config_differences(old, current) == ["robot.joint_friction: saved <missing> != current [0.0, 0.0]"]
     assert "robot.joint_friction: saved [0.0, 0.0] != current [20.0, 20.0]" in \
         config_differences(old, viscous_drive_scene().to_dict(), added=ADDED_OPTIONS)
+    del old["human_model"]["effort_limit"]  # the human used its whole box before effort_limit existed
+    assert config_differences(old, current, added=ADDED_OPTIONS) == []
 
 
 def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
