@@ -122,12 +122,16 @@ def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> st
     return "\n".join(lines + ["", provenance, ""])
 
 
-def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None = None) -> str:
+def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None = None,
+                    torque_limit: tuple[float, float] = (10.0, 10.0)) -> str:
+    """Table III; `torque_limit` is the scene's human torque box (±, per joint), which the bound is clipped to."""
     pts = res["marginal"]
+    lim = f"{torque_limit[0]:g}" if torque_limit[0] == torque_limit[1] else "[{:g}, {:g}]".format(*torque_limit)
+    full = f"{2 * torque_limit[0]:g}" if torque_limit[0] == torque_limit[1] else "[{:g}, {:g}]".format(*(2 * t for t in torque_limit))
     head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
-    lines = ["# Table III: inferred human control-bound size per joint (N·m; the full range is 20)", "",
+    lines = [f"# Table III: inferred human control-bound size per joint (N·m; the full range is {full})", "",
              "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "
-             "modes of weight ≥ 0.05, clipped to [-10, 10]). Ours on the held-out set; the paper's below.", "",
+             f"modes of weight ≥ 0.05, clipped to [-{lim}, {lim}]). Ours on the held-out set; the paper's below.", "",
              head, "|" + "---|" * (len(SUBSETS) + 1)]
     for kind in ("marginal", "cbp"):
         lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
@@ -291,7 +295,8 @@ def write_prediction_tables(out_dir="paper_results", data=None,
     files = []
     text = json.dumps(res, indent=2) + "\n"
     for name, md in (("table2_prediction_error", table2_markdown(res, provenance, diffs)),
-                     ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs))):
+                     ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs,
+                                                                    scene.config.human.torque_limit))):
         atomic_write_text(out / f"{name}.json", text)
         atomic_write_text(out / f"{name}.md", md)
         files += [out / f"{name}.json", out / f"{name}.md"]

@@ -1,7 +1,7 @@
 """Does the inferred control bound restrict what the human can do? A diagnostic for issue 6.
 
 Marginal-RA and SLIDE differ from Robust-RA only in the adversary's admissible torque box: the
-predictor's inferred bound instead of the full [-10, 10] N·m box. This script takes the states of
+predictor's inferred bound instead of the human's full torque box (±10 N·m in the default scene). This script takes the states of
 NoSafety trials against the influenceable human, asks each predictor for its bound there (as the
 belief games do), and measures how much of the human's 1 s reach the bound removes: the area of
 the joint-space box spanned by the joint angles reached under 9 constant torques (the box's
@@ -97,7 +97,7 @@ def main() -> None:
         zero_in = ((lo <= 0) & (hi >= 0)).all(1).double().mean().item()
         width = (hi - lo).mean(0).tolist()
         say()
-        say(f"{method}: {len(x)} states; mean bound width [{width[0]:.1f}, {width[1]:.1f}] N·m of 20; "
+        say(f"{method}: {len(x)} states; mean bound width [{width[0]:.1f}, {width[1]:.1f}] N·m of {2 * c.human.torque_limit[0]:g}; "
               f"zero torque inside the bound on both joints: {100 * zero_in:.1f}%")
         for name, arm in arms.items():
             a_in = joint_reach(arm, x[:, 4:], box_actions(lo, hi), c.dt, c.substeps)

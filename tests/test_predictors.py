@@ -228,7 +228,8 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
         assert set(t2[kind]["all"]) == {"ade", "fde", "bound_size", "points"}
         assert t2[kind]["all"]["points"] == 3 * 140
         assert t2[kind]["interactive"]["points"] + t2[kind]["non_interactive"]["points"] == 3 * 140
-    assert Path("res/table3_control_bounds.md").read_text().count("paper") >= 2
+    t3 = Path("res/table3_control_bounds.md").read_text()
+    assert t3.count("paper") >= 2 and "the full range is 20" in t3 and "clipped to [-10, 10]" in t3
     assert Path("res/fig4_cbp_predictions.png").stat().st_size > 1000
     # a missing checkpoint is one clear line, exit status 2
     assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/none.pt", "--cbp", "ck/cbp.pt",
@@ -267,3 +268,12 @@ def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
         load_dataset("v.pt", Scene())
     assert main(["data", "--scene", "warp", "--trajectories", "2", "--out", "w.pt"]) == 2
     assert "unknown scene 'warp'" in capsys.readouterr().err
+
+
+def test_table3_names_the_scenes_own_torque_box():
+    from comparisons.prediction_tables import table3_markdown
+
+    entry = {"bound_size": [1.0, 2.0], "points": 3}
+    res = {k: {s: entry for s in ("all", "interactive", "non_interactive")} for k in ("marginal", "cbp")}
+    md = table3_markdown(res, "provenance", "bench", torque_limit=(18.0, 18.0))  # the capable-human scene
+    assert "the full range is 36" in md and "clipped to [-18, 18]" in md
