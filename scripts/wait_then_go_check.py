@@ -6,6 +6,7 @@ states, and prints the fractions that reach, fail (collide) and time out. If wai
 often than rushing, a cautious, slower Robust-RA (the paper's 2.6 s) has nothing to gain here.
 
     python scripts/wait_then_go_check.py [--trials 512] [--seed 5]
+    python scripts/wait_then_go_check.py --scene capable-human --policy-dir runs/ch/robust-ra
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import sys
 import numpy as np
 import torch
 
+from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.nominal import NominalController
 from slide.scene import STATE_DIM
 from slide.train_policy import load_policy
@@ -45,7 +47,8 @@ def wait_then_go(game, wait_s: float):
 
     def robot(s, obs, t):
         x = s[:, :STATE_DIM].numpy()
-        return np.clip(-8.0 * x[:, 2:4], -20, 20) if t * dt < wait_s else nominal(x)
+        hi = game.scene.config.robot.torque_limit
+        return np.clip(-8.0 * x[:, 2:4], -np.asarray(hi), hi) if t * dt < wait_s else nominal(x)
 
     return robot
 
@@ -55,8 +58,10 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]
     ap.add_argument("--trials", type=int, default=512)
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--waits", default="0,0.5,1,2,4", help="comma-separated hold times (s)")
+    ap.add_argument("--scene", default=DEFAULT_SCENE, help=" | ".join(SCENES))
+    ap.add_argument("--policy-dir", default=None, help="a Robust-RA trained on that scene (default: the shipped one)")
     args = ap.parse_args(argv)
-    solver, game = load_policy("robust-ra")
+    solver, game = load_policy("robust-ra", args.policy_dir, scene_config(args.scene))
     results = {"learned Robust-RA robot": rollout(solver, game, lambda s, obs, t: solver.robot_policy(obs),
                                                   args.trials, args.seed)}
     for w in (float(v) for v in args.waits.split(",")):
