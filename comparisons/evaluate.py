@@ -61,8 +61,11 @@ class Outcomes:
 
 
 def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, record: bool = False,
-                    progress: bool | None = None, desc: str = "") -> Outcomes:
-    """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans."""
+                    progress: bool | None = None, desc: str = "", on_step=None) -> Outcomes:
+    """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans.
+
+    `on_step(k, x, u_robot, u_human, active)`, if given, sees every control step before the scene
+    advances (for diagnostics that need the torques, e.g. scripts/inference_hypothesis_check.py)."""
     check_human_kind(human_kind)
     c = scene.config
     x = trials.states.clone()
@@ -84,6 +87,8 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
         if report is not None:
             interventions += torch.as_tensor(report.intervened).long() & active.long()
         u_h = human.act(x)
+        if on_step is not None:
+            on_step(k, x, u_r, u_h, active.clone())
         x_next = scene.step(x, u_r, u_h)
         human.observe(x, u_r, active)
         x = torch.where(active[:, None], x_next, x)

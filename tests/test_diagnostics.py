@@ -91,3 +91,31 @@ def test_paired_times_compare_only_trials_every_method_completes():
     assert res["methods"]["robust-ra"]["behind_fastest_0.2s"] == pytest.approx(1 / 3)  # 0.9 s vs 0.5 s
     assert res["methods"]["slide"]["behind_fastest_0.2s"] == 0.0
     assert res["methods"]["slide"]["median"] == pytest.approx(1.0) and res["methods"]["robust-ra"]["max"] == pytest.approx(1.2)
+
+
+def _load_script(name):
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_inference_hypothesis_counts_steps_outside_the_bound_by_hand():
+    mod = _load_script("inference_hypothesis_check")
+    lo, hi = torch.tensor([[-1.0, -1.0]] * 3), torch.tensor([[1.0, 1.0]] * 3)
+    u = torch.tensor([[0.5, -0.5], [1.5, 0.0], [0.0, -1.0]])  # inside, outside on joint 1, on the edge
+    assert mod.outside_bound(u, lo, hi).tolist() == [False, True, False]
+    # 2 trials over 4 steps; trial 0 collides at step 3 (ends after step index 2), trial 1 runs on
+    outside = np.array([[1, 0], [0, 0], [0, 1], [1, 1]], dtype=bool)
+    active = np.array([[1, 1], [1, 1], [1, 1], [0, 1]], dtype=bool)
+    r = mod.violation_summary(outside, active, collision=np.array([True, False]), end_step=np.array([3, 4]), window=2)
+    # running steps 3 + 4 = 7, outside while running: (0, 0), (2, 1), (3, 1) -> 3; step 3 of trial 0 is after it ended
+    assert r["steps_outside"] == pytest.approx(3 / 7) and r["trials_outside"] == 1.0
+    # trial 0's last 2 steps before its end (indices 1, 2) hold no violation of its own: 0 of 1 collision
+    assert r["collisions"] == 1 and r["collisions_after_outside"] == 0.0
+
+
+def test_inference_hypothesis_robust_ra_box_is_never_left():
+    # Robust-RA's box is the human's whole torque box, and the simulated human's torque is clipped to it
+    r = _load_script("inference_hypothesis_check").main(["--methods", "robust-ra", "--trials", "16", "--seed", "3"])
+    assert r["robust-ra"]["steps_outside"] == 0.0 and r["robust-ra"]["trials_outside"] == 0.0
