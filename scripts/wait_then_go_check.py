@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
+from safefilters.computed_torque import torch_computed_torque
 from slide.nominal import NominalController
 from slide.scene import STATE_DIM
 from slide.train_policy import load_policy
@@ -53,6 +54,21 @@ def wait_then_go(game, wait_s: float):
     return robot
 
 
+def retreat_then_go(game, wait_s: float, point=(0.0, 0.1)):
+    """NoSafety's reach after `wait_s` seconds of heading its end effector to `point`, beside the
+    robot's base and out of the human's reach (0.9 m away; the human's arm is 0.7 m long)."""
+    nominal, c = NominalController(game.scene), game.scene.config
+    target = torch.tensor([point], dtype=torch.float64)
+
+    def robot(s, obs, t):
+        if t * c.dt >= wait_s:
+            return nominal(s[:, :STATE_DIM].numpy())
+        xr = s[:, :4].double()
+        return torch_computed_torque(c.robot, c.robot_gains, xr, target.expand(len(xr), -1)).numpy()
+
+    return robot
+
+
 def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=512)
@@ -66,6 +82,8 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]
                                                   args.trials, args.seed)}
     for w in (float(v) for v in args.waits.split(",")):
         results[f"wait {w} s then nominal"] = rollout(solver, game, wait_then_go(game, w), args.trials, args.seed)
+    for w in (float(v) for v in args.waits.split(",") if float(v) > 0):
+        results[f"retreat {w} s then nominal"] = rollout(solver, game, retreat_then_go(game, w), args.trials, args.seed)
     print("robot strategy vs learned adversary: reach / fail / timeout")
     for name, r in results.items():
         print(f"{name:<26} {r[0]:.3f} / {r[1]:.3f} / {r[2]:.3f}")

@@ -51,7 +51,7 @@ def test_wait_then_go_fractions_partition_the_trials_and_a_4_s_hold_never_reache
     for reach, fail, timeout in results.values():
         assert abs(reach + fail + timeout - 1) < 1e-6
     # a robot that holds still for longer than the episode never reaches an object
-    assert results["wait 100.0 s then nominal"][0] == 0.0
+    assert results["wait 100.0 s then nominal"][0] == 0.0 and results["retreat 100.0 s then nominal"][0] == 0.0
 
 
 def test_value_certificate_check_partitions_the_trials_and_matches_evaluate(tmp_path):
