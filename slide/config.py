@@ -104,6 +104,16 @@ def capable_human_scene() -> SceneConfig:
                    human_model=replace(base.human_model, effort_limit=(10.0, 10.0)))
 
 
+def far_human_scene() -> SceneConfig:
+    """Equal authority (the viscous scene's drives, both arms ~1 rad/s) with the human's base moved
+    from 0.9 m to 1.05 m across the table: its 0.7 m arm still reaches every object but no longer
+    the robot's base, so the robot has a place to wait that no human can reach, which no other
+    scene has (scripts/wait_then_go_check.py: holding still or retreating there collides in 12-57%
+    of starts against the learned adversary elsewhere)."""
+    base = viscous_drive_scene()
+    return replace(base, human=replace(base.human, base=(0.0, 1.05)))
+
+
 def speed_limited_scene() -> SceneConfig:
     """The earlier default: 5 kg frictionless links whose joints are speed-limited to 1 rad/s on both
     arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
@@ -124,7 +134,8 @@ ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_frict
 
 # named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
 SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
-          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene}
+          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene,
+          "far-human": far_human_scene}
 DEFAULT_SCENE = "fast-robot"
 
 

@@ -190,5 +190,7 @@ def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
     capable = scene_config("capable-human")  # only the human's box and its chosen effort differ
     assert capable.robot == d.robot and capable.human.torque_limit == (18.0, 18.0)
     assert capable.human_model.effort_limit == d.human.torque_limit
+    far = scene_config("far-human")  # the viscous drives, the human's base moved back
+    assert far.robot == scene_config("viscous").robot and far.human.base == (0.0, 1.05)
     with pytest.raises(ValueError, match="robot_speed"):
         fast_robot_scene(robot_speed=0.0)
