@@ -125,9 +125,11 @@ def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> st
 def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None = None,
                     torque_limit: tuple[float, float] = (10.0, 10.0)) -> str:
     """Table III; `torque_limit` is the scene's human torque box (±, per joint), which the bound is clipped to."""
+    def per_joint(v: tuple[float, float]) -> str:  # "20", or "[20, 36]" where the joints differ
+        return f"{v[0]:g}" if v[0] == v[1] else "[{:g}, {:g}]".format(*v)
+
     pts = res["marginal"]
-    lim = f"{torque_limit[0]:g}" if torque_limit[0] == torque_limit[1] else "[{:g}, {:g}]".format(*torque_limit)
-    full = f"{2 * torque_limit[0]:g}" if torque_limit[0] == torque_limit[1] else "[{:g}, {:g}]".format(*(2 * t for t in torque_limit))
+    lim, full = per_joint(torque_limit), per_joint(tuple(2 * t for t in torque_limit))
     head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
     lines = [f"# Table III: inferred human control-bound size per joint (N·m; the full range is {full})", "",
              "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "

@@ -48,12 +48,13 @@ def violation_summary(outside: np.ndarray, active: np.ndarray, collision: np.nda
 
 def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str | None,
             window_s: float = 1.0) -> dict[str, float]:
+    """One policy's rollouts with the bound it was shown at every step (see violation_summary)."""
     solver, game = load_policy(method, policy_dir, scene.config)
     controller = PolicyController(solver, game)
     flags, running = [], []
 
     def on_step(k, x, u_robot, u_human, active):
-        lo, hi = game.adversary_box(controller._state)  # the bound the policy was shown at x
+        lo, hi = game.adversary_box(controller.game_state)  # the bound the policy was shown at x
         flags.append(outside_bound(u_human.float(), lo, hi).numpy())
         running.append(active.numpy())
 

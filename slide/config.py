@@ -108,8 +108,8 @@ def far_human_scene() -> SceneConfig:
     """Equal authority (the viscous scene's drives, both arms ~1 rad/s) with the human's base moved
     from 0.9 m to 1.05 m across the table: its 0.7 m arm still reaches every object but no longer
     the robot's base, so the robot has a place to wait that no human can reach, which no other
-    scene has (scripts/wait_then_go_check.py: holding still or retreating there collides in 12-57%
-    of starts against the learned adversary elsewhere)."""
+    scene has (scripts/wait_then_go_check.py against the learned adversary: holding still all
+    episode collides in 0.2% of starts here, 12-28% elsewhere; Robust-RA still races, README)."""
     base = viscous_drive_scene()
     return replace(base, human=replace(base.human, base=(0.0, 1.05)))
 

@@ -25,6 +25,11 @@ class _Tracked:
     def reset(self, batch: int) -> None:
         self._state = None
 
+    @property
+    def game_state(self) -> torch.Tensor | None:
+        """The game state of the last observed batch (None before the first call)."""
+        return self._state
+
     def observe(self, state) -> tuple[torch.Tensor, torch.Tensor]:
         x = check_state(state)
         if self._state is not None and self._state.shape[0] != x.shape[0]:
