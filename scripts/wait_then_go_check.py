@@ -16,8 +16,8 @@ import sys
 import numpy as np
 import torch
 
-from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from safefilters.computed_torque import torch_computed_torque
+from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.nominal import NominalController
 from slide.scene import STATE_DIM
 from slide.train_policy import load_policy
@@ -56,7 +56,7 @@ def wait_then_go(game, wait_s: float):
 
 def retreat_then_go(game, wait_s: float, point=(0.0, 0.1)):
     """NoSafety's reach after `wait_s` seconds of heading its end effector to `point`, beside the
-    robot's base and out of the human's reach (0.9 m away; the human's arm is 0.7 m long)."""
+    robot's base and out of the human's static reach (its base is 0.9-1.05 m away, its arm 0.7 m long)."""
     nominal, c = NominalController(game.scene), game.scene.config
     target = torch.tensor([point], dtype=torch.float64)
 
@@ -80,9 +80,10 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]
     solver, game = load_policy("robust-ra", args.policy_dir, scene_config(args.scene))
     results = {"learned Robust-RA robot": rollout(solver, game, lambda s, obs, t: solver.robot_policy(obs),
                                                   args.trials, args.seed)}
-    for w in (float(v) for v in args.waits.split(",")):
+    waits = [float(v) for v in args.waits.split(",")]
+    for w in waits:
         results[f"wait {w} s then nominal"] = rollout(solver, game, wait_then_go(game, w), args.trials, args.seed)
-    for w in (float(v) for v in args.waits.split(",") if float(v) > 0):
+    for w in (w for w in waits if w > 0):
         results[f"retreat {w} s then nominal"] = rollout(solver, game, retreat_then_go(game, w), args.trials, args.seed)
     print("robot strategy vs learned adversary: reach / fail / timeout")
     for name, r in results.items():

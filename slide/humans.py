@@ -39,6 +39,11 @@ class SimulatedHuman:
         self.goal = goals.clone().long()
         self.belief = torch.full((n, g), 1.0 / g, dtype=torch.float64)
         self.switches = torch.zeros(n, dtype=torch.long)
+        # the torques it uses: its arm's box, narrowed to the effort it chooses (if it has a limit)
+        self.u_low, self.u_high = scene.human_low, scene.human_high
+        if self.cfg.effort_limit is not None:
+            effort = torch.as_tensor(self.cfg.effort_limit, dtype=self.u_high.dtype)
+            self.u_low, self.u_high = torch.maximum(self.u_low, -effort), torch.minimum(self.u_high, effort)
         if self.kind == "adversarial":
             self.choose_goal(torch.ones(n, dtype=torch.bool))
 
@@ -48,11 +53,7 @@ class SimulatedHuman:
         target = self.scene.objects[self.goal]
         u = torch_computed_torque(self.scene.config.human, self.cfg.gains, xh, target)
         noise = torch.randn(u.shape, generator=self.generator, dtype=u.dtype) * self.cfg.torque_noise_std
-        u = u + noise
-        if self.cfg.effort_limit is not None:  # the effort it chooses, inside what its arm can do
-            effort = torch.as_tensor(self.cfg.effort_limit, dtype=u.dtype)
-            u = torch.maximum(torch.minimum(u, effort), -effort)
-        return torch.maximum(torch.minimum(u, self.scene.human_high), self.scene.human_low)
+        return torch.maximum(torch.minimum(u + noise, self.u_high), self.u_low)
 
     def goal_likelihoods(self, x: Tensor, u_robot: Tensor) -> Tensor:
         """Log P(u_R | q_R, g) for every object g, (B, G), up to a constant."""
