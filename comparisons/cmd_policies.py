@@ -19,6 +19,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="train with arms closer than M metres counted as a collision (evaluation unchanged)")
     p.add_argument("--failure-penalty", type=float, default=None, metavar="P",
                    help="raise a collision's terminal value by P (SolverConfig.failure_penalty; default the method's)")
+    p.add_argument("--propagate-failure", action="store_true",
+                   help="let a collision's penalty propagate back through states the robot cannot win "
+                        "(SolverConfig.propagate_failure; differs from the paper's Eq. 6 only there)")
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
@@ -37,7 +40,8 @@ def _command(a: argparse.Namespace) -> str:
                         ("--failure-penalty", a.failure_penalty), ("--predictors", a.predictors)):
         if value is not None:
             parts += [flag, str(value)]
-    parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only)) if on]
+    parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only),
+                                    ("--propagate-failure", a.propagate_failure)) if on]
     if a.extend:
         parts += ["--extend", str(a.extend)]
     if a.failure_buffer:
@@ -54,9 +58,11 @@ def run(a: argparse.Namespace) -> None:
     from slide.train_policy import QUICK_SOLVER, SOLVERS, check_method, train_policy
 
     check_method(a.method)
-    changes = {k: v for k, v in (("seed", a.seed), ("failure_penalty", a.failure_penalty)) if v is not None}
+    changes = {k: v for k, v in (("seed", a.seed), ("failure_penalty", a.failure_penalty),
+                                 ("propagate_failure", a.propagate_failure or None)) if v is not None}
     if changes and a.resume:
-        raise ValueError("--seed and --failure-penalty start a new run; a resumed run keeps its own config")
+        raise ValueError("--seed, --failure-penalty and --propagate-failure start a new run; "
+                         "a resumed run keeps its own config")
     config = replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], **changes) if changes else None
     command = _command(a)
     if a.export_only and not a.resume:

@@ -8,10 +8,12 @@ and reports how often the claim held: collisions among starts with V(x0) <= 0 an
     python scripts/value_certificate_check.py --method robust-ra --seed 1
     python scripts/value_certificate_check.py --method slide --seed 2 --policy-dir runs/slide/export
     python scripts/value_certificate_check.py --scene viscous --policy-dir paper_results/checkpoints/viscous/robust-ra
+    python scripts/value_certificate_check.py --bins 0,0.5,1  # also collisions per V(x0) range
 """
 from __future__ import annotations
 
 import argparse
+import math
 
 import torch
 
@@ -33,6 +35,12 @@ def start_values(solver, game, states: torch.Tensor) -> torch.Tensor:
     return solver.value(obs, solver.robot_policy(obs), solver.adversary_policy(obs, lo, hi))
 
 
+def value_bins(v0, edges: list[float]) -> dict[str, "np.ndarray"]:
+    """Boolean rows per V(x0) range: (-inf, e0], (e0, e1], ..., (e_last, inf)."""
+    bounds = [-math.inf, *edges, math.inf]
+    return {f"({lo:g}, {hi:g}]": (v0 > lo) & (v0 <= hi) for lo, hi in zip(bounds[:-1], bounds[1:])}
+
+
 def main(argv: list[str] | None = None) -> dict[str, int]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--method", default="robust-ra", choices=POLICY_METHODS)
@@ -40,8 +48,11 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--policy-dir", default=None, help="checkpoint folder (default: the shipped one)")
+    ap.add_argument("--bins", default="0", help="comma-separated V(x0) edges for the per-range breakdown "
+                    "(e.g. 0,0.5,1: a failure penalty P puts forced collisions near P + 0.05)")
     scene_arg(ap)
     args = ap.parse_args(argv)
+    edges = sorted(float(e) for e in args.bins.split(","))
     check_human_kind(args.human)
     torch.set_num_threads(1)
 
@@ -58,6 +69,9 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
           f"of which collided: {col[safe].sum()}")
     print(f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
           f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)")
+    for name, rows in value_bins(v0, edges).items():
+        print(f"V(x0) in {name}: {rows.sum()} starts ({100 * rows.mean():.1f}%), collided {col[rows].sum()}, "
+              f"completed {out.completion[rows].sum()}")
     return {"certified": int(safe.sum()), "certified_collided": int(col[safe].sum()),
             "uncertified": int((~safe).sum()), "uncertified_collided": int(col[~safe].sum()),
             "collisions": int(col.sum())}

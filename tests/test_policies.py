@@ -234,14 +234,16 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
     out = tmp_path / "set" / "slide"
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
-                 "--predictors", str(predictors), "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
+                 "--propagate-failure", "--predictors", str(predictors), "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["solver"]["failure_penalty"] == 0.3
+    assert meta["config"]["solver"]["failure_penalty"] == 0.3 and meta["config"]["solver"]["propagate_failure"]
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
+    assert "--propagate-failure" in meta["command"]
     assert meta["predictor_dir"] == str(predictors)
     solver, game = load_policy("slide", out, viscous_drive_scene())
-    assert solver.cfg.failure_penalty == 0.3 and game.scene.config == viscous_drive_scene()
+    assert solver.cfg.failure_penalty == 0.3 and solver.cfg.propagate_failure
+    assert game.scene.config == viscous_drive_scene()
     with pytest.raises(ValueError, match="different scene"):
         load_policy("slide", out)
     # the default scene's predictors are refused on the viscous scene, naming the scene

@@ -113,11 +113,37 @@ def test_failure_penalty_raises_only_failed_terminal_targets():
     y = reach_avoid_target(l, g, q, term, gamma=0.9, terminal_margin=0.05, failure_penalty=0.3)
     expected = torch.tensor([0.05 - 0.09, -0.01 - 0.05, 0.2 + 0.35, 0.001 + 0.35])
     torch.testing.assert_close(y, expected)
-    # with it a shallow collision near an object costs more than keeping clear 0.3 m away
+    # at the collision itself a shallow one now costs more than keeping clear 0.3 m away (one step
+    # earlier Eq. 6 caps it again: next test)
     assert y[3] > 0.3
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="failure_penalty"):
             tiny_config(failure_penalty=bad).validate()
+
+
+def test_failure_penalty_is_capped_one_step_before_a_collision_unless_propagated():
+    # Hand chain: B (l = 0.1, clear) steps into C (a collision, terminal). Eq. 6's continuation
+    # max(g, min(l, Q')) caps C's penalised value at B's l, so the race that ends in C is worth 0.1,
+    # below W, a state waiting clear 0.4 m from any object (its fixed point is its l, 0.4): the
+    # shallow collision stays the cheaper loss. Propagated, B is worth about C's value.
+    gamma, pen, margin = 0.99, 1.5, 0.05
+    y_c = reach_avoid_target(torch.tensor([0.08]), torch.tensor([0.002]), torch.tensor([0.0]),
+                             torch.tensor([True]), gamma, margin, pen)
+    torch.testing.assert_close(y_c, torch.tensor([0.08 + margin + pen]))
+    l_b, g_b = torch.tensor([0.1]), torch.tensor([-0.01])
+    capped = reach_avoid_target(l_b, g_b, y_c, torch.tensor([False]), gamma, margin, pen)
+    propagated = reach_avoid_target(l_b, g_b, y_c, torch.tensor([False]), gamma, margin, pen, propagate_failure=True)
+    torch.testing.assert_close(capped, torch.tensor([0.1]))
+    torch.testing.assert_close(propagated, (1 - gamma) * 0.1 + gamma * y_c)
+    l_w, g_w = torch.tensor([0.4]), torch.tensor([-0.3])
+    for flag in (False, True):  # W's value is its own fixed point, 0.4, with either continuation
+        torch.testing.assert_close(reach_avoid_target(l_w, g_w, l_w, torch.tensor([False]), gamma, margin, pen, flag), l_w)
+    assert capped < l_w < propagated
+    # where Q' <= l (every winning state, and a lost one whose future is no worse) nothing changes
+    l, g, q = torch.tensor([0.3, 0.2]), torch.tensor([-0.1, -0.2]), torch.tensor([-0.04, 0.15])
+    never = torch.tensor([False, False])
+    torch.testing.assert_close(reach_avoid_target(l, g, q, never, gamma, margin, pen, True),
+                               reach_avoid_target(l, g, q, never, gamma, margin, pen, False))
 
 
 def test_backup_fixed_point_is_reach_avoid_value_for_gamma_one():

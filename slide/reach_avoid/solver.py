@@ -103,12 +103,18 @@ class SolverConfig:
     # so the learned sign said "unsafe" for 96% of start states and avoidance barely paid. 0 = off.
     terminal_margin: float = 0.0
     # Added on top of terminal_margin to a collision's terminal value (sign unchanged, so {V <= 0}
-    # is too). It sets what the policy does where it cannot win: a collision ends with g (a few
-    # mm of penetration) + margins, while keeping clear leaves l (tenths of a metre to the nearest
-    # object); without a penalty the cheaper loss is a shallow collision near an object, i.e. rush.
-    # With a penalty above the table's l, keeping clear is the cheaper loss. 0 = off (the shipped
+    # is too). Alone it barely reaches the policy: the continuation max(g, min(l, Q')) caps it at
+    # l one step before the collision, so a lost state's value stays the closest approach to an
+    # object before the failure (paper Eq. 6), and a shallow collision near an object remains a
+    # cheaper loss than keeping clear far from one. See propagate_failure. 0 = off (the shipped
     # policies): at 0.3 on the viscous scene Robust-RA collided more, not less (README, Status).
     failure_penalty: float = 0.0
+    # Drop the min with l from the continuation: y = (1-γ) max(l, g) + γ max(g, Q'). This differs
+    # from Eq. 6 only where Q' > l (the future is worse than the current distance to an object):
+    # there a collision's value, with failure_penalty, propagates back instead of being capped, so
+    # waiting clear (value -> l) becomes a cheaper loss than a race the worst case can stop.
+    # Where Q' <= l (every winning state) the target is unchanged. False = Eq. 6 (the shipped policies).
+    propagate_failure: bool = False
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -168,17 +174,20 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
 
 
 def reach_avoid_target(l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float,
-                       terminal_margin: float = 0.0, failure_penalty: float = 0.0) -> Tensor:
+                       terminal_margin: float = 0.0, failure_penalty: float = 0.0,
+                       propagate_failure: bool = False) -> Tensor:
     """Discounted reach-avoid critic target (ISAACS "reach-avoid" mode), elementwise.
 
     ``y = (1-γ) max(l, g) + γ max(g, min(l, q_next))``, and ``y = max(l, g) ± terminal_margin``
     where ``terminal`` (+ in the failure set, g > 0, which wins over a same-step reach; − in the
     target), and a failure's raised by ``failure_penalty`` more. Both move terminal values away
     from zero without changing their sign, so the reach-avoid set {V <= 0} of the undiscounted game
-    is unchanged; see ``SolverConfig``.
+    is unchanged. ``propagate_failure`` drops the min with ``l`` from the continuation; see
+    ``SolverConfig``.
     """
     stop = torch.maximum(l, g)
-    cont = (1.0 - gamma) * stop + gamma * torch.maximum(g, torch.minimum(l, q_next))
+    reach_or_go_on = q_next if propagate_failure else torch.minimum(l, q_next)
+    cont = (1.0 - gamma) * stop + gamma * torch.maximum(g, reach_or_go_on)
     if terminal_margin or failure_penalty:
         stop = stop + torch.where(g > 0, terminal_margin + failure_penalty, -terminal_margin)
     return torch.where(terminal, stop, cont)
@@ -485,7 +494,7 @@ class ReachAvoidSolver:
             q1t, q2t = self.critic_target(b["next_obs"], a_r2, a_a2)
             q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
             y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin,
-                                   c.failure_penalty)
+                                   c.failure_penalty, c.propagate_failure)
         q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self._step_opt("critic", critic_loss, self._params["critic"])
