@@ -10,11 +10,12 @@ DESIGN.md Sec. 6):
   failure set, down in the target; 0 by default, 0.05 on the arm games).  An episode ends after
   its terminal transition or at the time limit; the time limit is a truncation, so that
   transition still bootstraps.
-* non-terminal target: ``y = (1-γ) max(l, g) + γ max(g, min(l, Q'))`` with ``Q'`` the larger of the
-  two target critics at the next state (default ``target_twin_weight=1``), next actions drawn
-  from the current actors.  The robot minimises, so the larger twin is the pessimistic
-  (conservative) estimate: it biases critic error toward "less safe" rather than letting the
-  robot exploit optimistic errors (the twin-min of maximising SAC, mirrored).  The price is a
+* non-terminal target: ``y = (1-γ) max(l, g) + γ max(g, min(l, Q'))`` (``propagate_failure``:
+  ``Q'`` in place of ``min(l, Q')``) with ``Q'`` the larger of the two target critics at the next
+  state (default ``target_twin_weight=1``), next actions drawn from the current actors.  The
+  robot minimises, so the larger twin is the pessimistic (conservative) estimate: it biases
+  critic error toward "less safe" rather than letting the robot exploit optimistic errors (the
+  twin-min of maximising SAC, mirrored).  The price is a
   positive bias that accumulates along long reach horizons; ``target_twin_weight`` < 1 trades it.
 * both actors observe the state only (simultaneous moves, as the paper's π_H(x_e)).
 * actor losses: robot ``max(Q1, Q2) + α_R log π_R`` (it minimises the pessimistic Q); adversary
