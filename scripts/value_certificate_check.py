@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import math
 
+import numpy as np
 import torch
 
 from comparisons.cmd_predictors import scene_arg
@@ -35,7 +36,18 @@ def start_values(solver, game, states: torch.Tensor) -> torch.Tensor:
     return solver.value(obs, solver.robot_policy(obs), solver.adversary_policy(obs, lo, hi))
 
 
-def value_bins(v0, edges: list[float]) -> dict[str, "np.ndarray"]:
+def parse_edges(text: str) -> list[float]:
+    """`--bins` as sorted finite V(x0) edges; a bad list is refused by name."""
+    try:
+        edges = sorted(float(e) for e in text.split(","))
+    except ValueError:
+        raise ValueError(f"--bins wants comma-separated numbers, e.g. 0,0.5,1; got {text!r}") from None
+    if not all(math.isfinite(e) for e in edges):
+        raise ValueError(f"--bins edges must be finite, got {text!r}")
+    return edges
+
+
+def value_bins(v0: np.ndarray, edges: list[float]) -> dict[str, np.ndarray]:
     """Boolean rows per V(x0) range: (-inf, e0], (e0, e1], ..., (e_last, inf)."""
     bounds = [-math.inf, *edges, math.inf]
     return {f"({lo:g}, {hi:g}]": (v0 > lo) & (v0 <= hi) for lo, hi in zip(bounds[:-1], bounds[1:])}
@@ -48,11 +60,11 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--policy-dir", default=None, help="checkpoint folder (default: the shipped one)")
-    ap.add_argument("--bins", default="0", help="comma-separated V(x0) edges for the per-range breakdown "
+    ap.add_argument("--bins", default=None, help="comma-separated V(x0) edges for a per-range breakdown "
                     "(e.g. 0,0.5,1: a failure penalty P puts forced collisions near P + 0.05)")
     scene_arg(ap)
     args = ap.parse_args(argv)
-    edges = sorted(float(e) for e in args.bins.split(","))
+    edges = parse_edges(args.bins) if args.bins is not None else []
     check_human_kind(args.human)
     torch.set_num_threads(1)
 
@@ -69,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
           f"of which collided: {col[safe].sum()}")
     print(f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
           f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)")
-    for name, rows in value_bins(v0, edges).items():
+    for name, rows in (value_bins(v0, edges) if edges else {}).items():
         print(f"V(x0) in {name}: {rows.sum()} starts ({100 * rows.mean():.1f}%), collided {col[rows].sum()}, "
               f"completed {out.completion[rows].sum()}")
     return {"certified": int(safe.sum()), "certified_collided": int(col[safe].sum()),

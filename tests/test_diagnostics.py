@@ -75,6 +75,21 @@ def test_value_certificate_check_partitions_the_trials_and_matches_evaluate(tmp_
     assert json.loads(out.read_text())["methods"]["robust-ra"]["collision_rate"] == r["collisions"] / 40
 
 
+def test_value_bins_partition_the_starts_by_hand_and_bad_edges_are_refused():
+    spec = importlib.util.spec_from_file_location(
+        "value_certificate_check", Path(__file__).resolve().parents[1] / "scripts" / "value_certificate_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    v0 = np.array([-0.2, 0.0, 0.3, 0.5, 0.9, 1.7])
+    bins = mod.value_bins(v0, mod.parse_edges("1,0,0.5"))
+    # by hand: (-inf, 0] holds -0.2 and 0.0; (0, 0.5] 0.3 and 0.5; (0.5, 1] 0.9; (1, inf] 1.7
+    assert {k: v.nonzero()[0].tolist() for k, v in bins.items()} == {
+        "(-inf, 0]": [0, 1], "(0, 0.5]": [2, 3], "(0.5, 1]": [4], "(1, inf]": [5]}
+    for bad in ("0,x", "0,inf"):
+        with pytest.raises(ValueError, match="--bins"):
+            mod.parse_edges(bad)
+
+
 def test_paired_times_compare_only_trials_every_method_completes():
     spec = importlib.util.spec_from_file_location(
         "paired_times_check", Path(__file__).resolve().parents[1] / "scripts" / "paired_times_check.py")
