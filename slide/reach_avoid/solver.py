@@ -15,8 +15,8 @@ DESIGN.md Sec. 6):
   state (default ``target_twin_weight=1``), next actions drawn from the current actors.  The
   robot minimises, so the larger twin is the pessimistic (conservative) estimate: it biases
   critic error toward "less safe" rather than letting the robot exploit optimistic errors (the
-  twin-min of maximising SAC, mirrored).  The price is a
-  positive bias that accumulates along long reach horizons; ``target_twin_weight`` < 1 trades it.
+  twin-min of maximising SAC, mirrored).  The price is a positive bias that accumulates along
+  long reach horizons; ``target_twin_weight`` < 1 trades it.
 * both actors observe the state only (simultaneous moves, as the paper's π_H(x_e)).
 * actor losses: robot ``max(Q1, Q2) + α_R log π_R`` (it minimises the pessimistic Q); adversary
   ``-min(Q1, Q2) + α_A log π_A``; each uses the *other* player's action stored in the buffer (as
