@@ -93,14 +93,17 @@ def viscous_drive_scene() -> SceneConfig:
     return fast_robot_scene(robot_speed=1.0)
 
 
-def capable_human_scene() -> SceneConfig:
-    """The default scene with a human who could move much faster than it does: its arm's torque box
-    is ±18 N·m (about 1.8 rad/s, still below the robot's 2), but it reaches with at most 10 N·m
-    (about 1 rad/s, exactly the default human's motion). Robust-RA must guard against the whole box,
-    the predictors learn the typical effort: the paper's premise that a best-effort adversary is far
-    too pessimistic (Sec. IV), which the default scene lacks (its human already uses its whole box)."""
+def capable_human_scene(human_box: float = 18.0) -> SceneConfig:
+    """The default scene with a human who could move faster than it does: its arm's torque box is
+    ±`human_box` N·m (18: about 1.8 rad/s, still below the robot's 2), but it reaches with at most
+    10 N·m (about 1 rad/s, exactly the default human's motion). Robust-RA must guard against the
+    whole box, the predictors learn the typical effort: the paper's premise that a best-effort
+    adversary is far too pessimistic (Sec. IV), which the default scene lacks (its human already
+    uses its whole box)."""
+    if not (math.isfinite(human_box) and human_box >= 10.0):
+        raise ValueError(f"human_box must be a torque of at least the 10 N·m effort, got {human_box}")
     base = SceneConfig()
-    return replace(base, human=replace(base.human, torque_limit=(18.0, 18.0)),
+    return replace(base, human=replace(base.human, torque_limit=(human_box, human_box)),
                    human_model=replace(base.human_model, effort_limit=(10.0, 10.0)))
 
 
@@ -135,7 +138,7 @@ ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_frict
 # named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
 SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
           "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene,
-          "far-human": far_human_scene}
+          "capable-human-14": lambda: capable_human_scene(human_box=14.0), "far-human": far_human_scene}
 DEFAULT_SCENE = "fast-robot"
 
 

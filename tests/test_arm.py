@@ -178,7 +178,7 @@ def test_fast_robot_scene_gives_the_robot_twice_the_humans_top_speed():
 def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
     from dataclasses import replace
 
-    from slide.config import SCENES, SceneConfig, fast_robot_scene, scene_config
+    from slide.config import SCENES, SceneConfig, capable_human_scene, fast_robot_scene, scene_config
 
     d = SceneConfig()
     assert fast_robot_scene() == d == scene_config("fast-robot")
@@ -190,6 +190,10 @@ def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
     capable = scene_config("capable-human")  # only the human's box and its chosen effort differ
     assert capable.robot == d.robot and capable.human.torque_limit == (18.0, 18.0)
     assert capable.human_model.effort_limit == d.human.torque_limit
+    capable14 = scene_config("capable-human-14")
+    assert replace(capable14, human=capable.human) == capable and capable14.human.torque_limit == (14.0, 14.0)
+    with pytest.raises(ValueError, match="human_box"):
+        capable_human_scene(human_box=8.0)  # a box below the person's own effort
     far = scene_config("far-human")  # the viscous drives, the human's base moved back
     assert far.robot == scene_config("viscous").robot and far.human.base == (0.0, 1.05)
     with pytest.raises(ValueError, match="robot_speed"):
