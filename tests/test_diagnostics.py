@@ -134,3 +134,32 @@ def test_inference_hypothesis_robust_ra_box_is_never_left():
     # Robust-RA's box is the human's whole torque box, and the simulated human's torque is clipped to it
     r = _load_script("inference_hypothesis_check").main(["--methods", "robust-ra", "--trials", "16", "--seed", "3"])
     assert r["robust-ra"]["steps_outside"] == 0.0 and r["robust-ra"]["trials_outside"] == 0.0
+
+
+def test_waiting_bounds_helpers_by_hand():
+    mod = _load_script("waiting_bounds_check")
+    box_lo, box_hi = torch.tensor([-10.0, -20.0]), torch.tensor([10.0, 20.0])
+    lo, hi = torch.tensor([[-5.0, -20.0], [-10.0, -20.0]]), torch.tensor([[5.0, 0.0], [10.0, 20.0]])
+    # by hand: row 0 (10/20 + 20/40) / 2 = 0.5; row 1 the whole box, 1
+    assert mod.width_share(lo, hi, box_lo, box_hi).tolist() == [0.5, 1.0]
+    rows = mod.outcome_rows(collision=np.array([True, False, False]), completion=np.array([False, True, False]))
+    assert {k: v.nonzero()[0].tolist() for k, v in rows.items()} == {"completed": [1], "timed out": [2], "collided": [0]}
+    values = np.array([[1.0, 2.0, 3.0], [5.0, 6.0, 7.0]])
+    running = np.array([[True, True, True], [False, True, True]])
+    # the timed-out trial (column 2) ran both steps: (3 + 7) / 2; the collided one only the first
+    assert mod.per_outcome_means(values, running, rows["timed out"]) == 5.0
+    assert mod.per_outcome_means(values, running, rows["collided"]) == 1.0
+    assert np.isnan(mod.per_outcome_means(values, running, np.zeros(3, bool)))
+
+
+def test_waiting_bounds_check_partitions_the_trials_and_its_bounds_lie_in_the_box():
+    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
+    r = _load_script("waiting_bounds_check").main([
+        "--scene", "viscous", "--methods", "slide", "--trials", "6", "--seed", "3",
+        "--policy-dir", f"slide={root / 'slide'}", "--policy-dir", f"marginal-ra={root / 'marginal-ra'}"])
+    assert sum(v["trials"] for v in r["slide"].values()) == 6
+    for v in r["slide"].values():
+        if v["trials"]:
+            assert 0.0 < v["slide width"] <= 1.0 and 0.0 < v["marginal-ra width"] <= 1.0 and 0.0 <= v["V > 0"] <= 1.0
+    with pytest.raises(ValueError, match="unknown belief method"):
+        _load_script("waiting_bounds_check").main(["--methods", "robust-ra", "--trials", "2"])
