@@ -5,8 +5,10 @@ script rolls a policy out against a simulated human and, at every running step, 
 games for their inferred bound on the *same* state (the two games share the game-state layout),
 and the policy's own value V(x_e) there. Per outcome (completed, timed out, collided) it reports
 each bound's mean width as a share of the human's whole box, and the share of steps with V > 0
-(where the policy's own game calls the state lost). If SLIDE times out where its bound is the
-tighter one, the waiting comes from its training, not from what it was told about the human.
+(where the policy's own game calls the state lost), and where the robot was: its end effector's
+distance to the closest object's target (l, m), the gap between the arms (m) and the robot's joint
+speed (rad/s). If SLIDE times out where its bound is the tighter one, the waiting comes from its
+training, not from what it was told about the human.
 
     python scripts/waiting_bounds_check.py --scene capable-human --policy-dir slide=runs/chq/slide \
         --policy-dir marginal-ra=runs/chq/marginal-ra --seed 1
@@ -51,7 +53,8 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
     solver, game = games[method]
     controller = PolicyController(solver, game)
     box_low, box_high = scene.human_low.float(), scene.human_high.float()
-    steps: dict[str, list[np.ndarray]] = {"running": [], "lost": [], **{m: [] for m in BELIEF_METHODS}}
+    steps: dict[str, list[np.ndarray]] = {"running": [], "lost": [], "l": [], "gap": [], "speed": [],
+                                          **{m: [] for m in BELIEF_METHODS}}
 
     @torch.no_grad()
     def on_step(k, x, u_robot, u_human, active):
@@ -61,6 +64,9 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
         lo, hi = game.adversary_box(state)
         steps["lost"].append((solver.state_value(game.observe(state), lo, hi) > 0).numpy())
         steps["running"].append(active.numpy())
+        steps["l"].append(scene.target_margin(x).numpy())
+        steps["gap"].append(scene.min_capsule_distance(x).numpy())
+        steps["speed"].append(x[:, 2:4].norm(dim=1).numpy())  # |q̇_R|
 
     out = run_closed_loop(scene, controller, human, trials, progress=False, on_step=on_step)
     arr = {k: np.stack(v) for k, v in steps.items()}
@@ -68,7 +74,8 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
     for name, rows in outcome_rows(out.collision, out.completion).items():
         res[name] = {"trials": int(rows.sum()),
                      **{f"{m} width": per_outcome_means(arr[m], arr["running"], rows) for m in BELIEF_METHODS},
-                     "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows)}
+                     "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows),
+                     **{k: per_outcome_means(arr[k], arr["running"], rows) for k in ("l", "gap", "speed")}}
     return res
 
 
@@ -93,14 +100,15 @@ def main(argv: list[str] | None = None) -> dict:
     trials = Trials.sample(scene, args.trials, args.seed)
     print(f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene}; "
           "widths are shares of the human's whole box, means over running steps")
-    print("| Policy | Outcome | Trials | Marginal bound width | CBP bound width | Steps with V > 0 |")
-    print("|---|---|---|---|---|---|")
+    print("| Policy | Outcome | Trials | Marginal bound width | CBP bound width | Steps with V > 0 | "
+          "l (m) | Arm gap (m) | Robot joint speed (rad/s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     results = {}
     for m in methods:
         results[m] = measure(m, scene, trials, args.human, dirs)
         for name, r in results[m].items():
             print(f"| {m} | {name} | {r['trials']} | {r['marginal-ra width']:.2f} | {r['slide width']:.2f} | "
-                  f"{100 * r['V > 0']:.0f}% |")
+                  f"{100 * r['V > 0']:.0f}% | {r['l']:.2f} | {r['gap']:.2f} | {r['speed']:.2f} |")
     return results
 
 

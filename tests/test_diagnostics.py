@@ -161,5 +161,6 @@ def test_waiting_bounds_check_partitions_the_trials_and_its_bounds_lie_in_the_bo
     for v in r["slide"].values():
         if v["trials"]:
             assert 0.0 < v["slide width"] <= 1.0 and 0.0 < v["marginal-ra width"] <= 1.0 and 0.0 <= v["V > 0"] <= 1.0
+            assert v["l"] > 0.0 and v["gap"] > 0.0 and v["speed"] >= 0.0  # running steps: not yet reached, no contact
     with pytest.raises(ValueError, match="unknown belief method"):
         _load_script("waiting_bounds_check").main(["--methods", "robust-ra", "--trials", "2"])
