@@ -7,7 +7,7 @@ and the policy's own value V(x_e) there. Per outcome (completed, timed out, coll
 each bound's mean width as a share of the human's whole box, and the share of steps with V > 0
 (where the policy's own game calls the state lost), and where the robot was: its end effector's
 distance to the closest object's target (l, m), the gap between the arms (m) and the robot's joint
-speed (rad/s). If SLIDE times out where its bound is the tighter one, the waiting comes from its
+speed (rad/s); and, for the trials that timed out, where they ended. If SLIDE times out where its bound is the tighter one, the waiting comes from its
 training, not from what it was told about the human.
 
     python scripts/waiting_bounds_check.py --scene capable-human --policy-dir slide=runs/chq/slide \
@@ -68,7 +68,7 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
         steps["gap"].append(scene.min_capsule_distance(x).numpy())
         steps["speed"].append(x[:, 2:4].norm(dim=1).numpy())  # |q̇_R|
 
-    out = run_closed_loop(scene, controller, human, trials, progress=False, on_step=on_step)
+    out = run_closed_loop(scene, controller, human, trials, record=True, progress=False, on_step=on_step)
     arr = {k: np.stack(v) for k, v in steps.items()}
     res = {}
     for name, rows in outcome_rows(out.collision, out.completion).items():
@@ -76,7 +76,23 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
                      **{f"{m} width": per_outcome_means(arr[m], arr["running"], rows) for m in BELIEF_METHODS},
                      "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows),
                      **{k: per_outcome_means(arr[k], arr["running"], rows) for k in ("l", "gap", "speed")}}
+    timed_out = outcome_rows(out.collision, out.completion)["timed out"]
+    res["timed out"]["at the end"] = end_of_episode(scene, out.trajectory["state"][timed_out, -1],
+                                                    out.trajectory["human_goal"][timed_out, -1])
     return res
+
+
+def end_of_episode(scene: Scene, x: np.ndarray, human_goal: np.ndarray) -> dict[str, float]:
+    """Where timed-out trials ended: medians of the robot's distance to its nearest object and of the
+    human's hand to that object, and how often that object is the human's goal (nan if none)."""
+    if len(x) == 0:
+        return {"robot_to_object": float("nan"), "hand_to_object": float("nan"), "object_is_humans_goal": float("nan")}
+    robot_ee, hand = scene.end_effectors(torch.as_tensor(x))
+    nearest = scene.object_distances(robot_ee).argmin(dim=1)
+    rows = torch.arange(len(x))
+    return {"robot_to_object": float(scene.object_distances(robot_ee)[rows, nearest].median()),
+            "hand_to_object": float(scene.object_distances(hand)[rows, nearest].median()),
+            "object_is_humans_goal": float((nearest.numpy() == human_goal).mean())}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -109,6 +125,11 @@ def main(argv: list[str] | None = None) -> dict:
         for name, r in results[m].items():
             print(f"| {m} | {name} | {r['trials']} | {r['marginal-ra width']:.2f} | {r['slide width']:.2f} | "
                   f"{100 * r['V > 0']:.0f}% | {r['l']:.2f} | {r['gap']:.2f} | {r['speed']:.2f} |")
+    for m in methods:
+        e = results[m]["timed out"]["at the end"]
+        print(f"{m}, timed-out trials at 15 s (medians): robot {e['robot_to_object']:.3f} m from its nearest object "
+              f"(target radius {scene.config.target_radius} m), the human's hand {e['hand_to_object']:.2f} m from it; "
+              f"that object is the human's goal in {100 * e['object_is_humans_goal']:.0f}%")
     return results
 
 

@@ -162,5 +162,26 @@ def test_waiting_bounds_check_partitions_the_trials_and_its_bounds_lie_in_the_bo
         if v["trials"]:
             assert 0.0 < v["slide width"] <= 1.0 and 0.0 < v["marginal-ra width"] <= 1.0 and 0.0 <= v["V > 0"] <= 1.0
             assert v["l"] > 0.0 and v["gap"] > 0.0 and v["speed"] >= 0.0  # running steps: not yet reached, no contact
+    end = r["slide"]["timed out"]["at the end"]
+    assert (r["slide"]["timed out"]["trials"] == 0) == np.isnan(end["robot_to_object"])
+
+
+def test_end_of_episode_names_the_robots_nearest_object_by_hand():
+    from slide.config import SceneConfig
+
+    mod = _load_script("waiting_bounds_check")
+    scene = Scene(SceneConfig())
+    x = scene.sample_initial_states(3, torch.Generator().manual_seed(0)).numpy()
+    robot_ee, hand = scene.end_effectors(torch.as_tensor(x))
+    d_robot, d_hand = scene.object_distances(robot_ee), scene.object_distances(hand)
+    nearest = d_robot.argmin(dim=1)
+    goals = np.array([nearest[0].item(), (nearest[1].item() + 1) % 4, nearest[2].item()])  # 2 of 3 match
+    e = mod.end_of_episode(scene, x, goals)
+    assert e["object_is_humans_goal"] == pytest.approx(2 / 3)
+    assert e["robot_to_object"] == pytest.approx(float(d_robot.min(dim=1).values.median()))
+    assert e["hand_to_object"] == pytest.approx(float(d_hand[torch.arange(3), nearest].median()))
+
+
+def test_waiting_bounds_check_refuses_a_non_belief_method():
     with pytest.raises(ValueError, match="unknown belief method"):
         _load_script("waiting_bounds_check").main(["--methods", "robust-ra", "--trials", "2"])
