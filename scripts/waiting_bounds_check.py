@@ -4,11 +4,11 @@ SLIDE should wait in fewer states than Marginal-RA because the CBP's bound is th
 script rolls a policy out against a simulated human and, at every running step, asks both belief
 games for their inferred bound on the *same* state (the two games share the game-state layout),
 and the policy's own value V(x_e) there. Per outcome (completed, timed out, collided) it reports
-each bound's mean width as a share of the human's whole box, and the share of steps with V > 0
-(where the policy's own game calls the state lost), and where the robot was: its end effector's
-distance to the closest object's target (l, m), the gap between the arms (m) and the robot's joint
-speed (rad/s); and, for the trials that timed out, where they ended. If SLIDE times out where its bound is the tighter one, the waiting comes from its
-training, not from what it was told about the human.
+each bound's mean width as a share of the human's whole box, the share of steps with V > 0 (where
+the policy's own game calls the state lost), and where the robot was: its end effector's distance
+to the closest object's target (l, m), the gap between the arms (m), its joint speed (rad/s); and
+where the timed-out trials ended. If SLIDE times out where its bound is the tighter one, the
+waiting comes from its training, not from what it was told about the human.
 
     python scripts/waiting_bounds_check.py --scene capable-human --policy-dir slide=runs/chq/slide \
         --policy-dir marginal-ra=runs/chq/marginal-ra --seed 1
@@ -48,7 +48,8 @@ def per_outcome_means(values: np.ndarray, running: np.ndarray, rows: np.ndarray)
 
 
 def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[str, str | None]) -> dict:
-    """Roll `method` out; per outcome, both bounds' width shares and the share of steps with V > 0."""
+    """Roll `method` out; per outcome, both bounds' width shares, the share of steps with V > 0 and
+    where the robot was; for the timed-out trials, where they ended."""
     games = {m: load_policy(m, dirs.get(m), scene.config) for m in BELIEF_METHODS}
     solver, game = games[method]
     controller = PolicyController(solver, game)
@@ -70,13 +71,14 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
 
     out = run_closed_loop(scene, controller, human, trials, record=True, progress=False, on_step=on_step)
     arr = {k: np.stack(v) for k, v in steps.items()}
+    outcomes = outcome_rows(out.collision, out.completion)
     res = {}
-    for name, rows in outcome_rows(out.collision, out.completion).items():
+    for name, rows in outcomes.items():
         res[name] = {"trials": int(rows.sum()),
                      **{f"{m} width": per_outcome_means(arr[m], arr["running"], rows) for m in BELIEF_METHODS},
                      "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows),
                      **{k: per_outcome_means(arr[k], arr["running"], rows) for k in ("l", "gap", "speed")}}
-    timed_out = outcome_rows(out.collision, out.completion)["timed out"]
+    timed_out = outcomes["timed out"]
     res["timed out"]["at the end"] = end_of_episode(scene, out.trajectory["state"][timed_out, -1],
                                                     out.trajectory["human_goal"][timed_out, -1])
     return res

@@ -100,11 +100,12 @@ def capable_human_scene(human_box: float = 18.0) -> SceneConfig:
     whole box, the predictors learn the typical effort: the paper's premise that a best-effort
     adversary is far too pessimistic (Sec. IV), which the default scene lacks (its human already
     uses its whole box)."""
-    if not (math.isfinite(human_box) and human_box >= 10.0):
-        raise ValueError(f"human_box must be a torque of at least the 10 N·m effort, got {human_box}")
     base = SceneConfig()
+    effort = base.human.torque_limit  # the default human's whole box, the effort it keeps here
+    if not (math.isfinite(human_box) and human_box >= max(effort)):
+        raise ValueError(f"human_box must be a torque of at least the {max(effort):g} N·m effort, got {human_box}")
     return replace(base, human=replace(base.human, torque_limit=(human_box, human_box)),
-                   human_model=replace(base.human_model, effort_limit=(10.0, 10.0)))
+                   human_model=replace(base.human_model, effort_limit=effort))
 
 
 def far_human_scene() -> SceneConfig:
