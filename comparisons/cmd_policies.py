@@ -25,6 +25,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma-end", type=float, default=None, metavar="G",
                    help="the discount the schedule anneals to (SolverConfig.gamma_end; default the method's): "
                         "a lower one makes the value prefer reaching sooner")
+    p.add_argument("--terminal-margin", type=float, default=None, metavar="M",
+                   help="push terminal targets M further from zero (SolverConfig.terminal_margin; default the "
+                        "method's): a larger one makes finishing a reach worth more than hovering next to it")
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
@@ -41,7 +44,7 @@ def _command(a: argparse.Namespace) -> str:
     parts = ["slide", "train-policy", "--method", a.method]
     for flag, value in (("--run-dir", a.run_dir), ("--out", a.out), ("--seed", a.seed),
                         ("--failure-penalty", a.failure_penalty), ("--gamma-end", a.gamma_end),
-                        ("--predictors", a.predictors)):
+                        ("--terminal-margin", a.terminal_margin), ("--predictors", a.predictors)):
         if value is not None:
             parts += [flag, str(value)]
     parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only),
@@ -63,11 +66,11 @@ def run(a: argparse.Namespace) -> None:
 
     check_method(a.method)
     changes = {k: v for k, v in (("seed", a.seed), ("failure_penalty", a.failure_penalty),
-                                 ("propagate_failure", a.propagate_failure or None), ("gamma_end", a.gamma_end))
-               if v is not None}
+                                 ("propagate_failure", a.propagate_failure or None), ("gamma_end", a.gamma_end),
+                                 ("terminal_margin", a.terminal_margin)) if v is not None}
     if changes and a.resume:
-        raise ValueError("--seed, --failure-penalty, --propagate-failure and --gamma-end start a new run; "
-                         "a resumed run keeps its own config")
+        raise ValueError("--seed, --failure-penalty, --propagate-failure, --gamma-end and --terminal-margin "
+                         "start a new run; a resumed run keeps its own config")
     config = replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], **changes) if changes else None
     command = _command(a)
     if a.export_only and not a.resume:

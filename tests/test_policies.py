@@ -241,11 +241,12 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
     out = tmp_path / "set" / "slide"
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
-                 "--propagate-failure", "--gamma-end", "0.95", "--predictors", str(predictors),
+                 "--propagate-failure", "--gamma-end", "0.95", "--terminal-margin", "0.2", "--predictors", str(predictors),
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["solver"]["failure_penalty"] == 0.3 and meta["config"]["solver"]["propagate_failure"]
     assert meta["config"]["solver"]["gamma_end"] == 0.95 and "--gamma-end 0.95" in meta["command"]
+    assert meta["config"]["solver"]["terminal_margin"] == 0.2 and "--terminal-margin 0.2" in meta["command"]
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
     assert "--propagate-failure" in meta["command"]
