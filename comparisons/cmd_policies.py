@@ -37,14 +37,29 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="with --resume: lengthen the alternating phase by STEPS gradient steps")
 
 
+# the flags that override a SolverConfig field (argparse dest = field name); each starts a new run
+SOLVER_OVERRIDES = ("seed", "failure_penalty", "propagate_failure", "gamma_end", "terminal_margin")
+
+
+def _flag(field: str) -> str:
+    return "--" + field.replace("_", "-")
+
+
+def _solver_changes(a: argparse.Namespace) -> dict:
+    """The SolverConfig fields the command line sets (a switch left off sets nothing)."""
+    values = {f: getattr(a, f) for f in SOLVER_OVERRIDES}
+    values["propagate_failure"] = values["propagate_failure"] or None
+    return {f: v for f, v in values.items() if v is not None}
+
+
 def _command(a: argparse.Namespace) -> str:
     """The train-policy command line that reproduces this run, rebuilt from its arguments."""
     from slide.config import DEFAULT_SCENE
 
     parts = ["slide", "train-policy", "--method", a.method]
-    for flag, value in (("--run-dir", a.run_dir), ("--out", a.out), ("--seed", a.seed),
-                        ("--failure-penalty", a.failure_penalty), ("--gamma-end", a.gamma_end),
-                        ("--terminal-margin", a.terminal_margin), ("--predictors", a.predictors)):
+    valued = [f for f in SOLVER_OVERRIDES if f != "propagate_failure"]
+    for flag, value in (("--run-dir", a.run_dir), ("--out", a.out),
+                        *((_flag(f), getattr(a, f)) for f in valued), ("--predictors", a.predictors)):
         if value is not None:
             parts += [flag, str(value)]
     parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only),
@@ -65,12 +80,11 @@ def run(a: argparse.Namespace) -> None:
     from slide.train_policy import QUICK_SOLVER, SOLVERS, check_method, train_policy
 
     check_method(a.method)
-    changes = {k: v for k, v in (("seed", a.seed), ("failure_penalty", a.failure_penalty),
-                                 ("propagate_failure", a.propagate_failure or None), ("gamma_end", a.gamma_end),
-                                 ("terminal_margin", a.terminal_margin)) if v is not None}
+    changes = _solver_changes(a)
     if changes and a.resume:
-        raise ValueError("--seed, --failure-penalty, --propagate-failure, --gamma-end and --terminal-margin "
-                         "start a new run; a resumed run keeps its own config")
+        flags = [_flag(f) for f in SOLVER_OVERRIDES]
+        raise ValueError(f"{', '.join(flags[:-1])} and {flags[-1]} start a new run; "
+                         "a resumed run keeps its own config")
     config = replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], **changes) if changes else None
     command = _command(a)
     if a.export_only and not a.resume:
