@@ -28,6 +28,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--terminal-margin", type=float, default=None, metavar="M",
                    help="push terminal targets M further from zero (SolverConfig.terminal_margin; default the "
                         "method's): a larger one makes finishing a reach worth more than hovering next to it")
+    p.add_argument("--deterministic-robot-target", action="store_true",
+                   help="bootstrap the critic on the robot actor's mean (the deployed policy) instead of a "
+                        "sample (SolverConfig.deterministic_robot_target)")
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
@@ -38,7 +41,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 # the flags that override a SolverConfig field (argparse dest = field name); each starts a new run
-SOLVER_OVERRIDES = ("seed", "failure_penalty", "propagate_failure", "gamma_end", "terminal_margin")
+SOLVER_OVERRIDES = ("seed", "failure_penalty", "propagate_failure", "gamma_end", "terminal_margin",
+                    "deterministic_robot_target")
+# the overrides that are on/off switches (store_true: left off = the method's config)
+SOLVER_SWITCHES = ("propagate_failure", "deterministic_robot_target")
 
 
 def _flag(field: str) -> str:
@@ -48,7 +54,8 @@ def _flag(field: str) -> str:
 def _solver_changes(a: argparse.Namespace) -> dict:
     """The SolverConfig fields the command line sets (a switch left off sets nothing)."""
     values = {f: getattr(a, f) for f in SOLVER_OVERRIDES}
-    values["propagate_failure"] = values["propagate_failure"] or None
+    for f in SOLVER_SWITCHES:
+        values[f] = values[f] or None
     return {f: v for f, v in values.items() if v is not None}
 
 
@@ -57,13 +64,13 @@ def _command(a: argparse.Namespace) -> str:
     from slide.config import DEFAULT_SCENE
 
     parts = ["slide", "train-policy", "--method", a.method]
-    valued = [f for f in SOLVER_OVERRIDES if f != "propagate_failure"]
+    valued = [f for f in SOLVER_OVERRIDES if f not in SOLVER_SWITCHES]
     for flag, value in (("--run-dir", a.run_dir), ("--out", a.out),
                         *((_flag(f), getattr(a, f)) for f in valued), ("--predictors", a.predictors)):
         if value is not None:
             parts += [flag, str(value)]
     parts += [flag for flag, on in (("--resume", a.resume), ("--quick", a.quick), ("--export-only", a.export_only),
-                                    ("--propagate-failure", a.propagate_failure)) if on]
+                                    *((_flag(f), getattr(a, f)) for f in SOLVER_SWITCHES)) if on]
     if a.extend:
         parts += ["--extend", str(a.extend)]
     if a.failure_buffer:

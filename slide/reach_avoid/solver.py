@@ -116,6 +116,13 @@ class SolverConfig:
     # waiting clear (value -> l) becomes a cheaper loss than a race the worst case can stop.
     # Where Q' <= l (every winning state) the target is unchanged. False = Eq. 6 (the shipped policies).
     propagate_failure: bool = False
+    # The robot's next action in the critic target: a sample of its actor (SAC; False) or the actor's
+    # mean, the policy that is deployed (True). A sampled target values what the noisy behaviour
+    # policy would do: next to a target the actor's noise alone walks the arm in, so every torque,
+    # zero included, looks like a reach, and the deployed mean may hover 1-2 cm outside the target
+    # circle for the whole episode (SLIDE on capable-human-14: 6.7% timeouts deterministic, 0.0%
+    # sampled, same checkpoint). The mean makes the critic value the deployed policy instead.
+    deterministic_robot_target: bool = False
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -486,7 +493,10 @@ class ReachAvoidSolver:
         b = self.buffer.sample(c.batch_size, self.rng)
         gamma = gamma_at(c, self.grad_steps)
         with torch.no_grad():
-            a_r2, _ = self.robot.sample(b["next_obs"], self.rng)
+            if c.deterministic_robot_target:
+                a_r2 = self.robot.deterministic(b["next_obs"])
+            else:
+                a_r2, _ = self.robot.sample(b["next_obs"], self.rng)
             if phase == "robot":  # the behaviour adversary of phase 1 is uniform in its box
                 a_a2_unit = self._uniform(c.batch_size, self.adv_dim)
             else:
