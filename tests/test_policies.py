@@ -196,9 +196,10 @@ def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
     assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--resume",
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
     assert "keeps its own config" in capsys.readouterr().err
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--gamma-end", "0.95", "--resume",
-                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
-    assert "keeps its own config" in capsys.readouterr().err
+    for flags in (["--gamma-end", "0.95"], ["--deterministic-robot-target"]):
+        assert main(["train-policy", "--method", "robust-ra", "--quick", *flags, "--resume",
+                     "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
+        assert "keeps its own config" in capsys.readouterr().err
     # a discount the schedule cannot anneal to is refused by name, before anything is written
     assert main(["train-policy", "--method", "robust-ra", "--quick", "--gamma-end", "1.0",
                  "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "out2")]) == 2
@@ -241,7 +242,8 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
     out = tmp_path / "set" / "slide"
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
-                 "--propagate-failure", "--gamma-end", "0.95", "--terminal-margin", "0.2", "--predictors", str(predictors),
+                 "--propagate-failure", "--gamma-end", "0.95", "--terminal-margin", "0.2", "--deterministic-robot-target",
+                 "--predictors", str(predictors),
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["solver"]["failure_penalty"] == 0.3 and meta["config"]["solver"]["propagate_failure"]
@@ -249,7 +251,8 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     assert meta["config"]["solver"]["terminal_margin"] == 0.2 and "--terminal-margin 0.2" in meta["command"]
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
-    assert "--propagate-failure" in meta["command"]
+    assert "--propagate-failure" in meta["command"] and "--deterministic-robot-target" in meta["command"]
+    assert meta["config"]["solver"]["deterministic_robot_target"]
     assert meta["predictor_dir"] == str(predictors)
     solver, game = load_policy("slide", out, viscous_drive_scene())
     assert solver.cfg.failure_penalty == 0.3 and solver.cfg.propagate_failure

@@ -190,6 +190,31 @@ def test_time_limit_is_a_truncation_not_a_terminal():
     assert nxt == [1, 2, 3, 4, 1, 2]  # the truncated transition keeps its true next state (bootstrap)
 
 
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministic):
+    # the robot's next action in the target is the deployed policy (tanh of the actor's mean) with
+    # deterministic_robot_target, else a sample of the actor, which differs from the mean
+    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
+                         tiny_config(n_envs=8, learning_starts=0, deterministic_robot_target=deterministic))
+    s._init_training()
+    for _ in range(8):
+        s._collect(None)
+    seen = []
+    forward = s.critic_target.forward
+
+    def spy(obs, a_r, a_a):
+        seen.append((a_r.clone(), s.robot.deterministic(obs).detach()))
+        return forward(obs, a_r, a_a)
+
+    s.critic_target.forward = spy
+    s._update("robot")
+    (a_r, mean), = seen
+    if deterministic:
+        torch.testing.assert_close(a_r, mean)
+    else:
+        assert (a_r - mean).abs().max() > 1e-3
+
+
 # ---------------------------------------------------------------------------- projection
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(-5, 5), st.floats(0, 3), st.floats(-1, 1)), min_size=1, max_size=20))
