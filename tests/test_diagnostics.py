@@ -185,3 +185,48 @@ def test_end_of_episode_names_the_robots_nearest_object_by_hand():
 def test_waiting_bounds_check_refuses_a_non_belief_method():
     with pytest.raises(ValueError, match="unknown belief method"):
         _load_script("waiting_bounds_check").main(["--methods", "robust-ra", "--trials", "2"])
+
+
+def test_torque_grid_spans_the_box_corners_included():
+    mod = _load_script("sampled_actions_check")
+    grid = mod.torque_grid(torch.tensor([-20.0, -10.0]), torch.tensor([20.0, 10.0]), 3)
+    assert grid.shape == (9, 2)
+    assert {tuple(u) for u in grid.tolist()} == {(a, b) for a in (-20.0, 0.0, 20.0) for b in (-10.0, 0.0, 10.0)}
+
+
+def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
+    # the viscous archive: both rollouts partition the same trials; the critic part counts the
+    # mean's timeouts and is nan when there are none
+    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
+    r = _load_script("sampled_actions_check").main([
+        "--scene", "viscous", "--methods", "robust-ra", "--trials", "6", "--seed", "3",
+        "--policy-dir", f"robust-ra={root / 'robust-ra'}"])["robust-ra"]
+    for name in ("mean", "sampled"):
+        s = r[name]
+        assert s["collision_rate"] + s["completion_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+    c = r["critic at the mean's timeouts"]
+    assert c["trials"] == round(6 * r["mean"]["timeout_rate"])
+    assert (c["trials"] == 0) == np.isnan(c["q_range"])
+    if c["trials"]:
+        assert c["q_range"] >= 0.0
+
+
+def test_critic_spread_over_the_corner_grid_matches_the_corners_by_hand():
+    from slide.config import viscous_drive_scene
+    from slide.train_policy import load_policy
+
+    mod = _load_script("sampled_actions_check")
+    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
+    scene = Scene(viscous_drive_scene())
+    solver, game = load_policy("robust-ra", root / "robust-ra", scene.config)
+    state = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
+    got = mod.critic_spread(solver, game, state, points=2)
+    obs = game.observe(state)
+    u_adv = solver.adversary_policy(obs, *game.adversary_box(state))
+    lo, hi = solver.robot_low.tolist(), solver.robot_high.tolist()
+    corners = [(lo[0], lo[1]), (lo[0], hi[1]), (hi[0], lo[1]), (hi[0], hi[1])]
+    q = torch.stack([solver.value(obs, torch.tensor([c] * 5), u_adv) for c in corners])
+    assert got["q_range"] == pytest.approx(float((q.max(0).values - q.min(0).values).median()), abs=1e-6)
+    q_actor = solver.value(obs, solver.robot_policy(obs), u_adv)
+    assert got["actor_minus_best"] == pytest.approx(float((q_actor - q.min(0).values).median()), abs=1e-6)
+    assert got["l"] == pytest.approx(float(game.target_margin(state).median()), abs=1e-6)
