@@ -31,6 +31,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--deterministic-robot-target", action="store_true",
                    help="bootstrap the critic on the robot actor's mean (the deployed policy) instead of a "
                         "sample (SolverConfig.deterministic_robot_target)")
+    p.add_argument("--mean-action-share", type=float, default=None, metavar="S",
+                   help="the share of training environments in which the robot plays its actor's mean, the "
+                        "deployed policy (SolverConfig.mean_action_share; default the method's, 0)")
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
@@ -42,7 +45,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 # the flags that override a SolverConfig field (argparse dest = field name); each starts a new run
 SOLVER_OVERRIDES = ("seed", "failure_penalty", "propagate_failure", "gamma_end", "terminal_margin",
-                    "deterministic_robot_target")
+                    "deterministic_robot_target", "mean_action_share")
 # the overrides that are on/off switches (store_true: left off = the method's config)
 SOLVER_SWITCHES = ("propagate_failure", "deterministic_robot_target")
 

@@ -215,6 +215,21 @@ def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministi
         assert (a_r - mean).abs().max() > 1e-3
 
 
+def test_mean_action_share_makes_the_last_environments_play_the_actors_mean():
+    # 8 environments, share 0.25: the last 2 act with tanh of the actor's mean (stored normalised),
+    # the first 6 with samples, which differ from it
+    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
+                         tiny_config(n_envs=8, learning_starts=0, mean_action_share=0.25))
+    s._init_training()
+    obs = s._obs.clone()
+    s._collect("robot")
+    stored, mean = s.buffer.data["a_r"][:8], s.robot.deterministic(obs).detach()
+    torch.testing.assert_close(stored[6:], mean[6:])
+    assert (stored[:6] - mean[:6]).abs().max(dim=1).values.min() > 1e-4
+    with pytest.raises(ValueError, match="mean_action_share"):
+        tiny_config(mean_action_share=1.5).validate()
+
+
 # ---------------------------------------------------------------------------- projection
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(-5, 5), st.floats(0, 3), st.floats(-1, 1)), min_size=1, max_size=20))

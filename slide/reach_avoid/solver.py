@@ -123,6 +123,10 @@ class SolverConfig:
     # circle for the whole episode (SLIDE on capable-human-14: 6.7% timeouts deterministic, 0.0%
     # sampled, same checkpoint). The mean makes the critic value the deployed policy instead.
     deterministic_robot_target: bool = False
+    # Share of the training environments (the last rows) in which the robot acts with its actor's
+    # mean instead of a sample, so the buffer holds the states the deployed policy visits, such as
+    # hovering next to a target, and the critic and actor learn there. 0 = all sampled (SAC).
+    mean_action_share: float = 0.0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -161,6 +165,8 @@ class SolverConfig:
                              f"got {self.gamma_start}, {self.gamma_end}")
         if not (self.terminal_margin >= 0.0 and math.isfinite(self.terminal_margin)):
             raise ValueError(f"terminal_margin must be a finite number >= 0, got {self.terminal_margin}")
+        if not 0.0 <= self.mean_action_share <= 1.0:
+            raise ValueError(f"mean_action_share must lie in [0, 1], got {self.mean_action_share}")
         if not (self.failure_penalty >= 0.0 and math.isfinite(self.failure_penalty)):
             raise ValueError(f"failure_penalty must be a finite number >= 0, got {self.failure_penalty}")
         if not 0.0 < self.tau <= 1.0:
@@ -426,6 +432,9 @@ class ReachAvoidSolver:
             a_r = self._uniform(n, self.robot_dim)
         else:
             a_r, _ = self.robot.sample(obs, self.rng)
+            k = round(c.mean_action_share * n)
+            if k:  # these environments play the deployed policy
+                a_r[n - k:] = self.robot.deterministic(obs[n - k:])
         if phase is None or phase == "robot":
             a_a_unit = self._uniform(n, self.adv_dim)
         elif phase == "alt_robot":
