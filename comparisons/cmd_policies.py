@@ -7,33 +7,43 @@ import shlex
 from .cmd_predictors import scene_arg
 
 
+# The flags that override a SolverConfig field (argparse dest = field name), in the order the recorded
+# command lists them; each starts a new run. A switch (store_true) left off sets nothing.
+SOLVER_FLAGS: dict[str, dict] = {
+    "seed": dict(type=int, help="solver seed (networks, actions, resets); default: the method's config, 0"),
+    "failure_penalty": dict(type=float, metavar="P",
+                            help="raise a collision's terminal value by P (SolverConfig.failure_penalty; "
+                                 "default the method's)"),
+    "propagate_failure": dict(action="store_true",
+                              help="let a collision's penalty propagate back through states the robot cannot win "
+                                   "(SolverConfig.propagate_failure; differs from the paper's Eq. 6 only there)"),
+    "gamma_end": dict(type=float, metavar="G",
+                      help="the discount the schedule anneals to (SolverConfig.gamma_end; default the method's): "
+                           "a lower one makes the value prefer reaching sooner"),
+    "terminal_margin": dict(type=float, metavar="M",
+                            help="push terminal targets M further from zero (SolverConfig.terminal_margin; default "
+                                 "the method's): a larger one makes finishing a reach worth more than hovering"),
+    "deterministic_robot_target": dict(action="store_true",
+                                       help="bootstrap the critic on the robot actor's mean (the deployed policy) "
+                                            "instead of a sample (SolverConfig.deterministic_robot_target)"),
+    "mean_action_share": dict(type=float, metavar="S",
+                              help="the share of training environments in which the robot plays its actor's mean, "
+                                   "the deployed policy (SolverConfig.mean_action_share; default the method's, 0)"),
+}
+SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
+SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")
+
+
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", required=True, help="robust-ra | marginal-ra | slide")
     p.add_argument("--run-dir", default=None, help="training state, log and curve (default runs/<method>)")
     p.add_argument("--out", default=None, help="shipped checkpoint folder (default paper_results/checkpoints/<method>)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test")
-    p.add_argument("--seed", type=int, default=None,
-                   help="solver seed (networks, actions, resets); default: the method's config, 0")
+    for field, kw in SOLVER_FLAGS.items():
+        p.add_argument(_flag(field), **({} if kw.get("action") else {"default": None}), **kw)
     p.add_argument("--failure-buffer", type=float, default=0.0, metavar="M",
                    help="train with arms closer than M metres counted as a collision (evaluation unchanged)")
-    p.add_argument("--failure-penalty", type=float, default=None, metavar="P",
-                   help="raise a collision's terminal value by P (SolverConfig.failure_penalty; default the method's)")
-    p.add_argument("--propagate-failure", action="store_true",
-                   help="let a collision's penalty propagate back through states the robot cannot win "
-                        "(SolverConfig.propagate_failure; differs from the paper's Eq. 6 only there)")
-    p.add_argument("--gamma-end", type=float, default=None, metavar="G",
-                   help="the discount the schedule anneals to (SolverConfig.gamma_end; default the method's): "
-                        "a lower one makes the value prefer reaching sooner")
-    p.add_argument("--terminal-margin", type=float, default=None, metavar="M",
-                   help="push terminal targets M further from zero (SolverConfig.terminal_margin; default the "
-                        "method's): a larger one makes finishing a reach worth more than hovering next to it")
-    p.add_argument("--deterministic-robot-target", action="store_true",
-                   help="bootstrap the critic on the robot actor's mean (the deployed policy) instead of a "
-                        "sample (SolverConfig.deterministic_robot_target)")
-    p.add_argument("--mean-action-share", type=float, default=None, metavar="S",
-                   help="the share of training environments in which the robot plays its actor's mean, the "
-                        "deployed policy (SolverConfig.mean_action_share; default the method's, 0)")
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
@@ -41,13 +51,6 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="with --resume: export the run's last checkpoint without training further")
     p.add_argument("--extend", type=int, default=0, metavar="STEPS",
                    help="with --resume: lengthen the alternating phase by STEPS gradient steps")
-
-
-# the flags that override a SolverConfig field (argparse dest = field name); each starts a new run
-SOLVER_OVERRIDES = ("seed", "failure_penalty", "propagate_failure", "gamma_end", "terminal_margin",
-                    "deterministic_robot_target", "mean_action_share")
-# the overrides that are on/off switches (store_true: left off = the method's config)
-SOLVER_SWITCHES = ("propagate_failure", "deterministic_robot_target")
 
 
 def _flag(field: str) -> str:
