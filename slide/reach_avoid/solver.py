@@ -125,7 +125,9 @@ class SolverConfig:
     deterministic_robot_target: bool = False
     # Share of the training environments (the last rows) in which the robot acts with its actor's
     # mean instead of a sample, so the buffer holds the states the deployed policy visits, such as
-    # hovering next to a target, and the critic and actor learn there. 0 = all sampled (SAC).
+    # hovering next to a target, and the critic and actor learn there. 0 = all sampled (SAC). With
+    # deterministic_robot_target and 0.25, SLIDE on capable-human-14 stopped hovering at training seed 0
+    # (0.00% timeouts) but not at seed 1 (25.9%): it narrows the gap, it does not close it (README, Status).
     mean_action_share: float = 0.0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
