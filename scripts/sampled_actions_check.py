@@ -48,10 +48,12 @@ def torque_grid(low: torch.Tensor, high: torch.Tensor, points: int) -> torch.Ten
 
 @torch.no_grad()
 def critic_spread(solver: ReachAvoidSolver, game, state: torch.Tensor, points: int = 9) -> dict[str, float]:
-    """Medians over `state` rows: Q's range over the torque grid, and Q at the actor's torque minus
-    the grid's lowest Q (the robot minimises), with the trained adversary's reply fixed."""
+    """Medians over `state` rows: Q's range over the torque grid, Q at the actor's torque minus the
+    grid's lowest Q (the robot minimises), and Q at the actor's torque itself, with the trained
+    adversary's reply fixed. Where the mean hovers, hovering for ever is worth about l (> 0), so a
+    Q at the actor's torque below that is a biased critic, not only a flat one."""
     if len(state) == 0:
-        return {"q_range": float("nan"), "actor_minus_best": float("nan"), "l": float("nan")}
+        return {"q_range": float("nan"), "actor_minus_best": float("nan"), "q_actor": float("nan"), "l": float("nan")}
     obs = game.observe(state)
     u_adv = solver.adversary_policy(obs, *game.adversary_box(state))
     grid = torque_grid(solver.robot_low, solver.robot_high, points)
@@ -59,6 +61,7 @@ def critic_spread(solver: ReachAvoidSolver, game, state: torch.Tensor, points: i
     q_actor = solver.value(obs, solver.robot_policy(obs), u_adv)
     return {"q_range": float((q.max(0).values - q.min(0).values).median()),
             "actor_minus_best": float((q_actor - q.min(0).values).median()),
+            "q_actor": float(q_actor.median()),
             "l": float(game.target_margin(state).median())}
 
 
@@ -109,7 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
         c = r["critic at the mean's timeouts"]
         print(f"{m}: at the last step of the mean's {c['trials']} timed-out trials (medians), l = {c['l']:.3f} m; "
               f"Q spans {c['q_range']:.3f} over the torque grid; the actor's torque is {c['actor_minus_best']:.3f} "
-              "above the grid's best")
+              f"above the grid's best, with Q = {c['q_actor']:.3f} there")
     return results
 
 

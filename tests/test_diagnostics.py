@@ -229,4 +229,5 @@ def test_critic_spread_over_the_corner_grid_matches_the_corners_by_hand():
     assert got["q_range"] == pytest.approx(float((q.max(0).values - q.min(0).values).median()), abs=1e-6)
     q_actor = solver.value(obs, solver.robot_policy(obs), u_adv)
     assert got["actor_minus_best"] == pytest.approx(float((q_actor - q.min(0).values).median()), abs=1e-6)
+    assert got["q_actor"] == pytest.approx(float(q_actor.median()), abs=1e-6)
     assert got["l"] == pytest.approx(float(game.target_margin(state).median()), abs=1e-6)
