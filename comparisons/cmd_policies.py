@@ -29,6 +29,9 @@ SOLVER_FLAGS: dict[str, dict] = {
     "mean_action_share": dict(type=float, metavar="S",
                               help="the share of training environments in which the robot plays its actor's mean, "
                                    "the deployed policy (SolverConfig.mean_action_share; default the method's, 0)"),
+    "mean_rows_n_step": dict(type=int, metavar="N",
+                             help="critic targets of the mean-acting environments' transitions follow their own "
+                                  "next N steps before bootstrapping (SolverConfig.mean_rows_n_step; default 1)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")

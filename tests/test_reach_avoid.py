@@ -230,6 +230,114 @@ def test_mean_action_share_makes_the_last_environments_play_the_actors_mean():
         tiny_config(mean_action_share=1.5).validate()
 
 
+def _scalar_chain_backup(ls, gs, terms, q, gamma, margin=0.0, penalty=0.0):
+    """The reach-avoid backup of a chain, one float at a time, last step first (the reference)."""
+    y = q
+    for l, g, term in reversed(list(zip(ls, gs, terms))):
+        stop = max(l, g)
+        if term:
+            y = stop + (margin + penalty if g > 0 else -margin)
+        else:
+            y = (1 - gamma) * stop + gamma * max(g, min(l, y))
+    return y
+
+
+def test_mean_rows_follow_their_own_episode_for_n_steps():
+    # 3 environments into a ring of 20 rows (wrapping, not a multiple of 3), episodes of 4 steps,
+    # the last environment acting with the mean. The reference is a ledger of which batched step
+    # and environment wrote each row: a mean row's chain is its environment's next rows, as many
+    # as n, the steps left in its episode and the steps collected since allow; other rows get 1.
+    n_envs, cap, max_steps, n_step, calls = 3, 20, 4, 3, 17
+    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=max_steps),
+                         tiny_config(n_envs=n_envs, buffer_size=cap, batch_size=4, learning_starts=0,
+                                     mean_action_share=1 / 3, mean_rows_n_step=n_step))
+    s._init_training()
+    ledger = {}
+    for t in range(calls):
+        for e in range(n_envs):
+            ledger[(t * n_envs + e) % cap] = (t, e)
+        s._collect("robot")
+    idx = torch.arange(cap)
+    rows, length = s._chains(idx, s.buffer.data["mean_row"][idx])
+    where = {v: k for k, v in ledger.items()}
+    for i in range(cap):
+        t, e = ledger[i]
+        x = round(float(s.buffer.data["obs"][i, 0]) * 10)  # steps into its episode
+        want = min(n_step, max_steps - x, calls - t) if e == n_envs - 1 else 1
+        assert int(length[i]) == want, (i, t, e, x)
+        for j in range(want):
+            assert int(rows[i, j]) == where[(t + j, e)]
+            assert float(s.buffer.data["obs"][rows[i, j], 0]) == pytest.approx((x + j) / 10)
+    assert bool(s.buffer.data["mean_row"][idx].any()) and (length > 1).any()
+
+
+def test_chain_backup_matches_a_scalar_recursion_and_the_hover_closed_form():
+    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
+                         tiny_config(buffer_size=64, terminal_margin=0.05, failure_penalty=1.5,
+                                     mean_rows_n_step=4))
+    s._init_training()
+    gen = torch.Generator().manual_seed(3)
+    data = s.buffer.data
+    data["l"][:] = torch.rand(64, generator=gen) - 0.3
+    data["g"][:] = torch.rand(64, generator=gen) - 0.9
+    data["terminal"][:] = (data["l"] <= 0) | (data["g"] > 0)
+    rows = torch.randint(64, (40, 4), generator=gen)
+    length = torch.randint(1, 5, (40,), generator=gen)
+    q = torch.rand(40, generator=gen) - 0.5
+    y = s._chain_backup(rows, length, q, 0.97)
+    for b in range(40):
+        r = rows[b, : length[b]].tolist()
+        want = _scalar_chain_backup(data["l"][r].tolist(), data["g"][r].tolist(), data["terminal"][r].tolist(),
+                                    float(q[b]), 0.97, 0.05, 1.5)
+        assert float(y[b]) == pytest.approx(want, abs=1e-6)
+    # hovering n steps at l with a value q <= l to bootstrap on: (1 - γ^n) l + γ^n q
+    data["l"][:4], data["g"][:4], data["terminal"][:4] = 0.036, -1.0, False
+    y = s._chain_backup(torch.arange(4)[None], torch.tensor([4]), torch.tensor([-0.024]), 0.99)
+    assert float(y) == pytest.approx((1 - 0.99**4) * 0.036 + 0.99**4 * -0.024, abs=1e-7)
+
+
+def test_n_step_changes_nothing_without_mean_rows():
+    # no environment plays the mean, so every chain has length 1: training is bitwise one-step
+    game = CounterGame(reach=7.0, max_steps=12)
+    a = ReachAvoidSolver(game, tiny_config(mean_rows_n_step=1))
+    b = ReachAvoidSolver(game, tiny_config(mean_rows_n_step=5))
+    a.train(progress=False)
+    b.train(progress=False)
+    for pa, pb in zip(a.critic.parameters(), b.critic.parameters()):
+        assert torch.equal(pa, pb)
+    with pytest.raises(ValueError, match="mean_rows_n_step"):
+        tiny_config(mean_rows_n_step=0).validate()
+
+
+@pytest.mark.parametrize("n", [1, 8])
+def test_update_targets_of_a_hover_follow_the_closed_form(n, monkeypatch):
+    # a game the robot cannot leave (l = 0.036 for ever) and critics that say -0.024 everywhere:
+    # the update's targets are (1 - γ^L) l + γ^L (-0.024), L = 1 one-step and the chain's length
+    # (n for nearly every mean-acting row) with n-step targets: an optimistic hover value meets l sooner
+    from slide.reach_avoid import solver as solver_module
+
+    game = CounterGame(reach=None, max_steps=200)
+    game.target_margin = lambda state: torch.full((state.shape[0],), 0.036)
+    s = ReachAvoidSolver(game, tiny_config(n_envs=4, learning_starts=0, mean_action_share=1.0,
+                                           mean_rows_n_step=n, gamma_start=0.9, gamma_end=0.9))
+    s._init_training()
+    for _ in range(40):
+        s._collect("robot")
+    with torch.no_grad():
+        for q in (s.critic_target.q1, s.critic_target.q2):
+            q[-1].weight.zero_(), q[-1].bias.fill_(-0.024)
+    seen, mse = [], solver_module.F.mse_loss
+    monkeypatch.setattr(solver_module.F, "mse_loss", lambda a, y: seen.append(y) or mse(a, y))
+    s.rng.manual_seed(5)
+    s._update("robot")
+    s.rng.manual_seed(5)
+    idx = s.buffer.sample_index(s.cfg.batch_size, s.rng)
+    length = s._chains(idx, s.buffer.data["mean_row"][idx])[1] if n > 1 else torch.ones(len(idx))
+    want = (1 - 0.9 ** length) * 0.036 + 0.9 ** length * -0.024
+    torch.testing.assert_close(seen[0], want.float(), atol=1e-6, rtol=0)
+    assert int(length.median()) == n
+
+
 # ---------------------------------------------------------------------------- projection
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(-5, 5), st.floats(0, 3), st.floats(-1, 1)), min_size=1, max_size=20))

@@ -17,6 +17,8 @@ DESIGN.md Sec. 6):
   critic error toward "less safe" rather than letting the robot exploit optimistic errors (the
   twin-min of maximising SAC, mirrored).  The price is a positive bias that accumulates along
   long reach horizons; ``target_twin_weight`` < 1 trades it.
+* ``mean_rows_n_step`` > 1: a transition from an environment where the robot played its actor's
+  mean composes that backup along its own next stored steps before bootstrapping (see SolverConfig).
 * both actors observe the state only (simultaneous moves, as the paper's π_H(x_e)).
 * actor losses: robot ``max(Q1, Q2) + α_R log π_R`` (it minimises the pessimistic Q); adversary
   ``-min(Q1, Q2) + α_A log π_A``; each uses the *other* player's action stored in the buffer (as
@@ -129,6 +131,14 @@ class SolverConfig:
     # deterministic_robot_target and 0.25, SLIDE on capable-human-14 stopped hovering at training seed 0
     # (0.00% timeouts) but not at seed 1 (25.9%): it narrows the gap, it does not close it (README, Status).
     mean_action_share: float = 0.0
+    # Targets of the mean-acting environments' transitions (see mean_action_share) compose the
+    # reach-avoid backup along their own next n - 1 stored steps (stopping at the episode's end or
+    # the newest data) before bootstrapping; 1 = one-step (the shipped policies). Where the mean
+    # hovers, the next state is the same hover and a one-step target only moves an optimistic value
+    # toward l by (1 - γ) of the gap per target-network generation (1% at γ = 0.99: SLIDE's hover
+    # values stayed at -0.024 where hovering for ever is worth +0.036); an n-step target moves it by
+    # 1 - γ^n (10% at n = 10), and its n stored steps show that the hover does not reach.
+    mean_rows_n_step: int = 1
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -154,7 +164,7 @@ class SolverConfig:
         """Raise ValueError on an inconsistent configuration."""
         pos = ["hidden", "depth", "n_envs", "buffer_size", "updates_per_iter", "batch_size",
                "actor_every", "adversary_block", "robot_block", "leaderboard_size", "eval_envs",
-               "log_every", "gamma_anneal_steps"]
+               "log_every", "gamma_anneal_steps", "mean_rows_n_step"]
         for name in pos:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -243,8 +253,19 @@ class ReplayBuffer:
         self.size = min(self.size + n, self.capacity)
 
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, Tensor]:
-        idx = torch.randint(self.size, (batch_size,), generator=generator, device=generator.device)
-        return {k: v[idx] for k, v in self.data.items()}
+        return self.take(self.sample_index(batch_size, generator))
+
+    def sample_index(self, batch_size: int, generator: torch.Generator) -> Tensor:
+        """Uniform row indices of stored transitions."""
+        return torch.randint(self.size, (batch_size,), generator=generator, device=generator.device)
+
+    def take(self, idx: Tensor, keys: tuple[str, ...] | None = None) -> dict[str, Tensor]:
+        """The fields (all, or ``keys``) of rows ``idx``."""
+        return {k: self.data[k][idx] for k in (keys or self.data)}
+
+    def rows_after(self, idx: Tensor) -> Tensor:
+        """How many rows were written after each row ``idx`` (ring order, oldest first)."""
+        return (self.ptr - 1 - idx) % self.capacity
 
     def state_dict(self) -> dict:
         return {"ptr": self.ptr, "size": self.size,
@@ -373,7 +394,9 @@ class ReachAvoidSolver:
         f32 = torch.float32
         spec = {"obs": ((o,), f32), "a_r": ((r,), f32), "a_a": ((a,), f32), "l": ((), f32),
                 "g": ((), f32), "terminal": ((), torch.bool), "next_obs": ((o,), f32),
-                "low": ((a,), f32), "high": ((a,), f32), "next_low": ((a,), f32), "next_high": ((a,), f32)}
+                "low": ((a,), f32), "high": ((a,), f32), "next_low": ((a,), f32), "next_high": ((a,), f32),
+                # the episode ended here (terminal or time limit); the robot played its actor's mean
+                "done": ((), torch.bool), "mean_row": ((), torch.bool)}
         self.buffer = ReplayBuffer(c.buffer_size, spec, device=c.device)
         self.env_state = self.game.reset(c.n_envs, self.env_rng).to(dev)
         self.env_t = torch.zeros(c.n_envs, dtype=torch.long, device=dev)
@@ -430,6 +453,7 @@ class ReachAvoidSolver:
         n = c.n_envs
         t_act = time.perf_counter()
         obs, low, high = self._obs, self._low, self._high
+        mean_row = torch.zeros(n, dtype=torch.bool, device=self.device)
         if phase is None:  # warm-up: both players uniform
             a_r = self._uniform(n, self.robot_dim)
         else:
@@ -437,6 +461,7 @@ class ReachAvoidSolver:
             k = round(c.mean_action_share * n)
             if k:  # these environments play the deployed policy
                 a_r[n - k:] = self.robot.deterministic(obs[n - k:])
+                mean_row[n - k:] = True
         if phase is None or phase == "robot":
             a_a_unit = self._uniform(n, self.adv_dim)
         elif phase == "alt_robot":
@@ -457,12 +482,12 @@ class ReachAvoidSolver:
         next_obs = game.observe(next_state).to(self.device, torch.float32).clone()
         next_low, next_high = [t.to(self.device, torch.float32).clone() for t in game.adversary_box(next_state)]
         terminal = (self._l <= 0) | (self._g > 0)
+        self.env_t += 1
+        done = terminal | (self.env_t >= game.max_steps)
         self.buffer.add({"obs": obs, "a_r": from_box(u_r, self.robot_low, self.robot_high),
                          "a_a": a_a, "l": self._l, "g": self._g, "terminal": terminal,
                          "next_obs": next_obs, "low": low, "high": high,
-                         "next_low": next_low, "next_high": next_high})
-        self.env_t += 1
-        done = terminal | (self.env_t >= game.max_steps)
+                         "next_low": next_low, "next_high": next_high, "done": done, "mean_row": mean_row})
         ch = self._chunk
         ch["episodes"] += int(done.sum())
         ch["failures"] += int((self._g > 0).sum())
@@ -501,22 +526,32 @@ class ReachAvoidSolver:
     def _update(self, phase: str) -> None:
         """One gradient step: critic always; the phase's actor (and temperature) every actor_every."""
         c = self.cfg
-        b = self.buffer.sample(c.batch_size, self.rng)
+        idx = self.buffer.sample_index(c.batch_size, self.rng)
+        b = self.buffer.take(idx)
         gamma = gamma_at(c, self.grad_steps)
         with torch.no_grad():
+            chains = self._chains(idx, b["mean_row"]) if c.mean_rows_n_step > 1 else None
+            nxt = b  # where the target bootstraps: the next state, or the end of each row's chain
+            if chains is not None:
+                rows, length = chains
+                last = rows.gather(1, (length - 1)[:, None]).squeeze(1)
+                nxt = self.buffer.take(last, ("next_obs", "next_low", "next_high"))
             if c.deterministic_robot_target:
-                a_r2 = self.robot.deterministic(b["next_obs"])
+                a_r2 = self.robot.deterministic(nxt["next_obs"])
             else:
-                a_r2, _ = self.robot.sample(b["next_obs"], self.rng)
+                a_r2, _ = self.robot.sample(nxt["next_obs"], self.rng)
             if phase == "robot":  # the behaviour adversary of phase 1 is uniform in its box
                 a_a2_unit = self._uniform(c.batch_size, self.adv_dim)
             else:
-                a_a2_unit, _ = self.adversary.sample(b["next_obs"], self.rng)
-            _, a_a2 = self._adv_to_full(a_a2_unit, b["next_low"], b["next_high"])
-            q1t, q2t = self.critic_target(b["next_obs"], a_r2, a_a2)
+                a_a2_unit, _ = self.adversary.sample(nxt["next_obs"], self.rng)
+            _, a_a2 = self._adv_to_full(a_a2_unit, nxt["next_low"], nxt["next_high"])
+            q1t, q2t = self.critic_target(nxt["next_obs"], a_r2, a_a2)
             q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
-            y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin,
-                                   c.failure_penalty, c.propagate_failure)
+            if chains is None:
+                y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin,
+                                       c.failure_penalty, c.propagate_failure)
+            else:
+                y = self._chain_backup(*chains, q_next, gamma)
         q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
         critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
         self._step_opt("critic", critic_loss, self._params["critic"])
@@ -550,6 +585,32 @@ class ReachAvoidSolver:
         with torch.no_grad():
             torch._foreach_lerp_(self._params["critic_target"], self._params["critic"], c.tau)
         self.grad_steps += 1
+
+    def _chains(self, idx: Tensor, mean_row: Tensor) -> tuple[Tensor, Tensor]:
+        """Each sampled row's chain: the ring rows of its environment's next steps (B, n) and how
+        many of them count (B,): all n for a mean-acting row, fewer where its episode ended or the
+        newest data stops, 1 for every other row. An environment's rows lie n_envs apart, since
+        each batched step writes one row per environment in order."""
+        n, cap = self.cfg.mean_rows_n_step, self.buffer.capacity
+        j = torch.arange(n, device=idx.device)
+        rows = (idx[:, None] + j * self.cfg.n_envs) % cap
+        written = j * self.cfg.n_envs <= self.buffer.rows_after(idx)[:, None]
+        done = self.buffer.data["done"][rows].long()
+        ended_before = (done.cumsum(1) - done) > 0  # an earlier step of the chain ended its episode
+        counts = written & ~ended_before & (mean_row[:, None] | (j == 0))
+        return rows, counts.long().cumprod(1).sum(1)
+
+    def _chain_backup(self, rows: Tensor, length: Tensor, q_boot: Tensor, gamma: float) -> Tensor:
+        """The reach-avoid backup composed from the last counted step of each chain to its first,
+        bootstrapped on ``q_boot`` at the last counted step's next state (one-step where length 1)."""
+        c, data = self.cfg, self.buffer.data
+        y = q_boot
+        for j in reversed(range(rows.shape[1])):
+            r = rows[:, j]
+            y_j = reach_avoid_target(data["l"][r], data["g"][r], y, data["terminal"][r], gamma,
+                                     c.terminal_margin, c.failure_penalty, c.propagate_failure)
+            y = torch.where(j < length, y_j, y)
+        return y
 
     def _update_alpha(self, who: str, logp: Tensor, target_entropy: float) -> None:
         if not self.cfg.learn_alpha:
