@@ -3,7 +3,9 @@
 Every method of a `slide evaluate` table sees the same initial conditions and human noise, so
 completion times pair up. On the trials every listed method completes, this prints each method's
 median, 90th percentile, mean and longest time, how often it is at least 0.2 s behind the fastest
-of them, and for each other method how often SLIDE (the first method) is faster and slower.
+of them, and for each other method how often SLIDE (the first method) is faster and slower. Then,
+on the trials each other method does not complete, how many the first completes and how fast:
+the starts a mean over completed trials leaves out of the other's row.
 
     python scripts/paired_times_check.py --methods slide,robust-ra,marginal-ra --trials 1000 --seed 1
 """
@@ -32,7 +34,16 @@ def paired_times(end_steps: dict[str, np.ndarray], completions: dict[str, np.nda
     versus = {m: {"faster": float(np.mean(times[first] < t - 1e-9)), "slower": float(np.mean(times[first] > t + 1e-9)),
                   "mean_difference_s": float((times[first] - t).mean())}
               for m, t in times.items() if m != first} if both.any() else {}
-    return {"trials_all_complete": int(both.sum()), "methods": rows, "first": first, "versus": versus}
+    missed = {}
+    for m in end_steps:
+        if m == first:
+            continue
+        left = ~completions[m]
+        got = left & completions[first]
+        missed[m] = {"trials": int(left.sum()), "first_completes": int(got.sum()),
+                     "first_mean_time_s": float(end_steps[first][got].mean() * dt) if got.any() else None}
+    return {"trials_all_complete": int(both.sum()), "methods": rows, "first": first, "versus": versus,
+            "where_others_do_not_complete": missed}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -61,6 +72,10 @@ def main(argv: list[str] | None = None) -> dict:
     for m, r in res["versus"].items():
         print(f"{DISPLAY[res['first']]} vs {DISPLAY[m]}: faster in {100 * r['faster']:.1f}%, slower in "
               f"{100 * r['slower']:.1f}%, mean difference {r['mean_difference_s']:+.3f} s")
+    for m, r in res["where_others_do_not_complete"].items():
+        t = "" if r["first_mean_time_s"] is None else f" in {r['first_mean_time_s']:.2f} s on average"
+        print(f"on the {r['trials']} trials {DISPLAY[m]} does not complete, {DISPLAY[res['first']]} completes "
+              f"{r['first_completes']}{t}")
     return res
 
 

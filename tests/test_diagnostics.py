@@ -106,6 +106,9 @@ def test_paired_times_compare_only_trials_every_method_completes():
     assert res["methods"]["robust-ra"]["behind_fastest_0.2s"] == pytest.approx(1 / 3)  # 0.9 s vs 0.5 s
     assert res["methods"]["slide"]["behind_fastest_0.2s"] == 0.0
     assert res["methods"]["slide"]["median"] == pytest.approx(1.0) and res["methods"]["robust-ra"]["max"] == pytest.approx(1.2)
+    # Robust-RA misses trial 3, which SLIDE completes in 0.7 s
+    assert res["where_others_do_not_complete"]["robust-ra"] == {"trials": 1, "first_completes": 1,
+                                                              "first_mean_time_s": pytest.approx(0.7)}
 
 
 def _load_script(name):
