@@ -222,7 +222,8 @@ def plot_learning_curve(log: Path, png: Path, title: str) -> None:
     for key, label in (("train_success_frac", "training episodes reached"),
                        ("train_failure_frac", "training episodes failed"),
                        ("success_vs_current", "eval vs current adversary"),
-                       ("success_vs_leaderboard_min", "eval vs strongest leaderboard adversary")):
+                       ("success_vs_leaderboard_min", "eval vs strongest leaderboard adversary"),
+                       ("timeout_vs_current", "eval timeouts vs current adversary")):
         pts = [(s, r[key]) for s, r in zip(steps, recs) if r.get(key) is not None]
         if pts:
             axs[2].plot(*zip(*pts), label=label)

@@ -338,6 +338,18 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, monkeypatch):
     assert int(length.median()) == n
 
 
+@pytest.mark.parametrize("reach, outcome", [(3.0, "success"), (None, "timeout")])
+def test_leaderboard_logs_the_deterministic_robots_outcomes(reach, outcome):
+    # the counter reaches x = 3 whatever anyone does (success), or never (every rollout times out)
+    s = ReachAvoidSolver(CounterGame(reach=reach, max_steps=12), tiny_config())
+    recs = [r for r in s.train(progress=False) if "success_vs_current" in r]
+    assert recs
+    for r in recs:
+        got = {"success": r["success_vs_current"], "failure": r["failure_vs_current"],
+               "timeout": r["timeout_vs_current"]}
+        assert got == {k: float(k == outcome) for k in got}
+
+
 # ---------------------------------------------------------------------------- projection
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(-5, 5), st.floats(0, 3), st.floats(-1, 1)), min_size=1, max_size=20))

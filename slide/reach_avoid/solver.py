@@ -673,6 +673,9 @@ class ReachAvoidSolver:
         self._lb_modules = [cands[i] for i in order]
         self._draw_adversaries(torch.arange(self.cfg.n_envs))
         return {"success_vs_current": scores[-1], "success_vs_leaderboard_min": min(scores),
+                # the deterministic robot's other outcomes against the current adversary: a hovering
+                # or waiting mean shows up as timeouts
+                "failure_vs_current": res[-1]["failure"], "timeout_vs_current": res[-1]["timeout"],
                 "success_vs_leaderboard_mean": sum(scores) / len(scores),
                 "leaderboard": [(m["born"], round(m["score"], 4)) for m in self.leaderboard]}
 
