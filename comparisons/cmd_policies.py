@@ -32,6 +32,9 @@ SOLVER_FLAGS: dict[str, dict] = {
     "mean_rows_n_step": dict(type=int, metavar="N",
                              help="critic targets of the mean-acting environments' transitions follow their own "
                                   "next N steps before bootstrapping (SolverConfig.mean_rows_n_step; default 1)"),
+    "margin_shaping": dict(type=float, metavar="C",
+                           help="the backup sees the margins through sign(m) C log(1 + |m|/C): the same reach-avoid "
+                                "sets, with far states compressed (SolverConfig.margin_shaping, metres; default 0, off)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")

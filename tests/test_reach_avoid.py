@@ -309,17 +309,19 @@ def test_n_step_changes_nothing_without_mean_rows():
         tiny_config(mean_rows_n_step=0).validate()
 
 
-@pytest.mark.parametrize("n", [1, 8])
-def test_update_targets_of_a_hover_follow_the_closed_form(n, monkeypatch):
+@pytest.mark.parametrize("n, shaping", [(1, 0.0), (8, 0.0), (1, 0.05), (8, 0.05)])
+def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatch):
     # a game the robot cannot leave (l = 0.036 for ever) and critics that say -0.024 everywhere:
     # the update's targets are (1 - γ^L) l + γ^L (-0.024), L = 1 one-step and the chain's length
-    # (n for nearly every mean-acting row) with n-step targets: an optimistic hover value meets l sooner
+    # (n for nearly every mean-acting row) with n-step targets: an optimistic hover value meets l sooner.
+    # With margin shaping l is seen as c log(1 + l/c), computed here by hand.
     from slide.reach_avoid import solver as solver_module
 
     game = CounterGame(reach=None, max_steps=200)
     game.target_margin = lambda state: torch.full((state.shape[0],), 0.036)
     s = ReachAvoidSolver(game, tiny_config(n_envs=4, learning_starts=0, mean_action_share=1.0,
-                                           mean_rows_n_step=n, gamma_start=0.9, gamma_end=0.9))
+                                           mean_rows_n_step=n, gamma_start=0.9, gamma_end=0.9,
+                                           margin_shaping=shaping))
     s._init_training()
     for _ in range(40):
         s._collect("robot")
@@ -333,7 +335,8 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, monkeypatch):
     s.rng.manual_seed(5)
     idx = s.buffer.sample_index(s.cfg.batch_size, s.rng)
     length = s._chains(idx, s.buffer.data["mean_row"][idx])[1] if n > 1 else torch.ones(len(idx))
-    want = (1 - 0.9 ** length) * 0.036 + 0.9 ** length * -0.024
+    l = shaping * math.log(1 + 0.036 / shaping) if shaping else 0.036
+    want = (1 - 0.9 ** length) * l + 0.9 ** length * -0.024
     torch.testing.assert_close(seen[0], want.float(), atol=1e-6, rtol=0)
     assert int(length.median()) == n
 
@@ -348,6 +351,51 @@ def test_leaderboard_logs_the_deterministic_robots_outcomes(reach, outcome):
         got = {"success": r["success_vs_current"], "failure": r["failure_vs_current"],
                "timeout": r["timeout_vs_current"]}
         assert got == {k: float(k == outcome) for k in got}
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(-2, 2), min_size=2, max_size=30), st.floats(0.001, 1.0))
+def test_margin_shaping_is_odd_increasing_and_the_identity_near_zero(ms, c):
+    from slide.reach_avoid import shape_margin
+
+    m = torch.tensor(sorted(ms), dtype=torch.float64)
+    phi = shape_margin(m, c)
+    assert torch.equal(torch.sign(phi), torch.sign(m))
+    torch.testing.assert_close(shape_margin(-m, c), -phi)
+    assert (phi.diff() >= 0).all() and ((m.diff() > 1e-9) <= (phi.diff() > 0)).all()
+    tiny = torch.tensor([1e-7 * c], dtype=torch.float64)
+    torch.testing.assert_close(shape_margin(tiny, c), tiny, rtol=1e-6, atol=0)
+    assert torch.equal(shape_margin(m, 0.0), m)
+
+
+def test_shaped_margins_give_the_same_reach_avoid_game_by_brute_force():
+    # A 5-step game on a grid, solved by exhaustive min-max recursion (undiscounted reach-avoid:
+    # V = max(g, min(l, min_r max_d V'))): with margins shaped by φ the value is φ(V), and the robot's
+    # optimal moves are the same at every state and stage.
+    from slide.reach_avoid import shape_margin
+
+    rng = np.random.default_rng(0)
+    xs, ys = range(-3, 4), range(-3, 4)
+    l = {(x, y): float(v) for (x, y), v in zip([(x, y) for x in xs for y in ys], rng.uniform(-0.1, 0.8, 49))}
+    g = {(x, y): float(v) for (x, y), v in zip([(x, y) for x in xs for y in ys], rng.uniform(-0.6, 0.1, 49))}
+    phi = lambda v: float(shape_margin(torch.tensor(v, dtype=torch.float64), 0.05))
+    clip = lambda v: max(-3, min(3, v))
+
+    def solve(lm, gm):
+        v = {s: max(lm[s], gm[s]) for s in lm}
+        best = []
+        for _ in range(5):
+            q = {s: {r: max(v[(clip(s[0] + r), clip(s[1] + d))] for d in (-1, 0, 1)) for r in (-1, 0, 1)} for s in v}
+            v = {s: max(gm[s], min(lm[s], min(q[s].values()))) for s in v}
+            best.append({s: {r for r in q[s] if q[s][r] == min(q[s].values())} for s in v})
+        return v, best
+
+    v, best = solve(l, g)
+    v_phi, best_phi = solve({s: phi(x) for s, x in l.items()}, {s: phi(x) for s, x in g.items()})
+    for s in v:
+        assert v_phi[s] == pytest.approx(phi(v[s]), abs=1e-12)
+    assert best_phi == best
+    assert 0 < sum(x <= 0 for x in v.values()) < len(v)  # both outcomes occur
 
 
 # ---------------------------------------------------------------------------- projection

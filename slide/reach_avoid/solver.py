@@ -56,6 +56,7 @@ __all__ = [
     "ReplayBuffer",
     "CheckpointError",
     "reach_avoid_target",
+    "shape_margin",
     "gamma_at",
     "append_jsonl",
     "benchmark_update_speed",
@@ -139,6 +140,13 @@ class SolverConfig:
     # values stayed at -0.024 where hovering for ever is worth +0.036); an n-step target moves it by
     # 1 - γ^n (10% at n = 10), and its n stored steps show that the hover does not reach.
     mean_rows_n_step: int = 1
+    # Margin shaping scale c (m): the backup sees φ(l), φ(g) with φ(m) = sign(m) c log(1 + |m|/c),
+    # odd and strictly increasing, the identity near zero. The undiscounted reach-avoid value of
+    # shaped margins is φ of the unshaped value, so its sets {V <= 0} and its optimal policies are the
+    # same (a brute-force test checks this); what changes is the learning signal: φ compresses the
+    # large margins of far states and keeps the centimetres next to a target, where a hover and a
+    # reach differ by 0.02-0.04 in a value that spans 0.8. 0 = off (the shipped policies).
+    margin_shaping: float = 0.0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -177,6 +185,8 @@ class SolverConfig:
                              f"got {self.gamma_start}, {self.gamma_end}")
         if not (self.terminal_margin >= 0.0 and math.isfinite(self.terminal_margin)):
             raise ValueError(f"terminal_margin must be a finite number >= 0, got {self.terminal_margin}")
+        if not (self.margin_shaping >= 0.0 and math.isfinite(self.margin_shaping)):
+            raise ValueError(f"margin_shaping must be a finite length >= 0 (m), got {self.margin_shaping}")
         if not 0.0 <= self.mean_action_share <= 1.0:
             raise ValueError(f"mean_action_share must lie in [0, 1], got {self.mean_action_share}")
         if not (self.failure_penalty >= 0.0 and math.isfinite(self.failure_penalty)):
@@ -197,6 +207,13 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
     """Discount at a gradient step: log-linear in 1 - γ, from gamma_start to gamma_end."""
     frac = min(max(step, 0) / cfg.gamma_anneal_steps, 1.0)
     return 1.0 - (1.0 - cfg.gamma_start) * ((1.0 - cfg.gamma_end) / (1.0 - cfg.gamma_start)) ** frac
+
+
+def shape_margin(m: Tensor, scale: float) -> Tensor:
+    """φ(m) = sign(m) c log(1 + |m|/c): odd, strictly increasing, slope 1 at zero; c = 0 is the identity."""
+    if not scale:
+        return m
+    return torch.sign(m) * scale * torch.log1p(m.abs() / scale)
 
 
 def reach_avoid_target(l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float,
@@ -548,8 +565,7 @@ class ReachAvoidSolver:
             q1t, q2t = self.critic_target(nxt["next_obs"], a_r2, a_a2)
             q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
             if chains is None:
-                y = reach_avoid_target(b["l"], b["g"], q_next, b["terminal"], gamma, c.terminal_margin,
-                                       c.failure_penalty, c.propagate_failure)
+                y = self._backup(b["l"], b["g"], q_next, b["terminal"], gamma)
             else:
                 y = self._chain_backup(*chains, q_next, gamma)
         q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
@@ -586,6 +602,12 @@ class ReachAvoidSolver:
             torch._foreach_lerp_(self._params["critic_target"], self._params["critic"], c.tau)
         self.grad_steps += 1
 
+    def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
+        """The configured critic target of stored margins (shaped, if asked) and a next-state value."""
+        c = self.cfg
+        return reach_avoid_target(shape_margin(l, c.margin_shaping), shape_margin(g, c.margin_shaping), q_next,
+                                  terminal, gamma, c.terminal_margin, c.failure_penalty, c.propagate_failure)
+
     def _chains(self, idx: Tensor, mean_row: Tensor) -> tuple[Tensor, Tensor]:
         """Each sampled row's chain: the ring rows of its environment's next steps (B, n) and how
         many of them count (B,): all n for a mean-acting row, fewer where its episode ended or the
@@ -603,12 +625,11 @@ class ReachAvoidSolver:
     def _chain_backup(self, rows: Tensor, length: Tensor, q_boot: Tensor, gamma: float) -> Tensor:
         """The reach-avoid backup composed from the last counted step of each chain to its first,
         bootstrapped on ``q_boot`` at the last counted step's next state (one-step where length 1)."""
-        c, data = self.cfg, self.buffer.data
+        data = self.buffer.data
         y = q_boot
         for j in reversed(range(rows.shape[1])):
             r = rows[:, j]
-            y_j = reach_avoid_target(data["l"][r], data["g"][r], y, data["terminal"][r], gamma,
-                                     c.terminal_margin, c.failure_penalty, c.propagate_failure)
+            y_j = self._backup(data["l"][r], data["g"][r], y, data["terminal"][r], gamma)
             y = torch.where(j < length, y_j, y)
         return y
 
