@@ -7,7 +7,9 @@ limit. This script rolls each policy out twice on the same trials, with its mean
 actions (a fixed generator), and, at the states where the mean's trials timed out, asks the critic for
 Q over a grid of robot torques (the trained adversary's reply fixed): how much the best and worst
 torques differ (a flat critic gives the actor nothing to follow), and how far the actor's own torque
-is from the grid's best.
+is from the grid's best. With --greedy it also rolls out the critic's own choice (the lowest Q over
+the grid and the actor's torque, the adversary's reply fixed): where that finishes and the mean
+hovers, the critic knows the way and the actor has not found it.
 
     python scripts/sampled_actions_check.py --scene capable-human-14 --policy-dir slide=runs/ch14q/slide
 """
@@ -40,6 +42,31 @@ class SampledPolicyController(PolicyController):
         return self.solver.robot_policy(obs, deterministic=False, generator=self.generator).double().numpy()
 
 
+class CriticGreedyController(PolicyController):
+    """The torque of lowest Q over a grid and the actor's own, against the trained adversary's reply
+    in the game's box (a diagnostic, never deployed: it asks whether the critic knows a better torque)."""
+
+    def __init__(self, solver: ReachAvoidSolver, game, points: int = 9) -> None:
+        super().__init__(solver, game)
+        self.grid = torque_grid(solver.robot_low, solver.robot_high, points)
+
+    @torch.no_grad()
+    def __call__(self, state) -> np.ndarray:
+        game_state, obs = self.observe(state)
+        return greedy_torque(self.solver, obs, self.solver.adversary_policy(obs, *self.game.adversary_box(game_state)),
+                             self.grid).double().numpy()
+
+
+@torch.no_grad()
+def greedy_torque(solver: ReachAvoidSolver, obs: torch.Tensor, u_adv: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Per row, the candidate (grid rows and the actor's torque) of lowest Q(obs, u, u_adv)."""
+    cands = torch.cat([grid.expand(len(obs), -1, -1), solver.robot_policy(obs)[:, None]], 1)  # (B, G+1, 2)
+    g = cands.shape[1]
+    q = solver.value(obs.repeat_interleave(g, 0), cands.reshape(-1, cands.shape[-1]),
+                     u_adv.repeat_interleave(g, 0)).reshape(len(obs), g)
+    return cands[torch.arange(len(obs)), q.argmin(1)]
+
+
 def torque_grid(low: torch.Tensor, high: torch.Tensor, points: int) -> torch.Tensor:
     """(points², 2) robot torques on an evenly spaced grid over the box, corners included."""
     axes = [torch.linspace(float(lo), float(hi), points) for lo, hi in zip(low, high)]
@@ -66,12 +93,16 @@ def critic_spread(solver: ReachAvoidSolver, game, state: torch.Tensor, points: i
 
 
 def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str | None,
-            sample_seed: int) -> dict[str, dict]:
-    """Mean and sampled rollouts' summaries; the critic's spread where the mean's trials timed out."""
+            sample_seed: int, greedy: bool = False) -> dict[str, dict]:
+    """Mean and sampled (and critic-greedy) rollouts' summaries; the critic's spread where the mean's
+    trials timed out."""
     solver, game = load_policy(method, policy_dir, scene.config)
     res = {}
-    for name, controller in (("mean", PolicyController(solver, game)),
-                             ("sampled", SampledPolicyController(solver, game, sample_seed))):
+    controllers = [("mean", PolicyController(solver, game)),
+                   ("sampled", SampledPolicyController(solver, game, sample_seed))]
+    if greedy:
+        controllers.append(("critic-greedy", CriticGreedyController(solver, game)))
+    for name, controller in controllers:
         out = run_closed_loop(scene, controller, human, trials, progress=False)
         res[name] = out.summary(scene.config.dt)
         if name == "mean":
@@ -90,6 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--sample-seed", type=int, default=0, help="the sampled actions' generator seed")
     ap.add_argument("--policy-dir", action="append", default=[], metavar="METHOD=DIR",
                     help="a method's checkpoint folder (default: the shipped one)")
+    ap.add_argument("--greedy", action="store_true", help="also roll out the critic's lowest-Q torque (a diagnostic)")
     scene_arg(ap)
     args = ap.parse_args(argv)
     check_human_kind(args.human)
@@ -102,9 +134,9 @@ def main(argv: list[str] | None = None) -> dict:
           f"(policy methods: {', '.join(POLICY_METHODS)})")
     print("| Policy | Actions | Collisions | Completions | Timeouts | Time (s) |")
     print("|---|---|---|---|---|---|")
-    results = {m: measure(m, scene, trials, args.human, dirs.get(m), args.sample_seed) for m in methods}
+    results = {m: measure(m, scene, trials, args.human, dirs.get(m), args.sample_seed, args.greedy) for m in methods}
     for m, r in results.items():
-        for name in ("mean", "sampled"):
+        for name in ("mean", "sampled", "critic-greedy")[: 3 if args.greedy else 2]:
             s = r[name]
             print(f"| {m} | {name} | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% | "
                   f"{100 * s['timeout_rate']:.1f}% | {s['completion_time_mean']:.2f} |")

@@ -203,8 +203,8 @@ def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
     root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
     r = _load_script("sampled_actions_check").main([
         "--scene", "viscous", "--methods", "robust-ra", "--trials", "6", "--seed", "3",
-        "--policy-dir", f"robust-ra={root / 'robust-ra'}"])["robust-ra"]
-    for name in ("mean", "sampled"):
+        "--policy-dir", f"robust-ra={root / 'robust-ra'}", "--greedy"])["robust-ra"]
+    for name in ("mean", "sampled", "critic-greedy"):
         s = r[name]
         assert s["collision_rate"] + s["completion_rate"] + s["timeout_rate"] == pytest.approx(1.0)
     c = r["critic at the mean's timeouts"]
@@ -212,6 +212,27 @@ def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
     assert (c["trials"] == 0) == np.isnan(c["q_range"])
     if c["trials"]:
         assert c["q_range"] >= 0.0
+
+
+def test_critic_greedy_torque_is_the_lowest_q_candidate_by_brute_force():
+    from slide.config import viscous_drive_scene
+    from slide.train_policy import load_policy
+
+    mod = _load_script("sampled_actions_check")
+    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
+    scene = Scene(viscous_drive_scene())
+    solver, game = load_policy("robust-ra", root / "robust-ra", scene.config)
+    state = scene.sample_initial_states(4, torch.Generator().manual_seed(1))
+    obs = game.observe(state)
+    u_adv = solver.adversary_policy(obs, *game.adversary_box(state))
+    grid = mod.torque_grid(solver.robot_low, solver.robot_high, 3)
+    got = mod.greedy_torque(solver, obs, u_adv, grid)
+    actor = solver.robot_policy(obs)
+    for b in range(4):  # one row at a time, every candidate
+        cands = [*grid, actor[b]]
+        q = [float(solver.value(obs[b:b + 1], u[None], u_adv[b:b + 1])) for u in cands]
+        torch.testing.assert_close(got[b], cands[int(np.argmin(q))])
+        assert (got[b] >= solver.robot_low).all() and (got[b] <= solver.robot_high).all()
 
 
 def test_critic_spread_over_the_corner_grid_matches_the_corners_by_hand():
