@@ -138,7 +138,9 @@ class SolverConfig:
     # hovers, the next state is the same hover and a one-step target only moves an optimistic value
     # toward l by (1 - γ) of the gap per target-network generation (1% at γ = 0.99: SLIDE's hover
     # values stayed at -0.024 where hovering for ever is worth +0.036); an n-step target moves it by
-    # 1 - γ^n (10% at n = 10), and its n stored steps show that the hover does not reach.
+    # 1 - γ^n (10% at n = 10), and its n stored steps show that the hover does not reach. Measured
+    # (capable-human-14, n = 10, two training seeds): the bias went (Q ~ l at the stalls), the hovering
+    # did not; the critic's own lowest-Q torque finishes there, the actor does not find it (README, Status).
     mean_rows_n_step: int = 1
     # Margin shaping scale c (m): the backup sees φ(l), φ(g) with φ(m) = sign(m) c log(1 + |m|/c),
     # odd and strictly increasing, the identity near zero. The undiscounted reach-avoid value of
