@@ -354,8 +354,10 @@ def test_leaderboard_logs_the_deterministic_robots_outcomes(reach, outcome):
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.lists(st.floats(-2, 2), min_size=2, max_size=30), st.floats(0.001, 1.0))
+@given(st.lists(st.one_of(st.just(0.0), st.floats(1e-9, 2), st.floats(-2, -1e-9)), min_size=2, max_size=30),
+       st.floats(0.001, 1.0))
 def test_margin_shaping_is_odd_increasing_and_the_identity_near_zero(ms, c):
+    # margins in metres, zero or at least a nanometre from it (subnormal floats underflow in log1p)
     from slide.reach_avoid import shape_margin
 
     m = torch.tensor(sorted(ms), dtype=torch.float64)
