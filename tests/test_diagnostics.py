@@ -214,17 +214,22 @@ def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
         assert c["q_range"] >= 0.0
 
 
-def test_critic_greedy_torque_is_the_lowest_q_candidate_by_brute_force():
+def _viscous_robust_ra_at_starts(n: int, seed: int):
+    """The viscous archive's Robust-RA, its game, n start states, their observations and adversary replies."""
     from slide.config import viscous_drive_scene
     from slide.train_policy import load_policy
 
-    mod = _load_script("sampled_actions_check")
     root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
     scene = Scene(viscous_drive_scene())
     solver, game = load_policy("robust-ra", root / "robust-ra", scene.config)
-    state = scene.sample_initial_states(4, torch.Generator().manual_seed(1))
+    state = scene.sample_initial_states(n, torch.Generator().manual_seed(seed))
     obs = game.observe(state)
-    u_adv = solver.adversary_policy(obs, *game.adversary_box(state))
+    return solver, game, state, obs, solver.adversary_policy(obs, *game.adversary_box(state))
+
+
+def test_critic_greedy_torque_is_the_lowest_q_candidate_by_brute_force():
+    mod = _load_script("sampled_actions_check")
+    solver, game, state, obs, u_adv = _viscous_robust_ra_at_starts(4, 1)
     grid = mod.torque_grid(solver.robot_low, solver.robot_high, 3)
     got = mod.greedy_torque(solver, obs, u_adv, grid)
     actor = solver.robot_policy(obs)
@@ -236,17 +241,9 @@ def test_critic_greedy_torque_is_the_lowest_q_candidate_by_brute_force():
 
 
 def test_critic_spread_over_the_corner_grid_matches_the_corners_by_hand():
-    from slide.config import viscous_drive_scene
-    from slide.train_policy import load_policy
-
     mod = _load_script("sampled_actions_check")
-    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
-    scene = Scene(viscous_drive_scene())
-    solver, game = load_policy("robust-ra", root / "robust-ra", scene.config)
-    state = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
+    solver, game, state, obs, u_adv = _viscous_robust_ra_at_starts(5, 0)
     got = mod.critic_spread(solver, game, state, points=2)
-    obs = game.observe(state)
-    u_adv = solver.adversary_policy(obs, *game.adversary_box(state))
     lo, hi = solver.robot_low.tolist(), solver.robot_high.tolist()
     corners = [(lo[0], lo[1]), (lo[0], hi[1]), (hi[0], lo[1]), (hi[0], hi[1])]
     q = torch.stack([solver.value(obs, torch.tensor([c] * 5), u_adv) for c in corners])
