@@ -19,6 +19,8 @@ DESIGN.md Sec. 6):
   long reach horizons; ``target_twin_weight`` < 1 trades it.
 * ``mean_rows_n_step`` > 1: a transition from an environment where the robot played its actor's
   mean composes that backup along its own next stored steps before bootstrapping (see SolverConfig).
+* ``margin_shaping`` > 0: the backup sees both margins through an odd increasing φ (same sets, same
+  optimal moves; see SolverConfig). Both options act in ``_backup``, the one place targets are formed.
 * both actors observe the state only (simultaneous moves, as the paper's π_H(x_e)).
 * actor losses: robot ``max(Q1, Q2) + α_R log π_R`` (it minimises the pessimistic Q); adversary
   ``-min(Q1, Q2) + α_A log π_A``; each uses the *other* player's action stored in the buffer (as
