@@ -39,6 +39,21 @@ def _learned(method: str) -> MethodFactory:
     return factory
 
 
+def _shielded(method: str) -> MethodFactory:
+    """A shipped reach-avoid policy behind its own rollout shield (slide.deploy.ShieldedPolicyController):
+    its torque is kept while a 1 s imagined rollout against its trained adversary, in its own
+    admissible box, stays collision-free. An extension of the paper, which deploys pi_R* directly."""
+
+    def factory(scene: Scene, policy_dir=None):
+        from slide.deploy import ShieldedPolicyController
+        from slide.train_policy import load_policy
+
+        solver, game = load_policy(method, policy_dir, scene.config)
+        return ShieldedPolicyController(solver, game)
+
+    return factory
+
+
 def _slide_filter(scene: Scene, policy_dir=None):
     """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are
     safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run).
@@ -62,12 +77,18 @@ METHODS: dict[str, MethodFactory] = {
     "marginal-ra": _learned("marginal-ra"),
     "slide": _learned("slide"),
     "slide-filter": _slide_filter,
+    "robust-ra-shield": _shielded("robust-ra"),
+    "marginal-ra-shield": _shielded("marginal-ra"),
+    "slide-shield": _shielded("slide"),
 }
 # what each learned method needs on disk, and the command that produces it
-NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"]}
+NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"],
+         "robust-ra-shield": ["robust-ra"], "marginal-ra-shield": ["marginal-ra"], "slide-shield": ["slide"]}
 # the display names of the paper
 DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
-           "slide": "SLIDE", "slide-filter": "SLIDE filter"}
+           "slide": "SLIDE", "slide-filter": "SLIDE filter",
+           "robust-ra-shield": "Robust-RA + shield", "marginal-ra-shield": "Marginal-RA + shield",
+           "slide-shield": "SLIDE + shield"}
 
 
 def parse_methods(spec: str | list[str]) -> list[str]:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from slide.belief_games import BeliefGame
-from slide.deploy import LearnedValueFilter, PolicyController
+from slide.deploy import LearnedValueFilter, PolicyController, RolloutShieldFilter, ShieldedPolicyController
 from slide.nominal import nominal_plan
 from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.game import validate_game
@@ -65,6 +65,18 @@ def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, sc
     np.testing.assert_array_equal(outcomes["robust-ra"].end_step, by_hand.end_step)
 
 
+def test_shielded_methods_evaluate_like_any_other(quick_policy, scene):
+    from comparisons.methods import DISPLAY, parse_policy_dirs
+    from comparisons.tables import evaluate_methods
+
+    dirs = parse_policy_dirs([f"robust-ra-shield={quick_policy[0] / 'out'}"])
+    results, outcomes = evaluate_methods("robust-ra-shield", "influenceable", 4, 0, scene, progress=False,
+                                         policy_dirs=dirs)
+    o = outcomes["robust-ra-shield"]
+    assert o.interventions is not None and (o.collision | o.completion | (o.end_step == scene.config.steps)).all()
+    assert DISPLAY["slide-shield"] == "SLIDE + shield"
+
+
 @pytest.mark.parametrize("spec, match", [("robust-ra", "METHOD=DIR"), ("ssa=x", "has no checkpoint"),
                                          ("warp=x", "has no checkpoint")])
 def test_bad_policy_dir_specs_are_named(spec, match):
@@ -119,6 +131,51 @@ def test_value_filter_switches_where_the_critic_says(quick_policy, scene):
     np.testing.assert_array_equal(rep.fallback_used, q > 0)
     np.testing.assert_allclose(action[~rep.fallback_used], nominal[~rep.fallback_used])
     np.testing.assert_allclose(action[rep.fallback_used], solver.robot_policy(obs).numpy()[rep.fallback_used], atol=1e-6)
+
+
+def test_rollout_shield_one_step_margin_is_the_scene_step_against_the_adversary(quick_policy, scene):
+    """With a one-step horizon the imagined margin is max(g(x), g(x')) for x' the scene's own step
+    under the tested torque and the adversary's reply in the game's box."""
+    solver, game = load_policy("robust-ra", quick_policy[0] / "out")
+    f = RolloutShieldFilter(solver, game, horizon_s=scene.config.dt)
+    x = scene.sample_initial_states(16, torch.Generator().manual_seed(2))
+    u = torch.as_tensor(np.random.default_rng(1).uniform(-20, 20, (16, 2)))
+    obs = game.observe(x)
+    lo, hi = game.adversary_box(x)
+    x_next = scene.step(x, u, solver.adversary_policy(obs, lo, hi).double())
+    want = torch.maximum(scene.failure_margin(x), scene.failure_margin(x_next))
+    got = f.imagined_margin(x, u, obs[:, 24:], lo, hi)
+    torch.testing.assert_close(got, want.double(), rtol=0, atol=1e-6)
+
+
+def test_shielded_policy_keeps_clear_of_its_adversary_where_it_does_not_fall_back(quick_policy, scene):
+    """Rolled out by hand for 1 s against the adversary it imagines (first the shield's torque, then the
+    policy), the shielded policy stays collision-free wherever it did not report a fallback, and it
+    intervened exactly where the bare policy's own rollout collides. Fast-moving starts, so some do."""
+    solver, game = load_policy("robust-ra", quick_policy[0] / "out")
+    ctrl = ShieldedPolicyController(solver, game)
+    x = scene.sample_initial_states(256, torch.Generator().manual_seed(3))
+    x[:, [2, 3, 6, 7]] = 4.0 * (2 * torch.rand(256, 4, generator=torch.Generator().manual_seed(4), dtype=x.dtype) - 1)
+    u = ctrl(x.numpy())
+    rep = ctrl.last_report
+    bare = PolicyController(solver, game)(x.numpy())
+    assert np.all(np.abs(u) <= 20.0) and np.all(np.isfinite(u))
+    np.testing.assert_allclose(u[~rep.intervened], bare[~rep.intervened], atol=1e-6)
+
+    def rollout_by_hand(first):
+        xi, worst = x.clone(), scene.failure_margin(x)
+        for k in range(10):
+            obs = game.observe(xi)
+            u_r = torch.as_tensor(first) if k == 0 else solver.robot_policy(obs).double()
+            xi = scene.step(xi, u_r, solver.adversary_policy(obs, *game.adversary_box(xi)).double())
+            worst = torch.maximum(worst, scene.failure_margin(xi))
+        return worst.numpy()
+
+    np.testing.assert_array_equal(rep.intervened, rollout_by_hand(bare) > 0)
+    assert np.all(rollout_by_hand(u)[~rep.fallback_used] <= 1e-9)
+    assert (rep.intervened & ~rep.fallback_used).any() and rep.fallback_used.any()
+    with pytest.raises(ValueError, match="horizon_s must be at least one control period"):
+        RolloutShieldFilter(solver, game, horizon_s=0.0)
 
 
 @pytest.mark.parametrize("kind", ["marginal", "cbp"])
