@@ -133,6 +133,30 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
+def bench_shield(quick: bool) -> list[tuple[str, str]]:
+    """The rollout shield around the shipped Robust-RA policy (1 s imagined, 9 x 9 candidates), per
+    item against the bare policy: as deployed (margin 0; the share flagged is printed) and with
+    every nominal flagged (margin 10 m forces it: 81 candidate rollouts per item)."""
+    from safefilters.rollout_shield import RolloutShieldConfig
+    from slide.deploy import PolicyController, ShieldedPolicyController
+    from slide.train_policy import SHIPPED, load_policy
+
+    if not (SHIPPED / "robust-ra" / "policy.pt").is_file():
+        return [("rollout shield", f"no {SHIPPED / 'robust-ra' / 'policy.pt'}")]
+    solver, game = load_policy("robust-ra")
+    n = 100 if quick else 1000
+    x = game.scene.sample_initial_states(n, torch.Generator().manual_seed(0)).numpy()
+    bare = _median_time(lambda: PolicyController(solver, game)(x), 3 if quick else 10)
+    rows = [(f"Robust-RA policy, batch {n} (bare)", f"{bare / n * 1e6:.1f} µs/item")]
+    for what, margin in (("as deployed, margin 0", 0.0), ("every nominal flagged", 10.0)):
+        ctrl = ShieldedPolicyController(solver, game, RolloutShieldConfig(margin=margin))
+        dt = _median_time(lambda: ctrl(x), 2 if quick else 5)
+        flagged = ctrl.last_report.intervened.mean()
+        rows.append((f"Robust-RA + rollout shield, batch {n}, {what} ({100 * flagged:.0f}% flagged)",
+                     f"{dt / n * 1e6:,.0f} µs/item ({dt / bare:,.0f}x the bare policy)"))
+    return rows
+
+
 def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
     """What the shipped training runs measured (their meta.json): wall time, rates, time split."""
     import json
@@ -164,6 +188,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Behaviour predictor", bench_predictor),
     ("Reach-avoid solver", bench_solver),
     ("Training games", bench_games),
+    ("Rollout shield", bench_shield),
     ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),
 ]
 
