@@ -35,6 +35,9 @@ SOLVER_FLAGS: dict[str, dict] = {
     "margin_shaping": dict(type=float, metavar="C",
                            help="the backup sees the margins through sign(m) C log(1 + |m|/C): the same reach-avoid "
                                 "sets, with far states compressed (SolverConfig.margin_shaping, metres; default 0, off)"),
+    "greedy_actor_weight": dict(type=float, metavar="W",
+                                help="also pull the robot actor's mean toward the critic's lowest-Q torque on a grid "
+                                     "where that beats the mean (SolverConfig.greedy_actor_weight; default 0, off)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")

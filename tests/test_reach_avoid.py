@@ -1,6 +1,7 @@
 """Reach-avoid solver: backup, terminal handling, projection, checkpoints, and the known-answer game."""
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -307,6 +308,45 @@ def test_n_step_changes_nothing_without_mean_rows():
         assert torch.equal(pa, pb)
     with pytest.raises(ValueError, match="mean_rows_n_step"):
         tiny_config(mean_rows_n_step=0).validate()
+
+
+def test_greedy_targets_take_the_grid_torque_of_lowest_q():
+    """Against a closed-form critic, lowest at a per-row torque c, the greedy target is the grid point
+    nearest c on each joint, and it counts as an improvement exactly where it beats the mean by the gap."""
+    from slide.games import ArmGame
+
+    s = ReachAvoidSolver(ArmGame(), tiny_config(greedy_actor_grid=5, greedy_actor_gap=0.01))
+    c = torch.tensor([[0.3, -0.9], [0.0, 0.0], [-2.0, 0.5], [0.6, 0.6]])
+    obs = torch.zeros(4, 24)
+    obs[:, :2] = c
+
+    def critic(o, a_r, a_a):
+        q = ((a_r - o[:, :2]) ** 2).sum(1) + 0.1 * a_a.sum(1)
+        return q - 1.0, q  # the solver takes the larger twin
+
+    s.critic = critic
+    a_a = torch.full((4, 2), 0.2)
+    best, improves = s._greedy_targets(obs, a_a)
+    torch.testing.assert_close(best, torch.tensor([[0.475, -0.95], [0.0, 0.0], [-0.95, 0.475], [0.475, 0.475]]))
+    mean = s.robot.deterministic(obs)
+    q_best, q_mean = critic(obs, best, a_a)[1], critic(obs, mean, a_a)[1]
+    assert improves.tolist() == (q_best < q_mean - 0.01).tolist()
+
+
+def test_greedy_actor_step_trains_and_logs_its_share(tmp_path):
+    game = CounterGame(reach=7.0, max_steps=12)
+    plain = ReachAvoidSolver(game, tiny_config())
+    greedy = ReachAvoidSolver(game, tiny_config(greedy_actor_weight=1.0))
+    plain.train(progress=False)
+    greedy.train(progress=False, log_path=tmp_path / "m.jsonl")
+    shares = [r["greedy_share"] for r in map(json.loads, (tmp_path / "m.jsonl").read_text().splitlines())
+              if r["greedy_share"] is not None]
+    assert shares and all(0.0 <= x <= 1.0 for x in shares)
+    assert any(not torch.equal(a, b) for a, b in zip(plain.robot.parameters(), greedy.robot.parameters()))
+    for bad in (dict(greedy_actor_weight=-1.0), dict(greedy_actor_grid=1), dict(greedy_actor_rows=0),
+                dict(greedy_actor_gap=math.inf)):
+        with pytest.raises(ValueError, match="greedy_actor"):
+            tiny_config(**bad).validate()
 
 
 @pytest.mark.parametrize("n, shaping", [(1, 0.0), (8, 0.0), (1, 0.05), (8, 0.05)])

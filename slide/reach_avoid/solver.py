@@ -21,6 +21,8 @@ DESIGN.md Sec. 6):
   mean composes that backup along its own next stored steps before bootstrapping (see SolverConfig).
 * ``margin_shaping`` > 0: the backup sees both margins through an odd increasing φ (same sets, same
   optimal moves; see SolverConfig). Both options act in ``_backup``, the one place targets are formed.
+* ``greedy_actor_weight`` > 0: the robot actor's loss also pulls its mean toward the critic's own
+  lowest-Q torque on a grid, where that beats the mean (``_greedy_targets``; see SolverConfig).
 * both actors observe the state only (simultaneous moves, as the paper's π_H(x_e)).
 * actor losses: robot ``max(Q1, Q2) + α_R log π_R`` (it minimises the pessimistic Q); adversary
   ``-min(Q1, Q2) + α_A log π_A``; each uses the *other* player's action stored in the buffer (as
@@ -151,6 +153,18 @@ class SolverConfig:
     # large margins of far states and keeps the centimetres next to a target, where a hover and a
     # reach differ by 0.02-0.04 in a value that spans 0.8. 0 = off (the shipped policies).
     margin_shaping: float = 0.0
+    # Critic-guided robot actor step (as QT-Opt acts by search over its critic): at each robot actor
+    # update, Q (the larger twin, against the stored adversary action) is evaluated on a
+    # greedy_actor_grid ** 2 grid of robot torques (unit box, ends at ±0.95) for the first
+    # greedy_actor_rows states of the batch. Where the grid's lowest Q beats the actor's mean by more
+    # than greedy_actor_gap, the loss adds greedy_actor_weight × |mean − best|² (unit box, averaged
+    # over those rows). Why: with n-step targets and shaping the critic values a hover as what it is,
+    # and its own lowest-Q torque finishes (98% completions as a diagnostic), but the actor's local
+    # gradient does not leave the hover (13.65% timeouts at one training seed). 0 = off.
+    greedy_actor_weight: float = 0.0
+    greedy_actor_rows: int = 32
+    greedy_actor_grid: int = 9
+    greedy_actor_gap: float = 0.002
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -176,7 +190,7 @@ class SolverConfig:
         """Raise ValueError on an inconsistent configuration."""
         pos = ["hidden", "depth", "n_envs", "buffer_size", "updates_per_iter", "batch_size",
                "actor_every", "adversary_block", "robot_block", "leaderboard_size", "eval_envs",
-               "log_every", "gamma_anneal_steps", "mean_rows_n_step"]
+               "log_every", "gamma_anneal_steps", "mean_rows_n_step", "greedy_actor_rows"]
         for name in pos:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -189,6 +203,11 @@ class SolverConfig:
                              f"got {self.gamma_start}, {self.gamma_end}")
         if not (self.terminal_margin >= 0.0 and math.isfinite(self.terminal_margin)):
             raise ValueError(f"terminal_margin must be a finite number >= 0, got {self.terminal_margin}")
+        for name in ("greedy_actor_weight", "greedy_actor_gap"):
+            if not (getattr(self, name) >= 0.0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"SolverConfig.{name} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.greedy_actor_grid < 2:
+            raise ValueError(f"SolverConfig.greedy_actor_grid needs at least 2 torques per joint, got {self.greedy_actor_grid}")
         if not (self.margin_shaping >= 0.0 and math.isfinite(self.margin_shaping)):
             raise ValueError(f"margin_shaping must be a finite length >= 0 (m), got {self.margin_shaping}")
         if not 0.0 <= self.mean_action_share <= 1.0:
@@ -430,7 +449,7 @@ class ReachAvoidSolver:
     def _new_chunk(self) -> dict:
         return {"critic_loss": 0.0, "n_critic": 0, "robot_loss": 0.0, "n_robot": 0,
                 "adversary_loss": 0.0, "n_adversary": 0, "episodes": 0, "successes": 0,
-                "failures": 0, "timeouts": 0, "q_mean": 0.0}
+                "failures": 0, "timeouts": 0, "q_mean": 0.0, "greedy_share": 0.0}
 
     def _refresh_cache(self, rows: Tensor | None = None) -> None:
         """Observation, margins and adversary box of the current env states (all rows or some)."""
@@ -587,6 +606,12 @@ class ReachAvoidSolver:
                 with _Frozen(self._params["critic"]):
                     q1, q2 = self.critic(b["obs"], a_r, b["a_a"])
                     loss = (torch.maximum(q1, q2) + self._alpha("robot") * logp).mean()
+                    if c.greedy_actor_weight > 0:
+                        rows = slice(0, c.greedy_actor_rows)
+                        best, improves = self._greedy_targets(b["obs"][rows], b["a_a"][rows])
+                        pull = ((self.robot.deterministic(b["obs"][rows]) - best) ** 2).sum(1)
+                        loss = loss + c.greedy_actor_weight * (pull * improves).mean()
+                        ch["greedy_share"] += float(improves.float().mean())
                     self._step_opt("robot", loss, self._params["robot"])
                 self._update_alpha("robot", logp.detach(), target_h * self.robot_dim)
                 ch["robot_loss"] += float(loss.detach())
@@ -605,6 +630,20 @@ class ReachAvoidSolver:
         with torch.no_grad():
             torch._foreach_lerp_(self._params["critic_target"], self._params["critic"], c.tau)
         self.grad_steps += 1
+
+    @torch.no_grad()
+    def _greedy_targets(self, obs: Tensor, a_a: Tensor) -> tuple[Tensor, Tensor]:
+        """(best (n, d), improves (n,)): per row, the grid robot torque (unit box) with the lowest
+        max(Q1, Q2) against the adversary action a_a (unit box), and whether it beats the actor's
+        mean by more than greedy_actor_gap (see SolverConfig.greedy_actor_weight)."""
+        c = self.cfg
+        axis = torch.linspace(-0.95, 0.95, c.greedy_actor_grid, device=obs.device)
+        grid = torch.cartesian_prod(*[axis] * self.robot_dim).reshape(-1, self.robot_dim)
+        n, k = obs.shape[0], grid.shape[0]
+        q1, q2 = self.critic(obs.repeat_interleave(k, 0), grid.repeat(n, 1), a_a.repeat_interleave(k, 0))
+        best_q, best = torch.maximum(q1, q2).view(n, k).min(1)
+        q_mean = torch.maximum(*self.critic(obs, self.robot.deterministic(obs), a_a))
+        return grid[best], best_q < q_mean - c.greedy_actor_gap
 
     def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
         """The configured critic target of stored margins (shaped, if asked) and a next-state value."""
@@ -772,6 +811,7 @@ class ReachAvoidSolver:
             "critic_loss": ch["critic_loss"] / max(ch["n_critic"], 1),
             "q_mean": ch["q_mean"] / max(ch["n_critic"], 1),
             "robot_actor_loss": ch["robot_loss"] / ch["n_robot"] if ch["n_robot"] else None,
+            "greedy_share": ch["greedy_share"] / ch["n_robot"] if ch["n_robot"] else None,
             "adversary_actor_loss": ch["adversary_loss"] / ch["n_adversary"] if ch["n_adversary"] else None,
             "gamma": gamma_at(self.cfg, self.grad_steps),
             "alpha_robot": float(self._alpha("robot")), "alpha_adversary": float(self._alpha("adversary")),
