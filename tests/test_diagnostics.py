@@ -252,3 +252,21 @@ def test_critic_spread_over_the_corner_grid_matches_the_corners_by_hand():
     assert got["actor_minus_best"] == pytest.approx(float((q_actor - q.min(0).values).median()), abs=1e-6)
     assert got["q_actor"] == pytest.approx(float(q_actor.median()), abs=1e-6)
     assert got["l"] == pytest.approx(float(game.target_margin(state).median()), abs=1e-6)
+
+
+def test_imagined_collision_flags_are_counted_by_hand():
+    mod = _load_script("imagined_collision_check")
+    # 3 trials over 5 steps: trial 0 collides after step index 3 (end 4), trial 1 completes at end 2, trial 2 runs on
+    flags = np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1]], dtype=bool)
+    active = np.array([[1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 0, 1], [0, 0, 1]], dtype=bool)
+    r = mod.flag_summary(flags, active, collision=np.array([True, False, False]),
+                         completion=np.array([False, True, False]), end_step=np.array([4, 2, 5]), window=2)
+    # trial 0's last 2 steps (indices 2, 3) hold a flag at 3; its first flag is at 1, 3 steps before its end
+    assert r["collisions"] == 1 and r["collisions_flagged_before"] == 1.0 and r["median_lead_steps"] == 3.0
+    # trial 1 (completed) is flagged at step 0 while running; running steps 4 + 2 + 5 = 11, flagged 2 + 1 + 3 = 6
+    assert r["completed_trials_flagged"] == 1.0 and r["running_steps_flagged"] == pytest.approx(6 / 11)
+
+
+def test_imagined_collision_check_runs_on_the_shipped_policy():
+    r = _load_script("imagined_collision_check").main(["--methods", "robust-ra", "--trials", "8", "--seed", "3"])
+    assert 0.0 <= r["robust-ra"]["running_steps_flagged"] <= 1.0
