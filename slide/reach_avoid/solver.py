@@ -151,7 +151,9 @@ class SolverConfig:
     # shaped margins is φ of the unshaped value, so its sets {V <= 0} and its optimal policies are the
     # same (a brute-force test checks this); what changes is the learning signal: φ compresses the
     # large margins of far states and keeps the centimetres next to a target, where a hover and a
-    # reach differ by 0.02-0.04 in a value that spans 0.8. 0 = off (the shipped policies).
+    # reach differ by 0.02-0.04 in a value that spans 0.8. Measured (capable-human-14 with the n-step
+    # flags, two training seeds): SLIDE the fastest at both, but it collided in 1.85% of the trials at
+    # seed 0 and hovered in 13.65% at seed 1 (README, Status). 0 = off (the shipped policies).
     margin_shaping: float = 0.0
     # Critic-guided robot actor step (as QT-Opt acts by search over its critic): at each robot actor
     # update, Q (the larger twin, against the stored adversary action) is evaluated on a
