@@ -11,18 +11,13 @@ in the second before them, how early, and how often it flags in trials that comp
 """
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
-import torch
 
-from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
-from slide.config import scene_config
+from comparisons.policy_checks import policy_check_setup, run_policy_checks
 from slide.deploy import PolicyController, RolloutShieldFilter
-from slide.humans import check_human_kind
 from slide.scene import OBS_DIM, Scene
-from slide.train_policy import check_method, load_policy
+from slide.train_policy import load_policy
 
 
 def flag_summary(flags: np.ndarray, active: np.ndarray, collision: np.ndarray, completion: np.ndarray,
@@ -65,31 +60,13 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default="robust-ra,marginal-ra,slide")
-    ap.add_argument("--human", default="influenceable")
-    ap.add_argument("--trials", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--policy-dir", action="append", default=[], metavar="METHOD=DIR")
-    scene_arg(ap)
-    args = ap.parse_args(argv)
-    check_human_kind(args.human)
-    dirs = dict(d.split("=", 1) for d in args.policy_dir)
-    methods = [check_method(m) for m in args.methods.split(",")]
-    torch.set_num_threads(1)
-    scene = Scene(scene_config(args.scene))
-    trials = Trials.sample(scene, args.trials, args.seed)
-    print(f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene}")
-    print("| Method | Collisions | Flagged in the last 1 s | Median lead (steps) | Completed trials flagged | "
-          "Running steps flagged |")
-    print("|---|---|---|---|---|---|")
-    results = {}
-    for m in methods:
-        r = results[m] = measure(m, scene, trials, args.human, dirs.get(m))
-        print(f"| {m} | {100 * r['collision_rate']:.1f}% ({r['collisions']}) | "
-              f"{100 * r['collisions_flagged_before']:.0f}% | {r['median_lead_steps']:.0f} | "
-              f"{100 * r['completed_trials_flagged']:.0f}% | {100 * r['running_steps_flagged']:.1f}% |")
-    return results
+    check = policy_check_setup(__doc__.splitlines()[0], argv)
+    columns = ["Method", "Collisions", "Flagged in the last 1 s", "Median lead (steps)", "Completed trials flagged",
+               "Running steps flagged"]
+    return run_policy_checks(check, measure, columns, lambda m, r: [
+        f"{100 * r['collision_rate']:.1f}% ({r['collisions']})", f"{100 * r['collisions_flagged_before']:.0f}%",
+        f"{r['median_lead_steps']:.0f}", f"{100 * r['completed_trials_flagged']:.0f}%",
+        f"{100 * r['running_steps_flagged']:.1f}%"])
 
 
 if __name__ == "__main__":

@@ -12,18 +12,14 @@ torque box, which the human's torque never leaves (its reference row).
 """
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
-from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
-from slide.config import scene_config
+from comparisons.policy_checks import policy_check_setup, run_policy_checks
 from slide.deploy import PolicyController
-from slide.humans import check_human_kind
 from slide.scene import Scene
-from slide.train_policy import check_method, load_policy
+from slide.train_policy import load_policy
 
 
 def outside_bound(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor, tol: float = 1e-6) -> torch.Tensor:
@@ -65,30 +61,12 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default="robust-ra,marginal-ra,slide")
-    ap.add_argument("--human", default="influenceable")
-    ap.add_argument("--trials", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--policy-dir", action="append", default=[], metavar="METHOD=DIR")
-    scene_arg(ap)
-    args = ap.parse_args(argv)
-    check_human_kind(args.human)
-    dirs = dict(d.split("=", 1) for d in args.policy_dir)
-    methods = [check_method(m) for m in args.methods.split(",")]
-    torch.set_num_threads(1)
-    scene = Scene(scene_config(args.scene))
-    trials = Trials.sample(scene, args.trials, args.seed)
-    print(f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene}")
-    print("| Method | Collisions | Running steps with the human outside the bound | Trials with any | "
-          "Collisions with one in the last 1 s |")
-    print("|---|---|---|---|---|")
-    results = {}
-    for m in methods:
-        r = results[m] = measure(m, scene, trials, args.human, dirs.get(m))
-        print(f"| {m} | {100 * r['collision_rate']:.1f}% ({r['collisions']}) | {100 * r['steps_outside']:.1f}% | "
-              f"{100 * r['trials_outside']:.1f}% | {100 * r['collisions_after_outside']:.0f}% |")
-    return results
+    check = policy_check_setup(__doc__.splitlines()[0], argv)
+    columns = ["Method", "Collisions", "Running steps with the human outside the bound", "Trials with any",
+               "Collisions with one in the last 1 s"]
+    return run_policy_checks(check, measure, columns, lambda m, r: [
+        f"{100 * r['collision_rate']:.1f}% ({r['collisions']})", f"{100 * r['steps_outside']:.1f}%",
+        f"{100 * r['trials_outside']:.1f}%", f"{100 * r['collisions_after_outside']:.0f}%"])
 
 
 if __name__ == "__main__":
