@@ -1,7 +1,7 @@
 """Deploying trained reach-avoid policies on the scene: directly, as a value-threshold filter, or
 shielded by imagined rollouts of their own game.
 
-Both keep the game state (for the belief games, the 1 s end-effector history the predictor reads)
+Each keeps the game state (for the belief games, the 1 s end-effector history the predictor reads)
 up to date from the joint states they are shown, once per call; `reset(batch)` starts a new batch.
 """
 from __future__ import annotations

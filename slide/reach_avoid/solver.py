@@ -162,7 +162,9 @@ class SolverConfig:
     # than greedy_actor_gap, the loss adds greedy_actor_weight × |mean − best|² (unit box, averaged
     # over those rows). Why: with n-step targets and shaping the critic values a hover as what it is,
     # and its own lowest-Q torque finishes (98% completions as a diagnostic), but the actor's local
-    # gradient does not leave the hover (13.65% timeouts at one training seed). 0 = off.
+    # gradient does not leave the hover (13.65% timeouts at one training seed). Measured there with
+    # weight 0.1: the actor then followed the critic (0.005 above the grid's best at its stalls), but
+    # the critic was optimistic at those stalls and SLIDE's timeouts rose to 21.10% (README, Status). 0 = off.
     greedy_actor_weight: float = 0.0
     greedy_actor_rows: int = 32
     greedy_actor_grid: int = 9
