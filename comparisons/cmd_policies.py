@@ -38,6 +38,9 @@ SOLVER_FLAGS: dict[str, dict] = {
     "greedy_actor_weight": dict(type=float, metavar="W",
                                 help="also pull the robot actor's mean toward the critic's lowest-Q torque on a grid "
                                      "where that beats the mean (SolverConfig.greedy_actor_weight; default 0, off)"),
+    "select_robot": dict(action="store_true",
+                         help="export the robot snapshot (one per robot block, and the final one) that does best "
+                              "in paired game rollouts against the final adversaries (SolverConfig.select_robot)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -127,16 +128,25 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     }
     if predictor_dir is not None:  # the belief games' predictors, for load_policy to find again
         meta["predictor_dir"] = str(predictor_dir)
-    export_policy(solver, out, meta, log)
+    robot = None
+    if solver.cfg.select_robot:  # deploy the best robot snapshot in the game (SolverConfig.select_robot)
+        t0 = time.perf_counter()
+        record, robot = solver.select_robot_snapshot()
+        meta["robot_selection"] = {**record, "wall_s": round(time.perf_counter() - t0, 1)}
+    export_policy(solver, out, meta, log, robot=robot)
     return meta
 
 
-def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path) -> None:
-    """Write the policy without its replay buffer and optimiser state, plus meta, log and curve."""
+def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path, robot=None) -> None:
+    """Write the policy without its replay buffer and optimiser state, plus meta, log and curve;
+    `robot` (an actor network) replaces the solver's final robot in the export."""
     out.mkdir(parents=True, exist_ok=True)
     sd = solver.state_dict()
     sd["train"] = None
     sd["optim"] = None
+    sd["robot_snapshots"] = []  # training history: the run's checkpoint keeps it
+    if robot is not None:
+        sd["nets"]["robot"] = robot.state_dict()
     atomic_torch_save(sd, out / "policy.pt")
     if log.is_file():
         shutil.copyfile(log, out / "metrics.jsonl")

@@ -301,7 +301,7 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
                  "--propagate-failure", "--gamma-end", "0.95", "--terminal-margin", "0.2", "--deterministic-robot-target",
                  "--mean-action-share", "0.25", "--mean-rows-n-step", "3", "--margin-shaping", "0.05",
-                 "--greedy-actor-weight", "0.1", "--predictors", str(predictors),
+                 "--greedy-actor-weight", "0.1", "--select-robot", "--predictors", str(predictors),
                  "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["solver"]["failure_penalty"] == 0.3 and meta["config"]["solver"]["propagate_failure"]
@@ -315,6 +315,16 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     assert meta["config"]["solver"]["mean_rows_n_step"] == 3 and "--mean-rows-n-step 3" in meta["command"]
     assert meta["config"]["solver"]["margin_shaping"] == 0.05 and "--margin-shaping 0.05" in meta["command"]
     assert meta["config"]["solver"]["greedy_actor_weight"] == 0.1 and "--greedy-actor-weight 0.1" in meta["command"]
+    assert meta["config"]["solver"]["select_robot"] and "--select-robot" in meta["command"]
+    # the export deploys the chosen robot: the run's snapshot of that step (or its final robot)
+    sel = meta["robot_selection"]
+    assert [c["born"] for c in sel["candidates"]] == [60, 80, 100] and sel["final_born"] == 100
+    assert sel["chosen_born"] == max(sel["candidates"], key=lambda c: (c["score"], c["born"]))["born"]
+    run = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    want = ({m["born"]: m["actor"] for m in run["robot_snapshots"]} | {100: run["nets"]["robot"]})[sel["chosen_born"]]
+    got = torch.load(out / "policy.pt", weights_only=True)
+    assert got["robot_snapshots"] == [] and got["nets"]["robot"].keys() == want.keys()
+    assert all(torch.equal(got["nets"]["robot"][k], want[k]) for k in want)
     assert meta["predictor_dir"] == str(predictors)
     solver, game = load_policy("slide", out, viscous_drive_scene())
     assert solver.cfg.failure_penalty == 0.3 and solver.cfg.propagate_failure

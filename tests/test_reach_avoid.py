@@ -1,6 +1,7 @@
 """Reach-avoid solver: backup, terminal handling, projection, checkpoints, and the known-answer game."""
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -490,6 +491,90 @@ def _all_params(s: ReachAvoidSolver) -> list[torch.Tensor]:
     out += [v.detach().clone() for v in s.log_alpha.values()]
     out += [p.detach().clone() for m in s._lb_modules for p in m.parameters()]
     return out
+
+
+class SignGame:
+    """x moves by the robot's torque each step: the target is x >= 2.5, the failure x <= -2.5, the
+    adversary has no effect. A robot that always pushes +1 succeeds, -1 fails, 0 times out."""
+
+    obs_dim, robot_action_dim, adversary_action_dim = 1, 1, 1
+    max_steps = 6
+
+    def robot_box(self):
+        return torch.tensor([-1.0]), torch.tensor([1.0])
+
+    def adversary_full_box(self):
+        return torch.tensor([-1.0]), torch.tensor([1.0])
+
+    def adversary_box(self, state):
+        lo, hi = self.adversary_full_box()
+        return lo.expand(state.shape[0], -1), hi.expand(state.shape[0], -1)
+
+    def reset(self, n, generator):
+        return torch.zeros(n, 1)
+
+    def step(self, state, u_robot, u_adv):
+        return state + u_robot
+
+    def observe(self, state):
+        return state / 3
+
+    def target_margin(self, state):
+        return 2.5 - state[:, 0]
+
+    def failure_margin(self, state):
+        return -2.5 - state[:, 0]
+
+
+def _constant_actor(solver: ReachAvoidSolver, mean: float) -> SquashedGaussianActor:
+    """A robot actor whose deterministic action is `mean` (unit box) at every observation."""
+    a = copy.deepcopy(solver.robot)
+    with torch.no_grad():
+        last = a.net[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[0] = math.atanh(mean)
+    return a.requires_grad_(False)
+
+
+def test_robot_selection_picks_the_candidate_that_wins_by_closed_form():
+    # candidates with constant pushes: +0.999 succeeds (score +1), -0.999 fails (-1), 0 times out (0),
+    # whatever the adversary; the winner is chosen wherever it sits, a tie goes to the latest
+    s = ReachAvoidSolver(SignGame(), tiny_config(select_robot=True, eval_steps=0))
+    s.train(progress=False)
+    assert [m["born"] for m in s.robot_snapshots] == [40, 60, 80]  # each alternating cycle's start
+    pushes = {40: -0.999, 60: 0.999, 80: 0.0}
+    for m in s.robot_snapshots:
+        m["actor"] = _constant_actor(s, pushes[m["born"]])
+    s.robot = _constant_actor(s, -0.999)  # the final robot (born 100) fails
+    record, actor = s.select_robot_snapshot()
+    scores = {c["born"]: c["score"] for c in record["candidates"]}
+    assert scores == {40: -1.0, 60: 1.0, 80: 0.0, 100: -1.0}
+    assert record["chosen_born"] == 60 and actor is s.robot_snapshots[1]["actor"]
+    assert record["adversaries"][0] == "uniform" and len(record["adversaries"]) == len(s.leaderboard) + 2
+    s.robot_snapshots[2]["actor"] = _constant_actor(s, 0.999)  # 60 and 80 tie: the later one
+    assert s.select_robot_snapshot()[0]["chosen_born"] == 80
+
+
+def test_robot_snapshots_are_the_robot_at_each_cycle_start_and_survive_a_checkpoint(tmp_path):
+    game = DoubleIntegratorGame()
+    cfg = tiny_config(select_robot=True)
+    full = ReachAvoidSolver(game, cfg)
+    full.train(checkpoint_path=tmp_path / "run.pt", progress=False)
+    starts = list(range(cfg.pretrain_robot_steps + cfg.pretrain_adversary_steps, cfg.total_steps,
+                        cfg.adversary_block + cfg.robot_block))
+    assert [m["born"] for m in full.robot_snapshots] == starts
+    for m in full.robot_snapshots:  # an independent run stopped there holds the same robot
+        part = ReachAvoidSolver(game, cfg)
+        part.train(until=m["born"], progress=False)
+        for a, b in zip(part.robot.parameters(), m["actor"].parameters(), strict=True):
+            assert torch.equal(a, b)
+    back = ReachAvoidSolver.load(tmp_path / "run.pt", game)
+    assert [m["born"] for m in back.robot_snapshots] == starts
+    assert back.select_robot_snapshot()[0] == full.select_robot_snapshot()[0]
+    plain = ReachAvoidSolver(game, tiny_config())
+    plain.train(progress=False)
+    assert plain.robot_snapshots == []  # off by default: nothing kept
 
 
 def test_resume_reproduces_an_uninterrupted_run(tmp_path):

@@ -169,6 +169,17 @@ class SolverConfig:
     greedy_actor_rows: int = 32
     greedy_actor_grid: int = 9
     greedy_actor_gap: float = 0.002
+    # Robot snapshot selection (ISAACS keeps a leaderboard of controllers as well as of disturbances):
+    # keep the robot actor as it stands at the end of each robot block of the alternating phase (the
+    # pretrained one included) and, at export, deploy the candidate (those and the final robot) with the
+    # best mean of success - failure in paired deterministic game rollouts against a uniform-random
+    # adversary, every final leaderboard member and the final adversary (`select_robot`). Why: the
+    # deployed mean's in-game outcome swings between consecutive robot blocks (the current adversary's
+    # success 0.29-0.66 over SLIDE's last six at one seed), and which block the schedule happens to end
+    # on has decided collisions (seed 0) or hovering (seed 1). The run's checkpoint keeps the final
+    # robot (resume and extend are unchanged); only the export differs. False = the final robot.
+    select_robot: bool = False
+    select_envs: int = 0  # rollouts per (candidate, adversary) pair; 0 = eval_envs
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -199,7 +210,7 @@ class SolverConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ["learning_starts", "pretrain_robot_steps", "pretrain_adversary_steps",
-                     "alternate_steps", "eval_steps", "checkpoint_every"]:
+                     "alternate_steps", "eval_steps", "checkpoint_every", "select_envs"]:
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
@@ -401,6 +412,8 @@ class ReachAvoidSolver:
         }
         self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
         self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
+        # robot actors at the ends of the alternating phase's robot blocks (select_robot): {"born", "actor"}
+        self.robot_snapshots: list[dict] = []
         self.grad_steps = 0
         self.env_steps = 0
         self.wall_time = 0.0
@@ -425,6 +438,12 @@ class ReachAvoidSolver:
         c = self.cfg
         j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
         return j >= 0 and j % (c.adversary_block + c.robot_block) == c.adversary_block
+
+    def _robot_snapshot_due(self, step: int) -> bool:
+        """An adversary block of the alternating phase starts here: the robot is frozen as it stands."""
+        c = self.cfg
+        j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
+        return c.select_robot and j >= 0 and j % (c.adversary_block + c.robot_block) == 0
 
     # ------------------------------------------------------------------ training state
     def _init_training(self) -> None:
@@ -689,12 +708,15 @@ class ReachAvoidSolver:
     # ------------------------------------------------------------------ leaderboard
     @torch.no_grad()
     def evaluate(self, adversaries: list[SquashedGaussianActor | None], n_envs: int | None = None,
-                 steps: int | None = None, seed: int = 0) -> list[dict]:
-        """Paired deterministic rollouts of the robot vs each adversary (None = uniform random).
+                 steps: int | None = None, seed: int = 0,
+                 robot: SquashedGaussianActor | None = None) -> list[dict]:
+        """Paired deterministic rollouts of the robot (default: the current one) vs each adversary
+        (None = uniform random).
 
         Returns, per adversary, the fractions of episodes that succeed (reach the target before
         any failure), fail, or time out.  All adversaries start from the same states.
         """
+        robot = self.robot if robot is None else robot
         if self.game is None:
             raise ValueError("evaluate() needs a game; pass game= to load()")
         game, k = self.game, len(adversaries)
@@ -713,7 +735,7 @@ class ReachAvoidSolver:
                 break
             obs = game.observe(s).to(self.device, torch.float32)
             lo, hi = [t.to(self.device, torch.float32) for t in game.adversary_box(s)]
-            u_r = to_box(self.robot.deterministic(obs), self.robot_low, self.robot_high)
+            u_r = to_box(robot.deterministic(obs), self.robot_low, self.robot_high)
             a = torch.empty(n * k, self.adv_dim, device=self.device)
             for i, adv in enumerate(adversaries):
                 sl = slice(i * n, (i + 1) * n)
@@ -747,6 +769,30 @@ class ReachAvoidSolver:
                 "success_vs_leaderboard_mean": sum(scores) / len(scores),
                 "leaderboard": [(m["born"], round(m["score"], 4)) for m in self.leaderboard]}
 
+    @torch.no_grad()
+    def select_robot_snapshot(self, n_envs: int | None = None, seed: int | None = None) -> tuple[dict, SquashedGaussianActor]:
+        """Score every robot candidate (the snapshots and the current robot) against one adversary set
+        (uniform random, the leaderboard members, the current adversary) from the same start states;
+        return the record and the best candidate's network (mean of success - failure; ties: the latest).
+        The solver itself is not changed (see SolverConfig.select_robot)."""
+        cands = [(m["born"], m["actor"]) for m in self.robot_snapshots if m["born"] != self.grad_steps]
+        cands.append((self.grad_steps, self.robot))
+        advs: list[SquashedGaussianActor | None] = [None, *self._lb_modules, self.adversary]
+        adv_names = ["uniform"] + [f"leaderboard@{m['born']}" for m in self.leaderboard] + [f"final@{self.grad_steps}"]
+        n = int(n_envs or self.cfg.select_envs or self.cfg.eval_envs)
+        seed = self.cfg.seed * 1_000_003 + 999_999 if seed is None else int(seed)
+        rows = []
+        for born, actor in cands:
+            res = self.evaluate(advs, n_envs=n, seed=seed, robot=actor)
+            rows.append({"born": born, "score": sum(r["success"] - r["failure"] for r in res) / len(res),
+                         "success": [round(r["success"], 4) for r in res],
+                         "failure": [round(r["failure"], 4) for r in res],
+                         "timeout": [round(r["timeout"], 4) for r in res]})
+        best = max(range(len(rows)), key=lambda i: (rows[i]["score"], rows[i]["born"]))
+        record = {"adversaries": adv_names, "envs_per_pair": n, "seed": seed,
+                  "candidates": rows, "chosen_born": rows[best]["born"], "final_born": self.grad_steps}
+        return record, cands[best][1]
+
     # ------------------------------------------------------------------ training loop
     def train(self, until: int | None = None, *, log_path: str | os.PathLike | None = None,
               checkpoint_path: str | os.PathLike | None = None,
@@ -779,6 +825,9 @@ class ReachAvoidSolver:
                     if self.grad_steps >= c.total_steps:
                         break
                     t_up = time.perf_counter()
+                    if self._robot_snapshot_due(self.grad_steps):
+                        self.robot_snapshots.append({"born": self.grad_steps,
+                                                     "actor": copy.deepcopy(self.robot).requires_grad_(False)})
                     if self._leaderboard_due(self.grad_steps):
                         self._last_eval = self._update_leaderboard()
                         t_eval, t_up = t_up, time.perf_counter()
@@ -904,6 +953,7 @@ class ReachAvoidSolver:
             "log_alpha": {k: v.detach().clone() for k, v in self.log_alpha.items()},
             "optim": {k: o.state_dict() for k, o in self.opt.items()},
             "leaderboard": [dict(m, actor=a.state_dict()) for m, a in zip(self.leaderboard, self._lb_modules)],
+            "robot_snapshots": [{"born": m["born"], "actor": m["actor"].state_dict()} for m in self.robot_snapshots],
             "counters": {"grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "wall_time": self.wall_time, "eval_count": self.eval_count,
                          "time_split": dict(self.time_split),
@@ -967,6 +1017,10 @@ class ReachAvoidSolver:
             a.load_state_dict(m["actor"])
             self._lb_modules.append(a.requires_grad_(False))
             self.leaderboard.append({"score": float(m["score"]), "born": int(m["born"])})
+        for m in sd.get("robot_snapshots", []):  # absent in checkpoints from before select_robot
+            a = copy.deepcopy(self.robot)
+            a.load_state_dict(m["actor"])
+            self.robot_snapshots.append({"born": int(m["born"]), "actor": a.requires_grad_(False)})
         cnt = sd["counters"]
         self.grad_steps, self.env_steps = int(cnt["grad_steps"]), int(cnt["env_steps"])
         self.wall_time, self.eval_count = float(cnt["wall_time"]), int(cnt["eval_count"])
