@@ -31,6 +31,8 @@ DESIGN.md Sec. 6):
   (3) alternating blocks; after each adversary block the current adversary joins a leaderboard of
   the strongest past adversaries (lowest robot success in paired deterministic rollouts), and the
   robot's environments play the current adversary or a leaderboard member.
+* ``select_robot``: the robot is also kept at the end of each robot block, and
+  ``select_robot_snapshot`` scores those snapshots (and the final robot) in the game for the export.
 """
 from __future__ import annotations
 
