@@ -26,10 +26,14 @@ class PolicyCheck:
     policy_dirs: dict[str, str]
 
 
-def policy_check_setup(description: str, argv: list[str] | None = None) -> PolicyCheck:
-    """Parse --methods, --human, --trials, --seed, --policy-dir METHOD=DIR and --scene, validate them,
-    build the scene and the trials (single-threaded torch), and print what is being run."""
+def policy_check_setup(description: str, argv: list[str] | None = None,
+                       extra: Callable[[argparse.ArgumentParser], None] | None = None) -> PolicyCheck:
+    """Parse --methods, --human, --trials, --seed, --policy-dir METHOD=DIR and --scene (and what
+    `extra` adds to the parser), validate them, build the scene and the trials (single-threaded
+    torch), and print what is being run."""
     ap = argparse.ArgumentParser(description=description)
+    if extra is not None:
+        extra(ap)
     ap.add_argument("--methods", default="robust-ra,marginal-ra,slide")
     ap.add_argument("--human", default="influenceable")
     ap.add_argument("--trials", type=int, default=1000)

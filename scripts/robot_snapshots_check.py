@@ -1,0 +1,91 @@
+"""Does the deployed policy depend on which robot block training ends on, and does the game's score
+pick the better block? (issue 6)
+
+A run trained with ``--select-robot`` keeps its robot actor at the end of each robot block of the
+alternating phase (``SolverConfig.select_robot``); its export deploys the one with the best game score.
+This script rolls every snapshot and the final robot out against the simulated human on the same
+trials (the export's predictors, game and scene; only the robot actor changes) and prints each beside
+its game score from the export's ``meta.json``. ``--average K`` adds the parameter-wise mean of the
+last K candidates' weights (a post-hoc weight average of the final robot blocks, as in stochastic
+weight averaging), a diagnostic.
+
+    python scripts/robot_snapshots_check.py --scene capable-human-14 --methods robust-ra \\
+        --policy-dir robust-ra=runs/sel14/robust-ra --run-dir robust-ra=runs/sel14/run-robust-ra
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import torch
+
+from comparisons.evaluate import Trials, run_closed_loop
+from comparisons.policy_checks import policy_check_setup
+from slide.deploy import PolicyController
+from slide.reach_avoid import ReachAvoidSolver
+from slide.scene import Scene
+from slide.train_policy import load_policy, policy_meta
+
+
+def average_actor(actors: list[torch.nn.Module]) -> torch.nn.Module:
+    """A copy of the first actor with every parameter and buffer the mean of the actors' own."""
+    out = copy.deepcopy(actors[0])
+    sds = [a.state_dict() for a in actors]
+    out.load_state_dict({k: torch.stack([sd[k].float() for sd in sds]).mean(0).to(sds[0][k].dtype) for k in sds[0]})
+    return out
+
+
+def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,
+                      run_dir: str, averages: tuple[int, ...] = ()) -> list[dict]:
+    """One row per robot candidate of the run (its snapshots, then the final robot; then, per K in
+    `averages`, the weight average of the last K): its game score (None where the export did not
+    score it), whether the export chose it, and its closed-loop summary."""
+    solver, game = load_policy(method, policy_dir, scene.config)
+    ckpt = Path(run_dir) / "checkpoint.pt"
+    run = ReachAvoidSolver.load(ckpt)
+    if not run.robot_snapshots:
+        raise ValueError(f"{ckpt} holds no robot snapshots: train it with `slide train-policy --select-robot`")
+    selection = policy_meta(Path(policy_dir)).get("robot_selection", {})
+    scores = {c["born"]: c["score"] for c in selection.get("candidates", [])}
+    cands = [(m["born"], m["actor"]) for m in run.robot_snapshots] + [(run.grad_steps, run.robot)]
+    for k in averages:
+        if not 2 <= k <= len(cands):
+            raise ValueError(f"--average {k}: the run has {len(cands)} candidates; average 2 to {len(cands)} of them")
+    cands += [(f"mean of last {k}", average_actor([a for _, a in cands[-k:]])) for k in averages]
+    rows = []
+    for born, actor in cands:
+        solver.robot = actor  # the export's game, critic and adversary; this candidate's robot
+        out = run_closed_loop(scene, PolicyController(solver, game), human, trials, progress=False)
+        rows.append({"born": born, "game_score": scores.get(born), "chosen": born == selection.get("chosen_born"),
+                     **out.summary(scene.config.dt)})
+    return rows
+
+
+def _extra_args(ap) -> None:
+    ap.add_argument("--run-dir", action="append", default=[], metavar="METHOD=DIR", help="the run with the snapshots")
+    ap.add_argument("--average", default="", metavar="K[,K...]", help="also the weight average of the last K candidates")
+
+
+def main(argv: list[str] | None = None) -> dict[str, list[dict]]:
+    check = policy_check_setup(__doc__.splitlines()[0], argv, extra=_extra_args)
+    runs = dict(d.split("=", 1) for d in check.args.run_dir)
+    missing = [m for m in check.methods if m not in runs or m not in check.policy_dirs]
+    if missing:
+        raise SystemExit(f"give --policy-dir and --run-dir for {', '.join(missing)}")
+    print("| Policy | Robot at step | Game score | Collisions | Completions | Timeouts | Time (s) |")
+    print("|---|---|---|---|---|---|---|")
+    results = {}
+    for m in check.methods:
+        averages = tuple(int(k) for k in check.args.average.split(",") if k)
+        results[m] = snapshot_outcomes(m, check.scene, check.trials, check.args.human, check.policy_dirs[m], runs[m],
+                                       averages)
+        for r in results[m]:
+            score = "n/a" if r["game_score"] is None else f"{r['game_score']:.3f}"
+            print(f"| {m} | {r['born']}{' (exported)' if r['chosen'] else ''} | {score} | "
+                  f"{100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% | "
+                  f"{100 * r['timeout_rate']:.1f}% | {r['completion_time_mean']:.2f} |")
+    return results
+
+
+if __name__ == "__main__":
+    main()
