@@ -41,6 +41,9 @@ SOLVER_FLAGS: dict[str, dict] = {
     "select_robot": dict(action="store_true",
                          help="export the robot snapshot (one per robot block, and the final one) that does best "
                               "in paired game rollouts against the final adversaries (SolverConfig.select_robot)"),
+    "average_robot": dict(type=int, metavar="K",
+                          help="export the weight average of the last K robot snapshots, the final robot included "
+                               "(SolverConfig.average_robot; with --resume --export-only, of a run that kept them)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")
@@ -102,20 +105,26 @@ def run(a: argparse.Namespace) -> None:
     from dataclasses import replace
 
     from slide.config import scene_config
-    from slide.train_policy import QUICK_SOLVER, SOLVERS, check_method, train_policy
+    from slide.train_policy import EXPORT_FIELDS, QUICK_SOLVER, SOLVERS, check_method, train_policy
 
     check_method(a.method)
     changes = _solver_changes(a)
+    export_changes = None
     if changes and a.resume:
-        flags = [_flag(f) for f in SOLVER_OVERRIDES]
-        raise ValueError(f"{', '.join(flags[:-1])} and {flags[-1]} start a new run; "
-                         "a resumed run keeps its own config")
+        if a.export_only and set(changes) <= set(EXPORT_FIELDS):  # they choose the exported robot only:
+            # the export command's choice replaces the run's
+            changes, export_changes = {}, {"select_robot": False, "average_robot": 0, **changes}
+        else:
+            flags = [_flag(f) for f in SOLVER_OVERRIDES if f not in EXPORT_FIELDS]
+            raise ValueError(f"{', '.join(flags[:-1])} and {flags[-1]} start a new run; a resumed run keeps "
+                             f"its own config (only {' and '.join(map(_flag, EXPORT_FIELDS))} may change, "
+                             "with --export-only)")
     config = replace(QUICK_SOLVER if a.quick else SOLVERS[a.method], **changes) if changes else None
     command = _command(a)
     if a.export_only and not a.resume:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
     meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, quick=a.quick, command=command, config=config,
                         export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer,
-                        scene_config=scene_config(a.scene), predictor_dir=a.predictors)
+                        scene_config=scene_config(a.scene), predictor_dir=a.predictors, export_changes=export_changes)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {a.out or 'paper_results/checkpoints/' + a.method}")

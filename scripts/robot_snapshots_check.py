@@ -6,33 +6,22 @@ alternating phase (``SolverConfig.select_robot``); its export deploys the one wi
 This script rolls every snapshot and the final robot out against the simulated human on the same
 trials (the export's predictors, game and scene; only the robot actor changes) and prints each beside
 its game score from the export's ``meta.json``. ``--average K`` adds the parameter-wise mean of the
-last K candidates' weights (a post-hoc weight average of the final robot blocks, as in stochastic
-weight averaging), a diagnostic.
+last K candidates' weights (what ``--average-robot K`` exports).
 
     python scripts/robot_snapshots_check.py --scene capable-human-14 --methods robust-ra \\
         --policy-dir robust-ra=runs/sel14/robust-ra --run-dir robust-ra=runs/sel14/run-robust-ra
 """
 from __future__ import annotations
 
-import copy
 from pathlib import Path
-
-import torch
 
 from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.policy_checks import policy_check_setup
 from slide.deploy import PolicyController
 from slide.reach_avoid import ReachAvoidSolver
+from slide.reach_avoid.networks import average_weights
 from slide.scene import Scene
 from slide.train_policy import load_policy, policy_meta
-
-
-def average_actor(actors: list[torch.nn.Module]) -> torch.nn.Module:
-    """A copy of the first actor with every parameter and buffer the mean of the actors' own."""
-    out = copy.deepcopy(actors[0])
-    sds = [a.state_dict() for a in actors]
-    out.load_state_dict({k: torch.stack([sd[k].float() for sd in sds]).mean(0).to(sds[0][k].dtype) for k in sds[0]})
-    return out
 
 
 def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,
@@ -51,7 +40,7 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
     for k in averages:
         if not 2 <= k <= len(cands):
             raise ValueError(f"--average {k}: the run has {len(cands)} candidates; average 2 to {len(cands)} of them")
-    cands += [(f"mean of last {k}", average_actor([a for _, a in cands[-k:]])) for k in averages]
+    cands += [(f"mean of last {k}", average_weights([a for _, a in cands[-k:]])) for k in averages]
     rows = []
     for born, actor in cands:
         solver.robot = actor  # the export's game, critic and adversary; this candidate's robot

@@ -25,6 +25,8 @@ from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
 
 POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
 SHIPPED = Path("paper_results/checkpoints")
+# SolverConfig fields that only choose which robot the export deploys: an export of a finished run may set them
+EXPORT_FIELDS = ("select_robot", "average_robot")
 
 # The arm game's solver settings. The paper's networks are 4-layer MLPs of width 256 (3 hidden
 # layers, depth=3 here); on this 2-core machine the
@@ -79,14 +81,16 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
                  resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
                  progress: bool = True, command: str | None = None, export_only: bool = False,
                  extend: int = 0, failure_buffer: float = 0.0, scene_config: SceneConfig | None = None,
-                 predictor_dir: str | os.PathLike | None = None) -> dict:
+                 predictor_dir: str | os.PathLike | None = None, export_changes: dict | None = None) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     `export_only` (with `resume`) exports the run's last checkpoint as it stands, e.g. a run cut
     short by a time limit; its meta then records fewer gradient steps than the schedule's.
     `extend` (with `resume`) lengthens the alternating phase by that many gradient steps, as if
     the run had been scheduled that long from the start. `scene_config` (default: the default scene)
-    and `predictor_dir` (the belief games' predictors, trained on that scene) are as in `make_game`."""
+    and `predictor_dir` (the belief games' predictors, trained on that scene) are as in `make_game`.
+    `export_changes` (with `export_only`) sets the SolverConfig fields that only choose the exported
+    robot (EXPORT_FIELDS), e.g. a weight average of a finished run's snapshots."""
     check_method(method)
     run = Path(run_dir or f"runs/{method}")
     out = Path(out_dir or SHIPPED / method)
@@ -99,6 +103,12 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         solver = ReachAvoidSolver.resume(ckpt, game)
         if extend:
             solver.extend(extend)
+        if export_changes:
+            if not export_only or set(export_changes) - set(EXPORT_FIELDS):
+                raise ValueError(f"only {', '.join(EXPORT_FIELDS)} may change on a resumed run, and only "
+                                 f"with export_only; got {sorted(export_changes)}")
+            solver.cfg = replace(solver.cfg, **export_changes)
+            solver.cfg.validate()
     else:
         if extend:
             raise ValueError("--extend continues an existing run: pass --resume too")
@@ -133,6 +143,8 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         t0 = time.perf_counter()
         record, robot = solver.select_robot_snapshot()
         meta["robot_selection"] = {**record, "wall_s": round(time.perf_counter() - t0, 1)}
+    elif solver.cfg.average_robot:  # deploy the weight average of the last K (SolverConfig.average_robot)
+        meta["robot_average"], robot = solver.average_robot_snapshots(solver.cfg.average_robot)
     export_policy(solver, out, meta, log, robot=robot)
     return meta
 

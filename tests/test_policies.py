@@ -325,6 +325,20 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     got = torch.load(out / "policy.pt", weights_only=True)
     assert got["robot_snapshots"] == [] and got["nets"]["robot"].keys() == want.keys()
     assert all(torch.equal(got["nets"]["robot"][k], want[k]) for k in want)
+    # an export of the same run may choose its robot again: the weight average of the last two
+    assert main(["train-policy", "--method", "slide", "--scene", "viscous", "--predictors", str(predictors),
+                 "--run-dir", str(tmp_path / "run"), "--out", str(tmp_path / "avg"), "--resume", "--export-only",
+                 "--average-robot", "2"]) == 0
+    avg_meta = json.loads((tmp_path / "avg" / "meta.json").read_text())
+    assert avg_meta["robot_average"] == {"k": 2, "averaged_borns": [80, 100]} and "robot_selection" not in avg_meta
+    assert avg_meta["config"]["solver"]["average_robot"] == 2 and not avg_meta["config"]["solver"]["select_robot"]
+    avg = torch.load(tmp_path / "avg" / "policy.pt", weights_only=True)["nets"]["robot"]
+    snap80 = {m["born"]: m["actor"] for m in run["robot_snapshots"]}[80]
+    assert all(torch.allclose(avg[k], (snap80[k] + run["nets"]["robot"][k]) / 2, rtol=0, atol=1e-7) for k in avg)
+    capsys.readouterr()
+    assert main(["train-policy", "--method", "slide", "--scene", "viscous", "--predictors", str(predictors),
+                 "--run-dir", str(tmp_path / "run"), "--resume", "--export-only", "--seed", "3"]) == 2
+    assert "start a new run" in capsys.readouterr().err
     assert meta["predictor_dir"] == str(predictors)
     solver, game = load_policy("slide", out, viscous_drive_scene())
     assert solver.cfg.failure_penalty == 0.3 and solver.cfg.propagate_failure

@@ -577,6 +577,24 @@ def test_robot_snapshots_are_the_robot_at_each_cycle_start_and_survive_a_checkpo
     assert plain.robot_snapshots == []  # off by default: nothing kept
 
 
+def test_robot_average_is_the_parameter_mean_of_the_last_k_candidates():
+    s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config(average_robot=3))
+    s.train(progress=False)
+    record, avg = s.average_robot_snapshots(3)
+    assert record == {"k": 3, "averaged_borns": [60, 80, 100]}
+    by_hand = zip(s.robot_snapshots[-2]["actor"].parameters(), s.robot_snapshots[-1]["actor"].parameters(),
+                  s.robot.parameters(), avg.parameters(), strict=True)
+    for a, b, c, mean in by_hand:
+        torch.testing.assert_close(mean, (a + b + c) / 3, rtol=0, atol=1e-7)
+    obs = torch.rand(16, 2) * 2 - 1
+    assert not torch.allclose(avg.deterministic(obs), s.robot.deterministic(obs))  # a new network, not the final one
+    with pytest.raises(ValueError, match="needs at least 9 candidates; this run has 4"):
+        s.average_robot_snapshots(9)
+    for bad, msg in ((dict(average_robot=1), "K >= 2"), (dict(average_robot=3, select_robot=True), "set one")):
+        with pytest.raises(ValueError, match=msg):
+            tiny_config(**bad).validate()
+
+
 def test_resume_reproduces_an_uninterrupted_run(tmp_path):
     game = DoubleIntegratorGame()
     cfg = tiny_config()

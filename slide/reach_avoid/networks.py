@@ -6,6 +6,7 @@ The critic sees actions normalised by the fixed boxes (robot box, adversary full
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -85,3 +86,16 @@ class SquashedGaussianActor(nn.Module):
         log_n = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
         log_jac = 2.0 * (math.log(2.0) - pre - F.softplus(-2.0 * pre))
         return a, (log_n - log_jac).sum(-1)
+
+
+def average_weights(modules: list[nn.Module]) -> nn.Module:
+    """A copy of the first module whose every parameter and buffer is the mean of the modules' own
+    (all of one architecture): a weight average, as stochastic weight averaging takes one."""
+    if not modules:
+        raise ValueError("average_weights needs at least one module")
+    sds = [m.state_dict() for m in modules]
+    if any(sd.keys() != sds[0].keys() for sd in sds):
+        raise ValueError("average_weights needs modules of one architecture")
+    out = copy.deepcopy(modules[0])
+    out.load_state_dict({k: torch.stack([sd[k].float() for sd in sds]).mean(0).to(sds[0][k].dtype) for k in sds[0]})
+    return out

@@ -31,8 +31,9 @@ DESIGN.md Sec. 6):
   (3) alternating blocks; after each adversary block the current adversary joins a leaderboard of
   the strongest past adversaries (lowest robot success in paired deterministic rollouts), and the
   robot's environments play the current adversary or a leaderboard member.
-* ``select_robot``: the robot is also kept at the end of each robot block, and
-  ``select_robot_snapshot`` scores those snapshots (and the final robot) in the game for the export.
+* ``select_robot`` / ``average_robot``: the robot is also kept at the end of each robot block, and
+  the export deploys the snapshot the game scores best (``select_robot_snapshot``) or the weight
+  average of the last K (``average_robot_snapshots``).
 """
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ from tqdm import tqdm
 
 from ..io import atomic_torch_save
 from .game import ReachAvoidGame
-from .networks import SquashedGaussianActor, TwinCritic, from_box, to_box
+from .networks import SquashedGaussianActor, TwinCritic, average_weights, from_box, to_box
 
 __all__ = [
     "SolverConfig",
@@ -182,6 +183,14 @@ class SolverConfig:
     # robot (resume and extend are unchanged); only the export differs. False = the final robot.
     select_robot: bool = False
     select_envs: int = 0  # rollouts per (candidate, adversary) pair; 0 = eval_envs
+    # Robot weight averaging (export only; keeps the same snapshots): deploy the parameter-wise mean of
+    # the last K robot candidates (the final robot and the K - 1 latest snapshots), as stochastic
+    # weight averaging does (`average_robot_snapshots`). Why: the deployed outcome against the
+    # simulated human moves widely between consecutive robot blocks (Robust-RA, capable-human-14:
+    # completions 14.5-91.3% over one run's seven candidates), and the game's score did not rank them
+    # (its pick collided in 11% of the trials; scripts/robot_snapshots_check.py). 0 = off. Exclusive
+    # with select_robot.
+    average_robot: int = 0
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -239,6 +248,10 @@ class SolverConfig:
             raise ValueError("initial temperatures must be > 0")
         if not -1.0 <= self.target_twin_weight <= 1.0:
             raise ValueError(f"target_twin_weight must be in [-1, 1], got {self.target_twin_weight}")
+        if self.average_robot < 0 or self.average_robot == 1:
+            raise ValueError(f"SolverConfig.average_robot averages K >= 2 robots (0 = off), got {self.average_robot}")
+        if self.average_robot and self.select_robot:
+            raise ValueError("SolverConfig.select_robot and average_robot both choose the exported robot: set one")
         if self.batch_size > self.buffer_size or self.learning_starts > self.buffer_size:
             raise ValueError("batch_size and learning_starts must not exceed buffer_size")
 
@@ -445,7 +458,8 @@ class ReachAvoidSolver:
         """An adversary block of the alternating phase starts here: the robot is frozen as it stands."""
         c = self.cfg
         j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
-        return c.select_robot and j >= 0 and j % (c.adversary_block + c.robot_block) == 0
+        keep = c.select_robot or c.average_robot > 0
+        return keep and j >= 0 and j % (c.adversary_block + c.robot_block) == 0
 
     # ------------------------------------------------------------------ training state
     def _init_training(self) -> None:
@@ -794,6 +808,17 @@ class ReachAvoidSolver:
         record = {"adversaries": adv_names, "envs_per_pair": n, "seed": seed,
                   "candidates": rows, "chosen_born": rows[best]["born"], "final_born": self.grad_steps}
         return record, cands[best][1]
+
+    def average_robot_snapshots(self, k: int) -> tuple[dict, SquashedGaussianActor]:
+        """The weight average of the last ``k`` robot candidates (the latest snapshots and the current
+        robot) and its record; the solver itself is not changed (see SolverConfig.average_robot)."""
+        cands = [(m["born"], m["actor"]) for m in self.robot_snapshots if m["born"] != self.grad_steps]
+        cands.append((self.grad_steps, self.robot))
+        if not 2 <= k <= len(cands):
+            raise ValueError(f"averaging {k} robots needs at least {k} candidates; this run has {len(cands)} "
+                             "(train with --select-robot or --average-robot to keep one per robot block)")
+        last = cands[-k:]
+        return {"k": k, "averaged_borns": [b for b, _ in last]}, average_weights([a for _, a in last])
 
     # ------------------------------------------------------------------ training loop
     def train(self, until: int | None = None, *, log_path: str | os.PathLike | None = None,
