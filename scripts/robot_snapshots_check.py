@@ -36,7 +36,7 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
         raise ValueError(f"{ckpt} holds no robot snapshots: train it with `slide train-policy --select-robot`")
     selection = policy_meta(Path(policy_dir)).get("robot_selection", {})
     scores = {c["born"]: c["score"] for c in selection.get("candidates", [])}
-    cands = [(m["born"], m["actor"]) for m in run.robot_snapshots] + [(run.grad_steps, run.robot)]
+    cands = run.robot_candidates()
     for k in averages:
         if not 2 <= k <= len(cands):
             raise ValueError(f"--average {k}: the run has {len(cands)} candidates; average 2 to {len(cands)} of them")

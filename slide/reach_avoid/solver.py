@@ -785,14 +785,18 @@ class ReachAvoidSolver:
                 "success_vs_leaderboard_mean": sum(scores) / len(scores),
                 "leaderboard": [(m["born"], round(m["score"], 4)) for m in self.leaderboard]}
 
+    def robot_candidates(self) -> list[tuple[int, SquashedGaussianActor]]:
+        """(gradient step, robot actor) for every kept snapshot and then the current robot, oldest first."""
+        kept = [(m["born"], m["actor"]) for m in self.robot_snapshots if m["born"] != self.grad_steps]
+        return kept + [(self.grad_steps, self.robot)]
+
     @torch.no_grad()
     def select_robot_snapshot(self, n_envs: int | None = None, seed: int | None = None) -> tuple[dict, SquashedGaussianActor]:
         """Score every robot candidate (the snapshots and the current robot) against one adversary set
         (uniform random, the leaderboard members, the current adversary) from the same start states;
         return the record and the best candidate's network (mean of success - failure; ties: the latest).
         The solver itself is not changed (see SolverConfig.select_robot)."""
-        cands = [(m["born"], m["actor"]) for m in self.robot_snapshots if m["born"] != self.grad_steps]
-        cands.append((self.grad_steps, self.robot))
+        cands = self.robot_candidates()
         advs: list[SquashedGaussianActor | None] = [None, *self._lb_modules, self.adversary]
         adv_names = ["uniform"] + [f"leaderboard@{m['born']}" for m in self.leaderboard] + [f"final@{self.grad_steps}"]
         n = int(n_envs or self.cfg.select_envs or self.cfg.eval_envs)
@@ -812,8 +816,7 @@ class ReachAvoidSolver:
     def average_robot_snapshots(self, k: int) -> tuple[dict, SquashedGaussianActor]:
         """The weight average of the last ``k`` robot candidates (the latest snapshots and the current
         robot) and its record; the solver itself is not changed (see SolverConfig.average_robot)."""
-        cands = [(m["born"], m["actor"]) for m in self.robot_snapshots if m["born"] != self.grad_steps]
-        cands.append((self.grad_steps, self.robot))
+        cands = self.robot_candidates()
         if not 2 <= k <= len(cands):
             raise ValueError(f"averaging {k} robots needs at least {k} candidates; this run has {len(cands)} "
                              "(train with --select-robot or --average-robot to keep one per robot block)")
