@@ -19,7 +19,6 @@ from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.policy_checks import policy_check_setup
 from slide.deploy import PolicyController
 from slide.reach_avoid import ReachAvoidSolver
-from slide.reach_avoid.networks import average_weights
 from slide.scene import Scene
 from slide.train_policy import load_policy, policy_meta
 
@@ -36,11 +35,7 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
         raise ValueError(f"{ckpt} holds no robot snapshots: train it with `slide train-policy --select-robot`")
     selection = policy_meta(Path(policy_dir)).get("robot_selection", {})
     scores = {c["born"]: c["score"] for c in selection.get("candidates", [])}
-    cands = run.robot_candidates()
-    for k in averages:
-        if not 2 <= k <= len(cands):
-            raise ValueError(f"--average {k}: the run has {len(cands)} candidates; average 2 to {len(cands)} of them")
-    cands += [(f"mean of last {k}", average_weights([a for _, a in cands[-k:]])) for k in averages]
+    cands = run.robot_candidates() + [(f"mean of last {k}", run.average_robot_snapshots(k)[1]) for k in averages]
     rows = []
     for born, actor in cands:
         solver.robot = actor  # the export's game, critic and adversary; this candidate's robot
@@ -63,9 +58,9 @@ def main(argv: list[str] | None = None) -> dict[str, list[dict]]:
         raise SystemExit(f"give --policy-dir and --run-dir for {', '.join(missing)}")
     print("| Policy | Robot at step | Game score | Collisions | Completions | Timeouts | Time (s) |")
     print("|---|---|---|---|---|---|---|")
+    averages = tuple(int(k) for k in check.args.average.split(",") if k)
     results = {}
     for m in check.methods:
-        averages = tuple(int(k) for k in check.args.average.split(",") if k)
         results[m] = snapshot_outcomes(m, check.scene, check.trials, check.args.human, check.policy_dirs[m], runs[m],
                                        averages)
         for r in results[m]:
