@@ -43,7 +43,15 @@ SOLVER_FLAGS: dict[str, dict] = {
                               "in paired game rollouts against the final adversaries (SolverConfig.select_robot)"),
     "average_robot": dict(type=int, metavar="K",
                           help="export the weight average of the last K robot snapshots, the final robot included "
-                               "(SolverConfig.average_robot; with --resume --export-only, of a run that kept them)"),
+                               "(SolverConfig.average_robot; with --resume --export-only, of a run that kept them; "
+                               "there 0 exports the final robot)"),
+    "ema_robot": dict(type=float, metavar="R",
+                      help="keep an exponential moving average of the robot's weights through the alternating "
+                           "phase, moved R toward the robot per actor step (SolverConfig.ema_robot; 0.001 = a "
+                           "mean age of one robot block); training is unchanged"),
+    "deploy_ema": dict(action="store_true",
+                       help="export the robot's weight EMA (SolverConfig.deploy_ema; needs --ema-robot, or "
+                            "--resume --export-only of a run trained with it)"),
 }
 SOLVER_OVERRIDES = tuple(SOLVER_FLAGS)
 SOLVER_SWITCHES = tuple(f for f, kw in SOLVER_FLAGS.items() if kw.get("action") == "store_true")
@@ -113,7 +121,7 @@ def run(a: argparse.Namespace) -> None:
     if changes and a.resume:
         if a.export_only and set(changes) <= set(EXPORT_FIELDS):  # they choose the exported robot only:
             # the export command's choice replaces the run's
-            changes, export_changes = {}, {"select_robot": False, "average_robot": 0, **changes}
+            changes, export_changes = {}, {"select_robot": False, "average_robot": 0, "deploy_ema": False, **changes}
         else:
             flags = [_flag(f) for f in SOLVER_OVERRIDES if f not in EXPORT_FIELDS]
             raise ValueError(f"{', '.join(flags[:-1])} and {flags[-1]} start a new run; a resumed run keeps "

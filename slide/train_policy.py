@@ -26,7 +26,7 @@ from .reach_avoid.solver import CheckpointError, ReachAvoidSolver, SolverConfig
 POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
 SHIPPED = Path("paper_results/checkpoints")
 # SolverConfig fields that only choose which robot the export deploys: an export of a finished run may set them
-EXPORT_FIELDS = ("select_robot", "average_robot")
+EXPORT_FIELDS = ("select_robot", "average_robot", "deploy_ema")
 
 # The arm game's solver settings. The paper's networks are 4-layer MLPs of width 256 (3 hidden
 # layers, depth=3 here); on this 2-core machine the
@@ -145,6 +145,13 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         meta["robot_selection"] = {**record, "wall_s": round(time.perf_counter() - t0, 1)}
     elif solver.cfg.average_robot:  # deploy the weight average of the last K (SolverConfig.average_robot)
         meta["robot_average"], robot = solver.average_robot_snapshots(solver.cfg.average_robot)
+    elif solver.cfg.deploy_ema:  # deploy the robot's weight EMA (SolverConfig.ema_robot)
+        if solver.robot_ema is None:
+            c = solver.cfg
+            first = c.pretrain_robot_steps + c.pretrain_adversary_steps + c.adversary_block
+            raise ValueError(f"{ckpt} has no robot EMA yet (it starts at the alternating phase's first robot "
+                             f"step, {first}): train further, or export another robot (--average-robot 0: the final)")
+        meta["robot_ema"], robot = {"rate": solver.cfg.ema_robot}, solver.robot_ema
     export_policy(solver, out, meta, log, robot=robot)
     return meta
 

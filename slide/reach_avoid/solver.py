@@ -34,6 +34,8 @@ DESIGN.md Sec. 6):
 * ``select_robot`` / ``average_robot``: the robot is also kept at the end of each robot block, and
   the export deploys the snapshot the game scores best (``select_robot_snapshot``) or the weight
   average of the last K (``average_robot_snapshots``).
+* ``ema_robot`` > 0: an exponential moving average of the robot's weights is kept through the
+  alternating phase (``robot_ema``); ``deploy_ema`` exports it. Neither changes training.
 """
 from __future__ import annotations
 
@@ -191,6 +193,13 @@ class SolverConfig:
     # (its pick collided in 11% of the trials; scripts/robot_snapshots_check.py). 0 = off. Exclusive
     # with select_robot.
     average_robot: int = 0
+    # Robot weight EMA (Polyak averaging of the actor, the training-time form of the average above):
+    # keep robot_ema, set to the pretrained robot at the first robot step of the alternating phase and
+    # moved ema_robot of the way toward the robot after each of its actor steps there; the snapshots are
+    # kept too. The EMA never acts in training, so the run is bitwise the one without it. 0.001 gives a
+    # mean age of one robot block's actor steps on the arm schedule, as the last-3 average has. 0 = off.
+    ema_robot: float = 0.0
+    deploy_ema: bool = False  # the export deploys robot_ema (needs ema_robot > 0)
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -250,8 +259,13 @@ class SolverConfig:
             raise ValueError(f"target_twin_weight must be in [-1, 1], got {self.target_twin_weight}")
         if self.average_robot < 0 or self.average_robot == 1:
             raise ValueError(f"SolverConfig.average_robot averages K >= 2 robots (0 = off), got {self.average_robot}")
-        if self.average_robot and self.select_robot:
-            raise ValueError("SolverConfig.select_robot and average_robot both choose the exported robot: set one")
+        if not 0.0 <= self.ema_robot <= 1.0:
+            raise ValueError(f"SolverConfig.ema_robot is a rate in [0, 1] (0 = off), got {self.ema_robot}")
+        if self.deploy_ema and not self.ema_robot > 0:
+            raise ValueError("SolverConfig.deploy_ema exports the robot's weight EMA: train with ema_robot > 0")
+        if sum((bool(self.select_robot), self.average_robot > 0, bool(self.deploy_ema))) > 1:
+            raise ValueError("SolverConfig.select_robot, average_robot and deploy_ema each choose the "
+                             "exported robot: set one")
         if self.batch_size > self.buffer_size or self.learning_starts > self.buffer_size:
             raise ValueError("batch_size and learning_starts must not exceed buffer_size")
 
@@ -429,6 +443,8 @@ class ReachAvoidSolver:
         self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
         # robot actors at the ends of the alternating phase's robot blocks (select_robot): {"born", "actor"}
         self.robot_snapshots: list[dict] = []
+        # the exponential moving average of the robot's weights (ema_robot); None until its first step
+        self.robot_ema: SquashedGaussianActor | None = None
         self.grad_steps = 0
         self.env_steps = 0
         self.wall_time = 0.0
@@ -458,7 +474,7 @@ class ReachAvoidSolver:
         """An adversary block of the alternating phase starts here: the robot is frozen as it stands."""
         c = self.cfg
         j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
-        keep = c.select_robot or c.average_robot > 0
+        keep = c.select_robot or c.average_robot > 0 or c.ema_robot > 0
         return keep and j >= 0 and j % (c.adversary_block + c.robot_block) == 0
 
     # ------------------------------------------------------------------ training state
@@ -651,7 +667,12 @@ class ReachAvoidSolver:
                         pull = ((self.robot.deterministic(b["obs"][rows]) - best) ** 2).sum(1)
                         loss = loss + c.greedy_actor_weight * (pull * improves).mean()
                         ch["greedy_share"] += float(improves.float().mean())
+                    if phase == "alt_robot" and c.ema_robot > 0 and self.robot_ema is None:
+                        self.robot_ema = copy.deepcopy(self.robot).requires_grad_(False)
                     self._step_opt("robot", loss, self._params["robot"])
+                    if phase == "alt_robot" and c.ema_robot > 0:
+                        with torch.no_grad():
+                            torch._foreach_lerp_(list(self.robot_ema.parameters()), self._params["robot"], c.ema_robot)
                 self._update_alpha("robot", logp.detach(), target_h * self.robot_dim)
                 ch["robot_loss"] += float(loss.detach())
                 ch["n_robot"] += 1
@@ -984,6 +1005,7 @@ class ReachAvoidSolver:
             "optim": {k: o.state_dict() for k, o in self.opt.items()},
             "leaderboard": [dict(m, actor=a.state_dict()) for m, a in zip(self.leaderboard, self._lb_modules)],
             "robot_snapshots": [{"born": m["born"], "actor": m["actor"].state_dict()} for m in self.robot_snapshots],
+            "robot_ema": None if self.robot_ema is None else self.robot_ema.state_dict(),
             "counters": {"grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "wall_time": self.wall_time, "eval_count": self.eval_count,
                          "time_split": dict(self.time_split),
@@ -1051,6 +1073,9 @@ class ReachAvoidSolver:
             a = copy.deepcopy(self.robot)
             a.load_state_dict(m["actor"])
             self.robot_snapshots.append({"born": int(m["born"]), "actor": a.requires_grad_(False)})
+        if sd.get("robot_ema") is not None:  # absent before ema_robot, None until its first step
+            self.robot_ema = copy.deepcopy(self.robot).requires_grad_(False)
+            self.robot_ema.load_state_dict(sd["robot_ema"])
         cnt = sd["counters"]
         self.grad_steps, self.env_steps = int(cnt["grad_steps"]), int(cnt["env_steps"])
         self.wall_time, self.eval_count = float(cnt["wall_time"]), int(cnt["eval_count"])
