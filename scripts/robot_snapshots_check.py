@@ -6,7 +6,8 @@ alternating phase (``SolverConfig.select_robot``); its export deploys the one wi
 This script rolls every snapshot and the final robot out against the simulated human on the same
 trials (the export's predictors, game and scene; only the robot actor changes) and prints each beside
 its game score from the export's ``meta.json``. ``--average K`` adds the parameter-wise mean of the
-last K candidates' weights (what ``--average-robot K`` exports).
+last K candidates' weights (what ``--average-robot K`` exports); a run trained with ``--ema-robot``
+adds its weight EMA (what ``--deploy-ema`` exports).
 
     python scripts/robot_snapshots_check.py --scene capable-human-14 --methods robust-ra \\
         --policy-dir robust-ra=runs/sel14/robust-ra --run-dir robust-ra=runs/sel14/run-robust-ra
@@ -26,7 +27,7 @@ from slide.train_policy import load_policy, policy_meta
 def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,
                       run_dir: str, averages: tuple[int, ...] = ()) -> list[dict]:
     """One row per robot candidate of the run (its snapshots, then the final robot; then, per K in
-    `averages`, the weight average of the last K): its game score (None where the export did not
+    `averages`, the weight average of the last K; then the run's weight EMA if it kept one): its game score (None where the export did not
     score it), whether the export chose it, and its closed-loop summary."""
     solver, game = load_policy(method, policy_dir, scene.config)
     ckpt = Path(run_dir) / "checkpoint.pt"
@@ -36,6 +37,8 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
     selection = policy_meta(Path(policy_dir)).get("robot_selection", {})
     scores = {c["born"]: c["score"] for c in selection.get("candidates", [])}
     cands = run.robot_candidates() + [(f"mean of last {k}", run.average_robot_snapshots(k)[1]) for k in averages]
+    if run.robot_ema is not None:
+        cands.append((f"weight EMA (rate {run.cfg.ema_robot:g})", run.robot_ema))
     rows = []
     for born, actor in cands:
         solver.robot = actor  # the export's game, critic and adversary; this candidate's robot

@@ -273,7 +273,7 @@ def test_imagined_collision_check_runs_on_the_shipped_policy():
 
 
 def test_robot_snapshots_check_rows_match_the_export_it_chose(tmp_path):
-    # a quick --select-robot run: one row per candidate and per average; the chosen row is the
+    # a quick --select-robot run with an EMA: one row per candidate, average and the EMA; the chosen row is the
     # exported policy's own closed loop on the same trials; a run without snapshots is refused
     from dataclasses import replace as dc_replace
 
@@ -281,13 +281,13 @@ def test_robot_snapshots_check_rows_match_the_export_it_chose(tmp_path):
     from slide.deploy import PolicyController
     from slide.train_policy import QUICK_SOLVER, load_policy, train_policy
 
-    train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, select_robot=True),
+    train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, select_robot=True, ema_robot=0.5),
                  progress=False)
     mod = _load_script("robot_snapshots_check")
     r = mod.main(["--methods", "robust-ra", "--trials", "6", "--seed", "3", "--average", "2",
                   "--policy-dir", f"robust-ra={tmp_path / 'out'}", "--run-dir", f"robust-ra={tmp_path / 'run'}"])
     rows = r["robust-ra"]
-    assert [row["born"] for row in rows] == [60, 80, 100, "mean of last 2"]
+    assert [row["born"] for row in rows] == [60, 80, 100, "mean of last 2", "weight EMA (rate 0.5)"]
     assert sum(row["chosen"] for row in rows) == 1 and all(row["game_score"] is not None for row in rows[:3])
     chosen = next(row for row in rows if row["chosen"])
     scene = Scene()

@@ -263,6 +263,41 @@ def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
     assert "gamma" in capsys.readouterr().err and not (tmp_path / "out2").exists()
 
 
+def _flag_pairs(command: str) -> list[str]:
+    """A recorded command's flags, each with its value if it has one ("--seed 3", "--quick")."""
+    words = command.split()
+    return [f"{w} {words[i + 1]}" if i + 1 < len(words) and not words[i + 1].startswith("--") else w
+            for i, w in enumerate(words) if w.startswith("--")]
+
+
+def test_cli_exports_the_robot_ema_and_re_exports_the_final_robot(tmp_path, capsys):
+    from comparisons.cli import main
+
+    run, out = tmp_path / "run", tmp_path / "ema"
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--ema-robot", "0.5", "--deploy-ema",
+                 "--run-dir", str(run), "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["robot_ema"] == {"rate": 0.5} and {"--ema-robot 0.5", "--deploy-ema"} <= set(_flag_pairs(meta["command"]))
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
+    got = torch.load(out / "policy.pt", weights_only=True)["nets"]["robot"]
+    assert all(torch.equal(got[k], ckpt["robot_ema"][k]) for k in got)
+    assert not all(torch.equal(got[k], ckpt["nets"]["robot"][k]) for k in got)
+    # --average-robot 0 on a re-export deploys the final robot of the same run
+    assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--out", str(tmp_path / "final"),
+                 "--resume", "--export-only", "--average-robot", "0"]) == 0
+    final_meta = json.loads((tmp_path / "final" / "meta.json").read_text())
+    assert "robot_ema" not in final_meta and not final_meta["config"]["solver"]["deploy_ema"]
+    final = torch.load(tmp_path / "final" / "policy.pt", weights_only=True)["nets"]["robot"]
+    assert all(torch.equal(final[k], ckpt["nets"]["robot"][k]) for k in final)
+    # a run trained without the EMA cannot deploy one, and says so
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(tmp_path / "plain"),
+                 "--out", str(tmp_path / "plain-out")]) == 0
+    capsys.readouterr()
+    assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(tmp_path / "plain"),
+                 "--out", str(tmp_path / "x"), "--resume", "--export-only", "--deploy-ema"]) == 2
+    assert "ema_robot > 0" in capsys.readouterr().err and not (tmp_path / "x").exists()
+
+
 def test_failure_buffer_moves_the_games_failure_boundary_by_exactly_the_buffer(scene):
     from slide.games import ArmGame
 

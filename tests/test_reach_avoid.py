@@ -595,6 +595,44 @@ def test_robot_average_is_the_parameter_mean_of_the_last_k_candidates():
             tiny_config(**bad).validate()
 
 
+def test_robot_ema_is_the_recursive_average_of_the_robot_after_each_alternating_step(tmp_path):
+    # independent reference: the robot's weights recorded after each of its actor steps in the
+    # alternating phase, averaged by the recursion e <- e + r (theta - e) in float64 from the robot
+    # at the phase's start; the EMA never acts, so the run equals one without it, and it resumes
+    game, rate = DoubleIntegratorGame(), 0.3
+    s = ReachAvoidSolver(game, tiny_config(ema_robot=rate, deploy_ema=True))
+    seen: list[list[torch.Tensor]] = []
+    step_opt = s._step_opt
+
+    def recording(name, loss, params):
+        step_opt(name, loss, params)
+        if name == "robot" and s.phase_at(s.grad_steps) == "alt_robot":
+            seen.append([p.detach().double().clone() for p in s.robot.parameters()])
+
+    s._step_opt = recording
+    s.train(checkpoint_path=tmp_path / "run.pt", progress=False)
+    start = s.robot_snapshots[0]  # the robot is frozen from the start of the phase to its first robot step
+    assert start["born"] == 40 and len(seen) == 3 * 10 // 2  # three robot blocks, an actor step every 2
+    ema = [p.detach().double().clone() for p in start["actor"].parameters()]
+    for theta in seen:
+        ema = [e + rate * (t - e) for e, t in zip(ema, theta)]
+    for got, want in zip(s.robot_ema.parameters(), ema, strict=True):
+        torch.testing.assert_close(got.double(), want, rtol=0, atol=1e-6)
+    plain = ReachAvoidSolver(game, tiny_config())
+    plain.train(progress=False)
+    assert all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(s), strict=True))
+    half = ReachAvoidSolver(game, tiny_config(ema_robot=rate))
+    half.train(until=85, checkpoint_path=tmp_path / "half.pt", progress=False)  # inside the last robot block
+    resumed = ReachAvoidSolver.resume(tmp_path / "half.pt", game)
+    resumed.train(progress=False)
+    assert all(torch.equal(a, b) for a, b in zip(resumed.robot_ema.parameters(), s.robot_ema.parameters(), strict=True))
+    assert plain.robot_ema is None  # off by default
+    for bad, msg in ((dict(ema_robot=1.5), "rate in"), (dict(deploy_ema=True), "ema_robot > 0"),
+                     (dict(ema_robot=0.1, deploy_ema=True, average_robot=2), "set one")):
+        with pytest.raises(ValueError, match=msg):
+            tiny_config(**bad).validate()
+
+
 def test_resume_reproduces_an_uninterrupted_run(tmp_path):
     game = DoubleIntegratorGame()
     cfg = tiny_config()
