@@ -551,7 +551,11 @@ def test_robot_selection_picks_the_candidate_that_wins_by_closed_form():
     scores = {c["born"]: c["score"] for c in record["candidates"]}
     assert scores == {40: -1.0, 60: 1.0, 80: 0.0, 100: -1.0}
     assert record["chosen_born"] == 60 and actor is s.robot_snapshots[1]["actor"]
-    assert record["adversaries"][0] == "uniform" and len(record["adversaries"]) == len(s.leaderboard) + 2
+    # the schedule ends on a robot block: the final adversary is the newest member, counted once
+    assert record["adversaries"] == ["uniform"] + [f"leaderboard@{m['born']}" for m in s.leaderboard]
+    with torch.no_grad():
+        next(s.adversary.parameters()).add_(1.0)  # an adversary trained on after it joined is scored too
+    assert s.select_robot_snapshot()[0]["adversaries"][-1] == "final@100"
     s.robot_snapshots[2]["actor"] = _constant_actor(s, 0.999)  # 60 and 80 tie: the later one
     assert s.select_robot_snapshot()[0]["chosen_born"] == 80
 

@@ -390,6 +390,11 @@ class _Frozen:
             p.requires_grad_(True)
 
 
+def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    """Whether two networks of one architecture hold equal parameters."""
+    return all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+
+
 class ReachAvoidSolver:
     """Train and query a reach-avoid actor-critic on any ``ReachAvoidGame``."""
 
@@ -814,12 +819,18 @@ class ReachAvoidSolver:
     @torch.no_grad()
     def select_robot_snapshot(self, n_envs: int | None = None, seed: int | None = None) -> tuple[dict, SquashedGaussianActor]:
         """Score every robot candidate (the snapshots and the current robot) against one adversary set
-        (uniform random, the leaderboard members, the current adversary) from the same start states;
+        (uniform random, the leaderboard members, the current adversary unless it is one of them) from
+        the same start states;
         return the record and the best candidate's network (mean of success - failure; ties: the latest).
         The solver itself is not changed (see SolverConfig.select_robot)."""
         cands = self.robot_candidates()
-        advs: list[SquashedGaussianActor | None] = [None, *self._lb_modules, self.adversary]
-        adv_names = ["uniform"] + [f"leaderboard@{m['born']}" for m in self.leaderboard] + [f"final@{self.grad_steps}"]
+        advs: list[SquashedGaussianActor | None] = [None, *self._lb_modules]
+        adv_names = ["uniform"] + [f"leaderboard@{m['born']}" for m in self.leaderboard]
+        # the final adversary, unless it is a member unchanged (a schedule that ends on a robot block):
+        # counting one network twice would weigh it double in the score
+        if not any(_same_weights(self.adversary, m) for m in self._lb_modules):
+            advs.append(self.adversary)
+            adv_names.append(f"final@{self.grad_steps}")
         n = int(n_envs or self.cfg.select_envs or self.cfg.eval_envs)
         seed = self.cfg.seed * 1_000_003 + 999_999 if seed is None else int(seed)
         rows = []
