@@ -1,5 +1,6 @@
 """The diagnostic scripts' measurements against closed-form bounds."""
 import importlib.util
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -299,3 +300,34 @@ def test_robot_snapshots_check_rows_match_the_export_it_chose(tmp_path):
     with pytest.raises(ValueError, match="no robot snapshots"):
         mod.snapshot_outcomes("robust-ra", scene, Trials.sample(scene, 2, 0), "influenceable",
                               str(tmp_path / "plain-out"), str(tmp_path / "plain"))
+
+
+def test_headline_rules_by_hand(tmp_path):
+    # two evaluation seeds per training seed, values chosen so each rule's outcome is known by hand
+    mod = _load_script("headline_rules")
+
+    def write(name, rows):
+        keys = ("collision_rate", "completion_rate", "timeout_rate", "completion_time_mean")
+        path = tmp_path / name
+        path.write_text(json.dumps({"methods": {m: dict(zip(keys, v)) for m, v in rows.items()}}))
+        return str(path)
+
+    # seed 0: SLIDE 1.9 s against 2.1 and 2.0 (C: 0.1 below both, at the bar), completes as Robust-RA
+    s0 = [write("a.json", {"robust-ra": (0.00, 0.96, 0.04, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.2),
+                           "slide": (0.020, 0.96, 0.02, 1.8)}),
+          write("b.json", {"robust-ra": (0.02, 0.94, 0.04, 2.2), "marginal-ra": (0.0, 0.9, 0.1, 1.8),
+                           "slide": (0.008, 0.94, 0.05, 2.0)})]
+    # seed 1: Robust-RA completes 89.9% (A fails); a faster NoSafety makes B fail
+    s1 = [write("c.json", {"robust-ra": (0.0, 0.899, 0.1, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.0),
+                           "slide": (0.0, 0.95, 0.05, 1.5), "nosafety": (0.1, 0.9, 0.0, 1.4)})]
+    groups = mod.main(["--group", f"0={','.join(s0)}", "--group", f"1={s1[0]}"])
+    assert groups["0"]["robust-ra"]["completion_time_mean"] == pytest.approx(2.1)
+    assert groups["0"]["slide"]["collision_rate"] == pytest.approx(0.014)  # within 1.5 points of 0.01
+    assert mod.check_rules(groups["0"]) == {"A": True, "B": True, "C": True}
+    assert mod.check_rules(groups["1"]) == {"A": False, "B": False, "C": True}
+    pooled = mod.pooled(groups)
+    assert set(pooled) == {"robust-ra", "marginal-ra", "slide"}  # NoSafety is not in every group
+    assert pooled["robust-ra"]["completion_rate"] == pytest.approx((0.95 + 0.899) / 2)
+    assert mod.check_rules(pooled) == {"A": True, "B": True, "C": True}
+    with pytest.raises(ValueError, match="no results for slide"):
+        mod.mean_results([write("d.json", {"robust-ra": (0, 1, 0, 1), "marginal-ra": (0, 1, 0, 1)})])

@@ -1,0 +1,91 @@
+"""Do the issue-6 adoption rules hold, per training seed and pooled over training seeds? (issue 6)
+
+Reads `slide evaluate` results (JSON, each holding robust-ra, marginal-ra and slide) grouped by
+training seed, averages each method over a group's evaluation seeds, and checks the rules the plan
+(`paper_results/diagnostics/scene_choice_plan.md`) registers:
+
+* Rule A: Robust-RA collides in at most 5.0% of the trials and completes at least 90%.
+* Rule B (the paper's headline): SLIDE's mean completion time is the lowest of all methods in the
+  results and lower than Marginal-RA's; it completes at least as often as Robust-RA; it collides at
+  most 1.5 points more than Robust-RA.
+* Rule C: SLIDE's mean time is at least 0.1 s below both Robust-RA's and Marginal-RA's.
+
+The pooled row averages the groups' means (each training seed weighs the same).
+
+    python scripts/headline_rules.py --group 0=runs/ema14/eval/ema_s1.json,runs/ema14/eval/ema_s2.json \\
+        --group 1=... --group 2=...
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+METRICS = ("collision_rate", "completion_rate", "timeout_rate", "completion_time_mean")
+NEEDED = ("robust-ra", "marginal-ra", "slide")
+
+
+def mean_results(paths: list[str | Path]) -> dict[str, dict[str, float]]:
+    """Per method, each metric's mean over the result files (the methods every file holds)."""
+    files = [json.loads(Path(p).read_text())["methods"] for p in paths]
+    if not files:
+        raise ValueError("a group needs at least one results file")
+    methods = [m for m in files[0] if all(m in f for f in files)]
+    missing = [m for m in NEEDED if m not in methods]
+    if missing:
+        raise ValueError(f"{', '.join(map(str, paths))}: no results for {', '.join(missing)} in every file")
+    return {m: {k: sum(f[m][k] for f in files) / len(files) for k in METRICS} for m in methods}
+
+
+def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool]:
+    """Rules A, B and C (module docstring) on one set of per-method means."""
+    r, m, s = means["robust-ra"], means["marginal-ra"], means["slide"]
+    t = s["completion_time_mean"]
+    others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]
+    rule_a = r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90
+    rule_b = (t < min(others) and t < m["completion_time_mean"] and s["completion_rate"] >= r["completion_rate"]
+              and s["collision_rate"] <= r["collision_rate"] + 0.015)
+    rule_c = t <= r["completion_time_mean"] - 0.1 and t <= m["completion_time_mean"] - 0.1
+    return {"A": rule_a, "B": rule_b, "C": rule_c}
+
+
+def pooled(groups: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Per method, the mean over the groups of their means (the methods every group holds)."""
+    first = next(iter(groups.values()))
+    methods = [m for m in first if all(m in g for g in groups.values())]
+    return {m: {k: sum(g[m][k] for g in groups.values()) / len(groups) for k in METRICS} for m in methods}
+
+
+def table(groups: dict[str, dict[str, dict[str, float]]]) -> str:
+    """A markdown table: one row per group and the pooled means, each method's
+    collisions / completions / timeouts (%) / time (s), and the rules."""
+    rows = dict(groups)
+    if len(groups) > 1:
+        rows["pooled"] = pooled(groups)
+    lines = ["| Training seed | Robust-RA | Marginal-RA | SLIDE | A | B | C |", "|---|---|---|---|---|---|---|"]
+    for name, means in rows.items():
+        cells = [" / ".join([*(f"{100 * means[m][k]:.2f}" for k in METRICS[:3]),
+                             f"{means[m]['completion_time_mean']:.3f} s"]) for m in NEEDED]
+        rules = check_rules(means)
+        lines.append(f"| {name} | " + " | ".join(cells) + " | " + " | ".join("holds" if rules[k] else "fails"
+                                                                              for k in "ABC") + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--group", action="append", required=True, metavar="NAME=A.json[,B.json...]",
+                    help="one training seed's results, one file per evaluation seed")
+    a = ap.parse_args(argv)
+    groups = {}
+    for g in a.group:
+        if "=" not in g:
+            raise SystemExit(f"--group takes NAME=FILE[,FILE...], got {g!r}")
+        name, files = g.split("=", 1)
+        groups[name] = mean_results(files.split(","))
+    print(table(groups))
+    return groups
+
+
+if __name__ == "__main__":
+    main()
