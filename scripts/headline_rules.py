@@ -1,7 +1,7 @@
 """Do the issue-6 adoption rules hold, per training seed and pooled over training seeds? (issue 6)
 
-Reads `slide evaluate` results (JSON, each holding robust-ra, marginal-ra and slide) grouped by
-training seed, averages each method over a group's evaluation seeds, and checks the rules the plan
+Reads `slide evaluate` results (JSON files, each of one evaluation seed and any of the methods)
+grouped by training seed, averages each method over a group's evaluation seeds, and checks the rules the plan
 (`paper_results/diagnostics/scene_choice_plan.md`) registers:
 
 * Rule A: Robust-RA collides in at most 5.0% of the trials and completes at least 90%.
@@ -26,15 +26,24 @@ NEEDED = ("robust-ra", "marginal-ra", "slide")
 
 
 def mean_results(paths: list[str | Path]) -> dict[str, dict[str, float]]:
-    """Per method, each metric's mean over the result files (the methods every file holds)."""
-    files = [json.loads(Path(p).read_text())["methods"] for p in paths]
-    if not files:
+    """Per method, each metric's mean over its results in the files (one per evaluation seed; a file
+    may hold any of the methods). Every method must be evaluated on the same seeds, each once."""
+    if not paths:
         raise ValueError("a group needs at least one results file")
-    methods = [m for m in files[0] if all(m in f for f in files)]
-    missing = [m for m in NEEDED if m not in methods]
+    runs: dict[str, dict[int, dict]] = {}
+    for p in paths:
+        rec = json.loads(Path(p).read_text())
+        for m, row in rec["methods"].items():
+            if rec["seed"] in runs.setdefault(m, {}):
+                raise ValueError(f"{p}: {m} at evaluation seed {rec['seed']} is in another file of the group too")
+            runs[m][rec["seed"]] = row
+    missing = [m for m in NEEDED if m not in runs]
     if missing:
-        raise ValueError(f"{', '.join(map(str, paths))}: no results for {', '.join(missing)} in every file")
-    return {m: {k: sum(f[m][k] for f in files) / len(files) for k in METRICS} for m in methods}
+        raise ValueError(f"{', '.join(map(str, paths))}: no results for {', '.join(missing)}")
+    seeds = {m: sorted(r) for m, r in runs.items()}
+    if len({tuple(v) for v in seeds.values()}) > 1:
+        raise ValueError(f"the methods were evaluated on different seeds: {seeds}")
+    return {m: {k: sum(row[k] for row in r.values()) / len(r) for k in METRICS} for m, r in runs.items()}
 
 
 def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool]:

@@ -306,17 +306,17 @@ def test_headline_rules_by_hand(tmp_path):
     # two evaluation seeds per training seed, values chosen so each rule's outcome is known by hand
     mod = _load_script("headline_rules")
 
-    def write(name, rows):
+    def write(name, rows, seed=1):
         keys = ("collision_rate", "completion_rate", "timeout_rate", "completion_time_mean")
         path = tmp_path / name
-        path.write_text(json.dumps({"methods": {m: dict(zip(keys, v)) for m, v in rows.items()}}))
+        path.write_text(json.dumps({"seed": seed, "methods": {m: dict(zip(keys, v)) for m, v in rows.items()}}))
         return str(path)
 
     # seed 0: SLIDE 1.9 s against 2.1 and 2.0 (C: 0.1 below both, at the bar), completes as Robust-RA
     s0 = [write("a.json", {"robust-ra": (0.00, 0.96, 0.04, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.2),
                            "slide": (0.020, 0.96, 0.02, 1.8)}),
-          write("b.json", {"robust-ra": (0.02, 0.94, 0.04, 2.2), "marginal-ra": (0.0, 0.9, 0.1, 1.8),
-                           "slide": (0.008, 0.94, 0.05, 2.0)})]
+          write("b.json", {"robust-ra": (0.02, 0.94, 0.04, 2.2), "marginal-ra": (0.0, 0.9, 0.1, 1.8)}, seed=2),
+          write("b-slide.json", {"slide": (0.008, 0.94, 0.05, 2.0)}, seed=2)]  # methods evaluated apart
     # seed 1: Robust-RA completes 89.9% (A fails); a faster NoSafety makes B fail
     s1 = [write("c.json", {"robust-ra": (0.0, 0.899, 0.1, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.0),
                            "slide": (0.0, 0.95, 0.05, 1.5), "nosafety": (0.1, 0.9, 0.0, 1.4)})]
@@ -331,3 +331,7 @@ def test_headline_rules_by_hand(tmp_path):
     assert mod.check_rules(pooled) == {"A": True, "B": True, "C": True}
     with pytest.raises(ValueError, match="no results for slide"):
         mod.mean_results([write("d.json", {"robust-ra": (0, 1, 0, 1), "marginal-ra": (0, 1, 0, 1)})])
+    with pytest.raises(ValueError, match="different seeds"):  # SLIDE on seed 2 only
+        mod.mean_results(s0[:1] + [write("e.json", {"robust-ra": (0, 1, 0, 1), "marginal-ra": (0, 1, 0, 1)}, 2)])
+    with pytest.raises(ValueError, match="in another file"):
+        mod.mean_results(s0 + s0[2:])
