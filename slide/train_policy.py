@@ -163,7 +163,7 @@ def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path, ro
     sd = solver.state_dict()
     sd["train"] = None
     sd["optim"] = None
-    sd["robot_snapshots"] = []  # training history: the run's checkpoint keeps it
+    sd["robot_snapshots"], sd["robot_ema"] = [], None  # training history: the run's checkpoint keeps it
     if robot is not None:
         sd["nets"]["robot"] = robot.state_dict()
     atomic_torch_save(sd, out / "policy.pt")

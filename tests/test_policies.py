@@ -279,8 +279,10 @@ def test_cli_exports_the_robot_ema_and_re_exports_the_final_robot(tmp_path, caps
     meta = json.loads((out / "meta.json").read_text())
     assert meta["robot_ema"] == {"rate": 0.5} and {"--ema-robot 0.5", "--deploy-ema"} <= set(_flag_pairs(meta["command"]))
     ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
-    got = torch.load(out / "policy.pt", weights_only=True)["nets"]["robot"]
+    exported = torch.load(out / "policy.pt", weights_only=True)
+    got = exported["nets"]["robot"]
     assert all(torch.equal(got[k], ckpt["robot_ema"][k]) for k in got)
+    assert exported["robot_ema"] is None and exported["robot_snapshots"] == []  # the run's checkpoint keeps them
     assert not all(torch.equal(got[k], ckpt["nets"]["robot"][k]) for k in got)
     # --average-robot 0 on a re-export deploys the final robot of the same run
     assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--out", str(tmp_path / "final"),

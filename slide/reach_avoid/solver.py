@@ -191,7 +191,7 @@ class SolverConfig:
     # simulated human moves widely between consecutive robot blocks (Robust-RA, capable-human-14:
     # completions 14.5-91.3% over one run's seven candidates), and the game's score did not rank them
     # (its pick collided in 11% of the trials; scripts/robot_snapshots_check.py). 0 = off. Exclusive
-    # with select_robot.
+    # with select_robot and deploy_ema.
     average_robot: int = 0
     # Robot weight EMA (Polyak averaging of the actor, the training-time form of the average above):
     # keep robot_ema, set to the pretrained robot at the first robot step of the alternating phase and
