@@ -76,7 +76,8 @@ CHECKPOINT_FORMAT = "slide.reach_avoid/1"
 
 @dataclass
 class SolverConfig:
-    """Every hyper-parameter of a run; saved with each checkpoint.  Step counts are gradient steps."""
+    """Every hyper-parameter of a run; saved with each checkpoint.  Step counts are gradient steps.
+    The measurements quoted below are in paper_results/diagnostics/headline_investigation.md."""
 
     seed: int = 0
     device: str = "cpu"
@@ -120,7 +121,7 @@ class SolverConfig:
     # l one step before the collision, so a lost state's value stays the closest approach to an
     # object before the failure (paper Eq. 6), and a shallow collision near an object remains a
     # cheaper loss than keeping clear far from one. See propagate_failure. 0 = off (the shipped
-    # policies): at 0.3 on the viscous scene Robust-RA collided more, not less (README, Status).
+    # policies): at 0.3 on the viscous scene Robust-RA collided more, not less.
     failure_penalty: float = 0.0
     # Drop the min with l from the continuation: y = (1-γ) max(l, g) + γ max(g, Q'). This differs
     # from Eq. 6 only where Q' > l (the future is worse than the current distance to an object):
@@ -139,7 +140,7 @@ class SolverConfig:
     # mean instead of a sample, so the buffer holds the states the deployed policy visits, such as
     # hovering next to a target, and the critic and actor learn there. 0 = all sampled (SAC). With
     # deterministic_robot_target and 0.25, SLIDE on capable-human-14 stopped hovering at training seed 0
-    # (0.00% timeouts) but not at seed 1 (25.9%): it narrows the gap, it does not close it (README, Status).
+    # (0.00% timeouts) but not at seed 1 (25.9%): it narrows the gap, it does not close it.
     mean_action_share: float = 0.0
     # Targets of the mean-acting environments' transitions (see mean_action_share) compose the
     # reach-avoid backup along their own next n - 1 stored steps (stopping at the episode's end or
@@ -149,7 +150,7 @@ class SolverConfig:
     # values stayed at -0.024 where hovering for ever is worth +0.036); an n-step target moves it by
     # 1 - γ^n (10% at n = 10), and its n stored steps show that the hover does not reach. Measured
     # (capable-human-14, n = 10, two training seeds): the bias went (Q ~ l at the stalls), the hovering
-    # did not; the critic's own lowest-Q torque finishes there, the actor does not find it (README, Status).
+    # did not; the critic's own lowest-Q torque finishes there, the actor does not find it.
     mean_rows_n_step: int = 1
     # Margin shaping scale c (m): the backup sees φ(l), φ(g) with φ(m) = sign(m) c log(1 + |m|/c),
     # odd and strictly increasing, the identity near zero. The undiscounted reach-avoid value of
@@ -158,7 +159,7 @@ class SolverConfig:
     # large margins of far states and keeps the centimetres next to a target, where a hover and a
     # reach differ by 0.02-0.04 in a value that spans 0.8. Measured (capable-human-14 with the n-step
     # flags, two training seeds): SLIDE the fastest at both, but it collided in 1.85% of the trials at
-    # seed 0 and hovered in 13.65% at seed 1 (README, Status). 0 = off (the shipped policies).
+    # seed 0 and hovered in 13.65% at seed 1. 0 = off (the shipped policies).
     margin_shaping: float = 0.0
     # Critic-guided robot actor step (as QT-Opt acts by search over its critic): at each robot actor
     # update, Q (the larger twin, against the stored adversary action) is evaluated on a
@@ -169,7 +170,7 @@ class SolverConfig:
     # and its own lowest-Q torque finishes (98% completions as a diagnostic), but the actor's local
     # gradient does not leave the hover (13.65% timeouts at one training seed). Measured there with
     # weight 0.1: the actor then followed the critic (0.005 above the grid's best at its stalls), but
-    # the critic was optimistic at those stalls and SLIDE's timeouts rose to 21.10% (README, Status). 0 = off.
+    # the critic was optimistic at those stalls and SLIDE's timeouts rose to 21.10%. 0 = off.
     greedy_actor_weight: float = 0.0
     greedy_actor_rows: int = 32
     greedy_actor_grid: int = 9
