@@ -65,13 +65,13 @@ def pooled(groups: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str
     return {m: {k: sum(g[m][k] for g in groups.values()) / len(groups) for k in METRICS} for m in methods}
 
 
-def table(groups: dict[str, dict[str, dict[str, float]]]) -> str:
-    """A markdown table: one row per group and the pooled means, each method's
+def table(groups: dict[str, dict[str, dict[str, float]]], pool: bool = True) -> str:
+    """A markdown table: one row per group (and, with `pool`, the pooled means), each method's
     collisions / completions / timeouts (%) / time (s), and the rules."""
     rows = dict(groups)
-    if len(groups) > 1:
+    if pool and len(groups) > 1:
         rows["pooled"] = pooled(groups)
-    lines = ["| Training seed | Robust-RA | Marginal-RA | SLIDE | A | B | C |", "|---|---|---|---|---|---|---|"]
+    lines = ["| Group | Robust-RA | Marginal-RA | SLIDE | A | B | C |", "|---|---|---|---|---|---|---|"]
     for name, means in rows.items():
         cells = [" / ".join([*(f"{100 * means[m][k]:.2f}" for k in METRICS[:3]),
                              f"{means[m]['completion_time_mean']:.3f} s"]) for m in NEEDED]
@@ -84,7 +84,9 @@ def table(groups: dict[str, dict[str, dict[str, float]]]) -> str:
 def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--group", action="append", required=True, metavar="NAME=A.json[,B.json...]",
-                    help="one training seed's results, one file per evaluation seed")
+                    help="one training seed's results, one file per evaluation seed (and method)")
+    ap.add_argument("--no-pooled", action="store_true",
+                    help="leave out the pooled row (groups that are not training seeds, e.g. deployments of one run)")
     a = ap.parse_args(argv)
     groups = {}
     for g in a.group:
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
             raise SystemExit(f"--group takes NAME=FILE[,FILE...], got {g!r}")
         name, files = g.split("=", 1)
         groups[name] = mean_results(files.split(","))
-    print(table(groups))
+    print(table(groups, pool=not a.no_pooled))
     return groups
 
 

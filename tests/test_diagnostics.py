@@ -329,6 +329,7 @@ def test_headline_rules_by_hand(tmp_path):
     assert set(pooled) == {"robust-ra", "marginal-ra", "slide"}  # NoSafety is not in every group
     assert pooled["robust-ra"]["completion_rate"] == pytest.approx((0.95 + 0.899) / 2)
     assert mod.check_rules(pooled) == {"A": True, "B": True, "C": True}
+    assert "| pooled |" in mod.table(groups) and "| pooled |" not in mod.table(groups, pool=False)
     with pytest.raises(ValueError, match="no results for slide"):
         mod.mean_results([write("d.json", {"robust-ra": (0, 1, 0, 1), "marginal-ra": (0, 1, 0, 1)})])
     with pytest.raises(ValueError, match="different seeds"):  # SLIDE on seed 2 only
