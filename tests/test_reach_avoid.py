@@ -6,6 +6,7 @@ import json
 import math
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from hypothesis import strategies as st
 from slide.reach_avoid import (CheckpointError, ReachAvoidSolver, SolverConfig, gamma_at,
                                reach_avoid_target, validate_game)
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
-from slide.reach_avoid.networks import SquashedGaussianActor, to_box
+from slide.reach_avoid.networks import SquashedGaussianActor, from_box, to_box
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -635,6 +636,43 @@ def test_robot_ema_is_the_recursive_average_of_the_robot_after_each_alternating_
                      (dict(ema_robot=0.1, deploy_ema=True, average_robot=2), "set one")):
         with pytest.raises(ValueError, match=msg):
             tiny_config(**bad).validate()
+
+
+def test_an_acting_ema_plays_the_mean_rows_and_at_rate_one_is_the_robot():
+    # with ema_robot_acts the mean-acting environments play the EMA's mean (checked on the rows each
+    # batched step stores); at rate 1 the EMA is the robot after every step (lerp with weight 1 is
+    # exact), so the run is bitwise the run without the EMA
+    game = DoubleIntegratorGame()
+    cfg = tiny_config(mean_action_share=0.5, deterministic_robot_target=True)
+    s = ReachAvoidSolver(game, replace(cfg, ema_robot=0.3, ema_robot_acts=True))
+    checked = []
+    collect = s._collect
+
+    def checking(phase):
+        ema = s.robot_ema  # the collection does not move it
+        collect(phase)
+        if ema is None or phase is None:
+            return
+        n = s.cfg.n_envs
+        rows = (s.buffer.ptr - n + torch.arange(n)) % s.buffer.capacity
+        b = s.buffer.take(rows)
+        mean = b["mean_row"]
+        want = from_box(to_box(ema.deterministic(b["obs"][mean]), s.robot_low, s.robot_high), s.robot_low, s.robot_high)
+        torch.testing.assert_close(b["a_r"][mean], want, rtol=0, atol=1e-5)
+        assert not torch.allclose(s.robot.deterministic(b["obs"][mean]), want, atol=1e-4)  # not the robot's mean
+        checked.append(phase)
+
+    s._collect = checking
+    s.train(progress=False)
+    assert {"alt_adversary", "alt_robot"} <= set(checked)
+    plain = ReachAvoidSolver(game, cfg)
+    plain.train(progress=False)
+    same = ReachAvoidSolver(game, replace(cfg, ema_robot=1.0, ema_robot_acts=True))
+    same.train(progress=False)
+    assert all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(same), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(s), strict=True))
+    with pytest.raises(ValueError, match="set ema_robot > 0"):
+        tiny_config(ema_robot_acts=True).validate()
 
 
 def test_resume_reproduces_an_uninterrupted_run(tmp_path):

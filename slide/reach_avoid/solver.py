@@ -35,7 +35,8 @@ DESIGN.md Sec. 6):
   the export deploys the snapshot the game scores best (``select_robot_snapshot``) or the weight
   average of the last K (``average_robot_snapshots``).
 * ``ema_robot`` > 0: an exponential moving average of the robot's weights is kept through the
-  alternating phase (``robot_ema``); ``deploy_ema`` exports it. Neither changes training.
+  alternating phase (``robot_ema``); ``deploy_ema`` exports it. Neither changes training;
+  ``ema_robot_acts`` does: the EMA then plays the mean-acting environments and the critic target.
 """
 from __future__ import annotations
 
@@ -201,6 +202,13 @@ class SolverConfig:
     # mean age of one robot block's actor steps on the arm schedule, as the last-3 average has. 0 = off.
     ema_robot: float = 0.0
     deploy_ema: bool = False  # the export deploys robot_ema (needs ema_robot > 0)
+    # The EMA also plays where the deployed policy is meant (needs ema_robot > 0): the mean-acting
+    # environments (mean_action_share) and, with deterministic_robot_target, the robot's next action in
+    # the critic target; until the EMA exists, the robot itself. Why: the critic then values, and the
+    # buffer holds the states of, the network the export deploys, which the averages above never run in
+    # training (as TD3 bootstraps on a slowly moving target actor). Unlike ema_robot alone it changes
+    # training. Not yet measured at scale. False = off.
+    ema_robot_acts: bool = False
     # schedule
     pretrain_robot_steps: int = 100_000  # phase 1: robot vs uniform-random adversary
     pretrain_adversary_steps: int = 50_000  # phase 2: adversary vs frozen robot
@@ -262,6 +270,8 @@ class SolverConfig:
             raise ValueError(f"SolverConfig.average_robot averages K >= 2 robots (0 = off), got {self.average_robot}")
         if not 0.0 <= self.ema_robot <= 1.0:
             raise ValueError(f"SolverConfig.ema_robot is a rate in [0, 1] (0 = off), got {self.ema_robot}")
+        if self.ema_robot_acts and not self.ema_robot > 0:
+            raise ValueError("SolverConfig.ema_robot_acts lets the robot's weight EMA act: set ema_robot > 0")
         if self.deploy_ema and not self.ema_robot > 0:
             raise ValueError("SolverConfig.deploy_ema exports the robot's weight EMA: train with ema_robot > 0")
         if sum((bool(self.select_robot), self.average_robot > 0, bool(self.deploy_ema))) > 1:
@@ -561,7 +571,7 @@ class ReachAvoidSolver:
             a_r, _ = self.robot.sample(obs, self.rng)
             k = round(c.mean_action_share * n)
             if k:  # these environments play the deployed policy
-                a_r[n - k:] = self.robot.deterministic(obs[n - k:])
+                a_r[n - k:] = self._mean_robot().deterministic(obs[n - k:])
                 mean_row[n - k:] = True
         if phase is None or phase == "robot":
             a_a_unit = self._uniform(n, self.adv_dim)
@@ -613,6 +623,11 @@ class ReachAvoidSolver:
             self.time_split[f"env.{k}"] = self.time_split.get(f"env.{k}", 0.0) + v - game_t0.get(k, 0.0)
 
     # ------------------------------------------------------------------ updates
+    def _mean_robot(self) -> SquashedGaussianActor:
+        """The network whose mean stands for the deployed policy in training: the robot's weight EMA
+        once it exists if ema_robot_acts, else the robot."""
+        return self.robot_ema if self.cfg.ema_robot_acts and self.robot_ema is not None else self.robot
+
     def _alpha(self, who: str) -> Tensor:
         return self.log_alpha[who].detach().exp()
 
@@ -638,7 +653,7 @@ class ReachAvoidSolver:
                 last = rows.gather(1, (length - 1)[:, None]).squeeze(1)
                 nxt = self.buffer.take(last, ("next_obs", "next_low", "next_high"))
             if c.deterministic_robot_target:
-                a_r2 = self.robot.deterministic(nxt["next_obs"])
+                a_r2 = self._mean_robot().deterministic(nxt["next_obs"])
             else:
                 a_r2, _ = self.robot.sample(nxt["next_obs"], self.rng)
             if phase == "robot":  # the behaviour adversary of phase 1 is uniform in its box
