@@ -50,8 +50,9 @@ SOLVER_FLAGS: dict[str, dict] = {
                            "phase, moved R toward the robot per actor step (SolverConfig.ema_robot; 0.001 = a "
                            "mean age of one robot block); training is unchanged"),
     "ema_robot_acts": dict(action="store_true",
-                           help="the robot's weight EMA also plays the mean-acting environments and the critic "
-                                "target's next action (SolverConfig.ema_robot_acts; needs --ema-robot; changes training)"),
+                           help="the robot's weight EMA also plays the mean-acting environments and the "
+                                "critic target's next action (SolverConfig.ema_robot_acts; needs --ema-robot; "
+                                "changes training)"),
     "deploy_ema": dict(action="store_true",
                        help="export the robot's weight EMA (SolverConfig.deploy_ema; needs --ema-robot, or "
                             "--resume --export-only of a run trained with it)"),

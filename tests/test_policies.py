@@ -274,8 +274,8 @@ def test_cli_exports_the_robot_ema_and_re_exports_the_final_robot(tmp_path, caps
     from comparisons.cli import main
 
     run, out = tmp_path / "run", tmp_path / "ema"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--ema-robot", "0.5", "--ema-robot-acts", "--deploy-ema",
-                 "--run-dir", str(run), "--out", str(out)]) == 0
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--ema-robot", "0.5", "--ema-robot-acts",
+                 "--deploy-ema", "--run-dir", str(run), "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["robot_ema"] == {"rate": 0.5} and meta["config"]["solver"]["ema_robot_acts"]
     assert {"--ema-robot 0.5", "--ema-robot-acts", "--deploy-ema"} <= set(_flag_pairs(meta["command"]))
