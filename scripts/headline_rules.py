@@ -12,8 +12,11 @@ grouped by training seed, averages each method over a group's evaluation seeds, 
 
 The pooled row averages the groups' means (each training seed weighs the same).
 
-    python scripts/headline_rules.py --group 0=runs/ema14/eval/ema_s1.json,runs/ema14/eval/ema_s2.json \\
+    python scripts/headline_rules.py --group 0=runs/s0/eval_s1.json,runs/s0/eval_s2.json \\
         --group 1=... --group 2=...
+    python scripts/headline_rules.py --no-pooled \\
+        --group ema=runs/ema14/eval/ema_robust-ra_s1.json,runs/ema14/eval/ema_marginal-ra_s1.json,...
+        --group avg3=...
 """
 from __future__ import annotations
 

@@ -27,8 +27,9 @@ from slide.train_policy import load_policy, policy_meta
 def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,
                       run_dir: str, averages: tuple[int, ...] = ()) -> list[dict]:
     """One row per robot candidate of the run (its snapshots, then the final robot; then, per K in
-    `averages`, the weight average of the last K; then the run's weight EMA if it kept one): its game score (None where the export did not
-    score it), whether the export chose it, and its closed-loop summary."""
+    `averages`, the weight average of the last K; then the run's weight EMA if it kept one): its
+    game score (None where the export did not score it), whether the export chose it, and its
+    closed-loop summary."""
     solver, game = load_policy(method, policy_dir, scene.config)
     ckpt = Path(run_dir) / "checkpoint.pt"
     run = ReachAvoidSolver.load(ckpt)

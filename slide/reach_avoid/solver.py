@@ -198,8 +198,9 @@ class SolverConfig:
     # Robot weight EMA (Polyak averaging of the actor, the training-time form of the average above):
     # keep robot_ema, set to the pretrained robot at the first robot step of the alternating phase and
     # moved ema_robot of the way toward the robot after each of its actor steps there; the snapshots are
-    # kept too. The EMA never acts in training, so the run is bitwise the one without it. 0.001 gives a
-    # mean age of one robot block's actor steps on the arm schedule, as the last-3 average has. 0 = off.
+    # kept too. Alone (without ema_robot_acts) it never acts in training, so the run is bitwise the one
+    # without it. 0.001 gives a mean age of one robot block's actor steps on the arm schedule, as the
+    # last-3 average has. 0 = off.
     ema_robot: float = 0.0
     deploy_ema: bool = False  # the export deploys robot_ema (needs ema_robot > 0)
     # The EMA also plays where the deployed policy is meant (needs ema_robot > 0): the mean-acting
