@@ -99,10 +99,36 @@ def bench_solver(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
+def bench_plan(quick: bool) -> list[tuple[str, str]]:
+    """SLIDE's 2 s nominal plan at the solver's batch on the viscous-drive scene (6 RK4 substeps
+    per period, as in training): the torch rollout against the one CasADi Function of the rollout,
+    in CasADi's virtual machine and compiled to C (as in training)."""
+    from slide.belief_games import plan_substeps
+    from slide.config import viscous_drive_scene
+    from slide.nominal import NominalPlan, nominal_plan
+    from slide.train_policy import ARM_SOLVER
+
+    scene, n, steps = Scene(viscous_drive_scene()), ARM_SOLVER.n_envs, 20
+    sub = plan_substeps(scene.config)
+    x = scene.sample_initial_states(n, torch.Generator().manual_seed(0))
+    reps = 3 if quick else 20
+    torch_dt = _median_time(lambda: nominal_plan(scene, x, steps, substeps=sub), reps)
+    rows = [(f"nominal plan, {n} envs x {steps} periods x {sub} substeps, torch (eager)",
+             f"{torch_dt / n * 1e6:,.0f} us/env ({torch_dt * 1e3:.1f} ms/call)")]
+    for jit in (False, True):
+        plan = NominalPlan(scene, steps, sub, jit=jit)
+        what = "compiled to C (training)" if plan.compiled else "CasADi virtual machine"
+        dt = _median_time(lambda: plan(x), reps)
+        rows.append((f"nominal plan, same, one CasADi Function, {what}",
+                     f"{dt / n * 1e6:,.0f} us/env ({dt * 1e3:.1f} ms/call; {torch_dt / dt:.1f}x torch)"))
+    return rows
+
+
 def bench_games(quick: bool) -> list[tuple[str, str]]:
     """One training env step of each game (step, observation, adversary box, margins) at the
     solver's batch; the belief games with an untrained predictor of the right shape (the cost
-    does not depend on the weights), SLIDE's plan eager and, at full size, compiled."""
+    does not depend on the weights), SLIDE's plan in CasADi's virtual machine and, at full size,
+    compiled to C as in training."""
     from slide.belief_games import BeliefGame
     from slide.games import ArmGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
@@ -111,9 +137,10 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     n = ARM_SOLVER.n_envs
     games = [("Robust-RA (arm game)", ArmGame()),
              ("Marginal-RA (belief game, marginal predictor)", BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")))),
-             ("SLIDE (belief game, CBP + 2 s nominal plan, eager)", BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp"))))]
+             ("SLIDE (belief game, CBP + 2 s nominal plan, CasADi virtual machine)",
+              BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp"))))]
     if not quick:
-        games.append(("SLIDE (belief game, CBP + 2 s nominal plan, compiled as in training)",
+        games.append(("SLIDE (belief game, CBP + 2 s nominal plan, compiled to C as in training)",
                       BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), compile_plan=True)))
     rows = []
     for what, game in games:
@@ -124,7 +151,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
             s = game.step(state, u, u)
             game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
 
-        dt = _median_time(one, 3 if quick else 20)  # its warm-up call compiles the compiled plan
+        dt = _median_time(one, 3 if quick else 20)
         rows.append((f"game step, {what}, {n} envs", f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.1f} ms/step)"))
     gen = torch.Generator().manual_seed(1)
     dt = _median_time(lambda: games[0][1].reset(5, gen), 5 if quick else 50)
@@ -187,6 +214,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Safe Set Algorithm", bench_ssa),
     ("Behaviour predictor", bench_predictor),
     ("Reach-avoid solver", bench_solver),
+    ("SLIDE's nominal plan", bench_plan),
     ("Training games", bench_games),
     ("Rollout shield", bench_shield),
     ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),

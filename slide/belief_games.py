@@ -18,7 +18,7 @@ import torch
 
 from .config import SceneConfig
 from .games import ArmGame, ResetConfig
-from .nominal import CompiledStep, nominal_plan, nominal_step
+from .nominal import NominalPlan
 from .predictors import BehaviorPredictor, make_features
 from .scene import OBS_DIM, STATE_DIM
 
@@ -45,13 +45,12 @@ class BeliefGame(ArmGame):
     def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
                  reset: ResetConfig = ResetConfig(), compile_plan: bool = False, failure_buffer: float = 0.0):
         super().__init__(scene_config, reset, failure_buffer)
-        # the 2 s plan is most of a SLIDE step's cost; training compiles it (same numbers, ~7x faster)
-        self.plan_substeps = plan_substeps(scene_config)
-        step = nominal_step(self.scene, self.plan_substeps)
-        self._plan_step = CompiledStep(step) if compile_plan else step
         self.predictor = predictor.eval().requires_grad_(False)
         self.hist = predictor.config.history_steps
         self.plan_steps = predictor.config.plan_steps
+        # the 2 s plan was most of a SLIDE step's cost in torch; training compiles it to C
+        self.plan_substeps = plan_substeps(scene_config)
+        self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=compile_plan)
         self.conditional = predictor.config.kind == "cbp"
         self._cache: tuple | None = None
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
@@ -114,7 +113,7 @@ class BeliefGame(ArmGame):
         integration diverged (it did before the scene had joint speed limits, with the forearm
         spinning at tens of rad/s under random exploration torques) hold the current end
         effector instead, so no NaN can reach the replay buffer."""
-        plan = nominal_plan(self.scene, x, self.plan_steps, step=self._plan_step)
+        plan = self._plan(x)
         bad = ~torch.isfinite(plan).flatten(1).all(1)
         if bad.any():
             plan[bad] = self.scene.end_effectors(x[bad])[0][:, None].expand(-1, self.plan_steps, -1).to(plan.dtype)

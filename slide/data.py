@@ -23,8 +23,8 @@ giving 140 points per trajectory, 14,000 for 100 trajectories). At point t the p
 1 s history t-9 .. t (padded with the first state before t = 0: both arms start at rest), predict
 the human's end effector at t+1 .. t+10 and its torques at t .. t+9, and the CBP is conditioned on
 the robot's *actual* end effector at t+1 .. t+20 (what it really did, goal changes included: that
-is what makes the CBP conditional; at deployment the plan is `nominal_plan(scene, x, 20, goal)`,
-which is the same law without a goal change).
+is what makes the CBP conditional; at deployment the plan is `NominalPlan` (`nominal_plan` in
+torch), which is the same law without a goal change).
 
 Interactive mask (paper Sec. VI-B): `human_goal[:, t]` is the goal the human acts on at step t;
 the goal "changes at t" when human_goal[t] != human_goal[t-1]; step t is interactive when the goal

@@ -62,7 +62,7 @@ def make_game(method: str, training: bool = False, scene_config: SceneConfig | N
               predictor_dir: str | os.PathLike | None = None, failure_buffer: float = 0.0):
     """The game each method is trained on, on `scene_config` (default: the default scene), its
     predictor from `predictor_dir` (default: the shipped ones); `training` compiles SLIDE's nominal
-    plan (unless SLIDE_NO_COMPILE=1), which pays off over a training run but not a test."""
+    plan to C (unless SLIDE_NO_COMPILE=1; about 10 s), which pays off over a training run but not a test."""
     check_method(method)
     scene_config = scene_config or SceneConfig()
     if method == "robust-ra":

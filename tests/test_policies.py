@@ -223,23 +223,55 @@ def test_cbp_game_stays_finite_under_random_torques():
         s = game.step(s, u, lo + torch.rand(256, 2, generator=gen) * (hi - lo))
 
 
-def test_compiled_plan_step_falls_back_to_eager_loudly(scene):
+@pytest.mark.parametrize("scene_name", ["fast-robot", "viscous", "capable-human-14"])
+def test_casadi_plan_is_the_torch_rollout(scene_name):
+    """The belief game's plan (one CasADi Function of the whole rollout) against the torch rollout
+    of the same law with the same integrator, on scenes with and without drive friction and speed
+    limits, toward the closest object and toward a given one."""
+    from slide.config import scene_config
+    from slide.nominal import NominalPlan, nominal_plan
+    from slide.scene import Scene
+
+    scene = Scene(scene_config(scene_name))
+    x = scene.sample_initial_states(7, torch.Generator().manual_seed(4))
+    x[:, 2:4] += torch.randn(7, 2, generator=torch.Generator().manual_seed(5), dtype=x.dtype)  # moving arms
+    plan = NominalPlan(scene, 20, 6)
+    torch.testing.assert_close(plan(x), nominal_plan(scene, x, 20, substeps=6), rtol=0, atol=1e-9)
+    goal = torch.tensor([3, 0, 1, 2, 3, 0, 1])
+    torch.testing.assert_close(plan(x, goal), nominal_plan(scene, x, 20, goal, substeps=6), rtol=0, atol=1e-9)
+    assert plan(x[:0]).shape == (0, 20, 2)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="CasADi's shell compiler calls gcc")
+def test_compiled_plan_gives_the_virtual_machines_numbers(scene):
+    from slide import nominal
+
+    x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
+    vm = nominal.NominalPlan(scene, 3, 2)
+    compiled = nominal.NominalPlan(scene, 3, 2, jit=True)
+    assert compiled.compiled and not vm.compiled
+    torch.testing.assert_close(compiled(x), vm(x), rtol=0, atol=1e-12)
+
+
+def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
+    """With no C compiler the plan warns once and runs in CasADi's virtual machine."""
     import warnings
 
-    from slide.nominal import CompiledStep, nominal_plan, nominal_step
+    from slide import nominal
 
-    def broken_compiler(f):
-        def run(*a):
-            raise RuntimeError("no C++ compiler")
-        return run
-
-    step = CompiledStep(nominal_step(scene, 4), compiler=broken_compiler)
-    x = scene.sample_initial_states(3, torch.Generator().manual_seed(0))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        plan = nominal_plan(scene, x, 5, step=step)
-    assert sum("running it eagerly" in str(w.message) for w in caught) == 1  # warned once, not per step
-    torch.testing.assert_close(plan, nominal_plan(scene, x, 5, substeps=4), rtol=0, atol=0)
+    x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
+    vm = nominal.NominalPlan(scene, 3, 2)
+    monkeypatch.setitem(nominal.JIT_OPTIONS, "compiler", "/nonexistent/cc")
+    nominal._plan_function.cache_clear()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fallback = [nominal.NominalPlan(scene, 3, 2, jit=True) for _ in range(2)]
+        assert sum("compiling the nominal plan to C failed" in str(w.message) for w in caught) == 1
+        assert not fallback[0].compiled
+        torch.testing.assert_close(fallback[1](x), vm(x), rtol=0, atol=0)
+    finally:
+        nominal._plan_function.cache_clear()
 
 
 def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
