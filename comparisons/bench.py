@@ -127,21 +127,22 @@ def bench_plan(quick: bool) -> list[tuple[str, str]]:
 def bench_games(quick: bool) -> list[tuple[str, str]]:
     """One training env step of each game (step, observation, adversary box, margins) at the
     solver's batch; the belief games with an untrained predictor of the right shape (the cost
-    does not depend on the weights), SLIDE's plan in CasADi's virtual machine and, at full size,
-    compiled to C as in training."""
+    does not depend on the weights): scene step in torch and SLIDE's plan in CasADi's virtual
+    machine (as deployed) and, at full size, each game with both compiled to C (as in training)."""
     from slide.belief_games import BeliefGame
     from slide.games import ArmGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
     from slide.train_policy import ARM_SOLVER
 
     n = ARM_SOLVER.n_envs
-    games = [("Robust-RA (arm game)", ArmGame()),
-             ("Marginal-RA (belief game, marginal predictor)", BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")))),
-             ("SLIDE (belief game, CBP + 2 s nominal plan, CasADi virtual machine)",
-              BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp"))))]
-    if not quick:
-        games.append(("SLIDE (belief game, CBP + 2 s nominal plan, compiled to C as in training)",
-                      BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), compile_plan=True)))
+    games = []
+    for jit in (False,) if quick else (False, True):
+        how = "compiled to C, as in training" if jit else "as deployed"
+        games += [(f"Robust-RA (arm game), {how}", ArmGame(jit=jit)),
+                  (f"Marginal-RA (belief game, marginal predictor), {how}",
+                   BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=jit)),
+                  (f"SLIDE (belief game, CBP + 2 s nominal plan), {how}",
+                   BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit))]
     rows = []
     for what, game in games:
         state = game.reset(n, torch.Generator().manual_seed(0))

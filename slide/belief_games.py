@@ -43,20 +43,21 @@ class BeliefGame(ArmGame):
     obs_dim = OBS_DIM + BELIEF_DIM
 
     def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
-                 reset: ResetConfig = ResetConfig(), compile_plan: bool = False, failure_buffer: float = 0.0):
-        super().__init__(scene_config, reset, failure_buffer)
+                 reset: ResetConfig = ResetConfig(), jit: bool = False, failure_buffer: float = 0.0):
+        """`jit` compiles the scene step and the nominal plan to C (training)."""
+        super().__init__(scene_config, reset, failure_buffer, jit)
         self.predictor = predictor.eval().requires_grad_(False)
         self.hist = predictor.config.history_steps
         self.plan_steps = predictor.config.plan_steps
-        # the 2 s plan was most of a SLIDE step's cost in torch; training compiles it to C
+        # the 2 s plan was most of a SLIDE step's cost in torch
         self.plan_substeps = plan_substeps(scene_config)
-        self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=compile_plan)
+        self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=jit)
         self.conditional = predictor.config.kind == "cbp"
         self._cache: tuple | None = None
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
-    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, compile_plan: bool = False,
+    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, jit: bool = False,
                    scene_config: SceneConfig = SceneConfig(), failure_buffer: float = 0.0) -> "BeliefGame":
         """The method's belief game on `scene_config`, with that scene's predictor from `directory`."""
         from .train_predictor import load_predictor
@@ -64,7 +65,7 @@ class BeliefGame(ArmGame):
         kind = PREDICTOR_FOR[method]
         game = ArmGame(scene_config)  # for the scene the checkpoint is checked against
         predictor = load_predictor(Path(directory) / f"{kind}.pt", game.scene, kind)
-        return cls(predictor, scene_config, compile_plan=compile_plan, failure_buffer=failure_buffer)
+        return cls(predictor, scene_config, jit=jit, failure_buffer=failure_buffer)
 
     def config_dict(self) -> dict:
         return super().config_dict() | {"predictor": self.predictor.config.to_dict(),

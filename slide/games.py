@@ -15,7 +15,7 @@ import torch
 from safefilters.arm import TORCH_OPS, limit_speed
 
 from .config import SceneConfig
-from .scene import OBS_DIM, STATE_DIM, Scene
+from .scene import OBS_DIM, STATE_DIM, CompiledSceneStep, Scene
 
 Tensor = torch.Tensor
 # rejection-sampling candidates per reset state and round: a training step resets a few envs, and
@@ -45,10 +45,11 @@ class ArmGame:
     adversary_action_dim = 2
 
     def __init__(self, scene_config: SceneConfig = SceneConfig(), reset: ResetConfig = ResetConfig(),
-                 failure_buffer: float = 0.0):
+                 failure_buffer: float = 0.0, jit: bool = False):
         """`failure_buffer` (m) counts arms closer than this as failed in the game (g = buffer −
         capsule distance), so a policy learns to keep that clearance; the scene's own collision
-        test, which every evaluation uses, is unchanged."""
+        test, which every evaluation uses, is unchanged. `jit` steps the scene through one CasADi
+        Function compiled to C (training: same numbers to rounding, several times faster)."""
         if not (failure_buffer >= 0 and math.isfinite(failure_buffer)):
             raise ValueError(f"failure_buffer must be a finite distance >= 0 (m), got {failure_buffer}")
         self.scene = Scene(scene_config)
@@ -56,6 +57,7 @@ class ArmGame:
         self.failure_buffer = float(failure_buffer)
         self.max_steps = scene_config.steps
         self._broad_scene = Scene(_broad(scene_config, reset))
+        self._step = CompiledSceneStep(scene_config) if jit else self.scene.step
 
     def config_dict(self) -> dict:
         return {"game": type(self).__name__, "scene": self.scene.config.to_dict(), "reset": asdict(self.reset_config),
@@ -81,7 +83,7 @@ class ArmGame:
         return x
 
     def step(self, state: Tensor, u_robot: Tensor, u_adv: Tensor) -> Tensor:
-        return self.scene.step(state, u_robot.double(), u_adv.double())
+        return self._step(state, u_robot.double(), u_adv.double())
 
     def observe(self, state: Tensor) -> Tensor:
         return self.scene.observe(state[:, :STATE_DIM]).float()

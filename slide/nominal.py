@@ -10,7 +10,6 @@ definition, and the arm's one RK4 integrator.
 from __future__ import annotations
 
 import functools
-import warnings
 from typing import Callable
 
 import casadi as ca
@@ -20,6 +19,7 @@ import torch
 from safefilters.arm import ArmParams, CasadiArm
 from safefilters.computed_torque import CasadiComputedTorque, PDGains, torch_computed_torque
 
+from .casadi_batch import BatchedFunction, build_function
 from .scene import Scene, check_state
 
 Tensor = torch.Tensor
@@ -78,15 +78,11 @@ def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None
     return torch.stack(out, dim=1)
 
 
-JIT_OPTIONS = {"flags": ["-O2"], "verbose": False}  # CasADi's shell compiler (gcc by default)
-
-
 @functools.lru_cache(maxsize=None)
 def _plan_function(robot: ArmParams, gains: PDGains, dt: float, substeps: int, steps: int,
                    jit: bool) -> tuple[ca.Function, bool]:
     """(x (4), target (2)) -> end effector (2, steps) after each period under the nominal law, as
-    one unrolled SX Function; with `jit`, compiled to C (about 10 s, once per process). Returns
-    the Function and whether it was compiled."""
+    one unrolled SX Function; with `jit`, compiled to C (about 10 s, once per process)."""
     arm = CasadiArm(robot)
     law = CasadiComputedTorque(robot, gains).function
     period = arm.rk4_step(dt, substeps)
@@ -95,41 +91,23 @@ def _plan_function(robot: ArmParams, gains: PDGains, dt: float, substeps: int, s
     for _ in range(steps):
         xk = period(xk, law(xk, target))
         ee.append(arm.end_effector(xk))
-    out = ca.cse(ca.horzcat(*ee))
-    if jit:
-        try:
-            opts = {"jit": True, "compiler": "shell", "jit_options": dict(JIT_OPTIONS)}
-            return ca.Function("nominal_plan_c", [x, target], [out], opts), True
-        except Exception as e:  # noqa: BLE001 (no C compiler, say: fall back, loudly)
-            warnings.warn(f"compiling the nominal plan to C failed ({type(e).__name__}: {e}); running it in "
-                          "CasADi's virtual machine (about 6x slower, same numbers)", RuntimeWarning, stacklevel=3)
-    return ca.Function("nominal_plan", [x, target], [out]), False
+    return build_function("nominal_plan", [x, target], [ca.horzcat(*ee)], jit)
 
 
 class NominalPlan:
     """The nominal plan (as `nominal_plan`, to rounding) as one CasADi Function of the whole
     rollout, evaluated for the batch in one mapped call: per env about 300 us in CasADi's virtual
-    machine and 50 us compiled to C (`jit`), against 2.5 ms in eager torch and 0.44 ms with
-    torch.compile at 128 envs (`make bench`). Without a C compiler `jit` warns and runs uncompiled."""
+    machine and 60 us compiled to C (`jit`), against 2.5 ms in eager torch and 0.44 ms with
+    torch.compile at 128 envs (`slide bench`). Without a C compiler `jit` warns and runs uncompiled."""
 
     def __init__(self, scene: Scene, steps: int, substeps: int | None = None, jit: bool = False):
         c = scene.config
         self.scene, self.steps = scene, steps
-        self.function, self.compiled = _plan_function(c.robot, c.robot_gains, c.dt, substeps or c.substeps,
-                                                      steps, jit)
-        self._mapped: dict[int, ca.Function] = {}
+        function, self.compiled = _plan_function(c.robot, c.robot_gains, c.dt, substeps or c.substeps, steps, jit)
+        self._batched = BatchedFunction(function)
 
     def __call__(self, x: Tensor, goal: Tensor | None = None) -> Tensor:
         """Robot end-effector positions (B, steps, 2) toward `goal` (default: the closest object)."""
         if goal is None:
             goal = closest_object(self.scene, x)
-        n = x.shape[0]
-        if n == 0:
-            return torch.zeros(0, self.steps, 2, dtype=torch.float64)
-        f = self._mapped.get(n)
-        if f is None:
-            f = self._mapped[n] = self.function.map(n, "serial")
-        xr = x[:, :4].detach().to(torch.float64).numpy()
-        target = self.scene.objects[goal].to(torch.float64).numpy()
-        out = np.asarray(f(xr.T, target.T))  # (2, n * steps), item-major
-        return torch.from_numpy(out.reshape(2, n, self.steps).transpose(1, 2, 0).copy())
+        return self._batched(x[:, :4], self.scene.objects[goal]).transpose(1, 2)

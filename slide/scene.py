@@ -6,12 +6,16 @@ Margins follow the paper and ISAACS: target l(x) <= 0 when the robot's end effec
 """
 from __future__ import annotations
 
+import functools
+
+import casadi as ca
 import numpy as np
 import torch
 
-from safefilters.arm import TorchArm
+from safefilters.arm import CasadiArm, TorchArm
 from safefilters.geometry import segment_distance
 
+from .casadi_batch import BatchedFunction, build_function
 from .config import SceneConfig
 
 Tensor = torch.Tensor
@@ -165,3 +169,28 @@ class Scene:
             if todo.numel() == 0:
                 return out
         raise RuntimeError("could not sample collision-free initial states; check init ranges in SceneConfig")
+
+
+@functools.lru_cache(maxsize=None)
+def _step_function(config: SceneConfig, jit: bool) -> tuple[ca.Function, bool]:
+    """(x (8), u_robot (2), u_human (2)) -> x⁺ (8): `Scene.step` as one SX Function (each arm with
+    its own drives and the same RK4 as `TorchArm.step`); with `jit`, compiled to C."""
+    x, u_r, u_h = ca.SX.sym("x", 8), ca.SX.sym("u_robot", 2), ca.SX.sym("u_human", 2)
+    out = []
+    for params, xa, u in ((config.robot, x[:4], u_r), (config.human, x[4:], u_h)):
+        lo, hi = ca.DM(params.torque_low), ca.DM(params.torque_high)
+        out.append(CasadiArm(params).rk4_step(config.dt, config.substeps)(xa, ca.fmin(ca.fmax(u, lo), hi)))
+    return build_function("scene_step", [x, u_r, u_h], [ca.vertcat(*out)], jit)
+
+
+class CompiledSceneStep:
+    """`Scene.step` (to rounding) as one mapped CasADi Function, compiled to C with `jit` (about
+    10 s, once per process; warns and runs uncompiled without a C compiler). Training loops use it:
+    at 128 envs it replaces 32 derivative evaluations of small-tensor torch ops (`slide bench`)."""
+
+    def __init__(self, config: SceneConfig, jit: bool = True):
+        function, self.compiled = _step_function(config, jit)
+        self._batched = BatchedFunction(function)
+
+    def __call__(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
+        return self._batched(x, u_robot, u_human)[:, :, 0]

@@ -61,16 +61,17 @@ def check_method(method: str) -> str:
 def make_game(method: str, training: bool = False, scene_config: SceneConfig | None = None,
               predictor_dir: str | os.PathLike | None = None, failure_buffer: float = 0.0):
     """The game each method is trained on, on `scene_config` (default: the default scene), its
-    predictor from `predictor_dir` (default: the shipped ones); `training` compiles SLIDE's nominal
-    plan to C (unless SLIDE_NO_COMPILE=1; about 10 s), which pays off over a training run but not a test."""
+    predictor from `predictor_dir` (default: the shipped ones); `training` compiles the scene step
+    and SLIDE's nominal plan to C (unless SLIDE_NO_COMPILE=1; about 10 s each), which pays off over
+    a training run but not a test."""
     check_method(method)
     scene_config = scene_config or SceneConfig()
+    jit = training and os.environ.get("SLIDE_NO_COMPILE") != "1"
     if method == "robust-ra":
-        return ArmGame(scene_config, failure_buffer=failure_buffer)
+        return ArmGame(scene_config, failure_buffer=failure_buffer, jit=jit)
     from .belief_games import PREDICTOR_DIR, BeliefGame  # Marginal-RA and SLIDE need the trained predictors
 
-    compile_plan = training and method == "slide" and os.environ.get("SLIDE_NO_COMPILE") != "1"
-    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, compile_plan, scene_config, failure_buffer)
+    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, jit, scene_config, failure_buffer)
 
 
 def train_command(method: str) -> str:

@@ -257,17 +257,17 @@ def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
     """With no C compiler the plan warns once and runs in CasADi's virtual machine."""
     import warnings
 
-    from slide import nominal
+    from slide import casadi_batch, nominal
 
     x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
     vm = nominal.NominalPlan(scene, 3, 2)
-    monkeypatch.setitem(nominal.JIT_OPTIONS, "compiler", "/nonexistent/cc")
+    monkeypatch.setitem(casadi_batch.JIT_OPTIONS, "compiler", "/nonexistent/cc")
     nominal._plan_function.cache_clear()
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             fallback = [nominal.NominalPlan(scene, 3, 2, jit=True) for _ in range(2)]
-        assert sum("compiling the nominal plan to C failed" in str(w.message) for w in caught) == 1
+        assert sum("compiling nominal_plan to C failed" in str(w.message) for w in caught) == 1
         assert not fallback[0].compiled
         torch.testing.assert_close(fallback[1](x), vm(x), rtol=0, atol=0)
     finally:
@@ -420,3 +420,23 @@ def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(t
     assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous",
                  "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "o2")]) == 2
     assert "different scene" in (err := capsys.readouterr().err) and "--predictors DIR" in err
+
+
+@pytest.mark.parametrize("scene_name", ["fast-robot", "speed-limited", "capable-human-14"])
+def test_compiled_scene_step_is_the_torch_step(scene_name):
+    """The training games' scene step (one CasADi Function, each arm with its own drives) against
+    `Scene.step` in torch, torques beyond the boxes included (both clip them)."""
+    from slide.config import scene_config
+    from slide.scene import CompiledSceneStep, Scene
+
+    config = scene_config(scene_name)
+    scene, gen = Scene(config), torch.Generator().manual_seed(6)
+    x = scene.sample_initial_states(9, gen)
+    x[:, [2, 3, 6, 7]] += 3 * torch.randn(9, 4, generator=gen, dtype=x.dtype)
+    u_r, u_h = 30 * torch.randn(9, 2, generator=gen), 30 * torch.randn(9, 2, generator=gen)
+    step = CompiledSceneStep(config, jit=False)
+    for _ in range(5):
+        x_next = scene.step(x, u_r, u_h)
+        torch.testing.assert_close(step(x, u_r, u_h), x_next, rtol=0, atol=1e-10)
+        x = x_next
+    assert step(x[:0], u_r[:0], u_h[:0]).shape == (0, 8)

@@ -1,0 +1,52 @@
+"""CasADi Functions evaluated for a whole torch batch in one mapped call, optionally compiled to C.
+
+Training loops step thousands of small batches, where torch spends its time dispatching tiny ops,
+not computing. One SX Function of the whole computation (the same equations, from the backend-
+generic definitions in `safefilters.arm` and `safefilters.computed_torque`), mapped over the batch,
+removes that overhead; compiled to C by CasADi's JIT it is faster again (`slide bench`).
+"""
+from __future__ import annotations
+
+import warnings
+
+import casadi as ca
+import numpy as np
+import torch
+
+JIT_OPTIONS = {"flags": ["-O2"], "verbose": False}  # CasADi's shell compiler (gcc by default)
+
+
+def build_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX], jit: bool) -> tuple[ca.Function, bool]:
+    """The SX Function (common subexpressions merged) and whether it was compiled to C. With `jit`
+    and no working C compiler it warns and returns the uncompiled Function (same numbers, slower)."""
+    outputs = [ca.cse(o) for o in outputs]
+    if jit:
+        try:
+            opts = {"jit": True, "compiler": "shell", "jit_options": dict(JIT_OPTIONS)}
+            return ca.Function(name, inputs, outputs, opts), True
+        except Exception as e:  # noqa: BLE001 (no C compiler, say: fall back, loudly)
+            warnings.warn(f"compiling {name} to C failed ({type(e).__name__}: {e}); running it in CasADi's "
+                          "virtual machine (several times slower, same numbers)", RuntimeWarning, stacklevel=3)
+    return ca.Function(name, inputs, outputs), False
+
+
+class BatchedFunction:
+    """Calls a single-output CasADi Function of column vectors on (B, n_i) float64 tensors, mapped over
+    the batch (one map per batch size, cached), returning the output's columns as (B, rows, cols)."""
+
+    def __init__(self, function: ca.Function):
+        if function.n_out() != 1:
+            raise ValueError(f"{function.name()} must have one output, has {function.n_out()}")
+        self.function = function
+        self.rows, self.cols = function.size1_out(0), function.size2_out(0)
+        self._mapped: dict[int, ca.Function] = {}
+
+    def __call__(self, *args: torch.Tensor) -> torch.Tensor:
+        n = args[0].shape[0]
+        if n == 0:
+            return torch.zeros(0, self.rows, self.cols, dtype=torch.float64)
+        f = self._mapped.get(n)
+        if f is None:
+            f = self._mapped[n] = self.function.map(n, "serial")
+        out = np.asarray(f(*(a.detach().to(torch.float64).numpy().T for a in args)))  # (rows, n * cols)
+        return torch.from_numpy(out.reshape(self.rows, n, self.cols).transpose(1, 0, 2).copy())
