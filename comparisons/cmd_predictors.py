@@ -84,7 +84,9 @@ def train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=t.batch_size)
     p.add_argument("--lr", type=float, default=t.lr)
     p.add_argument("--patience", type=int, default=t.patience)
-    p.add_argument("--max-minutes", type=float, default=t.max_minutes)
+    p.add_argument("--max-minutes", type=float, default=t.max_minutes,
+                   help="optional wall-time cap (default none: training stops by epochs or patience, "
+                        "the same on every machine)")
     p.add_argument("--seed", type=int, default=t.seed)
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (1: small matrices gain little from more, and cores are shared)")

@@ -23,6 +23,8 @@ from slide.train_predictor import TrainConfig
 # Fallback rates (whole-run gradient steps per second, one thread, 2-core machine) for when no
 # shipped meta.json records a measured one; each is the measured rate of an earlier run.
 FALLBACK_STEPS_PER_S = {"robust-ra": 25.0, "marginal-ra": 14.0, "slide": 10.0}
+FALLBACK_EPOCH_S = 30.0  # a predictor epoch of 378,000 points, likewise measured
+PREDICTORS = Path("paper_results/checkpoints/predictors")
 
 
 @dataclass
@@ -43,9 +45,18 @@ def policy_rate(method: str) -> float:
         return FALLBACK_STEPS_PER_S[method]
 
 
+def predictor_epoch_s() -> float:
+    """Measured seconds per epoch of the shipped CBP, else the fallback."""
+    try:
+        m = json.loads((PREDICTORS / "cbp.meta.json").read_text())["metrics"]
+        return float(m["wall_time_s"]) / int(m["epochs_run"])
+    except (OSError, KeyError, ValueError, ZeroDivisionError):
+        return FALLBACK_EPOCH_S
+
+
 def plan_stages(run_root: Path, data: Path) -> list[Stage]:
     slide = [sys.executable, "-m", "comparisons.cli"]
-    predictor_s = TrainConfig().max_minutes * 60  # each predictor stops at its cap or earlier
+    predictor_s = TrainConfig().epochs * predictor_epoch_s()  # each predictor stops at its epochs or earlier
     stages = [Stage("data", slide + ["data", "--trajectories", "3000", "--seed", "0", "--out", str(data)],
                     estimate_s=30)]
     for kind in ("marginal", "cbp"):

@@ -2,7 +2,7 @@
 
 Adam on minibatches, a validation split by trajectory (points of one trajectory are strongly
 correlated, so they never straddle the split), early stopping on the validation loss (the best
-state is kept), a learning-rate halving on plateaus and a wall-time cap. The checkpoint holds the
+state is kept), a learning-rate halving on plateaus and an optional wall-time cap. The checkpoint holds the
 weights with the normalisation statistics, the predictor and training configs, the scene and data
 configs, the metrics and the wall time; it is written atomically.
 """
@@ -30,13 +30,15 @@ DEFAULT_DATA = "runs/data/train.pt"
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 60
+    # 30: what the shipped CBP ran (the shipped predictors stopped at the former default, a 15-min
+    # wall-time cap, after 33 and 30 epochs); a count, not a clock, so every machine trains the same
+    epochs: int = 30
     batch_size: int = 512
     lr: float = 1e-3
     val_fraction: float = 0.1
     patience: int = 6  # epochs without a better validation loss before stopping
     lr_patience: int = 2  # epochs without improvement before halving the learning rate
-    max_minutes: float = 15.0  # wall-time cap on training
+    max_minutes: float | None = None  # optional wall-time cap (the result then depends on the machine)
     seed: int = 0
 
 
@@ -125,7 +127,7 @@ def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
         if since_best >= cfg.patience:
             stop_reason = f"early stop (no better validation loss for {cfg.patience} epochs)"
             break
-        if time.time() - t0 > 60 * cfg.max_minutes:
+        if cfg.max_minutes is not None and time.time() - t0 > 60 * cfg.max_minutes:
             stop_reason = f"wall-time cap ({cfg.max_minutes} min)"
             break
     bar.close()

@@ -206,6 +206,14 @@ def test_tiny_training_reduces_loss(tiny_data):
     h = metrics["history"]
     assert len(h) == 3 and h[-1]["train_loss"] < h[0]["train_loss"]
     assert metrics["val_trajectories"] == 1 and metrics["train_points"] == 5 * 140
+    assert metrics["stop_reason"] == "max epochs"  # no clock by default: every machine trains the same
+
+
+def test_optional_wall_time_cap_stops_after_the_epoch_that_passes_it(tiny_data):
+    assert TrainConfig().max_minutes is None
+    _, metrics = train_predictor(tiny_data, "marginal", TrainConfig(epochs=3, batch_size=128, max_minutes=0.0),
+                                 progress=False, log=None)
+    assert len(metrics["history"]) == 1 and metrics["stop_reason"] == "wall-time cap (0.0 min)"
 
 
 def test_cli_end_to_end(tmp_path, monkeypatch):
