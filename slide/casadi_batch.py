@@ -7,6 +7,10 @@ removes that overhead; compiled to C by CasADi's JIT it is faster again (`slide 
 """
 from __future__ import annotations
 
+import atexit
+import functools
+import shutil
+import tempfile
 import warnings
 
 import casadi as ca
@@ -16,13 +20,24 @@ import torch
 JIT_OPTIONS = {"flags": ["-O2"], "verbose": False}  # CasADi's shell compiler (gcc by default)
 
 
+@functools.lru_cache(maxsize=None)
+def _jit_directory() -> str:
+    """This process's folder for the generated C and shared objects, removed at exit (CasADi would
+    otherwise write them into the working directory)."""
+    path = tempfile.mkdtemp(prefix="slide-jit-")
+    atexit.register(shutil.rmtree, path, True)
+    return path
+
+
 def build_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX], jit: bool) -> tuple[ca.Function, bool]:
     """The SX Function (common subexpressions merged) and whether it was compiled to C. With `jit`
     and no working C compiler it warns and returns the uncompiled Function (same numbers, slower)."""
     outputs = [ca.cse(o) for o in outputs]
     if jit:
         try:
-            opts = {"jit": True, "compiler": "shell", "jit_options": dict(JIT_OPTIONS)}
+            # the folder goes at exit, so CasADi need not clean up (it would warn about a removed folder)
+            opts = {"jit": True, "jit_cleanup": False, "compiler": "shell",
+                    "jit_options": {**JIT_OPTIONS, "directory": _jit_directory(), "cleanup": False}}
             return ca.Function(name, inputs, outputs, opts), True
         except Exception as e:  # noqa: BLE001 (no C compiler, say: fall back, loudly)
             warnings.warn(f"compiling {name} to C failed ({type(e).__name__}: {e}); running it in CasADi's "

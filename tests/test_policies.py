@@ -243,14 +243,19 @@ def test_casadi_plan_is_the_torch_rollout(scene_name):
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="CasADi's shell compiler calls gcc")
-def test_compiled_plan_gives_the_virtual_machines_numbers(scene):
+def test_compiled_plan_gives_the_virtual_machines_numbers(scene, tmp_path, monkeypatch):
+    """... and writes nothing into the working directory."""
     from slide import nominal
+
+    monkeypatch.chdir(tmp_path)
+    nominal._plan_function.cache_clear()  # compile here, not in an earlier test's process state
 
     x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
     vm = nominal.NominalPlan(scene, 3, 2)
     compiled = nominal.NominalPlan(scene, 3, 2, jit=True)
     assert compiled.compiled and not vm.compiled
     torch.testing.assert_close(compiled(x), vm(x), rtol=0, atol=1e-12)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
