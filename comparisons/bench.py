@@ -161,6 +161,35 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
+def bench_collect(quick: bool) -> list[tuple[str, str]]:
+    """One training env step as the solver takes it (act uniformly, step, observe, store, reset the
+    finished envs) on Marginal-RA's belief game compiled as in training: resets one call per env
+    step against the reset pool (SolverConfig.reset_pool)."""
+    from dataclasses import replace
+
+    from slide.belief_games import BeliefGame
+    from slide.predictors import BehaviorPredictor, PredictorConfig
+    from slide.reach_avoid.solver import ReachAvoidSolver
+    from slide.train_policy import ARM_SOLVER
+
+    game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=not quick)
+    rows, base = [], None
+    for pool in (0, ARM_SOLVER.reset_pool or 1024):
+        solver = ReachAvoidSolver(game, replace(ARM_SOLVER, reset_pool=pool, buffer_size=20_000))
+        solver._init_training()
+        for _ in range(3 if quick else 20):  # past the first episodes' ends
+            solver._collect(None)
+        n = 3 if quick else 150
+        t = time.perf_counter()
+        for _ in range(n):
+            solver._collect(None)
+        dt = (time.perf_counter() - t) / n
+        base = base or dt
+        rows.append((f"solver env step, Marginal-RA game, {ARM_SOLVER.n_envs} envs, reset_pool {pool}",
+                     f"{dt * 1e3:.1f} ms/step ({base / dt:.2f}x the per-step resets)"))
+    return rows
+
+
 def bench_shield(quick: bool) -> list[tuple[str, str]]:
     """The rollout shield around the shipped Robust-RA policy (1 s imagined, 9 x 9 candidates), per
     item against the bare policy: as deployed (margin 0; the share flagged is printed) and with
@@ -217,6 +246,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Reach-avoid solver", bench_solver),
     ("SLIDE's nominal plan", bench_plan),
     ("Training games", bench_games),
+    ("Training env steps", bench_collect),
     ("Rollout shield", bench_shield),
     ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),
 ]

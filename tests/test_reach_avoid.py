@@ -675,9 +675,30 @@ def test_an_acting_ema_plays_the_mean_rows_and_at_rate_one_is_the_robot():
         tiny_config(ema_robot_acts=True).validate()
 
 
-def test_resume_reproduces_an_uninterrupted_run(tmp_path):
+def test_reset_pool_hands_out_game_resets_in_order():
+    """The pool's states are game.reset's rows, a pool at a time, in order, whatever the demand;
+    their cached observation and margins are the game's."""
     game = DoubleIntegratorGame()
-    cfg = tiny_config()
+    s = ReachAvoidSolver(game, tiny_config(reset_pool=5))
+    s._init_training()
+    gen = torch.Generator()
+    gen.set_state(s.env_rng.get_state())
+    ref = torch.cat([game.reset(5, gen) for _ in range(4)])
+    got = [s._fresh_states(k) for k in (2, 3, 4, 7)]  # the last needs two refills
+    torch.testing.assert_close(torch.cat([g[0] for g in got]), ref[:16], rtol=0, atol=0)
+    states, (obs, l, g, lo, hi) = got[-1]
+    torch.testing.assert_close(obs, game.observe(states).float())
+    torch.testing.assert_close(l, game.target_margin(states).float())
+    torch.testing.assert_close(g, game.failure_margin(states).float())
+    assert s._pool[0].shape[0] == 4
+    with pytest.raises(ValueError, match="reset_pool"):
+        tiny_config(reset_pool=-1).validate()
+
+
+@pytest.mark.parametrize("reset_pool", [0, 5])
+def test_resume_reproduces_an_uninterrupted_run(tmp_path, reset_pool):
+    game = DoubleIntegratorGame()
+    cfg = tiny_config(reset_pool=reset_pool)
     straight = ReachAvoidSolver(game, cfg)
     rec_a = straight.train(progress=False)
     ck = tmp_path / "run.pt"

@@ -88,6 +88,11 @@ class SolverConfig:
     activation: str = "relu"
     # data collection
     n_envs: int = 256  # environments stepped together as one batch
+    # fresh states for finished environments come from a pool that one batched game.reset (and one
+    # batched observation) refills this many at a time, not from a small call every env step (a
+    # reset's rejection sampling is op-overhead-bound: 16 ms for 1 state, about as long as for 1024
+    # on the arm game). 0 = a reset call per env step, the stream of runs from before the pool.
+    reset_pool: int = 0
     buffer_size: int = 1_000_000  # transitions kept (ring buffer)
     learning_starts: int = 10_000  # transitions with uniform-random actions before the first update
     updates_per_iter: int = 1  # gradient steps per batched environment step (n_envs transitions)
@@ -240,7 +245,7 @@ class SolverConfig:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ["learning_starts", "pretrain_robot_steps", "pretrain_adversary_steps",
-                     "alternate_steps", "eval_steps", "checkpoint_every", "select_envs"]:
+                     "alternate_steps", "eval_steps", "checkpoint_every", "select_envs", "reset_pool"]:
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
@@ -511,6 +516,7 @@ class ReachAvoidSolver:
                 "done": ((), torch.bool), "mean_row": ((), torch.bool)}
         self.buffer = ReplayBuffer(c.buffer_size, spec, device=c.device)
         self.env_state = self.game.reset(c.n_envs, self.env_rng).to(dev)
+        self._pool: list[Tensor] | None = None  # game states, then their observation, margins and box
         self.env_t = torch.zeros(c.n_envs, dtype=torch.long, device=dev)
         self.env_adv = torch.full((c.n_envs,), -1, dtype=torch.long, device=dev)
         self._chunk = self._new_chunk()
@@ -523,17 +529,36 @@ class ReachAvoidSolver:
                 "adversary_loss": 0.0, "n_adversary": 0, "episodes": 0, "successes": 0,
                 "failures": 0, "timeouts": 0, "q_mean": 0.0, "greedy_share": 0.0}
 
-    def _refresh_cache(self, rows: Tensor | None = None) -> None:
-        """Observation, margins and adversary box of the current env states (all rows or some)."""
-        s = self.env_state if rows is None else self.env_state[rows]
+    def _cache_rows(self, s: Tensor) -> list[Tensor]:
+        """Observation, margins and adversary box of game states s, as the solver caches them."""
         new = [self.game.observe(s), self.game.target_margin(s), self.game.failure_margin(s),
                *self.game.adversary_box(s)]
-        new = [t.to(self.device, torch.float32) for t in new]
+        return [t.to(self.device, torch.float32).clone() for t in new]
+
+    def _refresh_cache(self, rows: Tensor | None = None, new: list[Tensor] | None = None) -> None:
+        """Cache the observation, margins and adversary box of the current env states (all rows or
+        some; `new`: those rows' values, already computed)."""
+        if new is None:
+            new = self._cache_rows(self.env_state if rows is None else self.env_state[rows])
         if rows is None:
-            self._obs, self._l, self._g, self._low, self._high = [t.clone() for t in new]
+            self._obs, self._l, self._g, self._low, self._high = new
         else:
             for buf, t in zip((self._obs, self._l, self._g, self._low, self._high), new):
                 buf[rows] = t
+
+    def _fresh_states(self, k: int) -> tuple[Tensor, list[Tensor] | None]:
+        """k fresh game states for finished environments, with their cache rows when they come from
+        the pool (SolverConfig.reset_pool: game.reset's rows in order, refilled a pool at a time)."""
+        c = self.cfg
+        if c.reset_pool == 0:
+            return self.game.reset(k, self.env_rng).to(self.device), None
+        while self._pool is None or self._pool[0].shape[0] < k:
+            s = self.game.reset(c.reset_pool, self.env_rng).to(self.device)
+            new = [s, *self._cache_rows(s)]
+            self._pool = new if self._pool is None else [torch.cat(pair) for pair in zip(self._pool, new)]
+        taken = [t[:k] for t in self._pool]
+        self._pool = [t[k:] for t in self._pool]
+        return taken[0], taken[1:]
 
     def _adv_to_full(self, a_unit: Tensor, low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
         """Squashed adversary output -> (physical action in its per-state box, critic-normalised)."""
@@ -613,9 +638,10 @@ class ReachAvoidSolver:
         rows = done.nonzero().squeeze(-1)
         if rows.numel():
             self.env_state = self.env_state.clone()
-            self.env_state[rows] = game.reset(int(rows.numel()), self.env_rng).to(self.device)
+            fresh, cache_rows = self._fresh_states(int(rows.numel()))
+            self.env_state[rows] = fresh
             self.env_t[rows] = 0
-            self._refresh_cache(rows)
+            self._refresh_cache(rows, cache_rows)
             if phase == "alt_robot":
                 self._draw_adversaries(rows)
         self.env_steps += n
@@ -1044,6 +1070,7 @@ class ReachAvoidSolver:
             sd["train"] = {
                 "rng": self.rng.get_state(), "env_rng": self.env_rng.get_state(),
                 "env_state": self.env_state, "env_t": self.env_t, "env_adv": self.env_adv,
+                "reset_pool": self._pool,
                 "chunk": dict(self._chunk), "last_eval": json.dumps(self._last_eval),
                 "buffer": self.buffer.state_dict() if self.cfg.checkpoint_buffer else None,
             }
@@ -1118,6 +1145,7 @@ class ReachAvoidSolver:
             self.rng.set_state(tr["rng"])
             self.env_rng.set_state(tr["env_rng"])
             self.env_state, self.env_t, self.env_adv = tr["env_state"], tr["env_t"], tr["env_adv"]
+            self._pool = tr.get("reset_pool")  # absent in checkpoints from before the pool
             self._chunk = dict(tr["chunk"])
             self._last_eval = json.loads(tr["last_eval"])
             self.buffer.load_state_dict(tr["buffer"])
