@@ -184,9 +184,9 @@ def _step_function(config: SceneConfig, jit: bool) -> tuple[ca.Function, bool]:
 
 
 class CompiledSceneStep:
-    """`Scene.step` (to rounding) as one mapped CasADi Function, compiled to C with `jit` (about
-    10 s, once per process; warns and runs uncompiled without a C compiler). Training loops use it:
-    at 128 envs it replaces 32 derivative evaluations of small-tensor torch ops (`slide bench`)."""
+    """`Scene.step` (to rounding) as one mapped CasADi Function, compiled to C with `jit` (a second
+    or two, once per process; warns and runs uncompiled without a C compiler). Training loops use
+    it: at 128 envs it replaces 32 derivative evaluations of small-tensor torch ops (`slide bench`)."""
 
     def __init__(self, config: SceneConfig, jit: bool = True):
         function, self.compiled = _step_function(config, jit)
