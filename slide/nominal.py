@@ -3,7 +3,7 @@
 `NominalController` evaluates the law through the mapped CasADi Function (the deployed baseline).
 The robot's future end-effector plan that the conditional predictor is conditioned on rolls the
 same law out: `NominalPlan` as one CasADi Function of the whole 2 s rollout, mapped over the batch
-(the belief games use it: 8x faster than the torch rollout at 128 envs, 40x compiled to C), and
+(the belief games use it: about 6x faster than the torch rollout at 128 envs, 20x compiled to C), and
 `nominal_plan` in torch (the reference, and for figures). Both use `computed_torque_law`, the one
 definition, and the arm's one RK4 integrator.
 """
@@ -96,8 +96,8 @@ def _plan_function(robot: ArmParams, gains: PDGains, dt: float, substeps: int, s
 
 class NominalPlan:
     """The nominal plan (as `nominal_plan`, to rounding) as one CasADi Function of the whole
-    rollout, evaluated for the batch in one mapped call: per env about 300 us in CasADi's virtual
-    machine and 60 us compiled to C (`jit`, about 10 s once per process), against 2.5 ms for the
+    rollout, evaluated for the batch in one mapped call: per env about 240 us in CasADi's virtual
+    machine and 60 us compiled to C (`jit`, about 10 s once per process), against 1.4 ms for the
     torch rollout at 128 envs (`slide bench`). Without a C compiler `jit` warns and runs uncompiled."""
 
     def __init__(self, scene: Scene, steps: int, substeps: int | None = None, jit: bool = False):

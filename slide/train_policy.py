@@ -40,7 +40,7 @@ ARM_SOLVER = SolverConfig(
     # (Robust-RA, seed 1) although the robot won 70% of rollouts; with it 74%, no start state with
     # V <= 0 collided, and collisions fell from 6.8% to 5.5% (pilot, 1000 trials, seed 1)
     terminal_margin=0.05,
-    # fresh states a pool at a time: 7.5 ms less per 128-env step of the belief game (slide bench)
+    # fresh states a pool at a time: the solver's 128-env step of the belief game 1.6x faster (slide bench)
     reset_pool=1024,
 )
 # One schedule for all three methods, so their tables compare policies trained equally long. The
