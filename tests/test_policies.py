@@ -244,7 +244,8 @@ def test_casadi_plan_is_the_torch_rollout(scene_name):
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="CasADi's shell compiler calls gcc")
 def test_compiled_plan_gives_the_virtual_machines_numbers(scene, tmp_path, monkeypatch):
-    """... and writes nothing into the working directory."""
+    """Compiled to C, the plan gives the virtual machine's numbers and writes nothing into the
+    working directory."""
     from slide import nominal
 
     monkeypatch.chdir(tmp_path)
