@@ -10,7 +10,6 @@ definition, and the arm's one RK4 integrator.
 from __future__ import annotations
 
 import functools
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -44,36 +43,22 @@ class NominalController:
         return self.law(x[:, :4].numpy(), target.numpy())
 
 
-PlanStep = Callable[[Tensor, Tensor], Tensor]  # (robot joint state (B, 4), target (B, 2)) -> next state
-
-
-def nominal_step(scene: Scene, substeps: int | None = None) -> PlanStep:
-    """One control period of the robot under the nominal law, the human ignored."""
-    c = scene.config
-    substeps = substeps or c.substeps
-
-    def step(xr: Tensor, target: Tensor) -> Tensor:
-        u = torch_computed_torque(c.robot, c.robot_gains, xr, target)
-        return scene.robot.step(xr, u, c.dt, substeps)
-
-    return step
-
-
 def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None,
-                 substeps: int | None = None, step: PlanStep | None = None) -> Tensor:
+                 substeps: int | None = None) -> Tensor:
     """Robot end-effector positions (B, steps, 2) over the next `steps` control periods when it
     follows the nominal law toward `goal` (default: the closest object now), the human ignored.
 
-    `substeps` (default: the scene's) trades integration accuracy for speed in training loops;
-    `step` (from `nominal_step`) replaces the period. `NominalPlan` gives the same numbers faster."""
-    step = step or nominal_step(scene, substeps)
+    `substeps` (default: the scene's) trades integration accuracy for speed in training loops.
+    `NominalPlan` gives the same numbers faster."""
+    c = scene.config
+    substeps = substeps or c.substeps
     xr = x[:, :4]
     if goal is None:
         goal = closest_object(scene, x)
     target = scene.objects[goal]
     out = []
     for _ in range(steps):
-        xr = step(xr, target)
+        xr = scene.robot.step(xr, torch_computed_torque(c.robot, c.robot_gains, xr, target), c.dt, substeps)
         out.append(scene.robot.points(xr)[2])
     return torch.stack(out, dim=1)
 
