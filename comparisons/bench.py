@@ -179,6 +179,9 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
         solver._init_training()
         for _ in range(3 if quick else 20):  # past the first episodes' ends
             solver._collect(None)
+        if pool:  # start the timed window on a full pool: the quick run's few steps then hold no refill,
+            solver._pool = None  # and the full run's 150 steps amortise the refills they hold
+            solver._fresh_states(0)
         n = 3 if quick else 150
         t = time.perf_counter()
         for _ in range(n):
