@@ -4,8 +4,9 @@
 # robot weight average, then its evaluation on eval seeds 1 and 2 (1000 trials, influenceable human).
 #   scripts/headline_run.sh METHOD SEED [OUT_DIR]     e.g. scripts/headline_run.sh slide 3 runs/h14
 # Writes OUT_DIR/run-METHOD-sSEED (resumable: rerun the same line), OUT_DIR/METHOD-sSEED (the export),
-# OUT_DIR/METHOD-sSEED.log and OUT_DIR/eval/METHOD-sSEED_s{1,2}.json. Alone on this 2-core machine
-# SLIDE takes about an hour; train one method at a time. Rules: python scripts/headline_rules.py.
+# OUT_DIR/METHOD-sSEED.log and OUT_DIR/eval/METHOD-sSEED_s{1,2}.json. SLIDE took 21-23 min here with two
+# runs at once on one core each (OMP_NUM_THREADS=1), on a 2-core machine that runs gradient steps 3.7x
+# faster than the slowest one seen (there, one run alone on both cores). Rules: python scripts/headline_rules.py.
 set -euo pipefail
 M=${1:?usage: scripts/headline_run.sh METHOD SEED [OUT_DIR]}; S=${2:?usage: scripts/headline_run.sh METHOD SEED [OUT_DIR]}
 D=${3:-runs/h14}
