@@ -10,7 +10,9 @@ grouped by training seed, averages each method over a group's evaluation seeds, 
   most 1.5 points more than Robust-RA.
 * Rule C: SLIDE's mean time is at least 0.1 s below both Robust-RA's and Marginal-RA's.
 
-The pooled row averages the groups' means (each training seed weighs the same).
+The pooled row averages the groups' means (each training seed weighs the same). With `--partial`
+a group may lack Robust-RA or Marginal-RA (a diagnostic that trains only some of them): its cells read
+"not run" and the rules that need the missing method "n/a".
 
     python scripts/headline_rules.py --group 0=runs/s0/eval_s1.json,runs/s0/eval_s2.json \\
         --group 1=... --group 2=...
@@ -28,9 +30,10 @@ METRICS = ("collision_rate", "completion_rate", "timeout_rate", "completion_time
 NEEDED = ("robust-ra", "marginal-ra", "slide")
 
 
-def mean_results(paths: list[str | Path]) -> dict[str, dict[str, float]]:
+def mean_results(paths: list[str | Path], needed: tuple[str, ...] = NEEDED) -> dict[str, dict[str, float]]:
     """Per method, each metric's mean over its results in the files (one per evaluation seed; a file
-    may hold any of the methods). Every method must be evaluated on the same seeds, each once."""
+    may hold any of the methods). Every method must be evaluated on the same seeds, each once, and
+    each of `needed` must be there."""
     if not paths:
         raise ValueError("a group needs at least one results file")
     runs: dict[str, dict[int, dict]] = {}
@@ -40,7 +43,7 @@ def mean_results(paths: list[str | Path]) -> dict[str, dict[str, float]]:
             if rec["seed"] in runs.setdefault(m, {}):
                 raise ValueError(f"{p}: {m} at evaluation seed {rec['seed']} is in another file of the group too")
             runs[m][rec["seed"]] = row
-    missing = [m for m in NEEDED if m not in runs]
+    missing = [m for m in needed if m not in runs]
     if missing:
         raise ValueError(f"{', '.join(map(str, paths))}: no results for {', '.join(missing)}")
     seeds = {m: sorted(r) for m, r in runs.items()}
@@ -49,8 +52,14 @@ def mean_results(paths: list[str | Path]) -> dict[str, dict[str, float]]:
     return {m: {k: sum(row[k] for row in r.values()) / len(r) for k in METRICS} for m, r in runs.items()}
 
 
-def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool]:
-    """Rules A, B and C (module docstring) on one set of per-method means."""
+def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool | None]:
+    """Rules A, B and C (module docstring) on one set of per-method means; None for a rule that
+    needs a method the means lack (A needs Robust-RA, B and C all three)."""
+    if "robust-ra" in means and not all(k in means for k in NEEDED):
+        r = means["robust-ra"]
+        return {"A": r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90, "B": None, "C": None}
+    if not all(k in means for k in NEEDED):
+        return {"A": None, "B": None, "C": None}
     r, m, s = means["robust-ra"], means["marginal-ra"], means["slide"]
     t = s["completion_time_mean"]
     others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]
@@ -77,10 +86,11 @@ def table(groups: dict[str, dict[str, dict[str, float]]], pool: bool = True) -> 
     lines = ["| Group | Robust-RA | Marginal-RA | SLIDE | A | B | C |", "|---|---|---|---|---|---|---|"]
     for name, means in rows.items():
         cells = [" / ".join([*(f"{100 * means[m][k]:.2f}" for k in METRICS[:3]),
-                             f"{means[m]['completion_time_mean']:.3f} s"]) for m in NEEDED]
+                             f"{means[m]['completion_time_mean']:.3f} s"]) if m in means else "not run"
+                 for m in NEEDED]
         rules = check_rules(means)
-        lines.append(f"| {name} | " + " | ".join(cells) + " | " + " | ".join("holds" if rules[k] else "fails"
-                                                                              for k in "ABC") + " |")
+        verdict = {True: "holds", False: "fails", None: "n/a"}
+        lines.append(f"| {name} | " + " | ".join(cells) + " | " + " | ".join(verdict[rules[k]] for k in "ABC") + " |")
     return "\n".join(lines)
 
 
@@ -88,6 +98,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--group", action="append", required=True, metavar="NAME=A.json[,B.json...]",
                     help="one training seed's results, one file per evaluation seed (and method)")
+    ap.add_argument("--partial", action="store_true",
+                    help="allow groups without some of the three methods (their cells read 'not run', "
+                         "the rules that need them 'n/a'), e.g. a diagnostic that trains two of them")
     ap.add_argument("--no-pooled", action="store_true",
                     help="leave out the pooled row (groups that are not training seeds, e.g. deployments of one run)")
     a = ap.parse_args(argv)
@@ -96,7 +109,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]
         if "=" not in g:
             raise SystemExit(f"--group takes NAME=FILE[,FILE...], got {g!r}")
         name, files = g.split("=", 1)
-        groups[name] = mean_results(files.split(","))
+        groups[name] = mean_results(files.split(","), needed=("slide",) if a.partial else NEEDED)
     print(table(groups, pool=not a.no_pooled))
     return groups
 

@@ -336,3 +336,13 @@ def test_headline_rules_by_hand(tmp_path):
         mod.mean_results(s0[:1] + [write("e.json", {"robust-ra": (0, 1, 0, 1), "marginal-ra": (0, 1, 0, 1)}, 2)])
     with pytest.raises(ValueError, match="in another file"):
         mod.mean_results(s0 + s0[2:])
+    # --partial: a diagnostic that trained two of the methods; the rules that need the third are n/a
+    part = write("f.json", {"marginal-ra": (0.0, 0.9, 0.1, 2.2), "slide": (0.0, 0.95, 0.05, 1.9)})
+    with pytest.raises(ValueError, match="no results for robust-ra"):
+        mod.main(["--group", f"3={part}"])
+    groups = mod.main(["--partial", "--group", f"3={part}", "--group", f"4={part}"])
+    assert mod.check_rules(groups["3"]) == {"A": None, "B": None, "C": None}
+    assert mod.check_rules({"robust-ra": {"collision_rate": 0.0, "completion_rate": 0.95}}) == \
+        {"A": True, "B": None, "C": None}
+    row = [line for line in mod.table(groups).splitlines() if line.startswith("| pooled |")][0]
+    assert "not run" in row and row.endswith("| n/a | n/a | n/a |") and "1.900 s" in row
