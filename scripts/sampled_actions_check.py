@@ -142,6 +142,9 @@ def main(argv: list[str] | None = None) -> dict:
                   f"{100 * s['timeout_rate']:.1f}% | {s['completion_time_mean']:.2f} |")
     for m, r in results.items():
         c = r["critic at the mean's timeouts"]
+        if not c["trials"]:
+            print(f"{m}: the mean timed out in none of the trials, so there is no stall to ask the critic about")
+            continue
         print(f"{m}: at the last step of the mean's {c['trials']} timed-out trials (medians), l = {c['l']:.3f} m; "
               f"Q spans {c['q_range']:.3f} over the torque grid; the actor's torque is {c['actor_minus_best']:.3f} "
               f"above the grid's best, with Q = {c['q_actor']:.3f} there")
