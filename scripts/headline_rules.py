@@ -55,15 +55,13 @@ def mean_results(paths: list[str | Path], needed: tuple[str, ...] = NEEDED) -> d
 def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool | None]:
     """Rules A, B and C (module docstring) on one set of per-method means; None for a rule that
     needs a method the means lack (A needs Robust-RA, B and C all three)."""
-    if "robust-ra" in means and not all(k in means for k in NEEDED):
-        r = means["robust-ra"]
-        return {"A": r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90, "B": None, "C": None}
+    r = means.get("robust-ra")
+    rule_a = None if r is None else r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90
     if not all(k in means for k in NEEDED):
-        return {"A": None, "B": None, "C": None}
-    r, m, s = means["robust-ra"], means["marginal-ra"], means["slide"]
+        return {"A": rule_a, "B": None, "C": None}
+    m, s = means["marginal-ra"], means["slide"]
     t = s["completion_time_mean"]
     others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]
-    rule_a = r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90
     rule_b = (t < min(others) and t < m["completion_time_mean"] and s["completion_rate"] >= r["completion_rate"]
               and s["collision_rate"] <= r["collision_rate"] + 0.015)
     rule_c = t <= r["completion_time_mean"] - 0.1 and t <= m["completion_time_mean"] - 0.1
