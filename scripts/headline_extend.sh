@@ -10,14 +10,11 @@ set -euo pipefail
 M=${1:?usage: scripts/headline_extend.sh METHOD SEED STEPS [OUT_DIR]}; S=${2:?usage}; X=${3:?usage}
 D=${4:-runs/h14}
 cd "$(dirname "$0")/.."
-SLIDE=${SLIDE:-.venv/bin/slide}; PY=${PY:-.venv/bin/python}
-SCENE=capable-human-14
-PRED=${PREDICTORS:-paper_results/checkpoints/capable-human-14/predictors}
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+source scripts/headline_common.sh
+PY=${PY:-.venv/bin/python}
 RUN="$D/run-$M-s$S"; OUT="$D/$M-s$S-x$X"
-mkdir -p "$D/eval"
 [ -f "$D/$M-s$S/meta.json" ] || { echo "no finished run $D/$M-s$S: run scripts/headline_run.sh $M $S $D first" >&2; exit 2; }
-PRED_ARGS=(); [ "$M" != robust-ra ] && PRED_ARGS=(--predictors "$PRED")
+predictor_args "$M"
 # the target schedule is the original export's total plus X; extend by what the checkpoint still lacks
 NEED=$("$PY" - "$D/$M-s$S/meta.json" "$RUN/checkpoint.pt" "$X" <<'PYEOF'
 import json, sys, torch
@@ -30,7 +27,4 @@ PYEOF
 EXT=(); [ "$NEED" -gt 0 ] && EXT=(--extend "$NEED")
 $SLIDE train-policy --method "$M" --scene $SCENE "${PRED_ARGS[@]}" --resume "${EXT[@]}" \
   --run-dir "$RUN" --out "$OUT" >> "$OUT.log" 2>&1
-for e in 1 2; do
-  $SLIDE evaluate --scene $SCENE --methods "$M" --trials 1000 --seed $e --policy-dir "$M=$OUT" \
-    --out "$D/eval/$M-s$S-x${X}_s$e.json" > "$D/eval/$M-s$S-x${X}_s$e.log" 2>&1
-done
+evaluate_export "$M" "$OUT" "$D/eval" "$M-s$S-x$X"

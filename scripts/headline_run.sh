@@ -11,19 +11,13 @@ set -euo pipefail
 M=${1:?usage: scripts/headline_run.sh METHOD SEED [OUT_DIR]}; S=${2:?usage: scripts/headline_run.sh METHOD SEED [OUT_DIR]}
 D=${3:-runs/h14}
 cd "$(dirname "$0")/.."
-SLIDE=${SLIDE:-.venv/bin/slide}
-SCENE=capable-human-14
-PRED=${PREDICTORS:-paper_results/checkpoints/capable-human-14/predictors}
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
-mkdir -p "$D/eval"
-PRED_ARGS=(); [ "$M" != robust-ra ] && PRED_ARGS=(--predictors "$PRED")
+source scripts/headline_common.sh
+mkdir -p "$D"
+predictor_args "$M"
 # a new run takes the flags; a resumed one keeps the config its checkpoint holds
 FLAGS=(--seed "$S" --failure-penalty 1.5 --propagate-failure --deterministic-robot-target --mean-action-share 0.25
        --mean-rows-n-step 10 --margin-shaping 0.05 --average-robot 3)
 [ -f "$D/run-$M-s$S/checkpoint.pt" ] && FLAGS=(--resume)
 $SLIDE train-policy --method "$M" --scene $SCENE "${PRED_ARGS[@]}" "${FLAGS[@]}" \
   --run-dir "$D/run-$M-s$S" --out "$D/$M-s$S" >> "$D/$M-s$S.log" 2>&1
-for e in 1 2; do
-  $SLIDE evaluate --scene $SCENE --methods "$M" --trials 1000 --seed $e --policy-dir "$M=$D/$M-s$S" \
-    --out "$D/eval/$M-s${S}_s$e.json" > "$D/eval/$M-s${S}_s$e.log" 2>&1
-done
+evaluate_export "$M" "$D/$M-s$S" "$D/eval" "$M-s$S"

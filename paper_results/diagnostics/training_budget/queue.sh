@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # two lanes, one core each: lane A = SLIDE s3 then s4, lane B = Marginal-RA s3 then s4
-cd /work/main
+cd "$(dirname "$0")/../../.."  # the repository root
 export OMP_NUM_THREADS=1
 lane() { M=$1; for S in 3 4; do
   echo "$(date) start $M s$S" >> runs/b17/queue.log
