@@ -86,7 +86,7 @@ def fast_robot_scene(robot_speed: float = 2.0) -> SceneConfig:
 
 def viscous_drive_scene() -> SceneConfig:
     """Equal authority: the robot's drives as damped as its torque is large (b = 20), so both arms
-    top out near 1 rad/s. The inferred bounds bind here (paper_results/diagnostics/
+    top out near 1 rad/s. The inferred bounds bind here (experiments/writeups/
     bound_binding_viscous.md), yet the policies retrained on it collided in 6-7% of trials and SLIDE
     was not the fastest (paper_results/viscous/). RK4 at 8 substeps is stable here
     (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78); 10 kg links at b = 20 diverge."""
