@@ -379,11 +379,17 @@ def test_clear_errors_for_bad_input():
         SSAConfig(layout="dense")
 
 
-def test_generic_module_imports_neither_slide_nor_comparisons():
-    tree = ast.parse(inspect.getsource(ssa_module))
-    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
-    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 0]
-    assert not [m for m in names if m.split(".")[0] in ("slide", "comparisons")]
+def test_generic_modules_import_neither_slide_nor_comparisons():
+    """Every module of the safefilters package, not only ssa.py (the SSA is split over several)."""
+    from pathlib import Path
+
+    files = sorted(Path(inspect.getsourcefile(ssa_module)).parent.glob("*.py"))
+    assert {"ssa.py", "ssa_index.py", "qp.py", "qp_osqp.py", "ssa_cvxpy.py"} <= {f.name for f in files}
+    for f in files:
+        tree = ast.parse(f.read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 0]
+        assert not [m for m in names if m.split(".")[0] in ("slide", "comparisons")], f.name
 
 
 def test_ssa_registered_as_filtered_nominal():

@@ -1,0 +1,114 @@
+"""OSQP back end of `safefilters.qp`: batches of small box-and-half-plane QPs, set up once, then updated.
+
+Two layouts of the same problems: `BlockQP` stacks N items in one block-diagonal OSQP problem,
+`PerItemQP` keeps one small problem per item. Both take the rows already normalised and say per
+item whether the rows are hard or slack-relaxed. Nothing here knows where the rows come from.
+"""
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+OSQP_SOLVED = 1  # osqp status values (osqp.SolverStatus): solved
+OSQP_SOLVED_INACCURATE = 2
+
+def _osqp_solve(solver) -> tuple[np.ndarray | None, int, int]:
+    """Solve; return (x, status value, iterations). Reads OSQP 1.x's extension object directly when
+    it is there: the public `solve()` copies every info field into a new namespace on each call,
+    which costs more than solving one of these QPs."""
+    ext = getattr(solver, "_solver", None)
+    if ext is not None and hasattr(ext, "solve") and hasattr(ext, "info") and hasattr(ext, "solution"):
+        ext.solve()
+        info = ext.info
+        return ext.solution.x, int(info.status_val), int(info.iter)
+    res = solver.solve(raise_error=False)
+    return res.x, int(res.info.status_val), int(res.info.iter)
+
+
+class BlockQP:
+    """N stacked per-item QPs in one block-diagonal OSQP problem of fixed sparsity.
+
+    Variables per item: u (m), σ (P). Rows per item: P pair rows g·u − σ <= h (inactive: upper = ∞),
+    m box rows, P slack rows 0 <= σ <= 0 (hard) or ∞ (relaxed). Only the g entries of A, q, l and u
+    change between steps; the problem is updated and warm-started, never rebuilt.
+    """
+
+    def __init__(self, nitems: int, rows: int, w: np.ndarray, rho: float, low: np.ndarray, high: np.ndarray,
+                 settings: dict):
+        m, p = w.shape[0], rows
+        self.n_items, self.m, self.p = nitems, m, p
+        nv, nr = m + p, p + m + p
+        self.nv, self.nr = nv, nr
+        # P block: upper triangle of W, then ρ on the slack diagonal
+        pb = sp.block_diag([sp.triu(sp.csc_matrix(w)), rho * sp.eye(p)], format="csc")
+        # A block (dense pattern of g kept with explicit entries, so Ax has a fixed layout)
+        rows, cols, vals = [], [], []
+        for j in range(m):
+            for k in range(p):
+                rows.append(k), cols.append(j), vals.append(1.0)  # g placeholders
+            rows.append(p + j), cols.append(j), vals.append(1.0)  # box
+        for k in range(p):
+            rows += [k, p + m + k]
+            cols += [m + k, m + k]
+            vals += [-1.0, 1.0]
+        ab = sp.csc_matrix((vals, (rows, cols)), shape=(nr, nv))
+        ab.sort_indices()
+        # positions of g_{k, j} inside one block's data: column j holds rows 0..p-1 then the box row
+        self._g_pos = np.array([[ab.indptr[j] + k for j in range(m)] for k in range(p)])  # (p, m)
+        self.P = sp.block_diag([pb] * nitems, format="csc")
+        self.A = sp.block_diag([ab] * nitems, format="csc")
+        self.A.sort_indices()
+        self._block_nnz = ab.nnz
+        self._ax = np.tile(ab.data, nitems)
+        self._ax_idx = (np.arange(nitems)[:, None, None] * ab.nnz + self._g_pos[None]).reshape(nitems, p, m)
+        self.low, self.high = low, high
+        self.q = np.zeros(nitems * nv)
+        self.l = np.tile(np.concatenate([np.full(p, -np.inf), low, np.zeros(p)]), nitems)
+        self.u = np.tile(np.concatenate([np.full(p, np.inf), high, np.zeros(p)]), nitems)
+        self.solver = osqp.OSQP()
+        self.solver.setup(self.P, self.q, self.A, self.l, self.u, **settings)
+        self.w = w
+
+    def solve(self, use: np.ndarray, g: np.ndarray, h: np.ndarray, active: np.ndarray, relaxed: np.ndarray,
+              u_nom: np.ndarray):
+        """Solve for the items in `use` (bool (N,)); others get a trivial problem. Returns x, status."""
+        n, m, p, nv, nr = self.n_items, self.m, self.p, self.nv, self.nr
+        gg = np.where((use[:, None] & active)[..., None], g, 0.0)
+        self._ax[self._ax_idx] = gg
+        q = np.zeros((n, nv))
+        q[use, :m] = -u_nom[use] @ self.w
+        up = np.empty((n, nr))
+        up[:, :p] = np.where(use[:, None] & active, h, np.inf)
+        up[:, p:p + m] = self.high
+        up[:, p + m:] = np.where((use & relaxed)[:, None] & active, np.inf, 0.0)
+        self.solver.update(q=q.ravel(), u=up.ravel(), Ax=self._ax)
+        x, status_val, iters = _osqp_solve(self.solver)
+        x = np.full(n * nv, np.nan) if x is None else np.array(x, dtype=float)  # a copy, not a view
+        x = x.reshape(n, nv)
+        return x[:, :m], x[:, m:], np.full(n, status_val), np.full(n, iters)
+
+
+class PerItemQP:
+    """One small OSQP problem per item (each one block of `BlockQP`), set up on first use."""
+
+    def __init__(self, nitems: int, rows: int, w: np.ndarray, rho: float, low: np.ndarray, high: np.ndarray,
+                 settings: dict):
+        self.args = (rows, w, rho, low, high, settings)
+        self.items: list[BlockQP | None] = [None] * nitems
+        self.m, self.p = w.shape[0], rows
+
+    def solve(self, use, g, h, active, relaxed, u_nom):
+        n, m, p = len(self.items), self.m, self.p
+        uu, ss = np.full((n, m), np.nan), np.full((n, p), np.nan)
+        status, iters = np.zeros(n, int), np.zeros(n, int)
+        one = np.ones(1, bool)
+        for i in np.flatnonzero(use):
+            qp = self.items[i]
+            if qp is None:
+                qp = self.items[i] = BlockQP(1, *self.args)
+            sl = slice(i, i + 1)
+            a, b, st, it = qp.solve(one, g[sl], h[sl], active[sl], relaxed[sl], u_nom[sl])
+            uu[i], ss[i], status[i], iters[i] = a[0], b[0], st[0], it[0]
+        return uu, ss, status, iters
+
