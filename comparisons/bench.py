@@ -198,18 +198,19 @@ def bench_shield(quick: bool) -> list[tuple[str, str]]:
     item against the bare policy: as deployed (margin 0; the share flagged is printed) and with
     every nominal flagged (margin 10 m forces it: 81 candidate rollouts per item)."""
     from safefilters.rollout_shield import RolloutShieldConfig
-    from slide.deploy import PolicyController, ShieldedPolicyController
-    from slide.train_policy import SHIPPED, load_policy
+    from slide.deploy import policy_controller, shielded_policy_controller
+    from slide.paths import policy_dir
+    from slide.train_policy import load_policy
 
-    if not (SHIPPED / "robust-ra" / "policy.pt").is_file():
-        return [("rollout shield", f"no {SHIPPED / 'robust-ra' / 'policy.pt'}")]
+    if not (policy_dir("robust-ra") / "policy.pt").is_file():
+        return [("rollout shield", f"no {policy_dir('robust-ra') / 'policy.pt'}")]
     solver, game = load_policy("robust-ra")
     n = 100 if quick else 1000
     x = game.scene.sample_initial_states(n, torch.Generator().manual_seed(0)).numpy()
-    bare = _median_time(lambda: PolicyController(solver, game)(x), 3 if quick else 10)
+    bare = _median_time(lambda: policy_controller(solver, game)(x), 3 if quick else 10)
     rows = [(f"Robust-RA policy, batch {n} (bare)", f"{bare / n * 1e6:.1f} µs/item")]
     for what, margin in (("as deployed, margin 0", 0.0), ("every nominal flagged", 10.0)):
-        ctrl = ShieldedPolicyController(solver, game, RolloutShieldConfig(margin=margin))
+        ctrl = shielded_policy_controller(solver, game, RolloutShieldConfig(margin=margin))
         dt = _median_time(lambda: ctrl(x), 2 if quick else 5)
         flagged = ctrl.last_report.intervened.mean()
         rows.append((f"Robust-RA + rollout shield, batch {n}, {what} ({100 * flagged:.0f}% flagged)",
@@ -221,11 +222,12 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
     """What the shipped training runs measured (their meta.json): wall time, rates, time split."""
     import json
 
-    from slide.train_policy import POLICY_METHODS, SHIPPED
+    from slide.paths import policy_dir
+    from slide.train_policy import POLICY_METHODS
 
     rows = []
     for method in POLICY_METHODS:
-        meta_path = SHIPPED / method / "meta.json"
+        meta_path = policy_dir(method) / "meta.json"
         if not meta_path.is_file():
             rows.append((method, f"no {meta_path}"))
             continue

@@ -18,21 +18,27 @@ import numpy as np
 
 from safefilters.interface import Filtered
 from safefilters.value_filter import ValueFilterConfig
-from slide.deploy import LearnedValueFilter
+from slide.deploy import GameTracker, LearnedValueFilter, Tracking, policy_controller
 from slide.io import atomic_write_text, git_commit
 from slide.nominal import NominalController
 from slide.scene import Scene
-from slide.train_policy import SHIPPED, load_policy
+from slide.paths import policy_dir
+from slide.train_policy import load_policy
 
-from .evaluate import Trials, run_closed_loop
-from .tables import summarise_outcomes
+from .evaluate import Trials, run_closed_loop, summarise_outcomes
 
-FILTER_FILE = SHIPPED / "slide" / "filter.json"
+FILTER_NAME = "filter.json"  # beside the SLIDE export: the calibrated threshold
+
+
+def filter_file() -> Path:
+    """The shipped SLIDE filter's calibration file."""
+    return policy_dir("slide") / FILTER_NAME
 DEFAULT_THRESHOLDS = (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1, 0.2)
 
 
-def load_filter_config(path: Path = FILTER_FILE) -> tuple[ValueFilterConfig, str]:
+def load_filter_config(path: Path | None = None) -> tuple[ValueFilterConfig, str]:
     """The calibrated config and where it came from (a missing file gives threshold 0)."""
+    path = filter_file() if path is None else path
     if not path.is_file():
         return ValueFilterConfig(), f"threshold 0 (uncalibrated: run `slide calibrate-filter` to write {path})"
     rec = json.loads(path.read_text())
@@ -47,7 +53,7 @@ def choose_threshold(sweep: dict[float, dict], reference_collision: float, toler
 
 
 def calibrate(seeds: list[int], trials: int, thresholds: list[float], tolerance: float,
-              out: Path = FILTER_FILE, command: str = "slide calibrate-filter") -> dict:
+              out: Path | None = None, command: str = "slide calibrate-filter") -> dict:
     if 0 in seeds:
         raise ValueError("seed 0 is the evaluation seed of the tables; calibrate on other seeds")
     if not thresholds:
@@ -63,20 +69,22 @@ def calibrate(seeds: list[int], trials: int, thresholds: list[float], tolerance:
         return {k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in rows[0]} | {
             "intervention_share": float(np.mean([r.get("intervention_share", 0.0) for r in rows]))}
 
-    from slide.deploy import PolicyController
+    def value_filtered(th: float) -> Tracking:
+        tracker = GameTracker(game)
+        return Tracking(Filtered(NominalController(scene), LearnedValueFilter(solver, tracker, ValueFilterConfig(threshold=th))),
+                        tracker)
 
-    reference = rates(lambda: PolicyController(solver, game))
+    reference = rates(lambda: policy_controller(solver, game))
     sweep = {}
     for th in sorted(thresholds):
-        sweep[th] = rates(lambda th=th: Filtered(NominalController(scene),
-                                                 LearnedValueFilter(solver, game, ValueFilterConfig(threshold=th))))
+        sweep[th] = rates(lambda th=th: value_filtered(th))
     chosen, feasible = choose_threshold(sweep, reference["collision_rate"], tolerance)
     rec = {"threshold": chosen, "rule": f"largest threshold with collision rate <= SLIDE's + {tolerance:g} "
                                         f"on the calibration seeds (else the smallest tried)",
            "feasible": feasible, "seeds": seeds, "trials_per_seed": trials, "slide": reference,
            "sweep": {f"{th:g}": r for th, r in sweep.items()}, "command": command, "commit": git_commit(),
            "wall_time_s": round(time.perf_counter() - t0, 1)}
-    atomic_write_text(out, json.dumps(rec, indent=2) + "\n")
+    atomic_write_text(filter_file() if out is None else out, json.dumps(rec, indent=2) + "\n")
     return rec
 
 

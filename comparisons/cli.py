@@ -114,7 +114,7 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
 def _calibrate(a: argparse.Namespace) -> None:
     from slide.io import atomic_write_text
 
-    from .calibrate_filter import FILTER_FILE, calibrate, sweep_table
+    from .calibrate_filter import calibrate, filter_file, sweep_table
 
     try:
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
@@ -128,7 +128,7 @@ def _calibrate(a: argparse.Namespace) -> None:
     md = ["# SLIDE filter: threshold calibration", "",
           f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
           f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.", "",
-          f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{FILTER_FILE}`.", "",
+          f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_file()}`.", "",
           sweep_table(rec), "", f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.", ""]
     atomic_write_text(a.out, "\n".join(md))
     print("\n".join(md))

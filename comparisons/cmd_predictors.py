@@ -13,7 +13,7 @@ import shlex
 import sys
 import time
 
-DEFAULT_CKPT = "paper_results/checkpoints/predictors/{kind}.pt"
+from slide.paths import predictor_path
 
 
 def _command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out")) -> str:
@@ -74,12 +74,13 @@ def data_run(a: argparse.Namespace) -> None:
 
 # --- train-predictor ---
 def train_args(p: argparse.ArgumentParser) -> None:
-    from slide.train_predictor import DEFAULT_DATA, TrainConfig
+    from slide.predictor_io import DEFAULT_DATA
+    from slide.train_predictor import TrainConfig
 
     t = TrainConfig()
     p.add_argument("--kind", required=True, choices=("marginal", "cbp"))
     p.add_argument("--data", default=DEFAULT_DATA)
-    p.add_argument("--out", default=None, help=f"checkpoint path (default {DEFAULT_CKPT})")
+    p.add_argument("--out", default=None, help=f"checkpoint path (default {predictor_path('KIND')})")
     p.add_argument("--epochs", type=int, default=t.epochs)
     p.add_argument("--batch-size", type=int, default=t.batch_size)
     p.add_argument("--lr", type=float, default=t.lr)
@@ -103,7 +104,7 @@ def train_run(a: argparse.Namespace) -> None:
     torch.set_num_threads(max(1, a.threads))
     scene = Scene(scene_config(a.scene))
 
-    out = a.out or DEFAULT_CKPT.format(kind=a.kind)
+    out = a.out or str(predictor_path(a.kind))
     a.out = out
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
                       max_minutes=a.max_minutes, seed=a.seed)
@@ -119,8 +120,8 @@ def eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None,
                    help="held-out dataset file (default: regenerate the held-out set in memory, identical to "
                         "`slide data --trajectories 100 --seed 1000`)")
-    p.add_argument("--marginal", default=DEFAULT_CKPT.format(kind="marginal"))
-    p.add_argument("--cbp", default=DEFAULT_CKPT.format(kind="cbp"))
+    p.add_argument("--marginal", default=None, help=f"default {predictor_path('marginal')}")
+    p.add_argument("--cbp", default=None, help=f"default {predictor_path('cbp')}")
     p.add_argument("--out", default="paper_results", help="output folder")
     p.add_argument("--threads", type=int, default=1, help="torch threads (the bound benchmark runs with these)")
 

@@ -105,3 +105,11 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
             break
     return Outcomes(collision.numpy(), completion.numpy(), end_step.numpy(), human.switches.numpy(),
                     interventions.numpy(), {k: np.stack(v, 1) for k, v in traj.items()} if record else {})
+
+
+def summarise_outcomes(out: Outcomes, dt: float) -> dict:
+    """A results row: the rates and times, the human's switch rate, a filter's intervention share."""
+    row = out.summary(dt) | {"human_switch_rate": float((out.human_switches > 0).mean())}
+    if out.interventions is not None and out.interventions.any():
+        row["intervention_share"] = float(out.interventions.sum() / out.end_step.sum())
+    return row

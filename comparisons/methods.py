@@ -30,11 +30,11 @@ def _learned(method: str) -> MethodFactory:
     """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
 
     def factory(scene: Scene, policy_dir=None):
-        from slide.deploy import PolicyController
+        from slide.deploy import policy_controller
         from slide.train_policy import load_policy
 
         solver, game = load_policy(method, policy_dir, scene.config)
-        return PolicyController(solver, game)
+        return policy_controller(solver, game)
 
     return factory
 
@@ -45,11 +45,11 @@ def _shielded(method: str) -> MethodFactory:
     admissible box, stays collision-free. An extension of the paper, which deploys pi_R* directly."""
 
     def factory(scene: Scene, policy_dir=None):
-        from slide.deploy import ShieldedPolicyController
+        from slide.deploy import shielded_policy_controller
         from slide.train_policy import load_policy
 
         solver, game = load_policy(method, policy_dir, scene.config)
-        return ShieldedPolicyController(solver, game)
+        return shielded_policy_controller(solver, game)
 
     return factory
 
@@ -59,14 +59,15 @@ def _slide_filter(scene: Scene, policy_dir=None):
     safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run).
     `policy_dir` swaps the SLIDE checkpoint (and reads its own filter.json if it has one)."""
     from safefilters.interface import Filtered
-    from slide.deploy import LearnedValueFilter
+    from slide.deploy import GameTracker, LearnedValueFilter, Tracking
     from slide.train_policy import load_policy
 
-    from .calibrate_filter import FILTER_FILE, load_filter_config
+    from .calibrate_filter import FILTER_NAME, load_filter_config
 
     solver, game = load_policy("slide", policy_dir, scene.config)
-    config = load_filter_config(Path(policy_dir) / "filter.json" if policy_dir else FILTER_FILE)[0]
-    return Filtered(NominalController(scene), LearnedValueFilter(solver, game, config))
+    config = load_filter_config(Path(policy_dir) / FILTER_NAME if policy_dir else None)[0]
+    tracker = GameTracker(game)
+    return Tracking(Filtered(NominalController(scene), LearnedValueFilter(solver, tracker, config)), tracker)
 
 
 # name -> factory; learned methods load their shipped checkpoints when built
@@ -127,22 +128,22 @@ def parse_policy_dirs(specs: list[str] | None) -> dict[str, str]:
 
 def missing_artifact(name: str) -> str | None:
     """None if `name` (a method, or "predictors") can run from shipped files; else what to run."""
-    from pathlib import Path
-
-    from slide.train_policy import SHIPPED, train_command
+    from slide.paths import policy_dir, predictor_path, where
+    from slide.train_policy import train_command
 
     if name == "predictors":
-        from slide.train_predictor import train_command as predictor_command
+        from slide.predictor_io import train_command as predictor_command
 
         for kind in ("marginal", "cbp"):
-            path = SHIPPED / "predictors" / f"{kind}.pt"
+            path = predictor_path(kind)
             if not path.is_file():
-                return f"no {path}; train it with `{predictor_command(kind, path)}`"
+                return f"no {where(path)}; or train it with `{predictor_command(kind, path)}`"
         return None
     needs = NEEDS.get(name, [])
     if any(p in ("marginal-ra", "slide") for p in needs) and missing_artifact("predictors"):
         return missing_artifact("predictors")
     for policy in needs:
-        if not (Path(SHIPPED) / policy / "policy.pt").is_file():
-            return f"no {SHIPPED}/{policy}/policy.pt; train it with `{train_command(policy)}`"
+        path = policy_dir(policy) / "policy.pt"
+        if not path.is_file():
+            return f"no {where(path)}; or train it with `{train_command(policy)}`"
     return None

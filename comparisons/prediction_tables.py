@@ -13,7 +13,6 @@ ADE/FDE: metres, most likely mode; bound_size: mean width per joint (N·m) of th
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import time
 from pathlib import Path
@@ -27,7 +26,8 @@ from slide.nominal import nominal_plan
 from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
 from slide.scene import Scene
 from slide.io import git_commit
-from slide.train_predictor import load_predictor
+from slide.paths import predictor_path
+from slide.predictor_io import load_predictor
 
 from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
 
@@ -166,13 +166,13 @@ def time_bound(model: BehaviorPredictor, scene: Scene, n: int = 4096, repeats: i
     return statistics.median(times), min(times)
 
 
-def bench_predictor_bound(quick: bool = False, path: str = "paper_results/checkpoints/predictors/cbp.pt"):
+def bench_predictor_bound(quick: bool = False, path=None):
     """Rows for `slide bench`: the bound for 4096 states (uses an untrained net if none is shipped)."""
     from slide.predictors import PredictorConfig
 
     scene = Scene()
     try:
-        model = load_predictor(path, scene)
+        model = load_predictor(predictor_path("cbp") if path is None else path, scene)
         what = "shipped CBP"
     except (FileNotFoundError, ValueError):
         model, what = BehaviorPredictor(PredictorConfig(kind="cbp")).eval(), "untrained CBP"
@@ -265,9 +265,11 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
 
 
 def write_prediction_tables(out_dir="paper_results", data=None,
-                            marginal="paper_results/checkpoints/predictors/marginal.pt",
-                            cbp="paper_results/checkpoints/predictors/cbp.pt", command: str | None = None) -> dict:
-    """Evaluate both predictors on held-out data; write Tables II/III (Markdown + JSON) and Fig. 4."""
+                            marginal=None, cbp=None, command: str | None = None) -> dict:
+    """Evaluate both predictors (default: the shipped ones) on held-out data; write Tables II/III
+    (Markdown + JSON) and Fig. 4."""
+    marginal = predictor_path("marginal") if marginal is None else marginal
+    cbp = predictor_path("cbp") if cbp is None else cbp
     scene = Scene()
     if data is None:
         data_dict, data_desc = generate_interactions(scene, HELD_OUT), (

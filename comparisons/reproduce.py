@@ -15,12 +15,12 @@ import torch
 
 from slide.scene import Scene
 
-from .evaluate import Outcomes, Trials, run_closed_loop
+from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
 from slide.io import atomic_write_text, git_commit
 
-from .tables import markdown_table, save_histogram, summarise_outcomes, write_results
+from .tables import markdown_table, save_histogram, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 HUMANS = ["influenceable", "stubborn", "adversarial"]

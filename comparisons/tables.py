@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 
 from slide.io import atomic_write_text, save_figure
 from slide.scene import Scene
 
-from .evaluate import Outcomes, Trials, run_closed_loop
+from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .methods import DISPLAY, build, parse_methods
 from .paper_numbers import TABLE1
 
@@ -35,14 +34,6 @@ def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: in
     if policy_dirs:
         results["policy_dirs"] = dict(policy_dirs)
     return results, outcomes
-
-
-def summarise_outcomes(out: Outcomes, dt: float) -> dict:
-    """A results row: the rates and times, the human's switch rate, a filter's intervention share."""
-    row = out.summary(dt) | {"human_switch_rate": float((out.human_switches > 0).mean())}
-    if out.interventions is not None and out.interventions.any():
-        row["intervention_share"] = float(out.interventions.sum() / out.end_step.sum())
-    return row
 
 
 def _pct(x: float) -> str:

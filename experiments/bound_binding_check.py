@@ -27,7 +27,8 @@ import torch
 from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
 from safefilters.arm import TorchArm
-from slide.belief_games import PREDICTOR_DIR, BeliefGame
+from slide.belief_games import BeliefGame
+from slide.paths import predictors_dir
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.scene import Scene
 
@@ -61,7 +62,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=5, help="sample a state every this many control steps")
     ap.add_argument("--out", default=None, help="also write the report (Markdown) here")
     ap.add_argument("--scene", default=DEFAULT_SCENE, help=" | ".join(SCENES))
-    ap.add_argument("--predictors", default=str(PREDICTOR_DIR), help="folder with marginal.pt and cbp.pt for that scene")
+    ap.add_argument("--predictors", default=str(predictors_dir()), help="folder with marginal.pt and cbp.pt for that scene")
     args = ap.parse_args()
     lines: list[str] = []
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup, run_policy_checks
-from slide.deploy import PolicyController, RolloutShieldFilter
+from slide.deploy import GameTracker, RolloutShieldFilter, policy_controller
 from slide.scene import OBS_DIM, Scene
 from slide.train_policy import load_policy
 
@@ -41,8 +41,8 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
             window_s: float = 1.0) -> dict[str, float]:
     """One policy's direct rollouts with the imagined check run (not acted on) at every step."""
     solver, game = load_policy(method, policy_dir, scene.config)
-    controller = PolicyController(solver, game)
-    check = RolloutShieldFilter(solver, game)
+    controller = policy_controller(solver, game)
+    check = RolloutShieldFilter(solver, GameTracker(game))  # only its imagined_margin, on the state the policy acted on
     flags, running = [], []
 
     def on_step(k, x, u_robot, u_human, active):

@@ -17,7 +17,7 @@ import torch
 
 from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup, run_policy_checks
-from slide.deploy import PolicyController
+from slide.deploy import policy_controller
 from slide.scene import Scene
 from slide.train_policy import load_policy
 
@@ -46,7 +46,7 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
             window_s: float = 1.0) -> dict[str, float]:
     """One policy's rollouts with the bound it was shown at every step (see violation_summary)."""
     solver, game = load_policy(method, policy_dir, scene.config)
-    controller = PolicyController(solver, game)
+    controller = policy_controller(solver, game)
     flags, running = [], []
 
     def on_step(k, x, u_robot, u_human, active):

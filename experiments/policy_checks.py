@@ -13,8 +13,8 @@ from slide.humans import check_human_kind
 from slide.scene import Scene
 from slide.train_policy import check_method
 
-from .cmd_predictors import scene_arg
-from .evaluate import Trials
+from comparisons.cmd_predictors import scene_arg
+from comparisons.evaluate import Trials
 
 
 @dataclass

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup
-from slide.deploy import PolicyController
+from slide.deploy import policy_controller
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
 from slide.train_policy import load_policy
@@ -35,7 +35,7 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
     rows = []
     for born, actor in cands:
         solver.robot = actor  # the export's game, critic and adversary; this candidate's robot
-        out = run_closed_loop(scene, PolicyController(solver, game), human, trials, progress=False)
+        out = run_closed_loop(scene, policy_controller(solver, game), human, trials, progress=False)
         rows.append({"born": born, **out.summary(scene.config.dt)})
     return rows
 

@@ -23,7 +23,7 @@ import torch
 from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
-from slide.deploy import PolicyController
+from slide.deploy import GameTracker, PolicyController, Tracking, policy_controller
 from slide.humans import check_human_kind
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
@@ -33,12 +33,13 @@ from slide.train_policy import POLICY_METHODS, check_method, load_policy
 class SampledPolicyController(PolicyController):
     """The policy with its actor's samples instead of its mean (a diagnostic, never deployed)."""
 
-    def __init__(self, solver: ReachAvoidSolver, game, seed: int) -> None:
-        super().__init__(solver, game)
+    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker, seed: int) -> None:
+        super().__init__(solver, tracker)
         self.generator = torch.Generator().manual_seed(seed)
 
     def __call__(self, state) -> np.ndarray:
-        _, obs = self.observe(state)
+        self.tracker.require(state)
+        obs = self.tracker.observation()
         return self.solver.robot_policy(obs, deterministic=False, generator=self.generator).double().numpy()
 
 
@@ -46,14 +47,15 @@ class CriticGreedyController(PolicyController):
     """The torque of lowest Q over a grid and the actor's own, against the trained adversary's reply
     in the game's box (a diagnostic, never deployed: it asks whether the critic knows a better torque)."""
 
-    def __init__(self, solver: ReachAvoidSolver, game, points: int = 9) -> None:
-        super().__init__(solver, game)
+    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker, points: int = 9) -> None:
+        super().__init__(solver, tracker)
         self.grid = torque_grid(solver.robot_low, solver.robot_high, points)
 
     @torch.no_grad()
     def __call__(self, state) -> np.ndarray:
-        game_state, obs = self.observe(state)
-        return greedy_torque(self.solver, obs, self.solver.adversary_policy(obs, *self.game.adversary_box(game_state)),
+        self.tracker.require(state)
+        obs = self.tracker.observation()
+        return greedy_torque(self.solver, obs, self.solver.adversary_policy(obs, *self.tracker.adversary_box()),
                              self.grid).double().numpy()
 
 
@@ -98,10 +100,14 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
     trials timed out."""
     solver, game = load_policy(method, policy_dir, scene.config)
     res = {}
-    controllers = [("mean", PolicyController(solver, game)),
-                   ("sampled", SampledPolicyController(solver, game, sample_seed))]
+    def tracked(make):
+        tracker = GameTracker(game)
+        return Tracking(make(tracker), tracker)
+
+    controllers = [("mean", policy_controller(solver, game)),
+                   ("sampled", tracked(lambda t: SampledPolicyController(solver, t, sample_seed)))]
     if greedy:
-        controllers.append(("critic-greedy", CriticGreedyController(solver, game)))
+        controllers.append(("critic-greedy", tracked(lambda t: CriticGreedyController(solver, t))))
     for name, controller in controllers:
         out = run_closed_loop(scene, controller, human, trials, progress=False)
         res[name] = out.summary(scene.config.dt)

@@ -21,7 +21,7 @@ import torch
 from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
-from slide.deploy import PolicyController
+from slide.deploy import policy_controller
 from slide.humans import check_human_kind
 from slide.scene import Scene
 from slide.train_policy import POLICY_METHODS, load_policy
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     solver, game = load_policy(args.method, args.policy_dir, scene.config)
     trials = Trials.sample(scene, args.trials, args.seed)
     v0 = start_values(solver, game, trials.states).numpy()
-    out = run_closed_loop(scene, PolicyController(solver, game), args.human, trials, progress=False)
+    out = run_closed_loop(scene, policy_controller(solver, game), args.human, trials, progress=False)
     col = out.collision
     safe = v0 <= 0
     print(f"{args.method} vs the {args.human} human, {args.trials} trials, seed {args.seed}: "

@@ -23,7 +23,7 @@ import torch
 from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
-from slide.deploy import PolicyController
+from slide.deploy import policy_controller
 from slide.humans import check_human_kind
 from slide.scene import Scene
 from slide.train_policy import load_policy
@@ -52,7 +52,7 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
     where the robot was; for the timed-out trials, where they ended."""
     games = {m: load_policy(m, dirs.get(m), scene.config) for m in BELIEF_METHODS}
     solver, game = games[method]
-    controller = PolicyController(solver, game)
+    controller = policy_controller(solver, game)
     box_low, box_high = scene.human_low.float(), scene.human_high.float()
     steps: dict[str, list[np.ndarray]] = {"running": [], "lost": [], "l": [], "gap": [], "speed": [],
                                           **{m: [] for m in BELIEF_METHODS}}

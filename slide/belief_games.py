@@ -57,10 +57,14 @@ class BeliefGame(ArmGame):
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
-    def for_method(cls, method: str, directory: str | Path = PREDICTOR_DIR, jit: bool = False,
+    def for_method(cls, method: str, directory: str | Path | None = None, jit: bool = False,
                    scene_config: SceneConfig = SceneConfig(), failure_buffer: float = 0.0) -> "BeliefGame":
-        """The method's belief game on `scene_config`, with that scene's predictor from `directory`."""
-        from .train_predictor import load_predictor
+        """The method's belief game on `scene_config`, with that scene's predictor from `directory`
+        (default: the shipped predictors, `slide.paths.predictors_dir()`)."""
+        from .paths import predictors_dir
+        from .predictor_io import load_predictor
+
+        directory = predictors_dir() if directory is None else directory
 
         kind = PREDICTOR_FOR[method]
         game = ArmGame(scene_config)  # for the scene the checkpoint is checked against

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import torch
 
-from .predictors import GMM
-
 Tensor = torch.Tensor
 
 
@@ -36,9 +34,10 @@ def control_bound_from_torques(logits: Tensor, mean: Tensor, std: Tensor, low: T
     return lo, hi
 
 
-def control_bound(gmm: GMM, low: Tensor, high: Tensor, z: float = 2.0,
+def control_bound(gmm, low: Tensor, high: Tensor, z: float = 2.0,
                   epsilon: float = 0.05) -> tuple[Tensor, Tensor]:
-    """The bound (low, high), each (B, 2), from a predictor's GMM (see `BehaviorPredictor.bound`
+    """The bound (low, high), each (B, 2), from a predictor's GMM (a `slide.predictors.GMM`: logits,
+    torques, torque_std; see `BehaviorPredictor.bound`
     for the faster path straight from features)."""
     return control_bound_from_torques(gmm.logits, gmm.torques, gmm.torque_std, low, high, z, epsilon)
 

@@ -6,7 +6,7 @@ loader compares it against the scene it is used with.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 from safefilters.arm import ArmParams
 from safefilters.computed_torque import PDGains

@@ -1,10 +1,20 @@
 """Deploying trained reach-avoid policies on the scene: directly, as a value-threshold filter, or
 shielded by imagined rollouts of their own game.
 
-Each keeps the game state (for the belief games, the 1 s end-effector history the predictor reads)
-up to date from the joint states they are shown, once per call; `reset(batch)` starts a new batch.
+A learned policy acts on the game state x_e, which for the belief games holds the 1 s end-effector
+history the predictor reads. That state lives in one explicit object, a `GameTracker`, advanced
+once per control step by whoever runs the loop (`Tracking` does it for a controller); the
+controllers and filters built on a tracker only read it. So two learned filters of one game in a
+chain share one history, one predictor call and one nominal plan per step, and filtering the same
+state twice changes nothing.
+
+    tracker = GameTracker(game)
+    controller = Tracking(Filtered(nominal, LearnedValueFilter(solver, tracker)), tracker)
+    action = controller(x)          # tracker.update(x), then the filter reads the tracked state
 """
 from __future__ import annotations
+
+from typing import Callable
 
 import numpy as np
 import torch
@@ -16,53 +26,131 @@ from safefilters.value_filter import ValueFilterConfig, ValueThresholdFilter
 from .reach_avoid.solver import ReachAvoidSolver
 from .scene import OBS_DIM, check_state
 
+# Observations are float32: a finite joint state far outside anything trained (e.g. 1e200 rad/s)
+# would overflow to inf. The networks' outputs are squashed into the torque box, so clamping the
+# observation keeps the action finite and in the box; no trained state comes near this bound.
+OBS_CLAMP = 1e6
 
-class _Tracked:
-    """The game state of a deployed policy, advanced once per observed joint-state batch."""
 
-    def __init__(self, solver: ReachAvoidSolver, game):
-        self.solver, self.game = solver, game
-        self._state = None
+class GameTracker:
+    """The deployed game state of a batch, advanced once per control step by `update(x)`.
 
-    def reset(self, batch: int) -> None:
-        self._state = None
+    It caches what every reader of the step needs (the observation and the adversary's admissible
+    box), so the predictor and the nominal plan run once per step however many filters read them."""
 
-    @property
-    def game_state(self) -> torch.Tensor | None:
-        """The game state of the last observed batch (None before the first call)."""
-        return self._state
+    def __init__(self, game):
+        self.game = game
+        self.reset()
 
-    def observe(self, state) -> tuple[torch.Tensor, torch.Tensor]:
+    def reset(self, batch: int | None = None) -> None:
+        """Forget the history (a new batch of episodes starts with the next `update`)."""
+        self._state: torch.Tensor | None = None
+        self._x: torch.Tensor | None = None
+        self._obs: torch.Tensor | None = None
+        self._box: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.steps = 0
+
+    def update(self, state) -> None:
+        """Advance the game state with the measured joint state batch (B, 8)."""
         x = check_state(state)
         if self._state is not None and self._state.shape[0] != x.shape[0]:
             raise ValueError(f"batch changed from {self._state.shape[0]} to {x.shape[0]} rows; call reset() first")
         self._state = self.game.track(self._state, x)
-        return self._state, self.game.observe(self._state)
+        self._x, self._obs, self._box = x, None, None
+        self.steps += 1
+
+    @property
+    def state(self) -> torch.Tensor | None:
+        """The game state of the last update (None before the first)."""
+        return self._state
+
+    def require(self, state) -> torch.Tensor:
+        """The tracked game state, after checking that `state` is the joint state it was last
+        updated with (a reader called on another state would act on a stale history)."""
+        x = check_state(state)
+        if self._x is None:
+            raise ValueError("the game tracker has not seen this batch: call tracker.update(x) once per control "
+                             "step before the learned filters read it (or wrap the controller in Tracking)")
+        if x.shape != self._x.shape or not torch.equal(x, self._x):
+            raise ValueError("state differs from the one the game tracker was last updated with: call "
+                             "tracker.update(x) once per control step, before the filters that read it")
+        return self._state
+
+    def observation(self) -> torch.Tensor:
+        """x_e's observation (B, obs_dim), float32, finite (see OBS_CLAMP)."""
+        if self._obs is None:
+            obs = self.game.observe(self._require_updated())
+            self._obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
+        return self._obs
+
+    def adversary_box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The adversary's admissible box at x_e (the inferred bound for the belief games)."""
+        if self._box is None:
+            self._box = self.game.adversary_box(self._require_updated())
+        return self._box
+
+    def _require_updated(self) -> torch.Tensor:
+        if self._state is None:
+            raise ValueError("the game tracker has no state yet: call tracker.update(x) first")
+        return self._state
 
 
-class PolicyController(_Tracked):
-    """π_R*(x_e) deployed directly, as in the paper: numpy state batch (B, 8) -> torques (B, 2)."""
+class Tracking:
+    """A controller whose learned parts read `trackers`: each call advances every tracker once with the
+    measured state, then runs the controller. `reset(batch)` resets both; `last_report` is the controller's."""
+
+    def __init__(self, controller: Callable[[np.ndarray], np.ndarray], *trackers: GameTracker):
+        if not trackers:
+            raise ValueError("Tracking needs at least one GameTracker")
+        self.controller, self.trackers = controller, trackers
 
     def __call__(self, state) -> np.ndarray:
-        _, obs = self.observe(state)
-        return self.solver.robot_policy(obs).double().numpy()
+        for t in self.trackers:
+            t.update(state)
+        return self.controller(state)
+
+    def reset(self, batch: int) -> None:
+        for t in self.trackers:
+            t.reset(batch)
+        if hasattr(self.controller, "reset"):
+            self.controller.reset(batch)
+
+    @property
+    def last_report(self) -> FilterReport | None:
+        return getattr(self.controller, "last_report", None)
+
+    @property
+    def game_state(self) -> torch.Tensor | None:
+        """The first tracker's game state (what the learned parts acted on at the last call)."""
+        return self.trackers[0].state
 
 
-class LearnedValueFilter(_Tracked):
+class PolicyController:
+    """π_R*(x_e) deployed directly, as in the paper: numpy state batch (B, 8) -> torques (B, 2).
+    Reads `tracker`; wrap in `Tracking` (or use `policy_controller`) to have it advanced per call."""
+
+    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker):
+        self.solver, self.tracker = solver, tracker
+
+    def __call__(self, state) -> np.ndarray:
+        self.tracker.require(state)
+        return self.solver.robot_policy(self.tracker.observation()).double().numpy()
+
+
+class LearnedValueFilter:
     """A SafetyFilter: keep the nominal torque while Q(x_e, u_nom, worst admissible u_H) <= threshold,
     else use the learned reach-avoid policy. The worst u_H is the trained adversary's, projected
     into the game's admissible box at x_e (the inferred bound for SLIDE)."""
 
-    def __init__(self, solver: ReachAvoidSolver, game, config: ValueFilterConfig = ValueFilterConfig()):
-        super().__init__(solver, game)
-        self.config = config
+    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker, config: ValueFilterConfig = ValueFilterConfig()):
+        self.solver, self.tracker, self.config = solver, tracker, config
         self.low = solver.robot_low.double().numpy()
         self.high = solver.robot_high.double().numpy()
 
     def filter(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
-        game_state, obs = self.observe(state)
-        lo, hi = self.game.adversary_box(game_state)
-        u_adv = self.solver.adversary_policy(obs, lo, hi)
+        self.tracker.require(state)
+        obs = self.tracker.observation()
+        u_adv = self.solver.adversary_policy(obs, *self.tracker.adversary_box())
 
         def value(_, u):
             return self.solver.value(obs, torch.as_tensor(u, dtype=torch.float32), u_adv).double().numpy()
@@ -74,20 +162,21 @@ class LearnedValueFilter(_Tracked):
         return inner.filter(np.asarray(state, dtype=float), nominal)
 
 
-class RolloutShieldFilter(_Tracked):
+class RolloutShieldFilter:
     """A SafetyFilter: keep the nominal torque while a `horizon_s` imagined rollout stays collision-free.
 
     The rollout starts with the torque under test, then follows the learned robot policy against the
     trained adversary, projected into the game's admissible box at the current state (the inferred
     bound for SLIDE). The belief and the box are held at their current values over the imagined
     horizon (re-running the predictor and the nominal plan per imagined step would cost that many
-    predictor calls), and the physics is the scene's own. Where the nominal rollout fails, the
-    candidate torque closest to the nominal whose rollout is clear is used (see RolloutShield)."""
+    predictor calls), and the physics is the scene's own. A rollout that diverges (non-finite
+    states) counts as failing. Where the nominal rollout fails, the candidate torque closest to the
+    nominal whose rollout is clear is used (see RolloutShield)."""
 
-    def __init__(self, solver: ReachAvoidSolver, game, config: RolloutShieldConfig = RolloutShieldConfig(),
-                 horizon_s: float = 1.0):
-        super().__init__(solver, game)
-        dt = game.scene.config.dt
+    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker,
+                 config: RolloutShieldConfig = RolloutShieldConfig(), horizon_s: float = 1.0):
+        self.solver, self.tracker = solver, tracker
+        dt = tracker.game.scene.config.dt
         if not horizon_s >= dt:
             raise ValueError(f"horizon_s must be at least one control period ({dt} s), got {horizon_s}")
         self.horizon = int(round(horizon_s / dt))
@@ -98,24 +187,31 @@ class RolloutShieldFilter(_Tracked):
     @torch.no_grad()
     def imagined_margin(self, x: torch.Tensor, u_first: torch.Tensor, belief: torch.Tensor,
                         low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-        """(K,) the largest failure margin along the imagined rollout from joint states x (K, 8)."""
-        scene, game = self.game.scene, self.game
+        """(K,) the largest failure margin along the imagined rollout from joint states x (K, 8);
+        +inf for a rollout that leaves the finite numbers (it counts as failing)."""
+        game = self.tracker.game
+        scene = game.scene
         worst = game.failure_margin(x).double()
+        diverged = ~torch.isfinite(x).all(dim=1)
         for k in range(self.horizon):
+            x = torch.where(diverged[:, None], torch.zeros_like(x), x)  # a placeholder the policy can read
             obs = torch.cat([scene.observe(x).float(), belief], dim=1)
+            obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
             u_r = u_first if k == 0 else self.solver.robot_policy(obs).double()
             x = scene.step(x, u_r, self.solver.adversary_policy(obs, low, high).double())
-            worst = torch.maximum(worst, game.failure_margin(x).double())
-        return worst
+            diverged |= ~torch.isfinite(x).all(dim=1)
+            margin = game.failure_margin(torch.where(diverged[:, None], torch.zeros_like(x), x)).double()
+            worst = torch.maximum(worst, margin)
+        return torch.where(diverged | ~torch.isfinite(worst), torch.full_like(worst, float("inf")), worst)
 
     def _imagine(self, state: np.ndarray, u_first: np.ndarray, rows: np.ndarray) -> np.ndarray:
         belief, low, high = (t[torch.as_tensor(rows)] for t in self._context)
         return self.imagined_margin(torch.as_tensor(state, dtype=torch.float64), torch.as_tensor(u_first),
                                     belief, low, high).numpy()
 
-    def _shield(self, state: np.ndarray, game_state: torch.Tensor, obs: torch.Tensor,
-                nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
-        low, high = self.game.adversary_box(game_state)
+    def _shield(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
+        obs = self.tracker.observation()
+        low, high = self.tracker.adversary_box()
         self._context = (obs[:, OBS_DIM:], low, high)
         try:
             return self.shield.filter(np.asarray(state, dtype=float), nominal)
@@ -123,17 +219,34 @@ class RolloutShieldFilter(_Tracked):
             self._context = None
 
     def filter(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
-        game_state, obs = self.observe(state)
-        return self._shield(state, game_state, obs, nominal)
+        self.tracker.require(state)
+        return self._shield(state, nominal)
 
 
 class ShieldedPolicyController(RolloutShieldFilter):
-    """π_R*(x_e) with its own rollout shield: the policy's torque is the nominal one (one game update per call)."""
+    """π_R*(x_e) with its own rollout shield: the policy's torque is the nominal one."""
 
     last_report: FilterReport | None = None
 
     def __call__(self, state) -> np.ndarray:
-        game_state, obs = self.observe(state)
-        nominal = self.solver.robot_policy(obs).double().numpy()
-        action, self.last_report = self._shield(state, game_state, obs, nominal)
+        self.tracker.require(state)
+        nominal = self.solver.robot_policy(self.tracker.observation()).double().numpy()
+        action, self.last_report = self._shield(state, nominal)
         return action
+
+
+def policy_controller(solver: ReachAvoidSolver, game) -> Tracking:
+    """π_R* as a self-contained controller: its own tracker, advanced once per call."""
+    tracker = GameTracker(game)
+    return Tracking(PolicyController(solver, tracker), tracker)
+
+
+def shielded_policy_controller(solver: ReachAvoidSolver, game,
+                               config: RolloutShieldConfig = RolloutShieldConfig()) -> Tracking:
+    """π_R* behind its own rollout shield, self-contained (its own tracker, advanced once per call)."""
+    tracker = GameTracker(game)
+    return Tracking(ShieldedPolicyController(solver, tracker, config), tracker)
+
+
+__all__ = ["GameTracker", "Tracking", "PolicyController", "LearnedValueFilter", "RolloutShieldFilter",
+           "ShieldedPolicyController", "policy_controller", "shielded_policy_controller"]

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .bounds import control_bound_from_torques
+
 Tensor = torch.Tensor
 PREDICTOR_KINDS = ("marginal", "cbp")
 CHANNELS = 4  # per predicted step: human ee x, y (m) and torques u1, u2 (N·m)
@@ -217,8 +219,6 @@ class BehaviorPredictor(nn.Module):
         return self._fast_outputs(features, low, high, z, epsilon, belief=True)
 
     def _fast_outputs(self, features, low, high, z, epsilon, belief: bool):
-        from .bounds import control_bound_from_torques
-
         c = self.config
         z = c.bound_z if z is None else z
         epsilon = c.bound_epsilon if epsilon is None else epsilon

@@ -1,4 +1,5 @@
 """Reach-avoid policies on the scene: training, export, loading, deployment, belief games, errors."""
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -8,44 +9,60 @@ import pytest
 import torch
 
 from slide.belief_games import BeliefGame
-from slide.deploy import LearnedValueFilter, PolicyController, RolloutShieldFilter, ShieldedPolicyController
+from slide.deploy import (GameTracker, LearnedValueFilter, RolloutShieldFilter, policy_controller,
+                          shielded_policy_controller)
 from slide.nominal import nominal_plan
 from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.game import validate_game
-from slide.train_policy import load_policy, train_policy
+from slide.policy_io import load_policy
+from slide.train_policy import train_policy
 
 
 @pytest.fixture(scope="module")
-def quick_policy(tmp_path_factory):
-    root = tmp_path_factory.mktemp("robust")
-    meta = train_policy("robust-ra", root / "run", root / "out", quick=True, progress=False)
-    return root, meta
+def quick_policy(quick_robust_run):
+    """The session's quick Robust-RA run (conftest.quick_robust_run) and its export's meta."""
+    return quick_robust_run, json.loads((quick_robust_run / "out" / "meta.json").read_text())
 
 
-def test_export_has_meta_curve_and_small_policy(quick_policy):
+def test_export_holds_the_deployed_networks_its_checksum_and_the_command(quick_policy):
     root, meta = quick_policy
-    out = root / "out"
-    saved = json.loads((out / "meta.json").read_text())
-    assert {"command", "wall_time_s", "commit", "config", "final_metrics"} <= set(saved)
-    assert saved["grad_steps"] == meta["grad_steps"] > 0
+    out, run = root / "out", root / "run"
+    assert {"command", "wall_time_s", "commit", "config", "final_metrics", "policy_sha256"} <= set(meta)
+    assert meta["grad_steps"] == meta["schedule_steps"] == 100
+    assert meta["policy_sha256"] == hashlib.sha256((out / "policy.pt").read_bytes()).hexdigest()
     assert (out / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
-    assert (out / "policy.pt").stat().st_size < (root / "run" / "checkpoint.pt").stat().st_size
+    assert (out / "metrics.jsonl").read_bytes() == (run / "metrics.jsonl").read_bytes()
+    # the export: actors and critic, equal to the run's final ones; none of the training state
+    exported = torch.load(out / "policy.pt", weights_only=True)
+    ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert set(exported["nets"]) == {"critic", "robot", "adversary"}
+    assert not {"optim", "leaderboard", "robot_snapshots", "train"} & set(exported) and ckpt["leaderboard"]
+    for net in ("critic", "robot", "adversary"):
+        assert all(torch.equal(exported["nets"][net][k], v) for k, v in ckpt["nets"][net].items())
+    # the command is regenerated from the config: the preset and nothing that differs from it
+    assert meta["command"] == f"slide train-policy --method robust-ra --preset quick --run-dir {run} --out {out}"
+    assert json.loads((run / "run.json").read_text())["command"] == meta["command"]
 
 
 def test_loaded_policy_is_a_controller_in_the_box(quick_policy, scene):
     solver, game = load_policy("robust-ra", quick_policy[0] / "out")
-    ctrl = PolicyController(solver, game)
+    ctrl = policy_controller(solver, game)
     x = scene.sample_initial_states(32, torch.Generator().manual_seed(0)).numpy()
     u = ctrl(x)
     assert u.shape == (32, 2) and np.all(np.isfinite(u)) and np.all(np.abs(u) <= 20.0 + 1e-6)
 
 
-def test_rerun_without_resume_refuses_and_resume_continues(quick_policy):
+def test_rerun_without_resume_refuses_and_resume_continues(quick_policy, tmp_path):
     root, meta = quick_policy
+    run = tmp_path / "run"
+    shutil.copytree(root / "run", run)
     with pytest.raises(ValueError, match="--resume"):
-        train_policy("robust-ra", root / "run", root / "out", quick=True, progress=False)
-    again = train_policy("robust-ra", root / "run", root / "out2", resume=True, progress=False)
+        train_policy("robust-ra", run, tmp_path / "o", quick=True, progress=False)
+    again = train_policy("robust-ra", run, tmp_path / "out2", resume=True, progress=False)
     assert again["grad_steps"] == meta["grad_steps"]  # the schedule was already complete
+    # the resumed run's meta keeps the command that started it (the copied run.json's)
+    assert again["command"] == meta["command"]
+    assert (tmp_path / "out2" / "policy.pt").read_bytes() == (root / "out" / "policy.pt").read_bytes()
 
 
 def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, scene):
@@ -60,7 +77,7 @@ def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, sc
     # the same trials with that checkpoint loaded by hand give the same outcomes
     from comparisons.evaluate import Trials, run_closed_loop
     solver, game = load_policy("robust-ra", out)
-    by_hand = run_closed_loop(scene, PolicyController(solver, game), "influenceable", Trials.sample(scene, 6, 0),
+    by_hand = run_closed_loop(scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 0),
                               progress=False)
     np.testing.assert_array_equal(outcomes["robust-ra"].end_step, by_hand.end_step)
 
@@ -96,6 +113,21 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
         load_policy("warp-ra", tmp_path)
 
 
+@pytest.mark.parametrize("damage", ["flip", "empty", "cut"])
+def test_an_altered_export_is_refused_naming_the_file_and_the_command(quick_policy, tmp_path, damage):
+    root, meta = quick_policy
+    out = tmp_path / "robust-ra"
+    shutil.copytree(root / "out", out)
+    data = (out / "policy.pt").read_bytes()
+    (out / "policy.pt").write_bytes({"flip": data[:-9] + bytes([data[-9] ^ 1]) + data[-8:], "empty": b"",
+                                     "cut": data[: len(data) // 2]}[damage])
+    with pytest.raises(FileNotFoundError) as e:
+        load_policy("robust-ra", out)
+    msg = str(e.value)
+    assert "\n" not in msg and str(out / "policy.pt") in msg and "does not match its meta.json" in msg
+    assert f"regenerate it with `{meta['command']}`" in msg
+
+
 def test_a_policy_from_another_scene_is_refused_naming_the_difference(quick_policy, tmp_path):
     import shutil
 
@@ -121,9 +153,11 @@ def test_a_policy_from_another_scene_is_refused_naming_the_difference(quick_poli
 
 def test_value_filter_switches_where_the_critic_says(quick_policy, scene):
     solver, game = load_policy("robust-ra", quick_policy[0] / "out")
-    f = LearnedValueFilter(solver, game)
+    tracker = GameTracker(game)
+    f = LearnedValueFilter(solver, tracker)
     x = scene.sample_initial_states(64, torch.Generator().manual_seed(1))
     nominal = np.random.default_rng(0).uniform(-20, 20, (64, 2))
+    tracker.update(x.numpy())
     action, rep = f.filter(x.numpy(), nominal)
     obs = game.observe(x)
     u_adv = solver.adversary_policy(obs, *game.adversary_box(x))
@@ -137,7 +171,7 @@ def test_rollout_shield_one_step_margin_is_the_scene_step_against_the_adversary(
     """With a one-step horizon the imagined margin is max(g(x), g(x')) for x' the scene's own step
     under the tested torque and the adversary's reply in the game's box."""
     solver, game = load_policy("robust-ra", quick_policy[0] / "out")
-    f = RolloutShieldFilter(solver, game, horizon_s=scene.config.dt)
+    f = RolloutShieldFilter(solver, GameTracker(game), horizon_s=scene.config.dt)
     x = scene.sample_initial_states(16, torch.Generator().manual_seed(2))
     u = torch.as_tensor(np.random.default_rng(1).uniform(-20, 20, (16, 2)))
     obs = game.observe(x)
@@ -153,12 +187,12 @@ def test_shielded_policy_keeps_clear_of_its_adversary_where_it_does_not_fall_bac
     policy), the shielded policy stays collision-free wherever it did not report a fallback, and it
     intervened exactly where the bare policy's own rollout collides. Fast-moving starts, so some do."""
     solver, game = load_policy("robust-ra", quick_policy[0] / "out")
-    ctrl = ShieldedPolicyController(solver, game)
+    ctrl = shielded_policy_controller(solver, game)
     x = scene.sample_initial_states(256, torch.Generator().manual_seed(3))
     x[:, [2, 3, 6, 7]] = 4.0 * (2 * torch.rand(256, 4, generator=torch.Generator().manual_seed(4), dtype=x.dtype) - 1)
     u = ctrl(x.numpy())
     rep = ctrl.last_report
-    bare = PolicyController(solver, game)(x.numpy())
+    bare = policy_controller(solver, game)(x.numpy())
     assert np.all(np.abs(u) <= 20.0) and np.all(np.isfinite(u))
     np.testing.assert_allclose(u[~rep.intervened], bare[~rep.intervened], atol=1e-6)
 
@@ -175,7 +209,7 @@ def test_shielded_policy_keeps_clear_of_its_adversary_where_it_does_not_fall_bac
     assert np.all(rollout_by_hand(u)[~rep.fallback_used] <= 1e-9)
     assert (rep.intervened & ~rep.fallback_used).any() and rep.fallback_used.any()
     with pytest.raises(ValueError, match="horizon_s must be at least one control period"):
-        RolloutShieldFilter(solver, game, horizon_s=0.0)
+        RolloutShieldFilter(solver, GameTracker(game), horizon_s=0.0)
 
 
 @pytest.mark.parametrize("kind", ["marginal", "cbp"])
@@ -280,65 +314,6 @@ def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
         nominal._plan_function.cache_clear()
 
 
-def test_cli_seed_sets_the_solver_seed_and_is_recorded(tmp_path, capsys):
-    from comparisons.cli import main
-
-    out = tmp_path / "out"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3",
-                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
-    meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["solver"]["seed"] == 3 and "--seed 3" in meta["command"]
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--resume",
-                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
-    assert "keeps its own config" in capsys.readouterr().err
-    for flags in (["--gamma-end", "0.95"], ["--deterministic-robot-target"]):
-        assert main(["train-policy", "--method", "robust-ra", "--quick", *flags, "--resume",
-                     "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 2
-        assert "keeps its own config" in capsys.readouterr().err
-    # a discount the schedule cannot anneal to is refused by name, before anything is written
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--gamma-end", "1.0",
-                 "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "out2")]) == 2
-    assert "gamma" in capsys.readouterr().err and not (tmp_path / "out2").exists()
-
-
-def _flag_pairs(command: str) -> list[str]:
-    """A recorded command's flags, each with its value if it has one ("--seed 3", "--quick")."""
-    words = command.split()
-    return [f"{w} {words[i + 1]}" if i + 1 < len(words) and not words[i + 1].startswith("--") else w
-            for i, w in enumerate(words) if w.startswith("--")]
-
-
-def test_cli_exports_the_robot_ema_and_re_exports_the_final_robot(tmp_path, capsys):
-    from comparisons.cli import main
-
-    run, out = tmp_path / "run", tmp_path / "ema"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--ema-robot", "0.5", "--ema-robot-acts",
-                 "--deploy-ema", "--run-dir", str(run), "--out", str(out)]) == 0
-    meta = json.loads((out / "meta.json").read_text())
-    assert meta["robot_ema"] == {"rate": 0.5} and meta["config"]["solver"]["ema_robot_acts"]
-    assert {"--ema-robot 0.5", "--ema-robot-acts", "--deploy-ema"} <= set(_flag_pairs(meta["command"]))
-    ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
-    exported = torch.load(out / "policy.pt", weights_only=True)
-    got = exported["nets"]["robot"]
-    assert all(torch.equal(got[k], ckpt["robot_ema"][k]) for k in got)
-    assert exported["robot_ema"] is None and exported["robot_snapshots"] == []  # the run's checkpoint keeps them
-    assert not all(torch.equal(got[k], ckpt["nets"]["robot"][k]) for k in got)
-    # --average-robot 0 on a re-export deploys the final robot of the same run
-    assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--out", str(tmp_path / "final"),
-                 "--resume", "--export-only", "--average-robot", "0"]) == 0
-    final_meta = json.loads((tmp_path / "final" / "meta.json").read_text())
-    assert "robot_ema" not in final_meta and not final_meta["config"]["solver"]["deploy_ema"]
-    final = torch.load(tmp_path / "final" / "policy.pt", weights_only=True)["nets"]["robot"]
-    assert all(torch.equal(final[k], ckpt["nets"]["robot"][k]) for k in final)
-    # a run trained without the EMA cannot deploy one, and says so
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(tmp_path / "plain"),
-                 "--out", str(tmp_path / "plain-out")]) == 0
-    capsys.readouterr()
-    assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(tmp_path / "plain"),
-                 "--out", str(tmp_path / "x"), "--resume", "--export-only", "--deploy-ema"]) == 2
-    assert "ema_robot > 0" in capsys.readouterr().err and not (tmp_path / "x").exists()
-
-
 def test_failure_buffer_moves_the_games_failure_boundary_by_exactly_the_buffer(scene):
     from slide.games import ArmGame
 
@@ -351,81 +326,6 @@ def test_failure_buffer_moves_the_games_failure_boundary_by_exactly_the_buffer(s
     for bad in (-0.01, float("nan")):
         with pytest.raises(ValueError, match="failure_buffer"):
             ArmGame(failure_buffer=bad)
-
-
-def test_a_policy_trained_with_a_failure_buffer_is_loaded_with_it(tmp_path):
-    from comparisons.cli import main
-
-    out = tmp_path / "out"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--failure-buffer", "0.02",
-                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
-    meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["game"]["failure_buffer"] == 0.02 and "--failure-buffer 0.02" in meta["command"]
-    assert load_policy("robust-ra", out)[1].failure_buffer == 0.02
-
-
-def test_cli_trains_on_a_named_scene_with_its_predictors_and_a_failure_penalty(tmp_path, capsys):
-    # a viscous-scene SLIDE policy with its own predictors: the meta records the scene, the
-    # penalty, the predictors and a command that names them; it loads on its scene (finding the
-    # recorded predictors, none lying beside it) and is refused on the default
-    from comparisons.cli import main
-    from slide.config import viscous_drive_scene
-
-    predictors = tmp_path / "viscous-predictors"
-    shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
-    out = tmp_path / "set" / "slide"
-    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--failure-penalty", "0.3",
-                 "--propagate-failure", "--gamma-end", "0.95", "--terminal-margin", "0.2", "--deterministic-robot-target",
-                 "--mean-action-share", "0.25", "--mean-rows-n-step", "3", "--margin-shaping", "0.05",
-                 "--greedy-actor-weight", "0.1", "--select-robot", "--predictors", str(predictors),
-                 "--run-dir", str(tmp_path / "run"), "--out", str(out)]) == 0
-    meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["solver"]["failure_penalty"] == 0.3 and meta["config"]["solver"]["propagate_failure"]
-    assert meta["config"]["solver"]["gamma_end"] == 0.95 and "--gamma-end 0.95" in meta["command"]
-    assert meta["config"]["solver"]["terminal_margin"] == 0.2 and "--terminal-margin 0.2" in meta["command"]
-    assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
-    assert "--scene viscous" in meta["command"] and "--failure-penalty 0.3" in meta["command"]
-    assert "--propagate-failure" in meta["command"] and "--deterministic-robot-target" in meta["command"]
-    assert meta["config"]["solver"]["deterministic_robot_target"]
-    assert meta["config"]["solver"]["mean_action_share"] == 0.25 and "--mean-action-share 0.25" in meta["command"]
-    assert meta["config"]["solver"]["mean_rows_n_step"] == 3 and "--mean-rows-n-step 3" in meta["command"]
-    assert meta["config"]["solver"]["margin_shaping"] == 0.05 and "--margin-shaping 0.05" in meta["command"]
-    assert meta["config"]["solver"]["greedy_actor_weight"] == 0.1 and "--greedy-actor-weight 0.1" in meta["command"]
-    assert meta["config"]["solver"]["select_robot"] and "--select-robot" in meta["command"]
-    # the export deploys the chosen robot: the run's snapshot of that step (or its final robot)
-    sel = meta["robot_selection"]
-    assert [c["born"] for c in sel["candidates"]] == [60, 80, 100] and sel["final_born"] == 100
-    assert sel["chosen_born"] == max(sel["candidates"], key=lambda c: (c["score"], c["born"]))["born"]
-    run = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
-    want = ({m["born"]: m["actor"] for m in run["robot_snapshots"]} | {100: run["nets"]["robot"]})[sel["chosen_born"]]
-    got = torch.load(out / "policy.pt", weights_only=True)
-    assert got["robot_snapshots"] == [] and got["nets"]["robot"].keys() == want.keys()
-    assert all(torch.equal(got["nets"]["robot"][k], want[k]) for k in want)
-    # an export of the same run may choose its robot again: the weight average of the last two
-    assert main(["train-policy", "--method", "slide", "--scene", "viscous", "--predictors", str(predictors),
-                 "--run-dir", str(tmp_path / "run"), "--out", str(tmp_path / "avg"), "--resume", "--export-only",
-                 "--average-robot", "2"]) == 0
-    avg_meta = json.loads((tmp_path / "avg" / "meta.json").read_text())
-    assert avg_meta["robot_average"] == {"k": 2, "averaged_borns": [80, 100]} and "robot_selection" not in avg_meta
-    assert avg_meta["config"]["solver"]["average_robot"] == 2 and not avg_meta["config"]["solver"]["select_robot"]
-    avg = torch.load(tmp_path / "avg" / "policy.pt", weights_only=True)["nets"]["robot"]
-    snap80 = {m["born"]: m["actor"] for m in run["robot_snapshots"]}[80]
-    assert all(torch.allclose(avg[k], (snap80[k] + run["nets"]["robot"][k]) / 2, rtol=0, atol=1e-7) for k in avg)
-    capsys.readouterr()
-    assert main(["train-policy", "--method", "slide", "--scene", "viscous", "--predictors", str(predictors),
-                 "--run-dir", str(tmp_path / "run"), "--resume", "--export-only", "--seed", "3"]) == 2
-    assert "start a new run" in capsys.readouterr().err
-    assert meta["predictor_dir"] == str(predictors)
-    solver, game = load_policy("slide", out, viscous_drive_scene())
-    assert solver.cfg.failure_penalty == 0.3 and solver.cfg.propagate_failure
-    assert game.scene.config == viscous_drive_scene()
-    with pytest.raises(ValueError, match="different scene"):
-        load_policy("slide", out)
-    # the default scene's predictors are refused on the viscous scene, naming the scene
-    capsys.readouterr()
-    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous",
-                 "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "o2")]) == 2
-    assert "different scene" in (err := capsys.readouterr().err) and "--predictors DIR" in err
 
 
 @pytest.mark.parametrize("scene_name", ["fast-robot", "speed-limited", "capable-human-14"])

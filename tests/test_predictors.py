@@ -9,7 +9,8 @@ from slide.bounds import control_bound, control_bound_from_torques
 from slide.data import DataConfig, generate_interactions, interactive_mask, load_dataset, save_dataset
 from slide.predictors import (BehaviorPredictor, PredictorConfig, belief_features, dataset_examples,
                               gmm_nll, make_features)
-from slide.train_predictor import TrainConfig, load_predictor, save_predictor, train_predictor
+from slide.predictor_io import load_predictor, save_predictor
+from slide.train_predictor import TrainConfig, train_predictor
 
 SHIPPED_CBP = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/predictors/cbp.pt"
 

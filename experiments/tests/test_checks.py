@@ -276,29 +276,27 @@ def test_imagined_collision_check_runs_on_the_shipped_policy():
     assert 0.0 <= r["robust-ra"]["running_steps_flagged"] <= 1.0
 
 
-def test_robot_snapshots_check_rows_match_the_export_it_chose(tmp_path):
-    # a quick --select-robot run with an EMA: one row per candidate, average and the EMA; the chosen row is the
+def test_robot_snapshots_check_rows_match_the_export(tmp_path):
+    # a quick --average-robot 2 run: one row per candidate and the average; the average's row is the
     # exported policy's own closed loop on the same trials; a run without snapshots is refused
     from dataclasses import replace as dc_replace
 
     from comparisons.evaluate import Trials, run_closed_loop
-    from slide.deploy import PolicyController
+    from slide.deploy import policy_controller
     from slide.train_policy import QUICK_SOLVER, load_policy, train_policy
 
-    train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, select_robot=True, ema_robot=0.5),
+    train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, average_robot=2),
                  progress=False)
     mod = _load_script("robot_snapshots_check")
     r = mod.main(["--methods", "robust-ra", "--trials", "6", "--seed", "3", "--average", "2",
                   "--policy-dir", f"robust-ra={tmp_path / 'out'}", "--run-dir", f"robust-ra={tmp_path / 'run'}"])
     rows = r["robust-ra"]
-    assert [row["born"] for row in rows] == [60, 80, 100, "mean of last 2", "weight EMA (rate 0.5)"]
-    assert sum(row["chosen"] for row in rows) == 1 and all(row["game_score"] is not None for row in rows[:3])
-    chosen = next(row for row in rows if row["chosen"])
+    assert [row["born"] for row in rows] == [60, 80, 100, "mean of last 2"]
     scene = Scene()
     solver, game = load_policy("robust-ra", tmp_path / "out", scene.config)
-    direct = run_closed_loop(scene, PolicyController(solver, game), "influenceable", Trials.sample(scene, 6, 3),
+    direct = run_closed_loop(scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 3),
                              progress=False).summary(scene.config.dt)
-    assert {k: chosen[k] for k in direct} == pytest.approx(direct, nan_ok=True)
+    assert {k: rows[-1][k] for k in direct} == pytest.approx(direct, nan_ok=True)
     train_policy("robust-ra", tmp_path / "plain", tmp_path / "plain-out", quick=True, progress=False)
     with pytest.raises(ValueError, match="no robot snapshots"):
         mod.snapshot_outcomes("robust-ra", scene, Trials.sample(scene, 2, 0), "influenceable",
