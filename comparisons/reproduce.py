@@ -17,6 +17,7 @@ from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .methods import DISPLAY, build, missing_artifact
+from .headline import headline_summary
 from .paper_numbers import TABLE1, TABLE4
 from slide.io import atomic_write_text, git_commit
 
@@ -73,7 +74,10 @@ class Reproduction:
         md += self._skipped_lines(TABLE1_METHODS)
         atomic_write_text(self.out / "table1_closed_loop.md", "\n".join(md) + "\n")
         if self.out.resolve() == Path("paper_results").resolve():  # the project's own results only
-            embed_in_readme(Path("README.md"), markdown_table(res, TABLE1) + "\n" + self.provenance())
+            readme = Path("README.md")
+            embed_in_readme(readme, markdown_table(res, TABLE1) + "\n" + self.provenance())
+            embed_in_readme(readme, headline_summary(res) + "\n" + self.provenance(), "headline")
+            embed_in_readme(readme, scene_summary(self.scene.config), "scene")
         save_histogram({m: self.run(m, "influenceable") for m in methods}, self.scene.config.dt,
                        self.out / "fig3_completion_times.png",
                        f"Completion times, influenceable human, {self.trials} trials")
@@ -133,6 +137,22 @@ class Reproduction:
                           self.provenance())
 
 
+def scene_summary(c) -> str:
+    """The README's scene paragraph, written from the scene's own config (no number typed in)."""
+    r, h = c.robot, c.human
+    table = abs(h.base[1] - r.base[1])
+    speed = lambda arm: arm.torque_limit[0] / arm.joint_friction[0] if arm.joint_friction[0] else float("inf")  # noqa: E731
+    return (f"Two 2-link planar arms (no gravity) face each other across a {table:g} m table with "
+            f"{c.n_objects} objects between them (mugs and bottles). The robot's torques are boxed to "
+            f"±{r.torque_limit[0]:g} N·m, the human's to ±{h.torque_limit[0]:g} N·m; viscous drives "
+            f"(`M(q) q̈ + C(q, q̇) q̇ + b q̇ = u`, b = {r.joint_friction[0]:g} and {h.joint_friction[0]:g} N·m·s/rad) "
+            f"make a held torque τ settle near joint speed τ/b, so the robot tops out near {speed(r):g} rad/s "
+            f"and the human near {speed(h):g} rad/s. Links are capsules; a collision is any robot-link/human-link "
+            f"overlap (failure margin `g > 0`); the robot completes when its end effector is within "
+            f"{100 * c.target_radius:g} cm of any object (target margin `l <= 0`); an episode lasts "
+            f"{c.episode_time:g} s at a {c.dt:g} s control period.")
+
+
 def embed_in_readme(readme: Path, text: str, name: str = "table1") -> None:
     """Replace the README's block between `<!-- name:start -->` and `<!-- name:end -->`, if present."""
     if not readme.is_file():
@@ -157,8 +177,10 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
     for name, step in (("table1", r.table1), ("table4", r.table4), ("ood_all_methods", r.ood_all_methods),
                        ("tables2_3", r.prediction_tables), ("figures", r.figures)):
         t = time.perf_counter()
+        print(f"reproduce: {name} ...", flush=True)  # stage by stage, also where no progress bar shows
         step()
         timings[name] = round(time.perf_counter() - t, 1)
+        print(f"reproduce: {name} done in {timings[name]:.0f} s", flush=True)
     meta = {"command": r.command, "commit": r.commit, "seed": seed, "trials": trials,
             "wall_time_s": round(time.perf_counter() - t0, 1), "step_wall_time_s": timings,
             "skipped": r.skipped, "torch_threads": torch.get_num_threads(),

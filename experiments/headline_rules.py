@@ -26,8 +26,9 @@ import argparse
 import json
 from pathlib import Path
 
+from comparisons.headline import NEEDED, check_rules  # the registered rules: one definition
+
 METRICS = ("collision_rate", "completion_rate", "timeout_rate", "completion_time_mean")
-NEEDED = ("robust-ra", "marginal-ra", "slide")
 
 
 def mean_results(paths: list[str | Path], needed: tuple[str, ...] = NEEDED) -> dict[str, dict[str, float]]:
@@ -50,22 +51,6 @@ def mean_results(paths: list[str | Path], needed: tuple[str, ...] = NEEDED) -> d
     if len({tuple(v) for v in seeds.values()}) > 1:
         raise ValueError(f"the methods were evaluated on different seeds: {seeds}")
     return {m: {k: sum(row[k] for row in r.values()) / len(r) for k in METRICS} for m, r in runs.items()}
-
-
-def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool | None]:
-    """Rules A, B and C (module docstring) on one set of per-method means; None for a rule that
-    needs a method the means lack (A needs Robust-RA, B and C all three)."""
-    r = means.get("robust-ra")
-    rule_a = None if r is None else r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90
-    if not all(k in means for k in NEEDED):
-        return {"A": rule_a, "B": None, "C": None}
-    m, s = means["marginal-ra"], means["slide"]
-    t = s["completion_time_mean"]
-    others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]
-    rule_b = (t < min(others) and t < m["completion_time_mean"] and s["completion_rate"] >= r["completion_rate"]
-              and s["collision_rate"] <= r["collision_rate"] + 0.015)
-    rule_c = t <= r["completion_time_mean"] - 0.1 and t <= m["completion_time_mean"] - 0.1
-    return {"A": rule_a, "B": rule_b, "C": rule_c}
 
 
 def pooled(groups: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
