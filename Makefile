@@ -7,11 +7,12 @@ STAMP := $(VENV)/.installed
 .PHONY: install test reproduce bench clean
 
 $(STAMP): pyproject.toml
+	@echo "make: installing into $(VENV) (1-3 minutes on first use; pip prints what it installs)"
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install --progress-bar off --upgrade pip
 	# torch first and pinned: the CPU wheel; a looser pin would pull a multi-GB CUDA build.
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install --progress-bar off torch==2.13.0
+	$(BIN)/pip install --progress-bar off -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -257,13 +257,14 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
 ]
 
 
-def run_benchmarks(out: str | None = "paper_results/benchmarks.md", quick: bool = False) -> str:
-    """Run every section and write the Markdown report; return its text."""
+def run_benchmarks(out: str | None = "paper_results/benchmarks.md", quick: bool = False,
+                   sections: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] | None = None) -> str:
+    """Run every section (default: all of `SECTIONS`) and write the Markdown report; return its text."""
     lines = ["# Benchmarks", "",
              f"Produced by `slide bench` on {datetime.now(timezone.utc):%Y-%m-%d} "
              f"({platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}"
              f"{', quick sizes' if quick else ''}).", ""]
-    for title, fn in SECTIONS:
+    for title, fn in SECTIONS if sections is None else sections:
         lines += [f"## {title}", "", "| what | measured |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in fn(quick)]
         lines.append("")

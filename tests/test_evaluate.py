@@ -12,15 +12,6 @@ from comparisons.tables import evaluate_methods
 from slide.nominal import NominalController
 
 
-def test_rates_sum_to_one_and_times_are_over_completed(scene):
-    trials = Trials.sample(scene, 60, 0)
-    out = run_closed_loop(scene, NominalController(scene), "influenceable", trials, progress=False)
-    s = out.summary(scene.config.dt)
-    assert abs(s["collision_rate"] + s["completion_rate"] + s["timeout_rate"] - 1) < 1e-12
-    assert np.isclose(s["completion_time_mean"], (out.end_step[out.completion] * 0.1).mean())
-    assert not np.any(out.collision & out.completion)
-
-
 def test_outcomes_agree_with_an_independent_replay(scene):
     """Replay one trial step by step with the scene and human directly and compare its outcome."""
     from slide.humans import SimulatedHuman
@@ -42,6 +33,11 @@ def test_outcomes_agree_with_an_independent_replay(scene):
     np.testing.assert_array_equal(out.collision, (first_hit > 0).numpy())
     np.testing.assert_array_equal(out.completion, (first_reach > 0).numpy())
     np.testing.assert_array_equal(out.end_step[out.completion], first_reach[out.completion].numpy())
+    # the summary's time is over the replay's completed trials only, in seconds
+    s = out.summary(scene.config.dt)
+    done = (first_reach > 0).numpy()
+    assert s["completion_time_mean"] == pytest.approx((first_reach.numpy()[done] * scene.config.dt).mean())
+    assert s["timeout_rate"] == pytest.approx(((first_hit < 0) & (first_reach < 0)).double().mean().item())
 
 
 def test_same_seed_same_initial_conditions(scene):
@@ -94,11 +90,19 @@ def test_controller_bad_state_is_a_clear_error(scene):
         NominalController(scene)(np.zeros((2, 5)))
 
 
-def test_bench_quick_writes_report(tmp_path):
-    from comparisons.bench import run_benchmarks
+def test_bench_report_formats_each_section_as_a_table(tmp_path):
+    """The report's layout on two stand-in sections (the measurements themselves are `slide bench`'s)."""
+    from comparisons.bench import SECTIONS, bench_simulator, run_benchmarks
 
-    text = run_benchmarks(str(tmp_path / "b.md"), quick=True)
-    assert "env-steps/s" in text and (tmp_path / "b.md").exists()
+    fake = [("First", lambda quick: [("a", "1 ms")]), ("Second", lambda quick: [("b", "2 µs"), ("c", "3")])]
+    text = run_benchmarks(str(tmp_path / "b.md"), quick=True, sections=fake)
+    assert (tmp_path / "b.md").read_text() == text
+    body = text.split("\n\n", 2)[2]
+    assert body == ("## First\n\n| what | measured |\n|---|---|\n| a | 1 ms |\n\n"
+                    "## Second\n\n| what | measured |\n|---|---|\n| b | 2 µs |\n| c | 3 |\n")
+    assert all(callable(fn) for _, fn in SECTIONS)
+    rows = bench_simulator(True)  # one real section at quick size: rows of (what, measured)
+    assert rows and all(isinstance(k, str) and isinstance(v, str) for k, v in rows)
 
 
 def test_evaluate_methods_pairs_rows(scene):

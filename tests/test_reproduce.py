@@ -1,25 +1,28 @@
-"""`slide reproduce` end to end at a tiny size: every artefact appears, and a second run is identical."""
+"""`slide reproduce` end to end at a tiny size: every artefact appears, and its Table I rows are what
+`slide evaluate` computes on the same trials (determinism itself: tests/test_evaluate.py)."""
 import json
 
 import pytest
 
 from comparisons.reproduce import reproduce
+from comparisons.tables import evaluate_methods
+from slide.scene import Scene
 
-TABLES = ["table1_closed_loop.md", "table1_closed_loop.json", "ood_all_methods.md"]
+TABLES = ["table1_closed_loop.md", "table1_closed_loop.json", "ood_all_methods.md", "table4_ood_humans.json",
+          "table2_prediction_error.json", "table3_control_bounds.json"]
 
 
 @pytest.mark.slow
-def test_reproduce_twice_gives_identical_tables(tmp_path):
-    a, b = tmp_path / "a", tmp_path / "b"
-    meta = reproduce(str(a), trials=12, seed=3, progress=False)
-    reproduce(str(b), trials=12, seed=3, progress=False)
-    produced = sorted(p.name for p in a.iterdir())
-    assert set(TABLES) <= set(produced) and "fig3_completion_times.png" in produced
-    for name in produced:
-        if name.endswith((".md", ".json")) and name != "reproduce_meta.json":
-            assert (a / name).read_text() == (b / name).read_text(), name
-    table = json.loads((a / "table1_closed_loop.json").read_text())
-    assert "nosafety" in table["methods"] and table["trials"] == 12
+def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
+    meta = reproduce(str(tmp_path), trials=12, seed=3, progress=False)
+    produced = {p.name for p in tmp_path.iterdir()}
+    assert set(TABLES) <= produced and {"fig3_completion_times.png", "fig5_rollouts.png"} <= produced
+    table = json.loads((tmp_path / "table1_closed_loop.json").read_text())
+    assert table["trials"] == 12 and table["seed"] == 3
+    direct, _ = evaluate_methods(["nosafety", "slide"], "influenceable", 12, 3, Scene(), progress=False)
+    for m in ("nosafety", "slide"):
+        assert table["methods"][m] == direct["methods"][m], m
     # every method the table leaves out is named with the command that trains it
     for what, why in meta["skipped"].items():
         assert "slide train-" in why
+    assert set(meta["step_wall_time_s"]) == {"table1", "table4", "ood_all_methods", "tables2_3", "figures"}
