@@ -12,23 +12,15 @@ from typing import Callable
 
 import torch
 
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
+from .cli_args import check_output_dir, check_output_file, positive_int, seed_int
 
 
 # --- evaluate ---
 def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default="nosafety", help="comma-separated method names")
     p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
-    p.add_argument("--trials", type=_positive_int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trials", type=positive_int, default=1000)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--out", default=None, help="results JSON path")
     p.add_argument("--histogram", default=None, help="completion-time histogram PNG path")
     p.add_argument("--policy-dir", action="append", default=None, metavar="METHOD=DIR",
@@ -47,8 +39,16 @@ def _evaluate(a: argparse.Namespace) -> None:
     from .methods import parse_methods, parse_policy_dirs
     from .tables import evaluate_methods, print_table, save_histogram, write_results
 
-    parse_methods(a.methods), check_human_kind(a.human)  # fail before any work
+    methods = parse_methods(a.methods)  # everything is checked before any work
+    check_human_kind(a.human)
     dirs = parse_policy_dirs(a.policy_dir)
+    unused = sorted(set(dirs) - set(methods))
+    if unused:
+        raise ValueError(f"--policy-dir names {', '.join(unused)}, which --methods does not request")
+    check_output_file(a.out, "--out")
+    check_output_file(a.histogram, "--histogram")
+    if a.histogram and not a.histogram.lower().endswith((".png", ".pdf", ".svg")):
+        raise ValueError(f"--histogram {a.histogram}: give a .png, .pdf or .svg path")
     scene = Scene(scene_config(a.scene))
     results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
     print_table(results)
@@ -69,18 +69,19 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
 def _bench(a: argparse.Namespace) -> None:
     from .bench import run_benchmarks
 
+    check_output_file(a.out, "--out")
     print(run_benchmarks(a.out, quick=a.quick))
 
 
 # --- reproduce ---
 def _reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="paper_results")
-    p.add_argument("--trials", type=_positive_int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trials", type=positive_int, default=1000)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--retrain", action="store_true",
                    help="first run the whole pipeline from nothing: data, predictors, the three policies "
                         "(hours; the plan and its estimate are printed before anything runs)")
-    p.add_argument("--jobs", type=_positive_int, default=2, help="with --retrain: stages run at once")
+    p.add_argument("--jobs", type=positive_int, default=2, help="with --retrain: stages run at once")
     p.add_argument("--dry-run", action="store_true", help="with --retrain: print the plan and estimate only")
 
 
@@ -88,6 +89,7 @@ def _reproduce(a: argparse.Namespace) -> None:
     from .reproduce import reproduce
 
     stage_times = None
+    check_output_dir(a.out, "--out")
     if a.dry_run and not a.retrain:
         raise ValueError("--dry-run only applies to --retrain")
     if a.retrain:
@@ -104,7 +106,7 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
     from .calibrate_filter import DEFAULT_THRESHOLDS
 
     p.add_argument("--seeds", default="1,2", help="calibration seeds (never 0, the tables' seed)")
-    p.add_argument("--trials", type=_positive_int, default=1000, help="trials per seed")
+    p.add_argument("--trials", type=positive_int, default=1000, help="trials per seed")
     p.add_argument("--thresholds", default=",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS))
     p.add_argument("--tolerance", type=float, default=0.005,
                    help="allowed collision rate above SLIDE's own (0.005 = half a point)")
@@ -122,6 +124,7 @@ def _calibrate(a: argparse.Namespace) -> None:
     except ValueError:
         raise ValueError(f"--seeds and --thresholds must be comma-separated numbers, got {a.seeds!r}, "
                          f"{a.thresholds!r}") from None
+    check_output_file(a.out, "--out")
     command = (f"slide calibrate-filter --seeds {a.seeds} --trials {a.trials} --thresholds {a.thresholds} "
                f"--tolerance {a.tolerance:g}")
     rec = calibrate(seeds, a.trials, thresholds, a.tolerance, command=command)

@@ -2,9 +2,10 @@
 
     slide data --trajectories 3000 --seed 0 --out runs/data/train.pt
     slide data --trajectories 100 --seed 1000 --out runs/data/test.pt
-    slide train-predictor --kind marginal --data runs/data/train.pt --out paper_results/checkpoints/predictors/marginal.pt
-    slide train-predictor --kind cbp --data runs/data/train.pt --out paper_results/checkpoints/predictors/cbp.pt
-    slide eval-predictors --data runs/data/test.pt --out paper_results
+    slide train-predictor --kind marginal --data runs/data/train.pt --out runs/predictors/marginal.pt
+    slide train-predictor --kind cbp --data runs/data/train.pt --out runs/predictors/cbp.pt
+    slide eval-predictors --data runs/data/test.pt --marginal runs/predictors/marginal.pt \
+        --cbp runs/predictors/cbp.pt --out runs/tables
 """
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ import shlex
 import sys
 import time
 
-from slide.paths import predictor_path
+from slide.paths import checkpoints_root, inside_shipped, predictor_path
+
+from .cli_args import check_output_dir, check_output_file, seed_int
 
 
 def _command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out")) -> str:
@@ -37,7 +40,7 @@ def data_args(p: argparse.ArgumentParser) -> None:
 
     d = DataConfig()
     p.add_argument("--trajectories", type=int, default=d.trajectories)
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed", type=seed_int, default=d.seed)
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
     p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
                    help="per-step probability that the robot re-draws its goal")
@@ -59,6 +62,7 @@ def data_run(a: argparse.Namespace) -> None:
 
     if a.trajectories <= 0:
         raise ValueError(f"--trajectories must be positive, got {a.trajectories}")
+    check_output_file(a.out, "--out")
     scene = Scene(scene_config(a.scene))
     t0 = time.time()
     data = generate_interactions(scene, DataConfig(trajectories=a.trajectories, seed=a.seed,
@@ -80,7 +84,9 @@ def train_args(p: argparse.ArgumentParser) -> None:
     t = TrainConfig()
     p.add_argument("--kind", required=True, choices=("marginal", "cbp"))
     p.add_argument("--data", default=DEFAULT_DATA)
-    p.add_argument("--out", default=None, help=f"checkpoint path (default {predictor_path('KIND')})")
+    p.add_argument("--out", default=None, help="checkpoint path (default runs/predictors/KIND.pt)")
+    p.add_argument("--overwrite-shipped", action="store_true",
+                   help=f"allow --out inside the shipped checkpoints ({predictor_path('KIND').parent})")
     p.add_argument("--epochs", type=int, default=t.epochs)
     p.add_argument("--batch-size", type=int, default=t.batch_size)
     p.add_argument("--lr", type=float, default=t.lr)
@@ -88,7 +94,7 @@ def train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-minutes", type=float, default=t.max_minutes,
                    help="optional wall-time cap (default none: training stops by epochs or patience, "
                         "the same on every machine)")
-    p.add_argument("--seed", type=int, default=t.seed)
+    p.add_argument("--seed", type=seed_int, default=t.seed)
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (1: small matrices gain little from more, and cores are shared)")
     scene_arg(p)
@@ -104,8 +110,12 @@ def train_run(a: argparse.Namespace) -> None:
     torch.set_num_threads(max(1, a.threads))
     scene = Scene(scene_config(a.scene))
 
-    out = a.out or str(predictor_path(a.kind))
+    out = a.out or f"runs/predictors/{a.kind}.pt"
     a.out = out
+    check_output_file(out, "--out")
+    if inside_shipped(out) and not a.overwrite_shipped:
+        raise ValueError(f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
+                         "--overwrite-shipped to replace them, or choose another --out")
     cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
                       max_minutes=a.max_minutes, seed=a.seed)
     meta = train_from_file(a.data, a.kind, out, cfg, scene=scene,
@@ -133,6 +143,7 @@ def eval_run(a: argparse.Namespace) -> None:
 
     torch.set_num_threads(max(1, a.threads))
 
+    check_output_dir(a.out, "--out")
     res = write_prediction_tables(a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args))
     for f in res["files"]:
         print(f"wrote {f}")

@@ -24,9 +24,10 @@ def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: in
     names = parse_methods(methods)
     batch = Trials.sample(scene, trials, seed)
     outcomes, rows = {}, {}
+    # every controller (and checkpoint) is loaded before any runs: a bad checkpoint fails at once
+    controllers = {name: build(name, scene, policy_dirs.get(name)) for name in names}
     for name in names:
-        out = run_closed_loop(scene, build(name, scene, policy_dirs.get(name)), human, batch,
-                              progress=progress, desc=name)
+        out = run_closed_loop(scene, controllers[name], human, batch, progress=progress, desc=name)
         outcomes[name] = out
         rows[name] = summarise_outcomes(out, scene.config.dt)
     results = {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows,

@@ -40,3 +40,11 @@ def where(path: str | os.PathLike) -> str:
     p = Path(path)
     shown = str(p) if p.is_absolute() else f"{p} (resolved from {Path.cwd()} to {p.resolve()})"
     return f"{shown}; run from the repository root or set {ENV_VAR} to the checkpoints folder"
+
+
+def inside_shipped(path: str | os.PathLike) -> bool:
+    """Whether `path` lies in the shipped checkpoints' folder, which no command writes into unless
+    the user says so explicitly (`--overwrite-shipped`)."""
+    root = checkpoints_root().resolve()
+    p = Path(path).resolve()
+    return p == root or root in p.parents
