@@ -17,14 +17,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from slide.train_policy import SHIPPED, SOLVERS
+from slide import paths, presets
 from slide.train_predictor import TrainConfig
 
 # Fallback rates (whole-run gradient steps per second, one thread, 2-core machine) for when no
 # shipped meta.json records a measured one; each is the measured rate of an earlier run.
 FALLBACK_STEPS_PER_S = {"robust-ra": 25.0, "marginal-ra": 14.0, "slide": 10.0}
 FALLBACK_EPOCH_S = 30.0  # a predictor epoch of 378,000 points, likewise measured
-PREDICTORS = Path("paper_results/checkpoints/predictors")
 
 
 @dataclass
@@ -37,7 +36,7 @@ class Stage:
 
 def policy_rate(method: str) -> float:
     """Measured gradient steps per second of the shipped run, else the fallback."""
-    meta = SHIPPED / method / "meta.json"
+    meta = paths.policy_dir(method) / "meta.json"
     try:
         rate = float(json.loads(meta.read_text())["grad_steps_per_s"])
         return rate if rate > 0 else FALLBACK_STEPS_PER_S[method]
@@ -48,7 +47,7 @@ def policy_rate(method: str) -> float:
 def predictor_epoch_s() -> float:
     """Measured seconds per epoch of the shipped CBP, else the fallback."""
     try:
-        m = json.loads((PREDICTORS / "cbp.meta.json").read_text())["metrics"]
+        m = json.loads((paths.predictors_dir() / "cbp.meta.json").read_text())["metrics"]
         return float(m["wall_time_s"]) / int(m["epochs_run"])
     except (OSError, KeyError, ValueError, ZeroDivisionError):
         return FALLBACK_EPOCH_S
@@ -64,10 +63,12 @@ def plan_stages(run_root: Path, data: Path) -> list[Stage]:
                             ["data"], predictor_s))
     for method, needs in (("robust-ra", []), ("marginal-ra", ["predictor-marginal"]), ("slide", ["predictor-cbp"])):
         run_dir = run_root / method
-        argv = slide + ["train-policy", "--method", method, "--run-dir", str(run_dir)]
+        # the retrain replaces the shipped policies (the tables read them): asked for explicitly
+        argv = slide + ["train-policy", "--method", method, "--run-dir", str(run_dir),
+                        "--out", str(paths.policy_dir(method)), "--overwrite-shipped"]
         if (run_dir / "checkpoint.pt").is_file():
             argv.append("--resume")
-        stages.append(Stage(method, argv, needs, SOLVERS[method].total_steps / policy_rate(method)))
+        stages.append(Stage(method, argv, needs, presets.preset(method).total_steps / policy_rate(method)))
     stages.append(Stage("slide-filter", slide + ["calibrate-filter"], ["slide"], 120))
     return stages
 
@@ -129,7 +130,7 @@ def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float
             running[s.name] = (subprocess.Popen(s.argv, stdout=log, stderr=subprocess.STDOUT, env=env),
                                time.perf_counter(), log)
             print(f"[{_fmt(time.perf_counter() - t0)}] started {s.name}", flush=True)
-        time.sleep(1.0)
+        time.sleep(0.2)  # poll the running stages
         for name, (proc, t_start, log) in list(running.items()):
             if proc.poll() is None:
                 continue

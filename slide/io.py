@@ -1,6 +1,9 @@
 """Atomic file writing: a reader (or a crash) never sees a half-written artefact.
 
-Everything goes to a temporary file in the destination folder, then `os.replace` (atomic on POSIX).
+Everything goes to a temporary file in the destination folder, which is flushed to disk (fsync)
+before `os.replace` renames it over the destination (atomic on POSIX); the folder is synced after
+the rename so the new name survives a power cut too. A writer killed mid-way leaves at most a
+temporary `.<stem>.*.tmp<suffix>` file, which `slide.train_policy.remove_stale_temporaries` clears.
 """
 from __future__ import annotations
 
@@ -19,10 +22,24 @@ def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
     try:
         write(tmp)
         os.chmod(tmp, 0o644)
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync(path.parent, directory=True)
+
+
+def _fsync(path: str | os.PathLike, directory: bool = False) -> None:
+    """Flush a file's (or a folder's entries') data to disk."""
+    fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0))
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not directory:  # some file systems cannot sync a folder; the rename itself is still atomic
+            raise
+    finally:
+        os.close(fd)
 
 
 def atomic_write_bytes(path: str | os.PathLike, payload: bytes) -> None:

@@ -10,3 +10,16 @@ def scene():
     from slide.scene import Scene
 
     return Scene()
+
+
+@pytest.fixture(scope="session")
+def quick_robust_run(tmp_path_factory):
+    """ONE quick Robust-RA training for the export, loading and CLI tests, through the CLI as a user
+    would run it: `root/run` is its run folder, `root/out` its export. Tests must not change them
+    (copy them first)."""
+    from comparisons.cli import main
+
+    root = tmp_path_factory.mktemp("quick-robust-ra")
+    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(root / "run"),
+                 "--out", str(root / "out")]) == 0
+    return root

@@ -2,7 +2,6 @@
 import hashlib
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,7 +61,8 @@ def test_rerun_without_resume_refuses_and_resume_continues(quick_policy, tmp_pat
     assert again["grad_steps"] == meta["grad_steps"]  # the schedule was already complete
     # the resumed run's meta keeps the command that started it (the copied run.json's)
     assert again["command"] == meta["command"]
-    assert (tmp_path / "out2" / "policy.pt").read_bytes() == (root / "out" / "policy.pt").read_bytes()
+    a, b = (torch.load(d / "policy.pt", weights_only=True)["nets"] for d in (tmp_path / "out2", root / "out"))
+    assert all(torch.equal(a[net][k], v) for net in b for k, v in b[net].items())
 
 
 def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, scene):

@@ -1,12 +1,10 @@
 """Reach-avoid solver: backup, terminal handling, projection, checkpoints, and the known-answer game."""
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
 import time
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +15,7 @@ from hypothesis import strategies as st
 from slide.reach_avoid import (CheckpointError, ReachAvoidSolver, SolverConfig, gamma_at,
                                reach_avoid_target, validate_game)
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
-from slide.reach_avoid.networks import SquashedGaussianActor, from_box, to_box
+from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -312,45 +310,6 @@ def test_n_step_changes_nothing_without_mean_rows():
         tiny_config(mean_rows_n_step=0).validate()
 
 
-def test_greedy_targets_take_the_grid_torque_of_lowest_q():
-    """Against a closed-form critic, lowest at a per-row torque c, the greedy target is the grid point
-    nearest c on each joint, and it counts as an improvement exactly where it beats the mean by the gap."""
-    from slide.games import ArmGame
-
-    s = ReachAvoidSolver(ArmGame(), tiny_config(greedy_actor_grid=5, greedy_actor_gap=0.01))
-    c = torch.tensor([[0.3, -0.9], [0.0, 0.0], [-2.0, 0.5], [0.6, 0.6]])
-    obs = torch.zeros(4, 24)
-    obs[:, :2] = c
-
-    def critic(o, a_r, a_a):
-        q = ((a_r - o[:, :2]) ** 2).sum(1) + 0.1 * a_a.sum(1)
-        return q - 1.0, q  # the solver takes the larger twin
-
-    s.critic = critic
-    a_a = torch.full((4, 2), 0.2)
-    best, improves = s._greedy_targets(obs, a_a)
-    torch.testing.assert_close(best, torch.tensor([[0.475, -0.95], [0.0, 0.0], [-0.95, 0.475], [0.475, 0.475]]))
-    mean = s.robot.deterministic(obs)
-    q_best, q_mean = critic(obs, best, a_a)[1], critic(obs, mean, a_a)[1]
-    assert improves.tolist() == (q_best < q_mean - 0.01).tolist()
-
-
-def test_greedy_actor_step_trains_and_logs_its_share(tmp_path):
-    game = CounterGame(reach=7.0, max_steps=12)
-    plain = ReachAvoidSolver(game, tiny_config())
-    greedy = ReachAvoidSolver(game, tiny_config(greedy_actor_weight=1.0))
-    plain.train(progress=False)
-    greedy.train(progress=False, log_path=tmp_path / "m.jsonl")
-    shares = [r["greedy_share"] for r in map(json.loads, (tmp_path / "m.jsonl").read_text().splitlines())
-              if r["greedy_share"] is not None]
-    assert shares and all(0.0 <= x <= 1.0 for x in shares)
-    assert any(not torch.equal(a, b) for a, b in zip(plain.robot.parameters(), greedy.robot.parameters()))
-    for bad in (dict(greedy_actor_weight=-1.0), dict(greedy_actor_grid=1), dict(greedy_actor_rows=0),
-                dict(greedy_actor_gap=math.inf)):
-        with pytest.raises(ValueError, match="greedy_actor"):
-            tiny_config(**bad).validate()
-
-
 @pytest.mark.parametrize("n, shaping", [(1, 0.0), (8, 0.0), (1, 0.05), (8, 0.05)])
 def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatch):
     # a game the robot cannot leave (l = 0.036 for ever) and critics that say -0.024 everywhere:
@@ -494,76 +453,9 @@ def _all_params(s: ReachAvoidSolver) -> list[torch.Tensor]:
     return out
 
 
-class SignGame:
-    """x moves by the robot's torque each step: the target is x >= 2.5, the failure x <= -2.5, the
-    adversary has no effect. A robot that always pushes +1 succeeds, -1 fails, 0 times out."""
-
-    obs_dim, robot_action_dim, adversary_action_dim = 1, 1, 1
-    max_steps = 6
-
-    def robot_box(self):
-        return torch.tensor([-1.0]), torch.tensor([1.0])
-
-    def adversary_full_box(self):
-        return torch.tensor([-1.0]), torch.tensor([1.0])
-
-    def adversary_box(self, state):
-        lo, hi = self.adversary_full_box()
-        return lo.expand(state.shape[0], -1), hi.expand(state.shape[0], -1)
-
-    def reset(self, n, generator):
-        return torch.zeros(n, 1)
-
-    def step(self, state, u_robot, u_adv):
-        return state + u_robot
-
-    def observe(self, state):
-        return state / 3
-
-    def target_margin(self, state):
-        return 2.5 - state[:, 0]
-
-    def failure_margin(self, state):
-        return -2.5 - state[:, 0]
-
-
-def _constant_actor(solver: ReachAvoidSolver, mean: float) -> SquashedGaussianActor:
-    """A robot actor whose deterministic action is `mean` (unit box) at every observation."""
-    a = copy.deepcopy(solver.robot)
-    with torch.no_grad():
-        last = a.net[-1]
-        last.weight.zero_()
-        last.bias.zero_()
-        last.bias[0] = math.atanh(mean)
-    return a.requires_grad_(False)
-
-
-def test_robot_selection_picks_the_candidate_that_wins_by_closed_form():
-    # candidates with constant pushes: +0.999 succeeds (score +1), -0.999 fails (-1), 0 times out (0),
-    # whatever the adversary; the winner is chosen wherever it sits, a tie goes to the latest
-    s = ReachAvoidSolver(SignGame(), tiny_config(select_robot=True, eval_steps=0))
-    s.train(progress=False)
-    assert [m["born"] for m in s.robot_snapshots] == [40, 60, 80]  # each alternating cycle's start
-    pushes = {40: -0.999, 60: 0.999, 80: 0.0}
-    for m in s.robot_snapshots:
-        m["actor"] = _constant_actor(s, pushes[m["born"]])
-    s.robot = _constant_actor(s, -0.999)  # the final robot (born 100) fails
-    record, actor = s.select_robot_snapshot()
-    scores = {c["born"]: c["score"] for c in record["candidates"]}
-    assert scores == {40: -1.0, 60: 1.0, 80: 0.0, 100: -1.0}
-    assert record["chosen_born"] == 60 and actor is s.robot_snapshots[1]["actor"]
-    # the schedule ends on a robot block: the final adversary is the newest member, counted once
-    assert record["adversaries"] == ["uniform"] + [f"leaderboard@{m['born']}" for m in s.leaderboard]
-    with torch.no_grad():
-        next(s.adversary.parameters()).add_(1.0)  # an adversary trained on after it joined is scored too
-    assert s.select_robot_snapshot()[0]["adversaries"][-1] == "final@100"
-    s.robot_snapshots[2]["actor"] = _constant_actor(s, 0.999)  # 60 and 80 tie: the later one
-    assert s.select_robot_snapshot()[0]["chosen_born"] == 80
-
-
 def test_robot_snapshots_are_the_robot_at_each_cycle_start_and_survive_a_checkpoint(tmp_path):
     game = DoubleIntegratorGame()
-    cfg = tiny_config(select_robot=True)
+    cfg = tiny_config(average_robot=2)
     full = ReachAvoidSolver(game, cfg)
     full.train(checkpoint_path=tmp_path / "run.pt", progress=False)
     starts = list(range(cfg.pretrain_robot_steps + cfg.pretrain_adversary_steps, cfg.total_steps,
@@ -576,7 +468,8 @@ def test_robot_snapshots_are_the_robot_at_each_cycle_start_and_survive_a_checkpo
             assert torch.equal(a, b)
     back = ReachAvoidSolver.load(tmp_path / "run.pt", game)
     assert [m["born"] for m in back.robot_snapshots] == starts
-    assert back.select_robot_snapshot()[0] == full.select_robot_snapshot()[0]
+    for m, n in zip(back.robot_snapshots, full.robot_snapshots, strict=True):
+        assert all(torch.equal(a, b) for a, b in zip(m["actor"].parameters(), n["actor"].parameters(), strict=True))
     plain = ReachAvoidSolver(game, tiny_config())
     plain.train(progress=False)
     assert plain.robot_snapshots == []  # off by default: nothing kept
@@ -595,84 +488,8 @@ def test_robot_average_is_the_parameter_mean_of_the_last_k_candidates():
     assert not torch.allclose(avg.deterministic(obs), s.robot.deterministic(obs))  # a new network, not the final one
     with pytest.raises(ValueError, match="needs at least 9 candidates; this run has 4"):
         s.average_robot_snapshots(9)
-    for bad, msg in ((dict(average_robot=1), "K >= 2"), (dict(average_robot=3, select_robot=True), "set one")):
-        with pytest.raises(ValueError, match=msg):
-            tiny_config(**bad).validate()
-
-
-def test_robot_ema_is_the_recursive_average_of_the_robot_after_each_alternating_step(tmp_path):
-    # independent reference: the robot's weights recorded after each of its actor steps in the
-    # alternating phase, averaged by the recursion e <- e + r (theta - e) in float64 from the robot
-    # at the phase's start; the EMA never acts, so the run equals one without it, and it resumes
-    game, rate = DoubleIntegratorGame(), 0.3
-    s = ReachAvoidSolver(game, tiny_config(ema_robot=rate, deploy_ema=True))
-    seen: list[list[torch.Tensor]] = []
-    step_opt = s._step_opt
-
-    def recording(name, loss, params):
-        step_opt(name, loss, params)
-        if name == "robot" and s.phase_at(s.grad_steps) == "alt_robot":
-            seen.append([p.detach().double().clone() for p in s.robot.parameters()])
-
-    s._step_opt = recording
-    s.train(checkpoint_path=tmp_path / "run.pt", progress=False)
-    start = s.robot_snapshots[0]  # the robot is frozen from the start of the phase to its first robot step
-    assert start["born"] == 40 and len(seen) == 3 * 10 // 2  # three robot blocks, an actor step every 2
-    ema = [p.detach().double().clone() for p in start["actor"].parameters()]
-    for theta in seen:
-        ema = [e + rate * (t - e) for e, t in zip(ema, theta)]
-    for got, want in zip(s.robot_ema.parameters(), ema, strict=True):
-        torch.testing.assert_close(got.double(), want, rtol=0, atol=1e-6)
-    plain = ReachAvoidSolver(game, tiny_config())
-    plain.train(progress=False)
-    assert all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(s), strict=True))
-    half = ReachAvoidSolver(game, tiny_config(ema_robot=rate))
-    half.train(until=85, checkpoint_path=tmp_path / "half.pt", progress=False)  # inside the last robot block
-    resumed = ReachAvoidSolver.resume(tmp_path / "half.pt", game)
-    resumed.train(progress=False)
-    assert all(torch.equal(a, b) for a, b in zip(resumed.robot_ema.parameters(), s.robot_ema.parameters(), strict=True))
-    assert plain.robot_ema is None  # off by default
-    for bad, msg in ((dict(ema_robot=1.5), "rate in"), (dict(deploy_ema=True), "ema_robot > 0"),
-                     (dict(ema_robot=0.1, deploy_ema=True, average_robot=2), "set one")):
-        with pytest.raises(ValueError, match=msg):
-            tiny_config(**bad).validate()
-
-
-def test_an_acting_ema_plays_the_mean_rows_and_at_rate_one_is_the_robot():
-    # with ema_robot_acts the mean-acting environments play the EMA's mean (checked on the rows each
-    # batched step stores); at rate 1 the EMA is the robot after every step (lerp with weight 1 is
-    # exact), so the run is bitwise the run without the EMA
-    game = DoubleIntegratorGame()
-    cfg = tiny_config(mean_action_share=0.5, deterministic_robot_target=True)
-    s = ReachAvoidSolver(game, replace(cfg, ema_robot=0.3, ema_robot_acts=True))
-    checked = []
-    collect = s._collect
-
-    def checking(phase):
-        ema = s.robot_ema  # the collection does not move it
-        collect(phase)
-        if ema is None or phase is None:
-            return
-        n = s.cfg.n_envs
-        rows = (s.buffer.ptr - n + torch.arange(n)) % s.buffer.capacity
-        b = s.buffer.take(rows)
-        mean = b["mean_row"]
-        want = from_box(to_box(ema.deterministic(b["obs"][mean]), s.robot_low, s.robot_high), s.robot_low, s.robot_high)
-        torch.testing.assert_close(b["a_r"][mean], want, rtol=0, atol=1e-5)
-        assert not torch.allclose(s.robot.deterministic(b["obs"][mean]), want, atol=1e-4)  # not the robot's mean
-        checked.append(phase)
-
-    s._collect = checking
-    s.train(progress=False)
-    assert {"alt_adversary", "alt_robot"} <= set(checked)
-    plain = ReachAvoidSolver(game, cfg)
-    plain.train(progress=False)
-    same = ReachAvoidSolver(game, replace(cfg, ema_robot=1.0, ema_robot_acts=True))
-    same.train(progress=False)
-    assert all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(same), strict=True))
-    assert not all(torch.equal(a, b) for a, b in zip(_all_params(plain), _all_params(s), strict=True))
-    with pytest.raises(ValueError, match="set ema_robot > 0"):
-        tiny_config(ema_robot_acts=True).validate()
+    with pytest.raises(ValueError, match="K >= 2"):
+        tiny_config(average_robot=1).validate()
 
 
 def test_reset_pool_hands_out_game_resets_in_order():
@@ -864,3 +681,74 @@ def test_time_breakdown_counts_the_games_timers_only_inside_env_steps():
     split = solver.time_breakdown()
     assert 0 < split["plan"] < 100 and split["simulate"] >= 0
     assert split["plan"] + split["simulate"] == pytest.approx(solver.time_split["env"], abs=1e-3)
+
+
+# ---------------------------------------------------------------------------- removed options, exports, log
+def test_checkpoints_with_removed_options_load_when_off_and_are_refused_when_on(tmp_path):
+    # a checkpoint written before issue 26 saved the removed fields (and an empty robot EMA); at their
+    # off values it loads as the run it is, with one on it is refused by name
+    from slide.reach_avoid import config_from_dict
+
+    s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config(pretrain_adversary_steps=0, alternate_steps=0))
+    s.train(progress=False)
+    sd = s.state_dict()
+    old_fields = dict(greedy_actor_weight=0.0, greedy_actor_rows=32, greedy_actor_grid=9, greedy_actor_gap=0.002,
+                      select_robot=False, select_envs=0, ema_robot=0.0, deploy_ema=False, ema_robot_acts=False)
+    sd["config"] = {**sd["config"], **old_fields}
+    sd["robot_ema"] = None
+    torch.save(sd, tmp_path / "old.pt")
+    back = ReachAvoidSolver.load(tmp_path / "old.pt", DoubleIntegratorGame())
+    assert back.cfg == s.cfg
+    assert all(torch.equal(a, b) for a, b in zip(_all_params(back), _all_params(s), strict=True))
+    for knob, on in (("select_robot", True), ("ema_robot", 0.001), ("greedy_actor_weight", 0.1), ("deploy_ema", True)):
+        torch.save({**sd, "config": {**sd["config"], knob: on}}, tmp_path / "on.pt")
+        with pytest.raises(CheckpointError, match=f"on.pt: option {knob}={on!r} was removed.*checkout"):
+            ReachAvoidSolver.load(tmp_path / "on.pt")
+    with pytest.raises(ValueError, match=r"unknown SolverConfig fields \['warp'\]; valid fields: seed, device"):
+        config_from_dict({**sd["config"], "warp": 1})
+
+
+def test_policy_export_holds_what_deployment_needs_and_answers_as_the_solver(tmp_path):
+    s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config())
+    s.train(progress=False)
+    assert s.leaderboard  # something the export leaves out
+    s.save(tmp_path / "policy.pt", training_state=False)
+    sd = torch.load(tmp_path / "policy.pt", weights_only=True)
+    assert sd["kind"] == "policy" and set(sd["nets"]) == {"critic", "robot", "adversary"}
+    assert not {"optim", "leaderboard", "robot_snapshots", "train"} & set(sd)
+    t = ReachAvoidSolver.load(tmp_path / "policy.pt")
+    obs = torch.rand(9, 2) * 2 - 1
+    assert torch.equal(t.state_value(obs), s.state_value(obs))
+    assert torch.equal(t.robot_policy(obs), s.robot_policy(obs))
+    u_a = t.adversary_policy(obs, *DoubleIntegratorGame().adversary_box(obs))
+    assert torch.equal(u_a, s.adversary_policy(obs, *DoubleIntegratorGame().adversary_box(obs)))
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with pytest.raises(CheckpointError, match="empty.pt is empty"):
+        ReachAvoidSolver.load(tmp_path / "empty.pt")
+
+
+def test_log_truncation_keeps_the_records_up_to_the_checkpoint(tmp_path):
+    from slide.reach_avoid.jsonl import read_jsonl, truncate_jsonl
+
+    log = tmp_path / "metrics.jsonl"
+    log.write_text("".join(json.dumps({"grad_steps": k, "x": k / 10}) + "\n" for k in (20, 40, 60, 80))
+                   + '{"grad_steps": 100, "x"')  # a line torn by a kill
+    assert truncate_jsonl(log, 40) == 3
+    assert [r["grad_steps"] for r in read_jsonl(log)] == [20, 40]
+    assert log.read_text().endswith("}\n") and [p.name for p in tmp_path.iterdir()] == ["metrics.jsonl"]
+    assert truncate_jsonl(tmp_path / "none.jsonl", 40) == 0
+
+
+def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
+    from slide.reach_avoid.config import parse_field
+
+    assert parse_field("seed", "3") == 3 and parse_field("gamma_end", "0.95") == 0.95
+    assert parse_field("propagate_failure", "true") is True and parse_field("learn_alpha", "0") is False
+    assert parse_field("buffer_size", "4_000") == 4000 and parse_field("device", "cpu") == "cpu"
+    assert parse_field("terminal_margin", 1) == 1.0  # a TOML integer for a float field
+    for name, value, msg in (("seed", "1.5", "seed takes an int"), ("learn_alpha", "maybe", "true or false"),
+                             ("seed", True, "seed takes an int"), ("gamma_end", "x", "takes a float")):
+        with pytest.raises(ValueError, match=msg):
+            parse_field(name, value)
+    with pytest.raises(ValueError, match=r"'select_robot' \(removed in issue 26\); valid fields: seed, device"):
+        parse_field("select_robot", "true")

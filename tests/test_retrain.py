@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from comparisons.retrain import Stage, plan_stages, run_stages, schedule
+from slide import paths
 
 
 def test_plan_orders_every_stage_after_what_it_needs(tmp_path):
@@ -16,6 +17,8 @@ def test_plan_orders_every_stage_after_what_it_needs(tmp_path):
     assert needs["marginal-ra"] == ["predictor-marginal"] and needs["slide"] == ["predictor-cbp"]
     assert all(n in names[:names.index(s)] for s in names for n in needs[s])
     assert "--resume" not in stages[3].argv  # nothing to resume in a fresh run folder
+    # the retrain replaces the shipped policies, and says so explicitly
+    assert stages[3].argv[-3:] == ["--out", str(paths.policy_dir("robust-ra")), "--overwrite-shipped"]
 
 
 def test_schedule_matches_a_hand_computed_timeline():

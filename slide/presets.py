@@ -1,0 +1,117 @@
+"""Named solver settings (presets) and the `slide train-policy` command line that reproduces a config.
+
+A run's settings are one `SolverConfig`: a preset, then the fields of a TOML file, then
+`--set key=value` pairs (see `solver_config`). The command recorded in an export's meta.json is
+regenerated from the final config by `command_line`: the preset's name and a `--set` for every
+field that differs from it, so running it again trains the same config. Pure data and lookups.
+"""
+from __future__ import annotations
+
+import os
+import shlex
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+from .paths import checkpoints_root
+from .reach_avoid.config import SolverConfig, field_names, parse_field
+
+__all__ = ["PRESETS", "METHOD_PRESETS", "preset", "method_preset", "solver_config", "parse_settings",
+           "read_toml", "command_line", "inside_shipped"]
+
+# The arm game's settings, those of the shipped policies (one schedule for all three methods, so
+# their tables compare policies trained equally long); the networks have 3 hidden layers of 256.
+PAPER = SolverConfig(
+    hidden=256, depth=3, n_envs=128, buffer_size=500_000, learning_starts=20_000, batch_size=256,
+    lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=25_000,
+    pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000, alternate_steps=24_000,
+    adversary_block=2_000, robot_block=2_000, eval_envs=256, log_every=1_000, checkpoint_every=2_000,
+    terminal_margin=0.05,
+    reset_pool=1024,
+)
+# tiny sizes for tests and smoke runs (seconds on a laptop core)
+QUICK = replace(PAPER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
+                batch_size=64, pretrain_robot_steps=40, pretrain_adversary_steps=20, alternate_steps=40,
+                adversary_block=10, robot_block=10, eval_envs=8, eval_steps=20, log_every=20,
+                checkpoint_every=40, gamma_anneal_steps=100)
+PRESETS: dict[str, SolverConfig] = {"paper": PAPER, "quick": QUICK}
+# each learned method's default preset
+METHOD_PRESETS: dict[str, str] = {"robust-ra": "paper", "marginal-ra": "paper", "slide": "paper"}
+
+
+def preset(name: str) -> SolverConfig:
+    """A copy of the named preset (a method's name gives that method's default)."""
+    key = METHOD_PRESETS.get(name, name)
+    if key not in PRESETS:
+        raise ValueError(f"unknown solver preset {name!r}; choose from {', '.join([*PRESETS, *METHOD_PRESETS])}")
+    return replace(PRESETS[key])
+
+
+def method_preset(method: str) -> str:
+    """The preset a method trains with unless told otherwise."""
+    return METHOD_PRESETS.get(method, "paper")
+
+
+def parse_settings(pairs: list[str]) -> dict:
+    """`key=value` texts (from repeated --set) as SolverConfig fields of the right types."""
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set takes key=value (e.g. --set gamma_end=0.95), got {pair!r}")
+        out[key.strip()] = parse_field(key.strip(), value, source=f"--set {pair}")
+    return out
+
+
+def read_toml(path: str | os.PathLike) -> dict:
+    """A TOML file's table of SolverConfig fields, type-checked."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no config file at {p}: pass a TOML file of SolverConfig fields (key = value)")
+    try:
+        table = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{p} is not valid TOML: {e}") from None
+    return {k: parse_field(k, v, source=str(p)) for k, v in table.items()}
+
+
+def solver_config(preset_name: str, file: str | os.PathLike | None = None, settings: dict | None = None) -> SolverConfig:
+    """The preset, with the TOML file's fields, then `settings`, applied; validated."""
+    cfg = preset(preset_name)
+    changes = {**(read_toml(file) if file else {}), **(settings or {})}
+    cfg = replace(cfg, **changes)
+    cfg.validate()
+    return cfg
+
+
+def _text(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
+def inside_shipped(path: str | os.PathLike) -> bool:
+    """Whether `path` lies in the shipped checkpoints' folder (slide.paths.checkpoints_root)."""
+    root, p = checkpoints_root().resolve(), Path(path).resolve()
+    return p == root or root in p.parents
+
+
+def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: str | os.PathLike,
+                 out: str | os.PathLike, predictors: str | os.PathLike | None = None,
+                 failure_buffer: float = 0.0, scene: str | None = None) -> str:
+    """The `slide train-policy` command that trains `cfg` again: the preset and a --set for every field
+    that differs from it (in field order), then the run's options."""
+    base = preset(preset_name)
+    parts = ["slide", "train-policy", "--method", method, "--preset", preset_name]
+    for name in field_names():
+        if getattr(cfg, name) != getattr(base, name):
+            parts += ["--set", f"{name}={_text(getattr(cfg, name))}"]
+    parts += ["--run-dir", str(run_dir), "--out", str(out)]
+    if predictors is not None:
+        parts += ["--predictors", str(predictors)]
+    if failure_buffer:
+        parts += ["--failure-buffer", str(failure_buffer)]
+    if scene is not None:
+        parts += ["--scene", scene]
+    if inside_shipped(out):
+        parts.append("--overwrite-shipped")
+    return " ".join(shlex.quote(p) for p in parts)
+

@@ -1,0 +1,90 @@
+"""A quick training SIGKILLed at random points and resumed each time ends as an uninterrupted run:
+the same exported weights, the same log (each step once), the same recorded command, and no
+temporary file left behind."""
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+TIMING = ("wall_time_s", "time_split_s")
+
+
+def _launch(argv: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, OMP_NUM_THREADS="1", SLIDE_NO_COMPILE="1")
+    return subprocess.Popen([sys.executable, "-m", "comparisons.cli", *argv], cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
+    """What a kill left: the checkpoint's step (None: none yet), the logged steps, temporary files."""
+    ckpt = run / "checkpoint.pt"
+    step = torch.load(ckpt, weights_only=True)["counters"]["grad_steps"] if ckpt.is_file() else None
+    log = run / "metrics.jsonl"
+    steps = [json.loads(line)["grad_steps"] for line in log.read_text().splitlines() if line.endswith("}")] \
+        if log.is_file() else []
+    return step, steps, sorted(p.name for d in (run, run.parent / "out") if d.is_dir() for p in d.iterdir()
+                               if ".tmp" in p.name)
+
+
+def train_with_kills(root: Path, kills: int, seed: int) -> tuple[Path, Path, list[tuple]]:
+    """Start a quick Robust-RA run in root/run (export root/out), SIGKILL it `kills` times at random
+    points of its training (the first process's start-up time, then up to 2.5 s more), resuming it
+    after each (or starting it again, as the resume error says, when no checkpoint was written yet),
+    then resume it to the end. Returns the run and export folders and, per kill, its delay (s) and
+    what it left (see _state)."""
+    run, out = root / "run", root / "out"
+    start = ["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(run), "--out", str(out)]
+    rng, delays, startup = random.Random(seed), [], None
+    for _ in range(kills):
+        argv = start if not (run / "checkpoint.pt").is_file() else ["train-policy", "--method", "robust-ra",
+                                                                   "--run-dir", str(run), "--resume"]
+        t0 = time.perf_counter()
+        proc = _launch(argv)
+        if startup is None:  # calibrate: the first process's imports and set-up end when run.json appears
+            while not (run / "run.json").is_file() and proc.poll() is None:
+                time.sleep(0.01)
+            startup = time.perf_counter() - t0
+        delay = startup + rng.uniform(0.0, 2.5)
+        time.sleep(max(0.0, delay - (time.perf_counter() - t0)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        delays.append((round(delay, 3), _state(run)))
+    argv = ["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume"]
+    if not (run / "checkpoint.pt").is_file():
+        argv = start
+    proc = _launch(argv)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return run, out, delays
+
+
+def assert_same_as_uninterrupted(run: Path, out: Path, ref: Path) -> None:
+    """Weights, log and command as the uninterrupted run in ref/run, ref/out; no temporary files."""
+    got, want = (torch.load(d / "policy.pt", weights_only=True)["nets"] for d in (out, ref / "out"))
+    assert set(got) == set(want)
+    assert all(torch.equal(got[n][k], v) for n in want for k, v in want[n].items())
+
+    def log(folder):
+        return [{k: v for k, v in json.loads(line).items() if k not in TIMING}
+                for line in (folder / "metrics.jsonl").read_text().splitlines()]
+
+    assert log(run) == log(ref / "run") and [r["grad_steps"] for r in log(run)] == [20, 40, 60, 80, 100]
+    assert log(out) == log(run)
+    command = json.loads((out / "meta.json").read_text())["command"]
+    reference = json.loads((ref / "out" / "meta.json").read_text())["command"]
+    assert command == reference.replace(str(ref / "run"), str(run)).replace(str(ref / "out"), str(out))
+    left = [p.name for d in (run, out) for p in d.iterdir() if ".tmp" in p.name]
+    assert left == []
+
+
+def test_a_run_killed_three_times_ends_as_the_uninterrupted_one(quick_robust_run, tmp_path):
+    run, out, delays = train_with_kills(tmp_path, kills=3, seed=0)
+    assert len(delays) == 3
+    assert_same_as_uninterrupted(run, out, quick_robust_run)
