@@ -44,7 +44,26 @@ def data_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
     p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
                    help="per-step probability that the robot re-draws its goal")
+    p.add_argument("--robot-mix", default="nominal",
+                   help="the robots of the data: 'nominal', 'deployment' (slide.data.DEPLOYMENT_MIX: the speeds "
+                        "learned policies deploy at) or NAME:WEIGHT,... of slide.data.ROBOT_CONTROLLERS")
     scene_arg(p)
+
+
+def parse_mix(spec: str) -> tuple[tuple[str, float], ...]:
+    """'nominal' | 'deployment' | 'nominal:0.5,straight-line:0.5' -> DataConfig.robot_mix."""
+    from slide.data import DEPLOYMENT_MIX
+
+    if spec == "deployment":
+        return DEPLOYMENT_MIX
+    out = []
+    for part in spec.split(","):
+        name, _, w = part.strip().partition(":")
+        try:
+            out.append((name, float(w) if w else 1.0))
+        except ValueError:
+            raise ValueError(f"--robot-mix: weight of {name!r} must be a number, got {w!r}") from None
+    return tuple(out)
 
 
 def scene_arg(p: argparse.ArgumentParser) -> None:
@@ -66,7 +85,8 @@ def data_run(a: argparse.Namespace) -> None:
     scene = Scene(scene_config(a.scene))
     t0 = time.time()
     data = generate_interactions(scene, DataConfig(trajectories=a.trajectories, seed=a.seed,
-                                                     robot_goal_hazard=a.hazard), progress=sys.stderr.isatty())
+                                                     robot_goal_hazard=a.hazard, robot_mix=parse_mix(a.robot_mix)),
+                                 progress=sys.stderr.isatty())
     data["command"] = _command_line("data", a, data_args)
     save_dataset(data, a.out)
     s = summary(data)

@@ -31,8 +31,7 @@ class Trials:
         if not isinstance(trials, (int, np.integer)) or trials <= 0:
             raise ValueError(f"trials must be a positive integer, got {trials!r}")
         gen = torch.Generator().manual_seed(int(seed))
-        states = scene.sample_initial_states(int(trials), gen)
-        goals = torch.randint(scene.config.n_objects, (int(trials),), generator=gen)
+        states, goals = scene.sample_starts(int(trials), gen)
         return cls(states, goals, int(seed))
 
 
@@ -90,7 +89,7 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
         if on_step is not None:
             on_step(k, x, u_r, u_h, active.clone())
         x_next = scene.step(x, u_r, u_h)
-        human.observe(x, u_r, active)
+        human.observe(x, u_r, active, x_next=x_next)
         x = torch.where(active[:, None], x_next, x)
         hit = active & (scene.failure_margin(x) > 0)
         reached = active & ~hit & (scene.target_margin(x) <= 0)

@@ -21,7 +21,13 @@ class HumanConfig:
 
     gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law
     torque_noise_std: float = 1.0  # N·m, Gaussian, per joint and step
-    belief_sigma: float = 2.0  # N·m: width of the Gaussian likelihood P(u_R | q_R, g)
+    # how the human reads the robot's goal, P(u_R | q_R, g): "torque" compares the robot's torque with
+    # the nominal law's toward g (Gaussian of width belief_sigma; reads NoSafety only, kept for the
+    # archived scenes); "motion" is Boltzmann-rational in what the action does, exp(β · the speed at
+    # which the robot's end effector, after the action, closes on g), and reads any controller
+    inference: str = "torque"
+    belief_sigma: float = 2.0  # N·m: width of the Gaussian likelihood ("torque")
+    belief_beta: float = 10.0  # s/m: Boltzmann rationality β ("motion"): 1 nat per 0.1 m/s of progress
     belief_floor: float = 0.01  # mixed in each step so a robot's change of goal can be noticed
     switch_threshold: float = 0.3  # the paper's: switch if the robot's likeliest goal has p > 0.3
     # the largest torque per joint the human uses by choice (a comfortable effort, noise included);
@@ -29,6 +35,10 @@ class HumanConfig:
     effort_limit: tuple[float, float] | None = None
 
     def __post_init__(self):
+        if self.inference not in ("torque", "motion"):
+            raise ValueError(f"HumanConfig.inference must be 'torque' or 'motion', got {self.inference!r}")
+        if not (math.isfinite(self.belief_beta) and self.belief_beta > 0):
+            raise ValueError(f"HumanConfig.belief_beta must be a finite number > 0 (s/m), got {self.belief_beta}")
         e = self.effort_limit
         if e is not None and not (len(e) == 2 and all(math.isfinite(v) and v > 0 for v in e)):
             raise ValueError(f"effort_limit must be None or two positive torques (N·m), got {e}")
@@ -61,6 +71,15 @@ class SceneConfig:
     init_elbow: tuple[float, float] = (-2.4, 2.4)
     init_clearance: float = 0.05  # m between the arms' capsules at t = 0
     init_max_depth: float = 0.3  # m: elbow and end effector start at most this far into the table
+    # s: the human's head start, drawn uniformly per trial: before t = 0 it reaches toward its goal
+    # for that long (its own law, its chosen effort) while the robot holds still, so it is already in
+    # motion when the trial starts. (0, 0): both arms start at rest.
+    init_human_lead: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        lo, hi = self.init_human_lead
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
+            raise ValueError(f"SceneConfig.init_human_lead must be a range 0 <= low <= high (s), got {self.init_human_lead}")
 
     @property
     def steps(self) -> int:
@@ -108,6 +127,16 @@ def capable_human_scene(human_box: float = 18.0) -> SceneConfig:
                    human_model=replace(base.human_model, effort_limit=effort))
 
 
+def contested_scene(human_box: float = 14.0, lead: tuple[float, float] = (0.5, 2.0)) -> SceneConfig:
+    """A contest for the robot to win (issue 27): the capable human (arm box ±`human_box` N·m, a
+    chosen effort of 10 N·m) is already reaching toward its goal when the trial starts, for a head
+    start drawn from `lead` seconds, and it reads the robot's goal from its motion (any controller,
+    `HumanConfig.inference = "motion"`). The robot's direct reach then meets a moving human, the
+    worst case (the whole box) is faster than the person, and influence has something to change."""
+    base = capable_human_scene(human_box)
+    return replace(base, init_human_lead=lead, human_model=replace(base.human_model, inference="motion"))
+
+
 def far_human_scene() -> SceneConfig:
     """Equal authority (the viscous scene's drives, both arms ~1 rad/s) with the human's base moved
     from 0.9 m to 1.05 m across the table: its 0.7 m arm still reaches every object but no longer
@@ -134,12 +163,15 @@ def speed_limited_scene() -> SceneConfig:
 # the behaviour from before it existed: a saved config without one is read with this value (not
 # with today's default, which may differ).
 ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)},
-                 "human_model": {"effort_limit": None}}
+                 "init_human_lead": (0.0, 0.0),
+                 "human_model": {"effort_limit": None, "inference": "torque", "belief_beta": 10.0}}
 
 # named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
 SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
           "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene,
-          "capable-human-14": lambda: capable_human_scene(human_box=14.0), "far-human": far_human_scene}
+          "capable-human-14": lambda: capable_human_scene(human_box=14.0), "far-human": far_human_scene,
+          "contested": contested_scene, "contested-18": lambda: contested_scene(human_box=18.0),
+          "contested-short-lead": lambda: contested_scene(lead=(0.0, 1.0))}
 DEFAULT_SCENE = "fast-robot"
 
 

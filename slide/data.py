@@ -5,7 +5,10 @@ collision-free rest configuration of both arms (`Scene.sample_initial_states`), 
 goal and a random robot goal. Every control step (0.1 s):
 
 - the robot applies the nominal law (`torch_computed_torque` with `SceneConfig.robot_gains`, the
-  one definition NoSafety and `nominal_plan` use) toward its current goal; with probability
+  one definition NoSafety and `nominal_plan` use) toward its current goal, or, per trajectory, another
+  controller of `DataConfig.robot_mix` (the nominal law with stiffer gains up to near time-optimal,
+  the straight-line reacher, SSA around the nominal law), so that the data hold the speeds the
+  learned policies deploy at (`DEPLOYMENT_MIX`); with probability
   `robot_goal_hazard` per step its goal is re-drawn uniformly among the *other* objects, so the
   robot's future plans vary within a trajectory (and the human has something to react to);
 - the human is `SimulatedHuman(kind="influenceable")`: it acts, the scene steps, and it then
@@ -62,9 +65,62 @@ class DataConfig:
     history_steps: int = 10  # 1 s of history
     pred_steps: int = 10  # 1 s prediction horizon
     plan_steps: int = 20  # 2 s robot plan (CBP input)
+    # (controller, weight) pairs; each trajectory's robot is one of them, drawn with these weights from
+    # its own generator (seed + 2), so the default mix leaves the nominal-only stream unchanged
+    robot_mix: tuple[tuple[str, float], ...] = (("nominal", 1.0),)
+
+    def __post_init__(self):
+        if not self.robot_mix:
+            raise ValueError("DataConfig.robot_mix needs at least one (controller, weight) pair")
+        for name, w in self.robot_mix:
+            if name not in ROBOT_CONTROLLERS:
+                raise ValueError(f"unknown data controller {name!r}; choose from {', '.join(ROBOT_CONTROLLERS)}")
+            if not (w >= 0 and w < float("inf")):
+                raise ValueError(f"robot_mix weight of {name} must be a finite number >= 0, got {w}")
+        if sum(w for _, w in self.robot_mix) <= 0:
+            raise ValueError("robot_mix weights sum to zero")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# the robots a dataset can hold: name -> (scene, state (B, 8), goal positions (B, 2)) -> torques (B, 2)
+def _nominal(scale: float):
+    def law(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
+        from safefilters.computed_torque import PDGains
+
+        g = scene.config.robot_gains
+        gains = PDGains(kp=g.kp * scale, kd=g.kd * scale ** 0.5, damping=g.damping, joint_damping=g.joint_damping)
+        return torch_computed_torque(scene.config.robot, gains, x[:, :4], target)
+    return law
+
+
+def _straight(speed: float):
+    def law(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
+        from .reachers import StraightLineConfig, straight_line_torque
+
+        return straight_line_torque(scene.config.robot, StraightLineConfig(speed=speed), x[:, :4], target)
+    return law
+
+
+def _ssa(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
+    from safefilters.ssa import SSAConfig, SSAFilter
+
+    c = scene.config
+    filt = _ssa.cache.get(c)
+    if filt is None:
+        filt = _ssa.cache[c] = SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7))
+    nominal = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], target)
+    u, _ = filt.filter(x.numpy(), nominal.numpy())
+    return torch.as_tensor(u, dtype=x.dtype)
+
+
+_ssa.cache = {}
+ROBOT_CONTROLLERS = {"nominal": _nominal(1.0), "nominal-x4": _nominal(4.0), "nominal-x16": _nominal(16.0),
+                     "straight-line": _straight(0.6), "straight-line-fast": _straight(1.0), "ssa": _ssa}
+# robots moving as the learned policies deploy (end-effector speeds up to ~1 m/s) beside the nominal one
+DEPLOYMENT_MIX = (("nominal", 0.3), ("nominal-x4", 0.15), ("nominal-x16", 0.15), ("straight-line", 0.2),
+                  ("straight-line-fast", 0.1), ("ssa", 0.1))
 
 
 def interactive_mask(human_goal: Tensor) -> Tensor:
@@ -90,10 +146,15 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
     n, g = cfg.trajectories, c.n_objects
     steps = c.steps + cfg.plan_steps - cfg.pred_steps
     gen = torch.Generator().manual_seed(int(cfg.seed))
-    x = scene.sample_initial_states(n, gen)
-    human_goal0 = torch.randint(g, (n,), generator=gen)
+    x, human_goal0 = scene.sample_starts(n, gen)
     robot_goal = torch.randint(g, (n,), generator=gen)
     human = SimulatedHuman(scene, cfg.human_kind, human_goal0, torch.Generator().manual_seed(int(cfg.seed) + 1))
+    names = [name for name, _ in cfg.robot_mix]
+    if len(names) > 1:
+        weights = torch.tensor([w for _, w in cfg.robot_mix], dtype=torch.float64)
+        who = torch.multinomial(weights, n, replacement=True, generator=torch.Generator().manual_seed(int(cfg.seed) + 2))
+    else:
+        who = torch.zeros(n, dtype=torch.long)
 
     states, u_rs, u_hs, h_goals, r_goals = [x], [], [], [], []
     it = range(steps)
@@ -102,12 +163,17 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
 
         it = tqdm(it, desc="rollouts", leave=False)
     for _ in it:
-        u_r = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], scene.objects[robot_goal])
+        target = scene.objects[robot_goal]
+        u_r = ROBOT_CONTROLLERS[names[0]](scene, x, target)
+        for i, name in enumerate(names[1:], start=1):
+            rows = who == i
+            if rows.any():
+                u_r[rows] = ROBOT_CONTROLLERS[name](scene, x[rows], target[rows])
         u_h = human.act(x)
         h_goals.append(human.goal.clone())
         r_goals.append(robot_goal.clone())
         x_next = scene.step(x, u_r, u_h)
-        human.observe(x, u_r)
+        human.observe(x, u_r, x_next=x_next)
         # the robot re-draws its goal (among the other objects) with a small hazard per step
         redraw = torch.rand(n, generator=gen, dtype=torch.float64) < cfg.robot_goal_hazard
         offset = torch.randint(1, g, (n,), generator=gen)
@@ -135,6 +201,7 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
         "robot_goal": torch.stack(r_goals, 1),
         "interactive": interactive_mask(human_goal),
         "collision": (scene.failure_margin(flat) > 0).view(n, steps + 1),
+        "robot_controller": who,  # index into data_config.robot_mix, per trajectory
     }
 
 
@@ -159,7 +226,22 @@ def summary(data: dict) -> dict:
         "robot_goal_changes_per_trajectory": float(r_changed.sum(1).float().mean()),
         "trajectories_with_contact": float(coll.any(1).float().mean()),
         "states_in_contact": float(coll.float().mean()),
+        **{f"robot_ee_speed_p{q}": v for q, v in zip((1, 50, 99), ee_speed_percentiles(data, (1, 50, 99)))},
     }
+
+
+def ee_speeds(data: dict) -> Tensor:
+    """The robot's end-effector speed (m/s) at every labelled step, over one control period, flat."""
+    ee = data["robot_ee"][:, : int(data["episode_steps"]) + 1].double()
+    dt = float(data["scene_config"]["dt"])
+    return ((ee[:, 1:] - ee[:, :-1]).norm(dim=-1) / dt).flatten()
+
+
+def ee_speed_percentiles(data: dict, qs=(1, 50, 99)) -> list[float]:
+    """Percentiles of `ee_speeds` (m/s): where a deployed robot's speeds must lie to be in the data."""
+    s = ee_speeds(data)
+    return [float(v) for v in torch.quantile(s[torch.randperm(s.numel(), generator=torch.Generator().manual_seed(0))[:1_000_000]],
+                                                torch.tensor([q / 100 for q in qs], dtype=s.dtype))]
 
 
 # --- files --------------------------------------------------------------------------------------

@@ -73,6 +73,9 @@ class ArmGame:
         c = self.reset_config
         broad = torch.rand(n, generator=generator) < c.broad_share
         x = self.scene.sample_initial_states(n, generator, RESET_OVERSAMPLE)
+        if self.scene.config.init_human_lead[1] > 0:  # the same head start as evaluation and data
+            goals = torch.randint(self.scene.config.n_objects, (n,), generator=generator)
+            x = self.scene.lead_human(x, goals, generator)
         nb = int(broad.sum())
         if nb:
             xb = self._broad_scene.sample_initial_states(nb, generator, RESET_OVERSAMPLE)

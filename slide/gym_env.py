@@ -48,10 +48,9 @@ class TabletopEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         gen = torch.Generator().manual_seed(int(self.np_random.integers(2**31)))
-        self._x = self.scene.sample_initial_states(1, gen)
+        self._x, goal = self.scene.sample_starts(1, gen)
         self._t = 0
         if isinstance(self.human_model, str):
-            goal = torch.randint(self.scene.config.n_objects, (1,), generator=gen)
             self._human = SimulatedHuman(self.scene, self.human_model, goal, gen)
         return self._obs(), self._info()
 
@@ -66,7 +65,7 @@ class TabletopEnv(gym.Env):
         x_prev = self._x
         self._x = self.scene.step(self._x, u_r, u_h)
         if self._human is not None:
-            self._human.observe(x_prev, u_r)
+            self._human.observe(x_prev, u_r, x_next=self._x)
         self._t += 1
         info = self._info()
         collided, reached = info["g"] > 0, info["l"] <= 0 and info["g"] <= 0

@@ -1,9 +1,12 @@
 """Simulated humans (paper Sec. V; DESIGN.md Sec. 4), batched over trials.
 
 Each human drives its arm to its current goal object with its own computed-torque law plus noise
-and keeps a Bayesian belief over the robot's goal, b_H(g) ∝ P(u_R | q_R, g) b_H(g), where the
-likelihood compares the robot's torque with the nominal torque that heads to g. The kinds differ
-only in how they pick their goal from that belief:
+and keeps a Bayesian belief over the robot's goal, b_H(g) ∝ P(u_R | q_R, g) b_H(g). The likelihood
+(`HumanConfig.inference`) either reads what the robot's action does, Boltzmann-rational in the
+speed at which its end effector then closes on g ("motion": any controller is read as a person
+would read it), or compares the robot's torque with the nominal torque that heads to g ("torque":
+the earlier model, which reads NoSafety only). The kinds differ only in how they pick their goal
+from that belief:
 
 - influenceable: if the robot's likeliest goal has p > 0.3 and the class of the human's goal,
   switch to the robot's least likely goal (the paper's rule);
@@ -55,8 +58,13 @@ class SimulatedHuman:
         noise = torch.randn(u.shape, generator=self.generator, dtype=u.dtype) * self.cfg.torque_noise_std
         return torch.maximum(torch.minimum(u + noise, self.u_high), self.u_low)
 
-    def goal_likelihoods(self, x: Tensor, u_robot: Tensor) -> Tensor:
-        """Log P(u_R | q_R, g) for every object g, (B, G), up to a constant."""
+    def goal_likelihoods(self, x: Tensor, u_robot: Tensor, x_next: Tensor | None = None) -> Tensor:
+        """Log P(u_R | q_R, g) for every object g, (B, G), up to a constant. The "motion" reading
+        needs the state after the action, `x_next`."""
+        if self.cfg.inference == "motion":
+            if x_next is None:
+                raise ValueError("the motion reading of the robot's goal needs the state after its action (x_next)")
+            return self.cfg.belief_beta * self.progress_rates(x_next)
         c, scene = self.scene.config, self.scene
         n, g = x.shape[0], c.n_objects
         xr = x[:, :4].repeat_interleave(g, 0)
@@ -65,12 +73,21 @@ class SimulatedHuman:
         err = ((u_robot.to(u_g.dtype)[:, None, :] - u_g) ** 2).sum(-1)
         return -err / (2 * self.cfg.belief_sigma**2)
 
-    def observe(self, x: Tensor, u_robot: Tensor, active: Tensor | None = None) -> Tensor:
-        """Bayes-update the belief with the robot's torque at state x, then apply the switch rule.
+    def progress_rates(self, x: Tensor) -> Tensor:
+        """(B, G) m/s: the speed at which the robot's end effector closes on each object at state x
+        (its velocity projected on the direction to the object)."""
+        _, _, ee = self.scene.robot.points(x[:, :4])
+        _, v = self.scene.robot.point_velocities(x[:, :4])
+        to_goal = self.scene.objects.to(ee.dtype)[None] - ee[:, None]  # (B, G, 2)
+        return (to_goal * v[:, None]).sum(-1) / to_goal.norm(dim=-1).clamp_min(1e-9)
+
+    def observe(self, x: Tensor, u_robot: Tensor, active: Tensor | None = None, x_next: Tensor | None = None) -> Tensor:
+        """Bayes-update the belief with the robot's action at state x (and, for the motion reading,
+        the state x_next it led to), then apply the switch rule.
 
         Returns a (B,) bool mask of humans that changed goal. `active` masks finished trials out.
         """
-        logb = torch.log(self.belief) + self.goal_likelihoods(x, u_robot)
+        logb = torch.log(self.belief) + self.goal_likelihoods(x, u_robot, x_next)
         b = torch.softmax(logb, dim=1)
         b = (1 - self.cfg.belief_floor) * b + self.cfg.belief_floor / b.shape[1]
         if active is not None:

@@ -142,6 +142,48 @@ class Scene:
         return torch.stack(depths, -1).max(dim=-1).values
 
     # --- initial conditions ---
+    def sample_starts(self, n: int, generator: torch.Generator, oversample: int = 1) -> tuple[Tensor, Tensor]:
+        """A trial's start: joint states (B, 8) and the human's initial goals (B,). The arms are drawn
+        at rest (`sample_initial_states`), then the goals; with a head start
+        (`SceneConfig.init_human_lead`) the human has already reached toward its goal for a while
+        (`lead_human`). One definition for evaluation, data and training resets."""
+        x = self.sample_initial_states(n, generator, oversample)
+        goals = torch.randint(self.config.n_objects, (n,), generator=generator)
+        return self.lead_human(x, goals, generator), goals
+
+    def lead_human(self, x: Tensor, goals: Tensor, generator: torch.Generator) -> Tensor:
+        """Give the human its head start: for a duration drawn from `init_human_lead` per row it
+        follows its own reaching law toward `goals` (its chosen effort, no noise) while the robot
+        holds still (zero torque). Rows whose arms end up closer than `init_clearance`, or with the
+        robot already at an object, are drawn again (arms, then lead) from the same generator."""
+        from safefilters.computed_torque import torch_computed_torque
+
+        c = self.config
+        lo, hi = c.init_human_lead
+        if hi <= 0.0:
+            return x
+        h = c.human_model
+        box = torch.as_tensor(c.human.torque_high, dtype=torch.float64)
+        if h.effort_limit is not None:
+            box = torch.minimum(box, torch.as_tensor(h.effort_limit, dtype=torch.float64))
+        out, todo = x.clone(), torch.arange(x.shape[0])
+        for _ in range(100):
+            xs = out[todo]
+            lead = lo + (hi - lo) * torch.rand(todo.numel(), generator=generator, dtype=torch.float64)
+            k = torch.round(lead / c.dt).long()
+            target = self.objects[goals[todo]]
+            zero = torch.zeros(todo.numel(), 2, dtype=torch.float64)
+            for step in range(int(k.max()) if k.numel() else 0):
+                u_h = torch_computed_torque(c.human, h.gains, xs[:, 4:], target).clamp(-box, box)
+                xs = torch.where((step < k)[:, None], self.step(xs, zero, u_h), xs)
+            ok = (self.min_capsule_distance(xs) > c.init_clearance) & (self.target_margin(xs) > 0.05)
+            out[todo[ok]] = xs[ok]
+            todo = todo[~ok]
+            if todo.numel() == 0:
+                return out
+            out[todo] = self.sample_initial_states(todo.numel(), generator)
+        raise RuntimeError("could not give the human a collision-free head start; check init_human_lead")
+
     def sample_initial_states(self, n: int, generator: torch.Generator, oversample: int = 1) -> Tensor:
         """Random collision-free configurations of both arms at rest, robot not yet at an object.
 
