@@ -78,7 +78,8 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
     completion = torch.zeros(n, dtype=torch.bool)
     end_step = torch.full((n,), c.steps, dtype=torch.long)
     interventions = torch.zeros(n, dtype=torch.long)
-    traj: dict[str, list] = {"state": [x.numpy().copy()], "human_goal": [human.goal.numpy().copy()]}
+    traj: dict[str, list] = {"state": [x.numpy().copy()], "human_goal": [human.goal.numpy().copy()],
+                             "human_belief": [human.belief.numpy().copy()]}
     show = sys.stderr.isatty() if progress is None else progress
     for k in tqdm(range(c.steps), desc=desc or "closed loop", disable=not show, leave=False):
         u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
@@ -100,6 +101,7 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
         if record:
             traj["state"].append(x.numpy().copy())
             traj["human_goal"].append(human.goal.numpy().copy())
+            traj["human_belief"].append(human.belief.numpy().copy())  # (B, G): its belief over the robot's goal
         if not active.any():
             break
     return Outcomes(collision.numpy(), completion.numpy(), end_step.numpy(), human.switches.numpy(),
