@@ -137,6 +137,17 @@ def contested_scene(human_box: float = 14.0, lead: tuple[float, float] = (0.5, 2
     return replace(base, init_human_lead=lead, human_model=replace(base.human_model, inference="motion"))
 
 
+def contested_wide_scene(near: bool = False) -> SceneConfig:
+    """`contested_scene()` with the objects 0.30 m apart instead of 0.18 m (a fast reach toward one
+    is not read as a reach toward its neighbour), and with `near` the human's base at 0.8 m and the
+    objects midway at 0.40 m (closer quarters, where forearms cross in transit)."""
+    base = contested_scene()
+    y = 0.40 if near else 0.45
+    objects = tuple((x, y) for x in (-0.45, -0.15, 0.15, 0.45))
+    human = replace(base.human, base=(0.0, 0.8)) if near else base.human
+    return replace(base, objects=objects, human=human)
+
+
 def far_human_scene() -> SceneConfig:
     """Equal authority (the viscous scene's drives, both arms ~1 rad/s) with the human's base moved
     from 0.9 m to 1.05 m across the table: its 0.7 m arm still reaches every object but no longer
@@ -171,7 +182,8 @@ SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "visc
           "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene,
           "capable-human-14": lambda: capable_human_scene(human_box=14.0), "far-human": far_human_scene,
           "contested": contested_scene, "contested-18": lambda: contested_scene(human_box=18.0),
-          "contested-short-lead": lambda: contested_scene(lead=(0.0, 1.0))}
+          "contested-short-lead": lambda: contested_scene(lead=(0.0, 1.0)), "contested-wide": contested_wide_scene,
+          "contested-wide-near": lambda: contested_wide_scene(near=True)}
 DEFAULT_SCENE = "fast-robot"
 
 
