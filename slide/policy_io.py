@@ -122,8 +122,10 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     folder = Path(directory) if directory is not None else policy_dir(method)
     path = folder / "policy.pt"
     if not path.is_file():
-        shown = where(path) if directory is None else str(path)
-        raise FileNotFoundError(f"no {method} checkpoint at {shown}; train it with `{train_command(method)}`")
+        if directory is None:  # the shipped location: a training run exports elsewhere unless told
+            raise FileNotFoundError(f"no {method} checkpoint at {where(path)}; train it with `{train_command(method)}` "
+                                    f"and load runs/{method}/export (e.g. --policy-dir {method}=runs/{method}/export)")
+        raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
     scene_config = scene_config or SceneConfig()
     meta = policy_meta(folder)
     verify_checksum(folder, method, meta)

@@ -35,7 +35,7 @@ def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
 
 def train_with_kills(root: Path, kills: int, seed: int) -> tuple[Path, Path, list[tuple]]:
     """Start a quick Robust-RA run in root/run (export root/out), SIGKILL it `kills` times at random
-    points of its training (the first process's start-up time, then up to 2.5 s more), resuming it
+    points of its training (the first process's start-up time, then up to 2 s more), resuming it
     after each (or starting it again, as the resume error says, when no checkpoint was written yet),
     then resume it to the end. Returns the run and export folders and, per kill, its delay (s) and
     what it left (see _state)."""
@@ -51,7 +51,7 @@ def train_with_kills(root: Path, kills: int, seed: int) -> tuple[Path, Path, lis
             while not (run / "run.json").is_file() and proc.poll() is None:
                 time.sleep(0.01)
             startup = time.perf_counter() - t0
-        delay = startup + rng.uniform(0.0, 2.5)
+        delay = startup + rng.uniform(0.0, 2.0)
         time.sleep(max(0.0, delay - (time.perf_counter() - t0)))
         proc.send_signal(signal.SIGKILL)
         proc.wait()

@@ -645,10 +645,11 @@ def sign_agreement(solver: ReachAvoidSolver, n: int = 100) -> float:
     return float(((learned <= 0) == (ref.value <= 0)).mean())
 
 
-DI_TEST_CONFIG = dict(hidden=64, depth=2, n_envs=64, buffer_size=300_000, learning_starts=5_000,
+# 9,000 gradient steps: the smallest schedule measured to clear the 0.90 bar with margin at several seeds
+DI_TEST_CONFIG = dict(hidden=64, depth=2, n_envs=64, buffer_size=300_000, learning_starts=2_500,
                       batch_size=256, lr_critic=1e-3, lr_actor=1e-3, lr_alpha=1e-3, tau=0.05,
-                      pretrain_robot_steps=6_000, pretrain_adversary_steps=3_000, alternate_steps=9_000,
-                      adversary_block=1_500, robot_block=1_500, gamma_anneal_steps=12_000,
+                      pretrain_robot_steps=3_000, pretrain_adversary_steps=1_500, alternate_steps=4_500,
+                      adversary_block=750, robot_block=750, gamma_anneal_steps=6_000,
                       eval_envs=128, log_every=3_000)
 
 

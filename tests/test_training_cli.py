@@ -10,9 +10,11 @@ import pytest
 import torch
 
 from comparisons.cli import main
-from slide import presets
+from slide import paths, presets
 from slide.policy_io import load_policy
 from slide.reach_avoid.solver import ReachAvoidSolver
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _solver_of_command(command: str):
@@ -30,7 +32,7 @@ def _solver_of_command(command: str):
 
 def test_presets_reproduce_the_shipped_configs_and_name_the_choices():
     # every field the shipped exports saved is the paper preset's (later fields take their defaults there)
-    root = Path(__file__).resolve().parents[1] / "paper_results/checkpoints"
+    root = REPO / paths.DEFAULT_ROOT  # the repository's shipped files, whatever $SLIDE_CHECKPOINTS says
     paper = asdict(presets.preset("paper"))
     metas = sorted(root.glob("**/meta.json"))
     assert len([m for m in metas if (m.parent / "policy.pt").is_file()]) == 9
@@ -143,7 +145,7 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
     from slide.config import viscous_drive_scene
 
     predictors = tmp_path / "viscous-predictors"
-    shutil.copytree(Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous/predictors", predictors)
+    shutil.copytree(REPO / paths.DEFAULT_ROOT / "viscous/predictors", predictors)
     run, out = tmp_path / "run", tmp_path / "set" / "slide"
     sets = ["failure_penalty=0.3", "propagate_failure=true", "mean_rows_n_step=3", "margin_shaping=0.05",
             "mean_action_share=0.25", "average_robot=2"]
