@@ -46,7 +46,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(a: argparse.Namespace) -> None:
     from slide import presets
     from slide.config import scene_config
-    from slide.train_policy import EXPORT_FIELDS, check_method, train_policy
+    from slide.train_policy import check_method, train_policy
 
     check_method(a.method)
     if a.quick and a.preset not in (None, "quick"):
@@ -59,7 +59,7 @@ def run(a: argparse.Namespace) -> None:
         raise ValueError("--export-only needs --resume (it exports an existing run)")
     export_changes, config = None, None
     if a.resume:
-        if a.config or set(settings) - set(EXPORT_FIELDS) or (settings and not a.export_only):
+        if a.config or settings:
             raise ValueError("--config, --set and --seed start a new run; a resumed run keeps its own config "
                              "(only --average-robot may change, with --export-only)")
         if a.average_robot is not None:

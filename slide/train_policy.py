@@ -105,6 +105,8 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     options = {"run_dir": str(run), "out": str(out), "predictors": None if predictor_dir is None else str(predictor_dir),
                "failure_buffer": failure_buffer, "scene": scene_name(scene_config)}
     if resume:
+        if config is not None:
+            raise ValueError("a resumed run keeps its own config: pass no config (only export_changes may change)")
         if not ckpt.is_file():
             start = recorded.get("command") or presets.command_line(
                 method, preset_name, config or presets.preset(preset_name), **options)

@@ -66,6 +66,7 @@ def test_config_file_and_set_reach_every_field_and_the_command_retrains_the_same
     capsys.readouterr()
     for flags, msg in ((["--seed", "4", "--resume"], "keeps its own config"),
                        (["--set", "gamma_end=0.9", "--resume"], "keeps its own config"),
+                       (["--set", "average_robot=2", "--resume", "--export-only"], "keeps its own config"),
                        (["--average-robot", "2", "--resume"], "--resume --export-only"),
                        (["--set", "warp=1"], "unknown SolverConfig field 'warp'; valid fields: seed, device"),
                        (["--set", "seed"], "--set takes key=value"),
