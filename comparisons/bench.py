@@ -87,7 +87,7 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
     from slide.reach_avoid.solver import benchmark_update_speed
-    from slide.train_policy import ARM_SOLVER
+    from slide.presets import PAPER as ARM_SOLVER
 
     rows = []
     for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):
@@ -106,7 +106,7 @@ def bench_plan(quick: bool) -> list[tuple[str, str]]:
     from slide.belief_games import plan_substeps
     from slide.config import viscous_drive_scene
     from slide.nominal import NominalPlan, nominal_plan
-    from slide.train_policy import ARM_SOLVER
+    from slide.presets import PAPER as ARM_SOLVER
 
     scene, n, steps = Scene(viscous_drive_scene()), ARM_SOLVER.n_envs, 20
     sub = plan_substeps(scene.config)
@@ -132,7 +132,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     from slide.belief_games import BeliefGame
     from slide.games import ArmGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
-    from slide.train_policy import ARM_SOLVER
+    from slide.presets import PAPER as ARM_SOLVER
 
     n = ARM_SOLVER.n_envs
     games = []
@@ -170,7 +170,7 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
     from slide.belief_games import BeliefGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
     from slide.reach_avoid.solver import ReachAvoidSolver
-    from slide.train_policy import ARM_SOLVER
+    from slide.presets import PAPER as ARM_SOLVER
 
     game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=not quick)
     rows, base = [], None
@@ -200,7 +200,7 @@ def bench_shield(quick: bool) -> list[tuple[str, str]]:
     from safefilters.rollout_shield import RolloutShieldConfig
     from slide.deploy import policy_controller, shielded_policy_controller
     from slide.paths import policy_dir
-    from slide.train_policy import load_policy
+    from slide.policy_io import load_policy
 
     if not (policy_dir("robust-ra") / "policy.pt").is_file():
         return [("rollout shield", f"no {policy_dir('robust-ra') / 'policy.pt'}")]
@@ -223,7 +223,7 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
     import json
 
     from slide.paths import policy_dir
-    from slide.train_policy import POLICY_METHODS
+    from slide.policy_io import POLICY_METHODS
 
     rows = []
     for method in POLICY_METHODS:

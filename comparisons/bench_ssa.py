@@ -3,6 +3,8 @@
 `benchmark_ssa(batch=1000, steps=150)` runs the nominal controller wrapped in the SSA filter against
 a batch of influenceable humans through the shared evaluator (the episode cut to `steps` control
 periods) and times every `filter` call. The trials are the seed's paired trials of `slide evaluate`.
+Variants: "exact" (the default QP solver, batched active-set enumeration), "per_item" and "block"
+(the OSQP back end in that layout).
 """
 from __future__ import annotations
 
@@ -20,13 +22,21 @@ from slide.scene import Scene
 from .evaluate import Trials, run_closed_loop
 
 
+VARIANTS = {"exact": dict(solver="exact"), "per_item": dict(solver="osqp", layout="per_item"),
+            "block": dict(solver="osqp", layout="block")}
+
+
 def benchmark_ssa(batch: int = 1000, steps: int = 150, seed: int = 0, human: str = "influenceable",
-                  layouts: tuple[str, ...] = ("per_item",), config: SSAConfig | None = None) -> dict:
+                  layouts: tuple[str, ...] = ("exact", "per_item"), config: SSAConfig | None = None) -> dict:
     """Median per-step filter cost (ms, µs per item) and the share of steps where it intervenes.
 
-    One closed loop per layout ("per_item", "block"); both give the same actions, so the loops are
-    the same and only the cost differs. Shares count only steps of trials still running.
+    One closed loop per variant in `layouts` (names of `VARIANTS`); they solve the same QPs, but
+    where OSQP fails to converge its emergency action changes the loop. Shares count only steps of
+    trials still running.
     """
+    unknown = set(layouts) - set(VARIANTS)
+    if unknown:
+        raise ValueError(f"unknown SSA benchmark variants {sorted(unknown)}; known: {sorted(VARIANTS)}")
     if steps <= 0 or batch <= 0:
         raise ValueError(f"batch and steps must be positive, got {batch}, {steps}")
     base = Scene()
@@ -37,7 +47,7 @@ def benchmark_ssa(batch: int = 1000, steps: int = 150, seed: int = 0, human: str
     out: dict = {"batch": batch, "steps": steps, "seed": seed, "human": human,
                  "config": {"d_min": config.d_min, "k": config.k, "eta": config.eta}}
     for layout in layouts:
-        ssa = SSAFilter(c.robot, c.human, replace(config, layout=layout))
+        ssa = SSAFilter(c.robot, c.human, replace(config, **VARIANTS[layout]))
         controller = _Recording(NominalController(scene), ssa)
         t0 = time.perf_counter()
         result = run_closed_loop(scene, controller, human, trials, progress=False)
@@ -56,7 +66,7 @@ def benchmark_ssa(batch: int = 1000, steps: int = 150, seed: int = 0, human: str
             "p90_step_ms": float(np.percentile(t, 90) * 1e3),
             "median_us_per_item": float(np.median(t) / batch * 1e6),
             "index_ms": float(np.median(index_times) * 1e3),  # φ, L_f φ, L_g φ of the whole batch
-            "qp_items_per_step": float(qp.sum() / max(len(t), 1)),  # items that went to OSQP (finished ones too)
+            "qp_items_per_step": float(qp.sum() / max(len(t), 1)),  # items that needed the QP (finished ones too)
             "total_filter_s": float(t.sum()),
             "loop_wall_s": wall,
             "intervention_share": float(result.interventions.sum() / result.end_step.sum()),
@@ -95,7 +105,7 @@ class _Recording(Filtered):
 def format_benchmark(result: dict) -> str:
     lines = [f"SSA filter, batch {result['batch']}, {result['steps']} steps, {result['human']} human, "
              f"seed {result['seed']}, config {result['config']}"]
-    for layout in ("per_item", "block"):
+    for layout in VARIANTS:
         r = result.get(layout)
         if r:
             lines.append(f"  {layout:8s}: median {r['median_step_ms']:.1f} ms/step "
@@ -114,4 +124,4 @@ if __name__ == "__main__":
     torch.set_num_threads(1)  # small tensors: a second intra-op thread only adds waiting on a shared machine
     batch = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     steps = int(sys.argv[2]) if len(sys.argv) > 2 else 150
-    print(format_benchmark(benchmark_ssa(batch, steps, layouts=("per_item", "block"))))
+    print(format_benchmark(benchmark_ssa(batch, steps, layouts=tuple(VARIANTS))))

@@ -23,7 +23,7 @@ from slide.io import atomic_write_text, git_commit
 from slide.nominal import NominalController
 from slide.scene import Scene
 from slide.paths import policy_dir
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 from .evaluate import Trials, run_closed_loop, summarise_outcomes
 

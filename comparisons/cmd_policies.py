@@ -46,7 +46,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(a: argparse.Namespace) -> None:
     from slide import presets
     from slide.config import scene_config
-    from slide.train_policy import check_method, train_policy
+    from slide.policy_io import check_method
+    from slide.train_policy import train_policy
 
     check_method(a.method)
     if a.quick and a.preset not in (None, "quick"):

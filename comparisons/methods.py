@@ -31,7 +31,7 @@ def _learned(method: str) -> MethodFactory:
 
     def factory(scene: Scene, policy_dir=None):
         from slide.deploy import policy_controller
-        from slide.train_policy import load_policy
+        from slide.policy_io import load_policy
 
         solver, game = load_policy(method, policy_dir, scene.config)
         return policy_controller(solver, game)
@@ -46,7 +46,7 @@ def _shielded(method: str) -> MethodFactory:
 
     def factory(scene: Scene, policy_dir=None):
         from slide.deploy import shielded_policy_controller
-        from slide.train_policy import load_policy
+        from slide.policy_io import load_policy
 
         solver, game = load_policy(method, policy_dir, scene.config)
         return shielded_policy_controller(solver, game)
@@ -60,7 +60,7 @@ def _slide_filter(scene: Scene, policy_dir=None):
     `policy_dir` swaps the SLIDE checkpoint (and reads its own filter.json if it has one)."""
     from safefilters.interface import Filtered
     from slide.deploy import GameTracker, LearnedValueFilter, Tracking
-    from slide.train_policy import load_policy
+    from slide.policy_io import load_policy
 
     from .calibrate_filter import FILTER_NAME, load_filter_config
 
@@ -129,7 +129,7 @@ def parse_policy_dirs(specs: list[str] | None) -> dict[str, str]:
 def missing_artifact(name: str) -> str | None:
     """None if `name` (a method, or "predictors") can run from shipped files; else what to run."""
     from slide.paths import policy_dir, predictor_path, where
-    from slide.train_policy import train_command
+    from slide.policy_io import train_command
 
     if name == "predictors":
         from slide.predictor_io import train_command as predictor_command
@@ -145,5 +145,6 @@ def missing_artifact(name: str) -> str | None:
     for policy in needs:
         path = policy_dir(policy) / "policy.pt"
         if not path.is_file():
-            return f"no {where(path)}; or train it with `{train_command(policy)}`"
+            return (f"no {where(path)}; or train it with `{train_command(policy)}` and pass --policy-dir "
+                    f"{policy}=runs/{policy}/export (or --out {policy_dir(policy)} --overwrite-shipped to replace it)")
     return None

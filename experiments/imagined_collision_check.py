@@ -17,7 +17,7 @@ from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup, run_policy_checks
 from slide.deploy import GameTracker, RolloutShieldFilter, policy_controller
 from slide.scene import OBS_DIM, Scene
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 
 def flag_summary(flags: np.ndarray, active: np.ndarray, collision: np.ndarray, completion: np.ndarray,

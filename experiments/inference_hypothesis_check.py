@@ -19,7 +19,7 @@ from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup, run_policy_checks
 from slide.deploy import policy_controller
 from slide.scene import Scene
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 
 def outside_bound(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor, tol: float = 1e-6) -> torch.Tensor:

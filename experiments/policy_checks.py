@@ -11,7 +11,7 @@ import torch
 from slide.config import scene_config
 from slide.humans import check_human_kind
 from slide.scene import Scene
-from slide.train_policy import check_method
+from slide.policy_io import check_method
 
 from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials

@@ -19,7 +19,7 @@ from policy_checks import policy_check_setup
 from slide.deploy import policy_controller
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 
 def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,

@@ -27,7 +27,7 @@ from slide.deploy import GameTracker, PolicyController, Tracking, policy_control
 from slide.humans import check_human_kind
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
-from slide.train_policy import POLICY_METHODS, check_method, load_policy
+from slide.policy_io import POLICY_METHODS, check_method, load_policy
 
 
 class SampledPolicyController(PolicyController):

@@ -24,7 +24,7 @@ from slide.config import scene_config
 from slide.deploy import policy_controller
 from slide.humans import check_human_kind
 from slide.scene import Scene
-from slide.train_policy import POLICY_METHODS, load_policy
+from slide.policy_io import POLICY_METHODS, load_policy
 
 
 @torch.no_grad()

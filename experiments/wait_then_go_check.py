@@ -20,7 +20,7 @@ from safefilters.computed_torque import torch_computed_torque
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.nominal import NominalController
 from slide.scene import STATE_DIM
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 
 def rollout(solver, game, robot, n: int, seed: int) -> tuple[float, float, float]:

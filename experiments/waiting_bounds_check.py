@@ -26,7 +26,7 @@ from slide.config import scene_config
 from slide.deploy import policy_controller
 from slide.humans import check_human_kind
 from slide.scene import Scene
-from slide.train_policy import load_policy
+from slide.policy_io import load_policy
 
 BELIEF_METHODS = ("marginal-ra", "slide")
 

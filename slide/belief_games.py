@@ -24,7 +24,6 @@ from .scene import OBS_DIM, STATE_DIM
 
 Tensor = torch.Tensor
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}
-PREDICTOR_DIR = Path("paper_results/checkpoints/predictors")
 BELIEF_DIM = 15
 
 

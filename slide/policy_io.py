@@ -47,9 +47,9 @@ def make_game(method: str, training: bool = False, scene_config: SceneConfig | N
     jit = training and os.environ.get("SLIDE_NO_COMPILE") != "1"
     if method == "robust-ra":
         return ArmGame(scene_config, failure_buffer=failure_buffer, jit=jit)
-    from .belief_games import PREDICTOR_DIR, BeliefGame  # Marginal-RA and SLIDE need the trained predictors
+    from .belief_games import BeliefGame  # Marginal-RA and SLIDE need the trained predictors
 
-    return BeliefGame.for_method(method, predictor_dir or PREDICTOR_DIR, jit, scene_config, failure_buffer)
+    return BeliefGame.for_method(method, predictor_dir, jit, scene_config, failure_buffer)  # None: the shipped ones
 
 
 def file_sha256(path: str | os.PathLike) -> str:

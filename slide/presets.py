@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import os
 import shlex
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject's tomli)
+    import tomli as tomllib
 from dataclasses import replace
 from pathlib import Path
 
-from .paths import checkpoints_root
+from .paths import inside_shipped
 from .reach_avoid.config import SolverConfig, field_names, parse_field
 
 __all__ = ["PRESETS", "METHOD_PRESETS", "preset", "method_preset", "solver_config", "parse_settings",
-           "read_toml", "command_line", "inside_shipped"]
+           "read_toml", "command_line"]
 
 # The arm game's settings, those of the shipped policies (one schedule for all three methods, so
 # their tables compare policies trained equally long); the networks have 3 hidden layers of 256.
@@ -86,12 +89,6 @@ def solver_config(preset_name: str, file: str | os.PathLike | None = None, setti
 
 def _text(v) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
-
-
-def inside_shipped(path: str | os.PathLike) -> bool:
-    """Whether `path` lies in the shipped checkpoints' folder (slide.paths.checkpoints_root)."""
-    root, p = checkpoints_root().resolve(), Path(path).resolve()
-    return p == root or root in p.parents
 
 
 def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: str | os.PathLike,

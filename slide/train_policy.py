@@ -22,18 +22,12 @@ from . import presets
 from .config import DEFAULT_SCENE, SCENES, SceneConfig
 from .io import atomic_write_bytes, atomic_write_text, git_commit
 from .learning_curve import plot_learning_curve
-from .paths import DEFAULT_ROOT, checkpoints_root
-from .policy_io import (POLICY_METHODS, check_method, check_policy_scene, load_policy, make_game,  # noqa: F401
-                        policy_meta, train_command)
+from .paths import checkpoints_root, inside_shipped
+from .policy_io import check_method, make_game, policy_meta
 from .reach_avoid.checkpoint import policy_state
 from .reach_avoid.jsonl import read_jsonl, truncate_jsonl
 from .reach_avoid.solver import ReachAvoidSolver, SolverConfig
 
-# Old names, kept importable for callers that have not moved (slide.presets, slide.paths, slide.policy_io)
-SHIPPED = DEFAULT_ROOT
-ARM_SOLVER = presets.PAPER
-QUICK_SOLVER = presets.QUICK
-SOLVERS = {m: presets.preset(m) for m in POLICY_METHODS}
 # SolverConfig fields that only choose which robot the export deploys: an export of a finished run may set them
 EXPORT_FIELDS = ("average_robot",)
 # files the atomic writer stages beside their destinations in a run or export folder
@@ -63,7 +57,7 @@ def remove_stale_temporaries(*folders: Path) -> list[Path]:
 
 
 def _refuse_shipped(out: Path, overwrite_shipped: bool) -> None:
-    if presets.inside_shipped(out) and not overwrite_shipped:
+    if inside_shipped(out) and not overwrite_shipped:
         raise ValueError(f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
                          "--overwrite-shipped to replace them, or choose another --out")
 

@@ -221,7 +221,7 @@ def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
 def _viscous_robust_ra_at_starts(n: int, seed: int):
     """The viscous archive's Robust-RA, its game, n start states, their observations and adversary replies."""
     from slide.config import viscous_drive_scene
-    from slide.train_policy import load_policy
+    from slide.policy_io import load_policy
 
     root = REPO / "paper_results/checkpoints/viscous"
     scene = Scene(viscous_drive_scene())
@@ -283,7 +283,9 @@ def test_robot_snapshots_check_rows_match_the_export(tmp_path):
 
     from comparisons.evaluate import Trials, run_closed_loop
     from slide.deploy import policy_controller
-    from slide.train_policy import QUICK_SOLVER, load_policy, train_policy
+    from slide.policy_io import load_policy
+    from slide.presets import QUICK as QUICK_SOLVER
+    from slide.train_policy import train_policy
 
     train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, average_robot=2),
                  progress=False)
