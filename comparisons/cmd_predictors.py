@@ -93,7 +93,8 @@ def data_run(a: argparse.Namespace) -> None:
     print(f"wrote {a.out} in {time.time() - t0:.1f} s: {s['trajectories']} trajectories, {s['points']} points, "
           f"{100 * s['interactive_share']:.1f}% interactive, {s['human_goal_changes_per_trajectory']:.2f} human "
           f"and {s['robot_goal_changes_per_trajectory']:.2f} robot goal changes per trajectory, "
-          f"{100 * s['trajectories_with_contact']:.0f}% of trajectories with arm contact")
+          f"{100 * s['trajectories_with_contact']:.0f}% of trajectories with arm contact; robot end-effector speed "
+          f"1st/50th/99th percentile {s['robot_ee_speed_p1']:.3f}/{s['robot_ee_speed_p50']:.3f}/{s['robot_ee_speed_p99']:.3f} m/s")
 
 
 # --- train-predictor ---
