@@ -92,6 +92,18 @@ def schedule(stages: list[Stage], jobs: int) -> dict[str, tuple[float, float]]:
     return done
 
 
+def tables_estimate(meta: Path = Path("paper_results/reproduce_meta.json")) -> str:
+    """What the tables took the last time `slide reproduce` ran here (its reproduce_meta.json),
+    not a constant: measured at 2.6-5.5 min against the 1 min this used to print."""
+    import json
+
+    try:
+        rec = json.loads(meta.read_text())
+        return f"~{_fmt(float(rec['wall_time_s']))}, as the last reproduce at {rec['trials']} trials took on its machine"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "unknown until `slide reproduce` has run once"
+
+
 def _fmt(seconds: float) -> str:
     return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
 
@@ -106,7 +118,7 @@ def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False
     est = schedule(stages, jobs)
     total = max(e for _, e in est.values())
     print(f"slide reproduce --retrain: {len(stages)} stages, at most {jobs} at a time; estimated "
-          f"{_fmt(total)} before the tables (the tables take about 1 min more):")
+          f"{_fmt(total)} before the tables (the tables: {tables_estimate()}):")
     for s in stages:
         start, end = est[s.name]
         print(f"  {s.name:<20} ~{_fmt(s.estimate_s):>7}  (from ~{_fmt(start)})  {' '.join(s.argv[3:])}")
