@@ -6,6 +6,8 @@ A method is a name and a factory `(scene) -> controller`; a controller maps a nu
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
 from typing import Callable
 
 from slide.nominal import NominalController
@@ -24,6 +26,30 @@ def _ssa(scene: Scene, policy_dir=None):
 
     c = scene.config  # the human arm is the obstacle, its measured state in columns 4:8
     return Filtered(NominalController(scene), SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7)))
+
+
+# The paper's SSA (Sec. VI: "a naive version of SSA ... does not always respect the system's control
+# limits"): the index of Liu & Tomizuka's Safe Set Algorithm, phi = d_min^2 - d^2 - k d_dot with
+# phi_dot <= -eta where phi >= 0, set once by hand from the scene's scale, not searched: d_min = 0.1 m
+# (a hand's width between the arms' surfaces), k = 2 d_min x 1 s = 0.2 m.s (phi turns positive about a
+# second before an approach at constant speed closes d_min), eta = d_min^2 / 1 s = 0.01 m^2/s (an unsafe
+# phi is brought back within about a second). Its QP sees no torque limits (an effectively unbounded
+# robot box); the answer is clipped to the real box afterwards by an ActuatorBoxFilter, which reports
+# the clip. The tuned, box-aware `ssa` is the better filter.
+SSA_PAPER = dict(d_min=0.1, k=0.2, eta=0.01)
+
+
+def _ssa_paper(scene: Scene, policy_dir=None):
+    from dataclasses import replace
+
+    from safefilters.interface import ActuatorBoxFilter, Filtered, chain
+    from safefilters.ssa import SSAConfig, SSAFilter
+
+    c = scene.config
+    unbounded = replace(c.robot, torque_limit=(1e6, 1e6))
+    ssa = SSAFilter(unbounded, c.human, SSAConfig(**SSA_PAPER), (0, 1, 2, 3), (4, 5, 6, 7))
+    box = ActuatorBoxFilter(-np.asarray(c.robot.torque_limit, dtype=float), np.asarray(c.robot.torque_limit, dtype=float))
+    return Filtered(NominalController(scene), chain(ssa, box))
 
 
 def _learned(method: str) -> MethodFactory:
@@ -74,6 +100,7 @@ def _slide_filter(scene: Scene, policy_dir=None):
 METHODS: dict[str, MethodFactory] = {
     "nosafety": _nosafety,
     "ssa": _ssa,
+    "ssa-paper": _ssa_paper,
     "robust-ra": _learned("robust-ra"),
     "marginal-ra": _learned("marginal-ra"),
     "slide": _learned("slide"),
@@ -86,7 +113,7 @@ METHODS: dict[str, MethodFactory] = {
 NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"],
          "robust-ra-shield": ["robust-ra"], "marginal-ra-shield": ["marginal-ra"], "slide-shield": ["slide"]}
 # the display names of the paper
-DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
+DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA (tuned)", "ssa-paper": "SSA (paper's)", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
            "slide": "SLIDE", "slide-filter": "SLIDE filter",
            "robust-ra-shield": "Robust-RA + shield", "marginal-ra-shield": "Marginal-RA + shield",
            "slide-shield": "SLIDE + shield"}

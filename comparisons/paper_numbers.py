@@ -3,7 +3,7 @@
 # Table I: influenceable human, 1000 trials: collision %, completion %, completion time mean, std (s)
 TABLE1 = {
     "nosafety": (28.5, 71.5, 3.5, 1.8),
-    "ssa": (19.1, 52.3, 8.9, 4.7),
+    "ssa-paper": (19.1, 52.3, 8.9, 4.7),  # the paper's SSA is the naive one (ssa-paper); ours, "ssa", is tuned
     "robust-ra": (1.4, 97.0, 2.6, 2.1),
     "marginal-ra": (1.5, 98.0, 2.5, 1.3),
     "slide": (1.9, 98.1, 1.9, 0.8),

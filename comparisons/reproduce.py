@@ -23,7 +23,7 @@ from slide.io import atomic_write_text, git_commit
 
 from .tables import markdown_table, save_histogram, write_results
 
-TABLE1_METHODS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
+TABLE1_METHODS = ["nosafety", "ssa-paper", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 HUMANS = ["influenceable", "stubborn", "adversarial"]
 
 
