@@ -14,6 +14,7 @@ import numpy as np
 # solver status codes shared by all filters (one small vocabulary, documented here)
 STATUS_PASSTHROUGH = "passthrough"  # no constraint active; nominal action kept
 STATUS_SOLVED = "solved"  # optimisation solved to tolerance
+STATUS_CLIPPED = "clipped"  # the nominal action was outside the actuator box and was clipped into it
 STATUS_RELAXED = "relaxed"  # infeasible; slack-relaxed problem solved, constraint violated
 STATUS_FALLBACK = "fallback"  # filter switched to its fallback policy
 STATUS_FAILED = "failed"  # solver failed; a documented emergency action was used
@@ -61,6 +62,18 @@ def check_batch(name: str, array: np.ndarray, width: int | None = None) -> np.nd
         bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
         raise ValueError(f"{name} contains NaN or inf in rows {bad[:5].tolist()}{'...' if bad.size > 5 else ''}")
     return a
+
+
+def check_number(name: str, value, low: float = -np.inf, strict_low: bool = False, high: float = np.inf) -> None:
+    """Raise a ValueError naming the config field `name` unless value is a finite real number in range
+    (low < value if strict_low else low <= value; value <= high). Configs call it at construction."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    ok = ok and bool(np.isfinite(value)) and (value > low if strict_low else value >= low) and value <= high
+    if not ok:
+        rng = [f"> {low}" if strict_low else (f">= {low}" if np.isfinite(low) else ""),
+               f"<= {high}" if np.isfinite(high) else ""]
+        want = " and ".join(r for r in rng if r)
+        raise ValueError(f"{name} must be a finite number{' ' + want if want else ''}, got {value!r}")
 
 
 def clip_to_box(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -139,5 +152,5 @@ class ActuatorBoxFilter:
         with np.errstate(invalid="ignore"):
             violation = np.nan_to_num(np.maximum(nominal - self.high, self.low - nominal), nan=np.inf).max(axis=1)
         changed = ~np.all(action == nominal, axis=1)
-        status = np.where(changed, STATUS_SOLVED, STATUS_PASSTHROUGH).astype(object)
+        status = np.where(changed, STATUS_CLIPPED, STATUS_PASSTHROUGH).astype(object)
         return action, FilterReport(changed, np.maximum(violation, 0.0), status, np.zeros(len(action), bool))

@@ -1,9 +1,11 @@
 """A batch of small QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`.
 
 The generic solver part of a QP safety filter: it knows rows, not where they come from, so any
-safety index that yields half-planes in the action (SSA, a CBF) can use it. Here: the box as rows,
-row normalisation, an exact 2-D feasibility check, the settings, and `HalfPlaneQP`, which decides
-per item between passthrough, the hard QP, its slack relaxation and a documented emergency action.
+safety index that yields half-planes in the action (SSA, a CBF) can use it. Here: row
+normalisation, an exact 2-D feasibility check, the settings, and `HalfPlaneQP`, which decides per
+item between passthrough, the hard QP, its lexicographic relaxation and a documented emergency
+action. The QPs are solved exactly by active-set enumeration (`safefilters.qp_exact`, the default)
+or by OSQP (`safefilters.qp_osqp`, `solver="osqp"`, whose back end is not tied to m = 2).
 """
 from __future__ import annotations
 
@@ -11,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .interface import STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED, clip_to_box
+from .interface import (STATUS_CLIPPED, STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED,
+                        check_number, clip_to_box)
+from .qp_exact import box_rows, min_max_violation_2d, solve_qp_2d, solve_relaxed_2d  # noqa: F401
 from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE, BlockQP, PerItemQP
 
 BOX_TOL = 1e-9  # the final action is within this of the box (it is clipped, then asserted)
@@ -31,28 +35,20 @@ def weight_matrix(weights, m: int) -> np.ndarray:
     return w
 
 
-def box_rows(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The box as rows a·u <= b: (2m, m), (2m,)."""
-    m = low.size
-    eye = np.eye(m)
-    return np.concatenate([eye, -eye]), np.concatenate([high, -low])
-
-
 def normalize_rows(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray,
                    min_norm: float = 1e-12):
-    """The active rows scaled to unit ‖g‖: the same half-planes, much better conditioned for OSQP.
+    """The active rows scaled to unit ‖g‖: the same half-planes, well conditioned, and a row's
+    violation is then the action-space distance to its half-plane.
 
-    Returns (g_n, h_n, usable, blocked). `usable` = active rows with ‖g‖ > min_norm (rows no torque
+    Returns (g_n, h_n, usable, blocked). `usable` = active rows with ‖g‖ > min_norm (rows no action
     can change are left out of the QP); `blocked` = such rows that are violated (h < 0: infeasible
-    whatever u is). h_n is floored at −2 max‖u‖ over the box: a half-plane that far outside the box
-    is infeasible either way, and the floor keeps the relaxed QP's numbers bounded.
+    whatever u is). `low`, `high` are unused (kept for callers that pass the box).
     """
     norm = np.linalg.norm(g, axis=-1)
     usable = active & (norm > min_norm)
     safe = np.where(usable, norm, 1.0)
     gn = np.where(usable[..., None], g / safe[..., None], 0.0)
-    floor = -2.0 * float(np.linalg.norm(np.maximum(np.abs(low), np.abs(high))))
-    hn = np.where(usable, np.maximum(h / safe, floor), 0.0)
+    hn = np.where(usable, h / safe, 0.0)
     return gn, hn, usable, active & ~usable & (h < 0)
 
 
@@ -80,7 +76,7 @@ def feasible_2d(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarra
     u0 = (bi * aj[..., 1] - bj * ai[..., 1]) / det_s
     u1 = (ai[..., 0] * bj - aj[..., 0] * bi) / det_s
     cand = np.stack([u0, u1], -1)  # (B, C, 2)
-    resid = np.einsum("brm,bcm->bcr", a, cand) - b[:, None, :]
+    resid = a[:, None, :, 0] * cand[..., 0:1] + a[:, None, :, 1] * cand[..., 1:2] - b[:, None, :]
     size = np.abs(cand).max(-1, keepdims=True)
     row_scale = 1.0 + np.abs(b)[:, None, :] + np.linalg.norm(a, axis=-1)[:, None, :] * size
     inside = (resid <= tol * row_scale).all(-1) & ok
@@ -91,56 +87,67 @@ def feasible_2d(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarra
 
 @dataclass(frozen=True)
 class QPSettings:
-    """How `HalfPlaneQP` weighs, relaxes and solves its QPs (a safety filter's config supplies them)."""
+    """How `HalfPlaneQP` weighs and solves its QPs (a safety filter's config supplies them)."""
 
     weights: tuple = (1.0, 1.0)  # W: the diagonal (one weight per action) or a full symmetric PD matrix
-    slack_weight: float = 100.0  # ρ on the squared slack (action-space distance) of the relaxed QP
+    solver: str = "exact"  # "exact": active-set enumeration (m = 2); "osqp": OSQP with `layout`
     eps_abs: float = 1e-8  # OSQP absolute tolerance (solutions are then polished)
     eps_rel: float = 1e-8  # OSQP relative tolerance
     max_iter: int = 20000  # OSQP iteration cap
     polish: bool = True  # OSQP solution polishing (exact active-set solve after ADMM)
     feasibility_tol: float = 1e-9  # relative tolerance of the exact per-item feasibility check
-    constraint_tol: float = 1e-6  # a solved item's hard constraints must hold to this, else it is re-solved
-    layout: str = "per_item"  # "per_item": one OSQP problem per item; "block": one block-diagonal problem
+    constraint_tol: float = 1e-6  # an OSQP answer must meet its rows to this, else the item fails over
+    layout: str = "per_item"  # OSQP only: "per_item": one problem per item; "block": one block-diagonal problem
 
     def __post_init__(self):
-        if self.slack_weight <= 0:
-            raise ValueError(f"slack_weight must be > 0, got {self.slack_weight}")
+        if self.solver not in ("exact", "osqp"):
+            raise ValueError(f"solver must be 'exact' or 'osqp', got {self.solver!r}")
+        for name in ("eps_abs", "eps_rel", "feasibility_tol", "constraint_tol"):
+            check_number(name, getattr(self, name), 0.0, strict_low=True)
+        check_number("max_iter", self.max_iter, 1)
+        if int(self.max_iter) != self.max_iter:
+            raise ValueError(f"max_iter must be a whole number, got {self.max_iter!r}")
+        if not isinstance(self.polish, (bool, np.bool_)):
+            raise ValueError(f"polish must be True or False, got {self.polish!r}")
         if self.layout not in ("block", "per_item"):
             raise ValueError(f"layout must be 'block' or 'per_item', got {self.layout!r}")
+        weight_matrix(self.weights, 2)  # validates
 
 
 class HalfPlaneQP:
     """A batch of QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`, m = 2.
 
     Give it the rows (`rows` per item) and it returns the actions, per-item statuses and
-    diagnostics. OSQP problems are set up once (per batch size for
-    the block layout, per item slot on its first QP for the per-item layout) and afterwards only
-    updated (q, u, A's values) and warm-started from the previous solution. Per item:
+    diagnostics. Per item:
 
     - the nominal action is in the box and meets every active row (or no row is active): the
       nominal action itself, `STATUS_PASSTHROUGH`, no QP solved. With no active row and a nominal
       action outside the box, the box clip (the QP's answer for a diagonal W; the box is the
-      actuator's, not a safety constraint), also `STATUS_PASSTHROUGH`;
+      actuator's, not a safety constraint), `STATUS_CLIPPED`;
     - feasible (exact vertex check, `feasible_2d`): the hard QP, `STATUS_SOLVED`;
-    - infeasible, or the hard answer fails the `constraint_tol` check: the slack-relaxed QP,
-      `STATUS_RELAXED`, fallback;
-    - OSQP fails on the relaxed QP too: the emergency box corner minimising the most critical row
-      (`priority`, default the row most violated by the nominal action), `STATUS_FAILED`, fallback.
+    - infeasible: the lexicographic relaxation (least worst violation, in action-space distance
+      to the half-planes, then nearest to u_nom), `STATUS_RELAXED`, fallback;
+    - an active row with a non-finite entry, or (OSQP only) an answer that is not finite, in the box
+      and meeting its rows to `constraint_tol`: the emergency box corner minimising the most critical
+      row (`priority`, default the row most violated by the nominal action), `STATUS_FAILED`, fallback.
+
+    With `solver="osqp"` the problems are set up once (per batch size for the block layout, per item
+    slot on its first QP for the per-item layout) and then only updated and warm-started.
     """
 
     def __init__(self, low: np.ndarray, high: np.ndarray, settings: QPSettings, rows: int):
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        if self.low.shape != (2,) or self.high.shape != (2,) or np.any(self.low > self.high):
-            raise ValueError(f"the box must be two (2,) vectors with low <= high, got {low}, {high}")
+        if (self.low.shape != (2,) or self.high.shape != (2,) or not np.all(np.isfinite(self.low))
+                or not np.all(np.isfinite(self.high)) or np.any(self.low > self.high)):
+            raise ValueError(f"the box must be two finite (2,) vectors with low <= high, got {low}, {high}")
         self.settings, self.rows = settings, int(rows)
         self.w = weight_matrix(settings.weights, 2)
         self._qps: dict[int, object] = {}
 
     def osqp_settings(self) -> dict:
         c = self.settings
-        return dict(verbose=False, eps_abs=c.eps_abs, eps_rel=c.eps_rel, max_iter=c.max_iter,
-                    polishing=c.polish, polish_refine_iter=5, warm_starting=True, eps_prim_inf=1e-9,
+        return dict(verbose=False, eps_abs=c.eps_abs, eps_rel=c.eps_rel, max_iter=int(c.max_iter),
+                    polishing=bool(c.polish), polish_refine_iter=5, warm_starting=True, eps_prim_inf=1e-9,
                     eps_dual_inf=1e-9, adaptive_rho_interval=25)  # 25: OSQP's 50 stalls on some items
 
     def problem(self, batch: int):
@@ -148,12 +155,11 @@ class HalfPlaneQP:
         qp = self._qps.get(batch)
         if qp is None:
             cls = BlockQP if self.settings.layout == "block" else PerItemQP
-            qp = self._qps[batch] = cls(batch, self.rows, self.w, self.settings.slack_weight, self.low, self.high,
-                                        self.osqp_settings())
+            qp = self._qps[batch] = cls(batch, self.rows, self.w, self.low, self.high, self.osqp_settings())
         return qp
 
     def reset(self) -> None:
-        """Forget the problems and their warm starts."""
+        """Forget the OSQP problems and their warm starts."""
         self._qps.clear()
 
     def solve(self, g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray,
@@ -161,7 +167,8 @@ class HalfPlaneQP:
         """g (B, P, 2), h (B, P), active (B, P) bool, nominal (B, 2) -> action (B, 2), info.
 
         info: `status` (B,) STATUS_*, `fallback` (B,), `violation` (B,), `residual` (B, P) (NaN where
-        inactive), `box_violation` (B,) of the solver's answer before the final clip, `osqp_iter` (B,).
+        inactive), `box_violation` (B,) of the solver's answer before the final clip, `osqp_iter` (B,)
+        (0 for the exact solver).
         """
         bsz, npair = h.shape
         if g.shape != (bsz, npair, 2) or active.shape != (bsz, npair) or nominal.shape != (bsz, 2):
@@ -170,38 +177,47 @@ class HalfPlaneQP:
         if npair != self.rows:
             raise ValueError(f"this QP takes {self.rows} constraint rows per item, got {npair}")
         low, high = self.low, self.high
+        broken = (active & ~(np.isfinite(h) & np.isfinite(g).all(-1))).any(1)  # the index overflowed
+        gf, hf = np.where(np.isfinite(g), g, 0.0), np.where(np.isfinite(h), h, 0.0)
         in_box = np.all((nominal >= low) & (nominal <= high), axis=1)
-        meets = np.all(~active | (np.einsum("bpm,bm->bp", g, nominal) <= h), axis=1)
+        meets = np.all(~active | (np.einsum("bpm,bm->bp", gf, nominal) <= hf), axis=1)
         action = clip_to_box(nominal, low, high)
-        status = np.full(bsz, STATUS_PASSTHROUGH, dtype=object)
+        status = np.where(in_box, STATUS_PASSTHROUGH, STATUS_CLIPPED).astype(object)
         fallback = np.zeros(bsz, bool)
         iters = np.zeros(bsz, int)
         box_violation = np.zeros(bsz)
-        need = active.any(1) & ~(in_box & meets)
+        need = active.any(1) & ~(in_box & meets) & ~broken
+        failed = broken.copy()
         if need.any():
-            gn, hn, usable, blocked = normalize_rows(g, h, active, low, high)
-            feasible = np.zeros(bsz, bool)
-            feasible[need] = self._feasible(gn[need], hn[need], usable[need], blocked[need])
-            u_qp, it, done, relaxed = self._solve(bsz, need, gn, hn, usable, need & ~feasible, nominal, g, h, active)
+            idx = np.flatnonzero(need)  # only the items that need the QP (typically a few percent)
+            gn, hn, usable, blocked = normalize_rows(gf[idx], hf[idx], active[idx], low, high)
+            feasible = self._feasible(gn, hn, usable, blocked)
+            solve = self._solve_exact if self.settings.solver == "exact" else self._solve_osqp
+            u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
+            u, it = np.full((bsz, 2), np.nan), np.zeros(bsz, int)
+            done, relaxed = np.zeros(bsz, bool), np.zeros(bsz, bool)
+            u[idx], it[idx], done[idx], relaxed[idx] = u_i, it_i, done_i, relaxed_i
             iters[need] = it[need]
-            box_violation[need] = np.maximum(u_qp[need] - high, low - u_qp[need]).clip(min=0).max(axis=1)
+            box_violation[need] = np.maximum(u[need] - high, low - u[need]).clip(min=0).max(axis=1)
             ok = need & done
-            action[ok] = np.clip(u_qp[ok], low, high)
+            action[ok] = np.clip(u[ok], low, high)
             status[ok & ~relaxed] = STATUS_SOLVED
             status[ok & relaxed] = STATUS_RELAXED
             fallback[ok & relaxed] = True
-            failed = need & ~done
-            if failed.any():
-                if priority is None:
-                    priority = np.where(active, np.einsum("bpm,bm->bp", g, nominal) - h, -np.inf)
-                action[failed] = self.emergency_action(g[failed], np.where(active, priority, -np.inf)[failed],
-                                                       action[failed])
-                status[failed] = STATUS_FAILED
-                fallback[failed] = True
+            failed |= need & ~done
+        if failed.any():
+            if priority is None:
+                priority = np.einsum("bpm,bm->bp", gf, nominal) - hf
+            priority = np.where(np.isfinite(priority), priority, np.inf)  # overflowed pairs come first
+            action[failed] = self.emergency_action(g[failed], np.where(active, priority, -np.inf)[failed],
+                                                   action[failed])
+            status[failed] = STATUS_FAILED
+            fallback[failed] = True
         if not (np.all(np.isfinite(action)) and np.all(action >= low - BOX_TOL) and np.all(action <= high + BOX_TOL)):
             raise AssertionError("HalfPlaneQP produced an action outside the torque box")  # never expected
-        resid = np.where(active, np.einsum("bpm,bm->bp", g, action) - h, np.nan)
-        violation = np.where(active, resid, 0.0).clip(min=0).max(axis=1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            resid = np.where(active, np.einsum("bpm,bm->bp", g, action) - h, np.nan)
+        violation = np.where(active, np.nan_to_num(resid, nan=np.inf), 0.0).clip(min=0).max(axis=1)
         return action, {"status": status, "fallback": fallback, "violation": violation, "residual": resid,
                         "box_violation": box_violation, "osqp_iter": iters}
 
@@ -213,40 +229,56 @@ class HalfPlaneQP:
     def _feasible(self, gn, hn, usable, blocked):
         return feasible_2d(gn, hn, usable, self.low, self.high, self.settings.feasibility_tol) & ~blocked.any(1)
 
-    def _solve(self, bsz, need, gn, hn, usable, relaxed, u_nom, g, h, active):
-        """Solve the (row-normalised) QPs of `need`; accept an item when its answer meets its rows.
+    def _solve_exact(self, idx, bsz, feasible, gn, hn, usable, u_nom):
+        """Items `idx` of a batch of `bsz` (arrays already restricted to them): the hard QP where
+        feasible, the lexicographic relaxation elsewhere, both exact. Returns u, iterations (zeros),
+        done (all) and relaxed."""
+        tol = self.settings.feasibility_tol
+        u = np.full((idx.size, 2), np.nan)
+        hard = np.flatnonzero(feasible)
+        if hard.size:
+            u[hard], found = solve_qp_2d(self.w, u_nom[hard], gn[hard], hn[hard], usable[hard], self.low,
+                                         self.high, tol)
+            feasible = feasible.copy()
+            feasible[hard[~found]] = False  # the check's tolerance let it through, no candidate did
+        relaxed = ~feasible
+        soft = np.flatnonzero(relaxed)
+        if soft.size:
+            u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low,
+                                       self.high, tol)[0]
+        return u, np.zeros(idx.size, int), np.ones(idx.size, bool), relaxed
 
-        Items rejected on the first solve (solver trouble near the feasibility boundary, or a block
-        problem declared infeasible as a whole) are solved again in relaxed form; what still fails
-        is left to the emergency action (done = False). Returns u, iterations, done, relaxed.
-        """
-        qp = self.problem(bsz)
-        u, _, st, it = qp.solve(need, gn, hn, usable, relaxed, u_nom)
-        done = need & self._acceptable(u, st, [(gn, hn, usable), (g, h, active)], relaxed)
-        retry = need & ~done
-        if retry.any():
-            relaxed = relaxed | retry
-            u2, _, st2, it2 = qp.solve(retry, gn, hn, usable, relaxed, u_nom)
-            u[retry], it[retry] = u2[retry], it[retry] + it2[retry]
-            done |= retry & self._acceptable(u2, st2, [], relaxed)
+    def _solve_osqp(self, idx, bsz, feasible, gn, hn, usable, u_nom):
+        """OSQP on the hard QPs (problem slots by batch position, for warm starts); the relaxation of
+        infeasible items is the exact 2-D one (its first stage is an LP OSQP would solve poorly on the
+        single-point sets it leaves). An OSQP answer that is not finite, in the box, solved and
+        meeting its rows to `constraint_tol` is not done (the caller takes the emergency action)."""
+        n = idx.size
+        u, it = np.full((n, 2), np.nan), np.zeros(n, int)
+        done, relaxed = np.zeros(n, bool), ~feasible
+        if feasible.any():
+            use = np.zeros(bsz, bool)
+            use[idx[feasible]] = True
+            g_b, h_b, on_b, nom_b = (np.zeros((bsz,) + a.shape[1:], a.dtype) for a in (gn, hn, usable, u_nom))  # slots
+            g_b[idx], h_b[idx], on_b[idx], nom_b[idx] = gn, hn, usable, u_nom
+            ub, st, itb = self.problem(bsz).solve(use, g_b, h_b, on_b, nom_b)
+            ub, st, itb = ub[idx], st[idx], itb[idx]
+            tol = self.settings.constraint_tol
+            uc = np.where(np.isfinite(ub), ub, 0.0)
+            ok = feasible & np.all(np.isfinite(ub), axis=1) & ((st == OSQP_SOLVED) | (st == OSQP_SOLVED_INACCURATE))
+            ok &= np.all((uc >= self.low - tol) & (uc <= self.high + tol), axis=1)
+            ok &= np.all(np.where(usable, np.einsum("bpm,bm->bp", gn, uc) - hn, -np.inf) <= tol, axis=1)
+            u[feasible], it[feasible], done = ub[feasible], itb[feasible], ok
+        soft = np.flatnonzero(relaxed)
+        if soft.size:
+            u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low,
+                                       self.high, self.settings.feasibility_tol)[0]
+            done[soft] = True
         return u, it, done, relaxed
-
-    def _acceptable(self, u, st, rows, relaxed):
-        """Finite, in the box (to tolerance), solved, and (hard items) every row met to tolerance."""
-        tol = self.settings.constraint_tol
-        finite = np.all(np.isfinite(u), axis=1)
-        uc = np.where(np.isfinite(u), u, 0.0)
-        ok = finite & np.all((uc >= self.low - tol) & (uc <= self.high + tol), axis=1)
-        ok &= (st == OSQP_SOLVED) | (st == OSQP_SOLVED_INACCURATE)
-        for g, h, act in rows:
-            resid = np.where(act, np.einsum("bpm,bm->bp", g, uc) - h, -np.inf)
-            ok &= relaxed | np.all(resid <= tol, axis=1)
-        return ok
 
     def emergency_action(self, g: np.ndarray, priority: np.ndarray, current: np.ndarray) -> np.ndarray:
         """Closed form: the box corner minimising g_k·u of the highest-priority row k, per item
-        (u_j = low_j where g_kj > 0, high_j where g_kj < 0, `current` where g_kj = 0)."""
+        (u_j = low_j where g_kj > 0, high_j where g_kj < 0, `current` where g_kj = 0 or is NaN)."""
         k = priority.argmax(axis=1)
         gk = g[np.arange(k.size), k]
         return np.clip(np.where(gk > 0, self.low, np.where(gk < 0, self.high, current)), self.low, self.high)
-

@@ -1,8 +1,8 @@
 """OSQP back end of `safefilters.qp`: batches of small box-and-half-plane QPs, set up once, then updated.
 
 Two layouts of the same problems: `BlockQP` stacks N items in one block-diagonal OSQP problem,
-`PerItemQP` keeps one small problem per item. Both take the rows already normalised and say per
-item whether the rows are hard or slack-relaxed. Nothing here knows where the rows come from.
+`PerItemQP` keeps one small problem per item. Both take the rows already normalised (hard rows:
+a relaxation moves them first). Nothing here knows where the rows come from, and nothing is tied to m = 2.
 """
 from __future__ import annotations
 
@@ -29,86 +29,73 @@ def _osqp_solve(solver) -> tuple[np.ndarray | None, int, int]:
 class BlockQP:
     """N stacked per-item QPs in one block-diagonal OSQP problem of fixed sparsity.
 
-    Variables per item: u (m), σ (P). Rows per item: P pair rows g·u − σ <= h (inactive: upper = ∞),
-    m box rows, P slack rows 0 <= σ <= 0 (hard) or ∞ (relaxed). Only the g entries of A, q, l and u
-    change between steps; the problem is updated and warm-started, never rebuilt.
+    Variables per item: u (m). Rows per item: P half-plane rows g·u <= h (inactive: upper = ∞), then
+    m box rows. Only the g entries of A, q and u change between steps; the problem is updated and
+    warm-started, never rebuilt.
     """
 
-    def __init__(self, nitems: int, rows: int, w: np.ndarray, rho: float, low: np.ndarray, high: np.ndarray,
-                 settings: dict):
+    def __init__(self, nitems: int, rows: int, w: np.ndarray, low: np.ndarray, high: np.ndarray, settings: dict):
         m, p = w.shape[0], rows
         self.n_items, self.m, self.p = nitems, m, p
-        nv, nr = m + p, p + m + p
-        self.nv, self.nr = nv, nr
-        # P block: upper triangle of W, then ρ on the slack diagonal
-        pb = sp.block_diag([sp.triu(sp.csc_matrix(w)), rho * sp.eye(p)], format="csc")
-        # A block (dense pattern of g kept with explicit entries, so Ax has a fixed layout)
-        rows, cols, vals = [], [], []
+        nr = p + m
+        self.nr = nr
+        pb = sp.triu(sp.csc_matrix(w), format="csc")  # upper triangle of W
+        # A block: a dense pattern for g (explicit entries, so Ax has a fixed layout), then the box
+        rows_, cols, vals = [], [], []
         for j in range(m):
             for k in range(p):
-                rows.append(k), cols.append(j), vals.append(1.0)  # g placeholders
-            rows.append(p + j), cols.append(j), vals.append(1.0)  # box
-        for k in range(p):
-            rows += [k, p + m + k]
-            cols += [m + k, m + k]
-            vals += [-1.0, 1.0]
-        ab = sp.csc_matrix((vals, (rows, cols)), shape=(nr, nv))
+                rows_.append(k), cols.append(j), vals.append(1.0)  # g placeholders
+            rows_.append(p + j), cols.append(j), vals.append(1.0)  # box
+        ab = sp.csc_matrix((vals, (rows_, cols)), shape=(nr, m))
         ab.sort_indices()
         # positions of g_{k, j} inside one block's data: column j holds rows 0..p-1 then the box row
-        self._g_pos = np.array([[ab.indptr[j] + k for j in range(m)] for k in range(p)])  # (p, m)
+        g_pos = np.array([[ab.indptr[j] + k for j in range(m)] for k in range(p)])  # (p, m)
         self.P = sp.block_diag([pb] * nitems, format="csc")
         self.A = sp.block_diag([ab] * nitems, format="csc")
         self.A.sort_indices()
-        self._block_nnz = ab.nnz
         self._ax = np.tile(ab.data, nitems)
-        self._ax_idx = (np.arange(nitems)[:, None, None] * ab.nnz + self._g_pos[None]).reshape(nitems, p, m)
-        self.low, self.high = low, high
-        self.q = np.zeros(nitems * nv)
-        self.l = np.tile(np.concatenate([np.full(p, -np.inf), low, np.zeros(p)]), nitems)
-        self.u = np.tile(np.concatenate([np.full(p, np.inf), high, np.zeros(p)]), nitems)
+        self._ax_idx = (np.arange(nitems)[:, None, None] * ab.nnz + g_pos[None]).reshape(nitems, p, m)
+        self.q = np.zeros(nitems * m)
+        self.l = np.tile(np.concatenate([np.full(p, -np.inf), low]), nitems)
+        self.u = np.tile(np.concatenate([np.full(p, np.inf), high]), nitems)
+        self.high = high
         self.solver = osqp.OSQP()
         self.solver.setup(self.P, self.q, self.A, self.l, self.u, **settings)
         self.w = w
 
-    def solve(self, use: np.ndarray, g: np.ndarray, h: np.ndarray, active: np.ndarray, relaxed: np.ndarray,
-              u_nom: np.ndarray):
-        """Solve for the items in `use` (bool (N,)); others get a trivial problem. Returns x, status."""
-        n, m, p, nv, nr = self.n_items, self.m, self.p, self.nv, self.nr
-        gg = np.where((use[:, None] & active)[..., None], g, 0.0)
-        self._ax[self._ax_idx] = gg
-        q = np.zeros((n, nv))
-        q[use, :m] = -u_nom[use] @ self.w
+    def solve(self, use: np.ndarray, g: np.ndarray, h: np.ndarray, active: np.ndarray, u_nom: np.ndarray):
+        """Solve for the items in `use` (bool (N,)); others get a trivial problem. Returns u, status, iterations."""
+        n, m, p, nr = self.n_items, self.m, self.p, self.nr
+        self._ax[self._ax_idx] = np.where((use[:, None] & active)[..., None], g, 0.0)
+        q = np.zeros((n, m))
+        q[use] = -u_nom[use] @ self.w
         up = np.empty((n, nr))
         up[:, :p] = np.where(use[:, None] & active, h, np.inf)
-        up[:, p:p + m] = self.high
-        up[:, p + m:] = np.where((use & relaxed)[:, None] & active, np.inf, 0.0)
+        up[:, p:] = self.high
         self.solver.update(q=q.ravel(), u=up.ravel(), Ax=self._ax)
         x, status_val, iters = _osqp_solve(self.solver)
-        x = np.full(n * nv, np.nan) if x is None else np.array(x, dtype=float)  # a copy, not a view
-        x = x.reshape(n, nv)
-        return x[:, :m], x[:, m:], np.full(n, status_val), np.full(n, iters)
+        x = np.full(n * m, np.nan) if x is None else np.array(x, dtype=float)  # a copy, not a view
+        return x.reshape(n, m), np.full(n, status_val), np.full(n, iters)
 
 
 class PerItemQP:
     """One small OSQP problem per item (each one block of `BlockQP`), set up on first use."""
 
-    def __init__(self, nitems: int, rows: int, w: np.ndarray, rho: float, low: np.ndarray, high: np.ndarray,
-                 settings: dict):
-        self.args = (rows, w, rho, low, high, settings)
+    def __init__(self, nitems: int, rows: int, w: np.ndarray, low: np.ndarray, high: np.ndarray, settings: dict):
+        self.args = (rows, w, low, high, settings)
         self.items: list[BlockQP | None] = [None] * nitems
-        self.m, self.p = w.shape[0], rows
+        self.m = w.shape[0]
 
-    def solve(self, use, g, h, active, relaxed, u_nom):
-        n, m, p = len(self.items), self.m, self.p
-        uu, ss = np.full((n, m), np.nan), np.full((n, p), np.nan)
+    def solve(self, use, g, h, active, u_nom):
+        n, m = len(self.items), self.m
+        uu = np.full((n, m), np.nan)
         status, iters = np.zeros(n, int), np.zeros(n, int)
         one = np.ones(1, bool)
-        for i in np.flatnonzero(use):
+        for i in np.flatnonzero(use):  # one OSQP call per item: the loop is the layout's point
             qp = self.items[i]
             if qp is None:
                 qp = self.items[i] = BlockQP(1, *self.args)
             sl = slice(i, i + 1)
-            a, b, st, it = qp.solve(one, g[sl], h[sl], active[sl], relaxed[sl], u_nom[sl])
-            uu[i], ss[i], status[i], iters[i] = a[0], b[0], st[0], it[0]
-        return uu, ss, status, iters
-
+            a, st, it = qp.solve(one, g[sl], h[sl], active[sl], u_nom[sl])
+            uu[i], status[i], iters[i] = a[0], st[0], it[0]
+        return uu, status, iters

@@ -10,20 +10,21 @@ Kept apart (SPARK-style: the safety index is a monitor, the filter only uses it)
       min ||u − u_nom||²_W   s.t.   L_g φ_i · u ≤ −η − L_f φ_i  for every pair with φ_i ≥ 0,
                                     u_min ≤ u ≤ u_max,
 
-  solved with OSQP through problem objects that are set up once per batch size and then only
-  updated and warm-started (`safefilters.qp_osqp`);
+  solved exactly by enumerating its active sets, batched (`safefilters.qp_exact`; OSQP, with
+  problems set up once and warm-started, is the alternative back end, `solver="osqp"`);
 - `SSAFilter` (here): the index's rows handed to the QP, behind the `SafetyFilter` interface;
 - `ssa_cvxpy_problem` (`safefilters.ssa_cvxpy`): the same QP in cvxpy for users who want to add
   their own constraints.
 
 Infeasible QPs (checked exactly per item by enumerating the vertices of the 2-D feasible polygon)
-are solved in their slack-relaxed form `min ||u − u_nom||²_W + ρ ||σ||², G u − σ ≤ h, σ ≥ 0, box`,
-with every row scaled to unit ‖L_g φ_i‖ first (the same half-planes; σ_i is then the torque-space
-distance to half-plane i, and OSQP converges in tens of iterations instead of thousands), reported
-as `STATUS_RELAXED` with `fallback_used` and the violation (in φ̇ units) in `extras["violation"]`.
-If OSQP fails outright for an item, the emergency action is the box corner that minimises φ̇ of
-that item's most critical pair (bang-bang, u_j = u_min,j if (L_g φ)_j > 0 else u_max,j), reported as
-`STATUS_FAILED`. The nominal action is never returned silently for an item that needs the QP.
+are relaxed lexicographically: the least worst violation over the torque box first (every row
+scaled to unit ‖L_g φ_i‖, so a row's violation is the torque-space distance to its half-plane),
+then the nearest action to the nominal one among those that achieve it; reported as
+`STATUS_RELAXED` with `fallback_used` and the violation (in φ̇ units) in `extras["violation"]`.
+Where the index overflows (non-finite terms of an active pair) or OSQP fails (OSQP back end), the
+emergency action is the box corner that minimises φ̇ of that item's most critical pair (bang-bang,
+u_j = u_min,j if (L_g φ)_j > 0 else u_max,j), reported as `STATUS_FAILED`. The nominal action is
+never returned silently for an item that needs the QP.
 
 This module (and those it uses) imports neither `slide` nor `comparisons`.
 """
@@ -36,7 +37,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .arm import ArmParams
-from .interface import FilterReport, check_batch
+from .interface import FilterReport, check_batch, check_number
 from .qp import (BOX_TOL, HalfPlaneQP, QPSettings, box_rows, feasible_2d, normalize_rows,  # noqa: F401 (re-exported)
                  weight_matrix)
 from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE  # noqa: F401 (re-exported)
@@ -65,25 +66,26 @@ class SSAConfig:
     k: float = 0.05  # m·s: weight of the approach speed −ḋ in φ (larger reacts earlier)
     eta: float = 0.1  # m²/s: required decrease rate of φ where φ ≥ 0
     weights: tuple = (1.0, 1.0)  # W: the diagonal (one weight per joint) or a full symmetric PD matrix
-    slack_weight: float = 100.0  # ρ on the squared slack (torque-space distance, N·m) of the relaxed QP
+    solver: str = "exact"  # "exact": batched active-set enumeration; "osqp": OSQP, in the `layout` below
     eps_abs: float = 1e-8  # OSQP absolute tolerance (solutions are then polished)
     eps_rel: float = 1e-8  # OSQP relative tolerance
     max_iter: int = 20000  # OSQP iteration cap
     polish: bool = True  # OSQP solution polishing (exact active-set solve after ADMM)
     feasibility_tol: float = 1e-9  # relative tolerance of the exact per-item feasibility check
-    constraint_tol: float = 1e-6  # a solved item's hard constraints must hold to this, else it is re-solved
-    layout: str = "per_item"  # "per_item": one OSQP problem per item; "block": one block-diagonal problem
+    constraint_tol: float = 1e-6  # an OSQP answer must meet its rows to this, else the emergency action
+    layout: str = "per_item"  # OSQP only: "per_item": one problem per item; "block": one block-diagonal problem
     witness_motion: bool = True  # keep the ṡ, ṫ terms of d̈ (exact); False: witness points held fixed
 
     def __post_init__(self):
-        if not (self.d_min >= 0 and self.k >= 0 and self.eta >= 0):
-            raise ValueError(f"d_min, k, eta must be >= 0, got {self.d_min}, {self.k}, {self.eta}")
-        self.qp_settings()  # validates the QP fields
-        weight_matrix(self.weights, 2)  # validates
+        for name in ("d_min", "k", "eta"):
+            check_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.witness_motion, (bool, np.bool_)):
+            raise ValueError(f"witness_motion must be True or False, got {self.witness_motion!r}")
+        self.qp_settings()  # validates the QP fields (weights, solver, tolerances, layout)
 
     def qp_settings(self) -> QPSettings:
         """The QP part of this config."""
-        return QPSettings(weights=self.weights, slack_weight=self.slack_weight, eps_abs=self.eps_abs,
+        return QPSettings(weights=self.weights, solver=self.solver, eps_abs=self.eps_abs,
                           eps_rel=self.eps_rel, max_iter=self.max_iter, polish=self.polish,
                           feasibility_tol=self.feasibility_tol, constraint_tol=self.constraint_tol,
                           layout=self.layout)
@@ -109,7 +111,8 @@ class SSAFilter:
 
     - `safety_value`: max_i φ_i (φ ≥ 0: inside the index's unsafe set);
     - `solver_status`: passthrough (every φ < 0, or the nominal action already meets every active
-      constraint: returned unchanged), solved, relaxed (infeasible: slack QP), failed (emergency:
+      constraint: returned unchanged), clipped (the same, but the nominal action was outside the
+      box: clipped into it), solved, relaxed (infeasible: least worst violation, then nearest), failed (emergency:
       the box corner that decreases φ fastest for the pair of largest φ);
     - `extras`: `phi` (B, 4), `active` (B, 4), `violation` (B,) = max over active pairs of
       (L_gφ_i u − (−η − L_fφ_i))⁺, `residual` (B, 4) of every active constraint (NaN where
@@ -139,8 +142,10 @@ class SSAFilter:
         need = max(self.robot_columns + self.obstacle_columns) + 1
         if x.shape[1] < need:
             raise ValueError(f"state must have at least {need} columns, got shape {x.shape}")
-        terms = self.index.evaluate(x[:, self.robot_columns], x[:, self.obstacle_columns])
-        return terms, terms.lg, -self.config.eta - terms.lf, terms.phi >= 0
+        with np.errstate(over="ignore", invalid="ignore"):  # huge speeds overflow: rows with inf/NaN fail over
+            terms = self.index.evaluate(x[:, self.robot_columns], x[:, self.obstacle_columns])
+            h = -self.config.eta - terms.lf
+        return terms, terms.lg, h, ~(terms.phi < 0)  # a NaN φ counts as active (fail closed)
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         t_start = time.perf_counter()
@@ -151,7 +156,7 @@ class SSAFilter:
         terms, g, h, active = self.constraints(x)
         action, info = self.qp.solve(g, h, active, u_nom, priority=terms.phi)
         report = FilterReport(
-            intervened=np.any(action != u_nom, axis=1),
+            intervened=np.any(action != u_nom, axis=1) | info["fallback"],
             safety_value=terms.phi.max(axis=1),
             solver_status=info.pop("status"),
             fallback_used=info.pop("fallback"),
@@ -170,6 +175,6 @@ class SSAFilter:
         if relaxed is None:
             relaxed = not bool(self.qp.feasible(g, h, active)[0])
         return ssa_cvxpy_problem(g[0], h[0], active[0], np.asarray(nominal_row, float).reshape(-1), self.low,
-                                 self.high, self.qp.w, relaxed=relaxed, slack_weight=self.config.slack_weight,
+                                 self.high, self.qp.w, relaxed=relaxed,
                                  extra_constraints=extra_constraints)
 

@@ -1,5 +1,5 @@
-"""The half-plane QP of `safefilters.qp` as a cvxpy problem: a twin to check the OSQP answers against,
-and a starting point for users who want to add their own constraints."""
+"""The half-plane QP of `safefilters.qp` as a cvxpy problem: a twin to check the exact and OSQP
+answers against with an independent solver, and a starting point for users who add constraints."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -9,31 +9,44 @@ import numpy as np
 
 from .qp import normalize_rows, weight_matrix
 
+
+LEVEL_MARGIN = 1e-10  # relative: the second stage's rows move out by v* plus this, so its set keeps an interior
+
+
 @dataclass
 class SSACvxpyQP:
-    """The SSA QP of one item as a cvxpy problem: `problem`, variable `u` (and `slack` if relaxed)."""
+    """The QP of one item in cvxpy: `problem` (the QP), variable `u`; relaxed, also `first_stage` (the
+    least-worst-violation LP) and the parameter `level` its optimum moves every row out by."""
 
     problem: object
     u: object
-    slack: object | None
     objective: object
     constraints: list = field(default_factory=list)
+    first_stage: object | None = None
+    level: object | None = None
 
     def solve(self, **kwargs) -> np.ndarray:
-        """Solve (kwargs go to cvxpy's `solve`); the optimal u, NaN if the solver found none."""
+        """Solve (kwargs go to cvxpy's `solve`, both stages); the optimal u, NaN if the solver found none."""
+        if self.first_stage is not None:
+            self.first_stage.solve(**kwargs)
+            v = self.first_stage.value
+            if v is None or not np.isfinite(v):
+                return np.full(self.u.shape, np.nan)
+            self.level.value = max(float(v), 0.0) + LEVEL_MARGIN * (1.0 + abs(float(v)))
         self.problem.solve(**kwargs)
         return np.full(self.u.shape, np.nan) if self.u.value is None else np.asarray(self.u.value, dtype=float)
 
 
 def ssa_cvxpy_problem(g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray, low: np.ndarray,
-                      high: np.ndarray, weights=(1.0, 1.0), relaxed: bool = False, slack_weight: float = 100.0,
+                      high: np.ndarray, weights=(1.0, 1.0), relaxed: bool = False,
                       extra_constraints: Callable | None = None) -> SSACvxpyQP:
-    """min ||u − u_nom||²_W (+ ρ||σ||²) s.t. g_k·u <= h_k (+ σ_k) for active k, low <= u <= high.
+    """min ||u − u_nom||²_W s.t. g_k·u <= h_k for active k, low <= u <= high; relaxed: lexicographic.
 
-    Exactly the problem `SSAQP` gives OSQP: rows normalised to unit ‖g_k‖ (`normalize_rows`; the
-    same half-planes, so the hard QP is unchanged, and the relaxed QP's slack σ_k is the torque-space
-    distance to half-plane k), objective ½ (u − u_nom)ᵀ W (u − u_nom) + ½ ρ ||σ||² (the same
-    minimiser as the unhalved one). `extra_constraints(u)` may return more cvxpy constraints.
+    The problem `HalfPlaneQP` solves: rows normalised to unit ‖g_k‖ (`normalize_rows`; the same
+    half-planes, and a row's violation is the action-space distance to it), objective
+    ½ (u − u_nom)ᵀ W (u − u_nom). Relaxed: first v* = min max_k (g_k·u − h_k) over the box (LP), then
+    the QP with h_k + v* (+ `LEVEL_MARGIN`). Active rows with L_g = 0 that are violated make the hard
+    problem infeasible and are left out of the relaxed one (no action changes them). `extra_constraints(u)` may return more cvxpy constraints (both stages).
     """
     import cvxpy as cp
 
@@ -41,21 +54,23 @@ def ssa_cvxpy_problem(g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal:
     w = weight_matrix(weights, m)
     u = cp.Variable(m, name="u")
     low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-    g, h, usable, _ = normalize_rows(np.asarray(g, float)[None], np.asarray(h, float)[None],
-                                     np.asarray(active, bool)[None], low, high)
+    g, h, usable, blocked = normalize_rows(np.asarray(g, float)[None], np.asarray(h, float)[None],
+                                           np.asarray(active, bool)[None], low, high)
     g, h = g[0], h[0]
     rows = np.flatnonzero(usable[0])
+    extra = (lambda var: list(extra_constraints(var))) if extra_constraints is not None else (lambda var: [])
     obj = 0.5 * cp.quad_form(u - nominal, w)
-    cons = [u >= low, u <= high]
-    slack = None
+    cons = [u >= low, u <= high] + extra(u)
+    if blocked.any() and not relaxed:  # a violated row no action can change: the hard QP is infeasible
+        cons.append(0 * u[0] >= 1)
+    first, level = None, None
     if rows.size:
         if relaxed:
-            slack = cp.Variable(rows.size, nonneg=True, name="slack")
-            cons.append(g[rows] @ u - slack <= h[rows])
-            obj = obj + 0.5 * slack_weight * cp.sum_squares(slack)
+            level = cp.Parameter(nonneg=True, name="level")
+            v, u1 = cp.Variable(name="v"), cp.Variable(m, name="u_first_stage")
+            first = cp.Problem(cp.Minimize(v), [u1 >= low, u1 <= high, g[rows] @ u1 - h[rows] <= v] + extra(u1))
+            cons.append(g[rows] @ u <= h[rows] + level)
         else:
             cons.append(g[rows] @ u <= h[rows])
-    if extra_constraints is not None:
-        cons += list(extra_constraints(u))
     objective = cp.Minimize(obj)
-    return SSACvxpyQP(cp.Problem(objective, cons), u, slack, objective, cons)
+    return SSACvxpyQP(cp.Problem(objective, cons), u, objective, cons, first, level)

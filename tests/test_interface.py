@@ -53,7 +53,21 @@ def test_box_filter_passthrough_and_nonfinite():
     act, rep = box.filter(np.zeros((2, 4)), np.array([[0.5, -1.0], [np.nan, 9.0]]))
     np.testing.assert_array_equal(act, [[0.5, -1.0], [0.0, 2.0]])
     assert rep.solver_status[0] == STATUS_PASSTHROUGH and not rep.intervened[0] and rep.intervened[1]
+    assert rep.solver_status[1] == "clipped"
     assert np.all(np.isfinite(act))
+
+
+def test_check_number_names_the_field():
+    import pytest
+
+    from safefilters.interface import check_number
+
+    check_number("x", 0.0, 0.0)
+    for bad in (np.nan, np.inf, -np.inf, "1", None, True, -1e-9):
+        with pytest.raises(ValueError, match="^speed must be a finite number >= 0.0"):
+            check_number("speed", bad, 0.0)
+    with pytest.raises(ValueError, match="tol must be a finite number > 0"):
+        check_number("tol", 0.0, 0.0, strict_low=True)
 
 
 def test_clip_to_box_never_leaves_the_box():

@@ -13,9 +13,10 @@ from hypothesis.extra.numpy import arrays
 
 import safefilters.ssa as ssa_module
 from safefilters.arm import TORCH_OPS, TorchArm, inverse_dynamics
-from safefilters.interface import (STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED, Filtered,
-                                   FilterReport, SafetyFilter, chain, clip_to_box)
-from safefilters.ssa import (CapsulePairIndex, SSAConfig, SSAFilter, SSAQP, feasible_2d, ssa_cvxpy_problem)
+from safefilters.interface import (STATUS_CLIPPED, STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED,
+                                   Filtered, FilterReport, SafetyFilter, chain, clip_to_box)
+from safefilters.ssa import (CapsulePairIndex, SSAConfig, SSAFilter, SSAQP, feasible_2d, normalize_rows,
+                             ssa_cvxpy_problem)
 from slide.config import SceneConfig
 from slide.scene import Scene
 
@@ -158,26 +159,44 @@ def test_feasibility_check_matches_linear_programming():
     assert 0.2 < feas.mean() < 0.95  # both kinds are exercised
 
 
-@pytest.mark.parametrize("layout", ["block", "per_item"])
-def test_osqp_agrees_with_cvxpy_on_random_problems(layout):
+SOLVERS = [dict(solver="exact"), dict(solver="osqp", layout="block"), dict(solver="osqp", layout="per_item")]
+CLARABEL_TIGHT = dict(tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+
+
+@pytest.mark.parametrize("kw", SOLVERS, ids=lambda kw: "-".join(kw.values()))
+def test_qp_agrees_with_cvxpy_on_random_problems(kw):
+    """Hard answers and lexicographic relaxations against the cvxpy twin solved by CLARABEL."""
     import cvxpy as cp
 
-    cfg = SSAConfig(layout=layout, weights=((2.0, 0.5), (0.5, 1.0)))
+    cfg = SSAConfig(weights=((2.0, 0.5), (0.5, 1.0)), **kw)
     qp = SSAQP(LOW, HIGH, cfg)
     g, h, active, nominal = random_qps(120, 7)
     action, info = qp.solve(g, h, active, nominal)
     status = info["status"]
-    assert set(status) <= {STATUS_PASSTHROUGH, STATUS_SOLVED, STATUS_RELAXED}
+    failed = status == STATUS_FAILED  # OSQP only: it did not converge (max_iter), reported, never silent
+    assert failed.sum() == 0 if kw["solver"] == "exact" else failed.mean() < 0.05
+    assert info["fallback"][failed].all()
+    assert set(status) <= {STATUS_PASSTHROUGH, STATUS_CLIPPED, STATUS_SOLVED, STATUS_RELAXED, STATUS_FAILED}
     assert (status == STATUS_SOLVED).sum() > 20 and (status == STATUS_RELAXED).sum() > 10
-    for i in range(len(status)):
+    relax = active.any(1) & ~qp.feasible(g, h, active)
+    np.testing.assert_array_equal((status == STATUS_RELAXED)[~failed], relax[~failed])
+    for i in np.flatnonzero(~failed):
         if not active[i].any():  # no constraint: passthrough is the box clip by definition
             np.testing.assert_array_equal(action[i], np.clip(nominal[i], LOW, HIGH))
             continue
         prob = ssa_cvxpy_problem(g[i], h[i], active[i], nominal[i], LOW, HIGH, cfg.weights,
-                                 relaxed=status[i] == STATUS_RELAXED, slack_weight=cfg.slack_weight)
-        u = prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
-        assert prob.problem.status == cp.OPTIMAL
-        np.testing.assert_allclose(action[i], u, atol=1e-5, err_msg=f"item {i} ({status[i]})")
+                                 relaxed=status[i] == STATUS_RELAXED)
+        u = prob.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
+        assert prob.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        if status[i] == STATUS_RELAXED:  # least worst violation first: ours is no worse than the LP's optimum
+            vstar = prob.first_stage.value
+            gn, hn, us, _ = normalize_rows(g[i:i + 1], h[i:i + 1], active[i:i + 1], LOW, HIGH)
+            vtol = 1e-9 if kw["solver"] == "exact" else cfg.constraint_tol  # OSQP meets rows to its tolerance
+            assert (gn[0, us[0]] @ action[i] - hn[0, us[0]]).max() <= vstar + vtol * (1 + abs(vstar))
+            tol = 1e-5 * (1 + abs(vstar))  # the twin's second stage has LEVEL_MARGIN of room, relative to v*
+        else:
+            tol = 1e-6 if kw["solver"] == "exact" else 1e-5
+        np.testing.assert_allclose(action[i], u, atol=tol, err_msg=f"item {i} ({status[i]})")
 
 
 def test_filter_cvxpy_problem_agrees_and_takes_user_constraints():
@@ -198,13 +217,21 @@ def test_filter_cvxpy_problem_agrees_and_takes_user_constraints():
     assert np.all(np.abs(prob.solve(solver=cp.CLARABEL)) <= 5.0 + 1e-6)
 
 
-def test_block_and_per_item_layouts_agree():
+def test_exact_and_osqp_layouts_agree():
     x = near_states(80, 10)
     nominal = np.random.default_rng(11).uniform(-25, 25, (80, 2))
-    a1, r1 = ssa(d_min=0.3, layout="block").filter(x, nominal)
-    a2, r2 = ssa(d_min=0.3, layout="per_item").filter(x, nominal)
-    np.testing.assert_allclose(a1, a2, atol=1e-7)
-    assert (r1.solver_status == r2.solver_status).all()
+    a0, r0 = ssa(d_min=0.3).filter(x, nominal)
+    a1, r1 = ssa(d_min=0.3, solver="osqp", layout="block").filter(x, nominal)
+    a2, r2 = ssa(d_min=0.3, solver="osqp", layout="per_item").filter(x, nominal)
+    ok = (r1.solver_status != STATUS_FAILED) & (r2.solver_status != STATUS_FAILED)
+    assert ok.mean() > 0.9
+    hard = ok & (r0.solver_status != STATUS_RELAXED)
+    np.testing.assert_allclose(a1[hard], a0[hard], atol=1e-5)
+    np.testing.assert_allclose(a2[hard], a0[hard], atol=1e-5)
+    soft = ok & ~hard  # OSQP's relaxed rows get a little room (constraint_tol 1e-3), so answers move a little
+    np.testing.assert_allclose(a1[soft], a0[soft], atol=1e-3)
+    np.testing.assert_allclose(a2[soft], a0[soft], atol=1e-3)
+    assert (r1.solver_status[ok] == r0.solver_status[ok]).all() and (r2.solver_status[ok] == r0.solver_status[ok]).all()
 
 
 # --- property tests ------------------------------------------------------------------------------
@@ -216,9 +243,9 @@ nominal_batches = arrays(np.float64, (B, 2), elements=st.floats(-40, 40, allow_n
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(x=state_batches, nominal=nominal_batches, d_min=st.sampled_from([0.05, 0.3, 0.6]),
-       layout=st.sampled_from(["block", "per_item"]))
-def test_property_action_finite_in_box_passthrough_and_constraint(x, nominal, d_min, layout):
-    f = ssa(d_min=d_min, layout=layout)
+       solver=st.sampled_from(["exact", "osqp"]))
+def test_property_action_finite_in_box_passthrough_and_constraint(x, nominal, d_min, solver):
+    f = ssa(d_min=d_min, solver=solver)
     action, rep = f.filter(x, nominal)
     assert action.shape == (B, 2) and np.all(np.isfinite(action))
     assert np.all(action >= LOW - 1e-9) and np.all(action <= HIGH + 1e-9)
@@ -227,17 +254,24 @@ def test_property_action_finite_in_box_passthrough_and_constraint(x, nominal, d_
     # every φ < 0: the nominal action, exactly (clipped into the box if it was outside)
     safe = (phi < 0).all(1)
     np.testing.assert_array_equal(action[safe], clip_to_box(nominal[safe], LOW, HIGH))
-    assert (rep.solver_status[safe] == STATUS_PASSTHROUGH).all()
+    outside = np.any((nominal < LOW) | (nominal > HIGH), axis=1)
+    assert (rep.solver_status[safe & ~outside] == STATUS_PASSTHROUGH).all()
+    assert (rep.solver_status[safe & outside] == STATUS_CLIPPED).all() and rep.intervened[safe & outside].all()
     # a feasible QP: its constraints hold to 1e-6 for the returned action
     _, g, h, active = f.constraints(x)
     feasible = feasible_2d(g, h, active, LOW, HIGH)
-    assert np.isin(rep.solver_status[feasible], [STATUS_PASSTHROUGH, STATUS_SOLVED]).all()
+    allowed = [STATUS_PASSTHROUGH, STATUS_CLIPPED, STATUS_SOLVED] + ([STATUS_FAILED] if solver == "osqp" else [])
+    assert np.isin(rep.solver_status[feasible], allowed).all()
+    ok = feasible & (rep.solver_status != STATUS_FAILED)
     resid = np.where(active, np.einsum("bpm,bm->bp", g, action) - h, -np.inf)
-    assert np.all(resid[feasible] <= 1e-6)
+    assert np.all(resid[ok] <= 1e-6)
+    assert rep.fallback_used[rep.solver_status == STATUS_FAILED].all()
     # infeasible items say so
     infeasible = ~feasible & active.any(1)
-    assert rep.fallback_used[infeasible].all() and (rep.solver_status[infeasible] == STATUS_RELAXED).all()
-    assert np.all(rep.intervened == np.any(action != nominal, axis=1))
+    assert rep.fallback_used[infeasible].all()
+    assert np.isin(rep.solver_status[infeasible], [STATUS_RELAXED, STATUS_FAILED]).all()
+    assert (rep.solver_status[~infeasible] != STATUS_RELAXED).all()
+    assert np.all(rep.intervened == (np.any(action != nominal, axis=1) | rep.fallback_used))
 
 
 # --- passthrough, infeasible, emergency ------------------------------------------------------------
@@ -277,25 +311,25 @@ def test_infeasible_qp_is_relaxed_and_reported():
     assert rep.solver_status[0] == STATUS_RELAXED and rep.fallback_used[0]
     assert rep.extras["violation"][0] > 0 and rep.intervened[0]
     assert np.all(np.abs(action) <= HIGH)
-    # the relaxed answer is the slack QP's, and it decreases φ faster than the nominal action would
+    # the relaxed answer is the lexicographic one, and it decreases φ faster than the nominal action would
     import cvxpy as cp
 
-    u = f.cvxpy_problem(x[0], nominal[0]).solve(solver=cp.CLARABEL)
-    np.testing.assert_allclose(action[0], u, atol=1e-5)
+    u = f.cvxpy_problem(x[0], nominal[0]).solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
+    np.testing.assert_allclose(action[0], u, atol=1e-6)
     terms = f.index.evaluate(x[:, :4], x[:, 4:])
     act = rep.extras["active"][0]
     assert terms.phi_dot(action)[0][act].max() < terms.phi_dot(nominal)[0][act].max()
 
 
 def test_solver_failure_uses_documented_emergency_action(monkeypatch):
-    f = SSAFilter(ROBOT, HUMAN, SSAConfig())
-    x = approaching_state()
-    nominal = np.array([[1.0, -1.0]])
+    f = SSAFilter(ROBOT, HUMAN, SSAConfig(solver="osqp"))
+    x, nominal = THIN_STRIP_STATE, THIN_STRIP_NOMINAL  # a feasible QP, so OSQP is asked (defined below)
+    assert f.qp.feasible(*f.constraints(x)[1:])[0]
     qp = f.qp.problem(1)
 
-    def broken(use, g, h, active, relaxed, u_nom):
+    def broken(use, g, h, active, u_nom):
         n = use.size
-        return np.full((n, 2), np.nan), np.full((n, 4), np.nan), np.full(n, 7), np.zeros(n, int)
+        return np.full((n, 2), np.nan), np.full(n, 7), np.zeros(n, int)
 
     monkeypatch.setattr(qp, "solve", broken)
     action, rep = f.filter(x, nominal)
@@ -337,13 +371,13 @@ def test_plugs_into_interface_wraps_controllers_and_chains():
 
 
 @pytest.mark.parametrize("layout", ["block", "per_item"])
-def test_problem_is_set_up_once_then_updated(monkeypatch, layout):
+def test_osqp_problem_is_set_up_once_then_updated(monkeypatch, layout):
     import osqp
 
     calls = []
     real = osqp.OSQP.setup
     monkeypatch.setattr(osqp.OSQP, "setup", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
-    f = SSAFilter(ROBOT, HUMAN, SSAConfig(d_min=0.3, layout=layout))
+    f = SSAFilter(ROBOT, HUMAN, SSAConfig(d_min=0.3, solver="osqp", layout=layout))
     x = near_states(30, 13)
     f.filter(x, np.full((30, 2), 5.0))
     first = len(calls)
@@ -371,7 +405,7 @@ def test_clear_errors_for_bad_input():
         f.filter(bad, u)
     with pytest.raises(ValueError, match="nominal contains NaN"):
         f.filter(x, np.array([[0.0, 0.0], [np.inf, 0.0], [0.0, 0.0]]))
-    with pytest.raises(ValueError, match="d_min, k, eta"):
+    with pytest.raises(ValueError, match="k must be a finite number >= 0"):
         SSAConfig(k=-1.0)
     with pytest.raises(ValueError, match="positive definite"):
         SSAConfig(weights=((1.0, 2.0), (2.0, 1.0)))
@@ -410,3 +444,98 @@ def test_closed_loop_ssa_collides_less_than_nosafety_on_paired_trials(scene):
     safe = run_closed_loop(scene, build("ssa", scene), "influenceable", trials, progress=False)
     assert safe.collision.sum() < 0.5 * base.collision.sum()
     assert 0 < safe.interventions.sum() < safe.end_step.sum()
+
+
+# --- exactness of the QP on filter states (issue 32b) --------------------------------------------
+
+THIN_STRIP_STATE = np.array([[2.58293949, -0.22907312, -1.47670573, -1.32224135, 1.4408458, -1.10907183,
+                              -0.70428366, -2.47297672]])
+THIN_STRIP_NOMINAL = np.array([[16.14985794, 11.23125059]])
+
+
+def test_thin_strip_regression_state_is_solved_exactly():
+    """OSQP hit max_iter here and the quadratic-slack relaxation returned [16.08, 20] as `relaxed`."""
+    import cvxpy as cp
+
+    f = SSAFilter(ROBOT, HUMAN, SSAConfig())
+    action, rep = f.filter(THIN_STRIP_STATE, THIN_STRIP_NOMINAL)
+    ref = f.cvxpy_problem(THIN_STRIP_STATE[0], THIN_STRIP_NOMINAL[0], relaxed=False).solve(
+        solver=cp.CLARABEL, **CLARABEL_TIGHT)
+    assert rep.solver_status[0] == STATUS_SOLVED and not rep.fallback_used[0] and rep.intervened[0]
+    np.testing.assert_allclose(action[0], ref, atol=1e-6)
+    np.testing.assert_allclose(action[0], [4.145, 20.0], atol=1e-3)  # the issue's figure
+    # the OSQP back end does not converge here: it says so and takes the emergency action
+    _, rep_osqp = SSAFilter(ROBOT, HUMAN, SSAConfig(solver="osqp")).filter(THIN_STRIP_STATE, THIN_STRIP_NOMINAL)
+    assert rep_osqp.solver_status[0] in (STATUS_SOLVED, STATUS_FAILED) and rep_osqp.solver_status[0] != STATUS_RELAXED
+
+
+def binding_states(n: int, seed: int, d_min: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """n states near contact with nominal torques the filter cannot pass through (the QP binds)."""
+    f, xs, us, s = ssa(d_min=d_min), [], [], seed
+    while sum(len(x) for x in xs) < n:
+        x = near_states(4 * n, s)
+        u = np.random.default_rng(s + 1).uniform(-30, 30, (len(x), 2))
+        _, rep = f.filter(x, u)
+        keep = ~np.isin(rep.solver_status, [STATUS_PASSTHROUGH, STATUS_CLIPPED])
+        xs.append(x[keep]), us.append(u[keep])
+        s += 7919
+    return np.concatenate(xs)[:n], np.concatenate(us)[:n]
+
+
+def compare_with_cvxpy(x: np.ndarray, u: np.ndarray, d_min: float = 0.05) -> dict:
+    """The filter against its cvxpy twin solved by CLARABEL (SCS where CLARABEL neither solves nor
+    proves infeasibility), item by item; feasibility decided by that solver on the hard QP
+    (independent of the filter's own check)."""
+    import cvxpy as cp
+
+    f = ssa(d_min=d_min)
+    action, rep = f.filter(x, u)
+    out = {"n": len(x), "feasible": 0, "max_err_feasible": 0.0, "not_solved_where_feasible": 0,
+           "relaxed_where_feasible": 0, "infeasible": 0, "relaxed_where_infeasible": 0, "undecided": 0}
+    for i in range(len(x)):
+        hard = f.cvxpy_problem(x[i], u[i], relaxed=False)
+        ref = hard.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
+        if hard.problem.status not in (cp.OPTIMAL, cp.INFEASIBLE):  # e.g. duplicate rows stall CLARABEL: SCS
+            out["clarabel_undecided_scs_used"] = out.get("clarabel_undecided_scs_used", 0) + 1
+            ref = hard.solve(solver=cp.SCS, eps_abs=1e-12, eps_rel=1e-12, max_iters=200000)
+        if hard.problem.status == cp.OPTIMAL:
+            out["feasible"] += 1
+            out["max_err_feasible"] = max(out["max_err_feasible"], float(np.abs(action[i] - ref).max()))
+            out["not_solved_where_feasible"] += rep.solver_status[i] != STATUS_SOLVED
+            out["relaxed_where_feasible"] += rep.solver_status[i] == STATUS_RELAXED
+        elif hard.problem.status == cp.INFEASIBLE:
+            out["infeasible"] += 1
+            out["relaxed_where_infeasible"] += rep.solver_status[i] == STATUS_RELAXED
+        else:
+            out["undecided"] += 1
+    return out
+
+
+def test_binding_states_match_cvxpy_twin_and_relax_only_when_infeasible():
+    """Set SSA_COMPARE_STATES=10000 to run the issue's full comparison."""
+    import os
+
+    n = int(os.environ.get("SSA_COMPARE_STATES", 500))
+    x, u = binding_states(n, 40)
+    r = compare_with_cvxpy(x, u)
+    print(r)
+    assert r["feasible"] > 0.2 * n and r["infeasible"] > 0.2 * n  # both kinds are exercised
+    assert r["max_err_feasible"] <= 1e-6 and r["not_solved_where_feasible"] == 0
+    assert r["relaxed_where_infeasible"] == r["infeasible"] and r["undecided"] == 0
+
+
+@pytest.mark.parametrize("field, bad", [(f, b) for f in ("d_min", "k", "eta") for b in (np.nan, np.inf, -1.0, "0.1")]
+                         + [(f, b) for f in ("eps_abs", "eps_rel", "feasibility_tol", "constraint_tol")
+                            for b in (np.nan, np.inf, 0.0, -1e-9)]
+                         + [("max_iter", 2.5), ("max_iter", 0), ("max_iter", np.inf), ("max_iter", np.nan)])
+def test_config_rejects_non_finite_and_out_of_range_fields_by_name(field, bad):
+    with pytest.raises(ValueError, match=f"^{field} must be"):
+        SSAConfig(**{field: bad})
+
+
+def test_config_rejects_bad_choices_by_name():
+    for kw, msg in [(dict(solver="cvx"), "solver must be"), (dict(layout="dense"), "layout must be"),
+                    (dict(polish="yes"), "polish must be"), (dict(witness_motion=1), "witness_motion must be"),
+                    (dict(weights=(1.0, np.nan)), "W must be a finite"), (dict(weights=(1.0, 2.0, 3.0)), "weights must")]:
+        with pytest.raises(ValueError, match=msg):
+            SSAConfig(**kw)
