@@ -44,7 +44,9 @@ def test_keeps_clear_nominals_and_takes_the_closest_clear_candidate(state, nomin
     action, rep = f.filter(state, nominal)
     clipped = np.clip(nominal, LOW, HIGH)
     clear = state[:, 0] + clipped[:, 0] <= -margin
-    np.testing.assert_array_equal(rep.intervened, ~clear)
+    was_clipped = np.any(clipped != nominal, axis=1)
+    np.testing.assert_array_equal(rep.intervened, ~clear | was_clipped)
+    np.testing.assert_array_equal(rep.solver_status == "clipped", clear & was_clipped)
     np.testing.assert_array_equal(action[clear], clipped[clear])
     for i in np.flatnonzero(~clear):
         want, fell_back = brute_force(state[i], clipped[i], margin, per_dim)
@@ -87,7 +89,8 @@ def test_wraps_a_controller_and_reports():
     safe = Filtered(lambda s: np.full((len(s), 2), 2.0), RolloutShield(toy_imagine, LOW, HIGH))
     a = safe(np.array([[-5.0], [0.0]]))
     np.testing.assert_allclose(a, [[2.0, 1.0], [0.0, 1.0]])  # nominal clipped; the closest clear candidate
-    assert safe.last_report.intervened.tolist() == [False, True]
+    assert safe.last_report.intervened.tolist() == [True, True]  # the first was clipped: an intervention too
+    assert safe.last_report.solver_status.tolist() == ["clipped", "solved"]
 
 
 def test_bad_inputs_say_what_is_wrong():
@@ -104,7 +107,42 @@ def test_bad_inputs_say_what_is_wrong():
         RolloutShieldConfig(margin=-0.1)
     with pytest.raises(ValueError, match="at least 2"):
         RolloutShieldConfig(grid=1)
+    for bad in (2.5, "9", None, True):
+        with pytest.raises(ValueError, match="grid must be a whole number"):
+            RolloutShieldConfig(grid=bad)
+    for bad in (np.nan, np.inf, "0.1", True):
+        with pytest.raises(ValueError, match="margin must be a finite distance"):
+            RolloutShieldConfig(margin=bad)
     with pytest.raises(ValueError, match="lower RolloutShieldConfig.grid"):
         candidate_grid(np.zeros(5), np.ones(5), 9)
     with pytest.raises(ValueError, match="low < high"):
         RolloutShield(toy_imagine, HIGH, LOW)
+
+
+def test_imagine_that_raises_fails_closed_row_by_row():
+    """Issue 29: a model that raises on one row condemns that row's rollouts only, and never crashes."""
+    def imagine(state, u, rows):
+        if np.any(state[:, 0] > 100):
+            raise RuntimeError("model diverged")
+        return state[:, 0] + u[:, 0]
+
+    state = np.array([[-5.0], [500.0], [-5.0]])
+    action, rep = RolloutShield(imagine, LOW, HIGH).filter(state, np.full((3, 2), 0.5))
+    assert rep.intervened.tolist() == [False, True, False] and rep.fallback_used.tolist() == [False, True, False]
+    assert rep.safety_value[1] == np.inf and np.all(np.isfinite(action))
+    np.testing.assert_array_equal(action[[0, 2]], 0.5)
+
+
+def test_infinite_rollout_margins_count_as_failing():
+    m = np.array([-np.inf, np.inf, -1.0])
+    _, rep = RolloutShield(lambda s, u, r: m[r], LOW, HIGH).filter(np.zeros((3, 1)), np.zeros((3, 2)))
+    assert rep.intervened.tolist() == [True, True, False] and rep.fallback_used.tolist() == [True, True, False]
+
+
+def test_batch_zero_and_non_finite_state():
+    calls = []
+    f = RolloutShield(lambda s, u, r: calls.append(1) or s[:, 0], LOW, HIGH)
+    action, rep = f.filter(np.zeros((0, 1)), np.zeros((0, 2)))
+    assert action.shape == (0, 2) and rep.intervened.shape == (0,) and not calls
+    with pytest.raises(ValueError, match=r"state contains NaN or inf in rows \[1\]"):
+        f.filter(np.array([[0.0], [np.inf]]), np.zeros((2, 2)))
