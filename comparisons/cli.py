@@ -155,6 +155,12 @@ COMMANDS += [
 from . import cmd_policies as _pol  # noqa: E402  (issues 5-6: reach-avoid policies)
 
 COMMANDS += [("train-policy", "train a reach-avoid policy (robust-ra, marginal-ra, slide)", _pol.add_args, _pol.run)]
+from . import cmd_sweep as _sw  # noqa: E402  (issue 30: sweeps on Ray)
+
+COMMANDS += [("sweep", "train and evaluate methods x training seeds x scenes on Ray, with a report", _sw.sweep_args,
+              _sw.sweep_run),
+             ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args,
+              _sw.report_run)]
 
 
 def build_parser() -> argparse.ArgumentParser:

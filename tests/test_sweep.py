@@ -1,0 +1,273 @@
+"""`slide sweep` (issue 30): the request's checks, the plan, the report's numbers against independent
+computations (scipy's percentile bootstrap, the exact bootstrap distribution, hand-computed paired
+differences), and, on a local Ray, a real quick sweep of two methods x two training seeds that is
+killed midway and finished by the same command with the same report as an uninterrupted one."""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from comparisons.cmd_sweep import RAY_MISSING, RayBackend, progress
+from comparisons.headline import check_rules
+from comparisons.sweep import Request, open_manifest, parse_seeds, plan, write_manifest
+from comparisons.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = ["--methods", "robust-ra,slide", "--seeds", "0-1", "--preset", "quick", "--trials", "8"]
+
+
+# --- the request ---
+def test_seed_ranges():
+    assert parse_seeds("0-4") == (0, 1, 2, 3, 4)
+    assert parse_seeds("1,2") == (1, 2)
+    assert parse_seeds("0-2,7") == (0, 1, 2, 7)
+    for bad, words in (("4-0", "goes down"), ("a", "non-negative"), ("1,1", "twice"), ("-1", "non-negative"),
+                       ("", "non-negative")):
+        with pytest.raises(ValueError, match=words):
+            parse_seeds(bad)
+
+
+def test_bad_requests_fail_in_one_line_naming_what_is_wrong(tmp_path):
+    import argparse
+
+    from comparisons.cli import main
+    from comparisons.cmd_sweep import request_from_args, sweep_args
+
+    parser = argparse.ArgumentParser()
+    sweep_args(parser)
+    cases = [(["--methods", "robust-ra,nosafety"], "unknown 'nosafety'"), (["--seeds", "3-1"], "goes down"),
+             (["--scene", "moon"], "unknown 'moon'"), (["--set", "hiden=3"], "unknown SolverConfig field"),
+             (["--set", "seed=3"], "--seeds"), (["--human", "sleepy"], "sleepy"),
+             (["--preset", "huge"], "unknown solver preset")]
+    for extra, words in cases:
+        args = ["--methods", "robust-ra", "--seeds", "0", "--out", str(tmp_path / "x"), *extra]
+        with pytest.raises(ValueError, match=words):
+            request_from_args(parser.parse_args(args))
+        assert main(["sweep", *args]) == 2
+    with pytest.raises(ValueError, match="one --scene"):
+        Request(("slide",), (0,), scenes=("fast-robot", "viscous"), predictors="paper_results/checkpoints/predictors")
+
+
+def test_ray_missing_says_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(ValueError, match=r"pip install '\.\[distributed\]'"):
+        RayBackend()
+    assert "pip install '.[distributed]'" in RAY_MISSING
+
+
+def test_another_request_into_the_same_folder_is_refused_naming_the_difference(tmp_path):
+    req = Request(("robust-ra",), (0, 1), preset="quick", trials=8)
+    write_manifest(tmp_path, open_manifest(tmp_path, req))
+    open_manifest(tmp_path, req)  # the same request: accepted
+    with pytest.raises(ValueError, match=r"seeds: \[0, 1\] there, \[0, 1, 2\] now"):
+        open_manifest(tmp_path, Request(("robust-ra",), (0, 1, 2), preset="quick", trials=8))
+
+
+def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
+    req = Request(("robust-ra", "marginal-ra", "slide"), (0, 1), scenes=("fast-robot", "viscous"), preset="quick",
+                  settings={"failure_penalty": 1.5, "propagate_failure": True})
+    tasks = {t["id"]: t for t in plan(req, tmp_path)}
+    # the default scene uses the shipped predictors; the other trains data and both predictors once
+    assert sorted(k for k in tasks if not k.startswith(("train/", "eval/"))) == \
+        ["data/viscous", "predictor/viscous/cbp", "predictor/viscous/marginal"]
+    assert len([k for k in tasks if k.startswith("train/")]) == 12
+    slide_v = tasks["train/viscous/slide-s1"]
+    assert slide_v["needs"] == ["predictor/viscous/cbp"] and tasks["train/viscous/robust-ra-s0"]["needs"] == []
+    assert "--predictors" not in tasks["train/fast-robot/slide-s0"]["argv"]
+    assert " --set failure_penalty=1.5 --set propagate_failure=true --seed 1 --scene viscous --predictors " \
+           in slide_v["command"]
+    assert "--resume" in slide_v["resume_argv"] and "--set" not in slide_v["resume_argv"]
+    assert slide_v["config"]["seed"] == 1 and slide_v["config"]["failure_penalty"] == 1.5
+    assert tasks["eval/viscous/slide-s1"]["needs"] == ["train/viscous/slide-s1"]
+    gpu = {t["id"]: t["num_gpus"] for t in plan(Request(("robust-ra",), (0,), device="cuda"), tmp_path)}
+    assert gpu == {"train/fast-robot/robust-ra-s0": 1, "eval/fast-robot/robust-ra-s0": 0}
+
+
+def test_progress_estimates_the_time_left_from_finished_runs_of_the_same_kind(tmp_path):
+    tasks = [t for t in plan(Request(("robust-ra",), (0, 1, 2), preset="quick"), tmp_path) if t["kind"] == "train"]
+    runs = {tasks[0]["id"]: {"status": "done", "kind": "train", "wall_time_s": 100.0},
+            tasks[1]["id"]: {"status": "running", "kind": "train", "started_at": 1000.0},
+            tasks[2]["id"]: {"status": "queued", "kind": "train"}}
+    p = progress(tasks, runs, capacity=2.0, now=1040.0)
+    assert (p["done"], p["running"], p["queued"], p["failed"]) == (1, 1, 1, 0)
+    assert p["eta_s"] == pytest.approx((60.0 + 100.0) / 2)
+
+
+# --- the report's numbers ---
+def test_bootstrap_interval_is_scipys_percentile_bootstrap():
+    from scipy.stats import bootstrap
+
+    x = np.array([0.012, 0.031, 0.007, 0.025, 0.019])
+    ref = bootstrap((x,), np.mean, n_resamples=N_RESAMPLES, method="percentile", confidence_level=0.95,
+                    rng=np.random.default_rng(0), vectorized=True).confidence_interval
+    assert bootstrap_ci(x) == pytest.approx((ref.low, ref.high), abs=1e-12)
+    assert bootstrap_ci([0.5]) == (0.5, 0.5) and all(np.isnan(bootstrap_ci([np.nan])))
+
+
+def test_bootstrap_interval_matches_the_exact_bootstrap_distribution():
+    """n = 4 seeds: all 4^4 equally likely resamples give the exact distribution of the resampled mean."""
+    x = np.array([1.0, 2.0, 4.0, 8.0])
+    means = np.sort([np.mean(c) for c in itertools.product(x, repeat=4)])
+    cdf = np.arange(1, means.size + 1) / means.size
+    exact = means[np.searchsorted(cdf, 0.025)], means[np.searchsorted(cdf, 0.975)]
+    lo, hi = bootstrap_ci(x, n_resamples=200_000)
+    assert lo == pytest.approx(exact[0], abs=0.26) and hi == pytest.approx(exact[1], abs=0.26)  # one grid step
+
+
+def _fake_sweep(folder: Path, rng: np.random.Generator) -> dict:
+    """A finished sweep's folder without training: a manifest and random per-trial eval records."""
+    req = Request(("robust-ra", "marginal-ra", "slide"), (0, 1, 2), preset="quick", trials=50)
+    write_manifest(folder, open_manifest(folder, req) | {"command": "slide sweep (fake)"})
+    trials = {}
+    for m, s, e in itertools.product(req.methods, req.seeds, req.eval_seeds):
+        u = rng.random(50)
+        col, comp = u < 0.05, u > 0.1
+        end = rng.integers(10, 60, 50)
+        trials[m, s, e] = (col, comp, end)
+        rec = {"eval_seed": e, "dt": 0.1, "collision": col.astype(int).tolist(),
+               "completion": comp.astype(int).tolist(), "end_step": end.tolist()}
+        path = folder / "runs" / "fast-robot" / f"{m}-s{s}" / f"eval-s{e}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(rec))
+    return trials
+
+
+def test_aggregation_against_a_hand_computation(tmp_path):
+    trials = _fake_sweep(tmp_path, np.random.default_rng(3))
+    sc = aggregate(tmp_path)["scenes"]["fast-robot"]
+    methods, seeds = ("robust-ra", "marginal-ra", "slide"), (0, 1, 2)
+    by_hand = {}
+    for m in methods:
+        for s in seeds:
+            col = np.r_[trials[m, s, 1][0], trials[m, s, 2][0]]
+            comp = np.r_[trials[m, s, 1][1], trials[m, s, 2][1]]
+            end = np.r_[trials[m, s, 1][2], trials[m, s, 2][2]]
+            by_hand[m, s] = {"collision_rate": col.mean(), "completion_rate": comp.mean(),
+                             "timeout_rate": 1 - col.mean() - comp.mean(),  # disjoint here: col < 0.05 < 0.1 < comp
+                             "completion_time_mean": (end[comp] * 0.1).mean()}
+            for k, v in by_hand[m, s].items():
+                assert sc["methods"][m]["per_seed"][str(s)][k] == pytest.approx(v)
+        for k in by_hand[m, 0]:
+            vals = [by_hand[m, s][k] for s in seeds]
+            pooled = sc["methods"][m]["pooled"][k]
+            assert pooled["mean"] == pytest.approx(np.mean(vals))
+            assert (pooled["lo"], pooled["hi"]) == pytest.approx(bootstrap_ci(vals))
+    # paired differences: slide minus robust-ra... as listed: robust-ra - slide, on trials both complete
+    d = sc["paired_time_differences"]["robust-ra - slide"]
+    for s in seeds:
+        diffs = []
+        for e in (1, 2):
+            both = trials["robust-ra", s, e][1] & trials["slide", s, e][1]
+            diffs += list((trials["robust-ra", s, e][2][both] - trials["slide", s, e][2][both]) * 0.1)
+        assert d["per_seed"][str(s)]["pairs"] == len(diffs)
+        assert d["per_seed"][str(s)]["mean_s"] == pytest.approx(np.mean(diffs))
+    assert d["pooled"]["mean"] == pytest.approx(np.mean([d["per_seed"][str(s)]["mean_s"] for s in seeds]))
+    for s in seeds:
+        assert sc["rules"]["per_seed"][str(s)] == check_rules({m: by_hand[m, s] for m in methods})
+    assert sc["rules"]["pooled"] == check_rules(
+        {m: {k: np.mean([by_hand[m, s][k] for s in seeds]) for k in by_hand[m, 0]} for m in methods})
+
+
+def test_sweep_report_regenerates_byte_identical_json(tmp_path):
+    from comparisons.cli import main
+
+    _fake_sweep(tmp_path, np.random.default_rng(4))
+    assert main(["sweep-report", str(tmp_path)]) == 0
+    first = (tmp_path / "report.json").read_bytes()
+    assert main(["sweep-report", str(tmp_path)]) == 0
+    assert (tmp_path / "report.json").read_bytes() == first
+    assert "| **SLIDE** | pooled (3) |" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "report.png").stat().st_size > 0
+    with pytest.raises(FileNotFoundError, match="no sweep"):
+        write_report(tmp_path / "nothing")
+
+
+# --- a real sweep on a local Ray ---
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def straight_sweep(local_ray, tmp_path_factory):
+    """The quick sweep of two methods x two seeds, uninterrupted, in this process (Ray tasks)."""
+    from comparisons.cmd_sweep import run_sweep
+
+    out = tmp_path_factory.mktemp("sweep-straight")
+    cwd = os.getcwd()
+    os.chdir(ROOT)  # the shipped predictors are found from the repository root
+    try:
+        run_sweep(Request(("robust-ra", "slide"), (0, 1), preset="quick", trials=8), out, log=lambda s: None)
+    finally:
+        os.chdir(cwd)
+    return out
+
+
+@pytest.mark.slow
+def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(straight_sweep):
+    man = json.loads((straight_sweep / "manifest.json").read_text())
+    assert man["progress"]["done"] == man["progress"]["total"] == 8
+    assert all(r["status"] == "done" and r["wall_time_s"] > 0 and r["commit"] for r in man["runs"].values())
+    train = man["runs"]["train/fast-robot/slide-s1"]
+    assert train["command"].startswith("slide train-policy --method slide --preset quick --seed 1")
+    assert train["config"]["seed"] == 1
+    meta = json.loads((straight_sweep / "runs/fast-robot/slide-s1/export/meta.json").read_text())
+    assert meta["config"]["solver"]["seed"] == 1 and meta["grad_steps"] == meta["schedule_steps"]
+    rep = json.loads((straight_sweep / "report.json").read_text())
+    sc = rep["scenes"]["fast-robot"]
+    assert set(sc["methods"]) == {"robust-ra", "slide"} and not rep["missing"]
+    for m in sc["methods"].values():
+        assert set(m["per_seed"]) == {"0", "1"} and all(r["trials"] == 16 for r in m["per_seed"].values())
+        r = m["per_seed"]["0"]
+        assert r["collision_rate"] + r["completion_rate"] + r["timeout_rate"] == pytest.approx(1.0)
+    assert "wall_time" not in json.dumps(rep)
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
+    """`slide sweep` killed (its whole process group, Ray with it) once a training run has finished;
+    the finished run's export marker removed too (as if killed between its last checkpoint and its
+    export); the same command again resumes it from its checkpoint and ends with the same report."""
+    from comparisons.cmd_sweep import run_sweep
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "comparisons.cli", "sweep", *QUICK, "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    exports = out / "runs" / "fast-robot"
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not list(exports.glob("*/export/meta.json")):
+            assert proc.poll() is None, "the sweep ended before it could be interrupted"
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finished = list(exports.glob("*/export/meta.json"))
+    assert finished and not (out / "report.json").exists()
+    run = finished[0].parent.parent.name
+    finished[0].unlink()
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["progress"]["done"] < 8
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        run_sweep(Request(("robust-ra", "slide"), (0, 1), preset="quick", trials=8), out, log=lambda s: None)
+    finally:
+        os.chdir(cwd)
+    man = json.loads((out / "manifest.json").read_text())
+    assert " --resume " in man["runs"][f"train/fast-robot/{run}"]["command"]
+    assert len(man["sessions"]) == 2 and man["progress"]["done"] == 8
+    assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
