@@ -16,8 +16,6 @@ import argparse
 import contextlib
 import fcntl
 import os
-import shlex
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -72,8 +70,7 @@ def sweep_run(a: argparse.Namespace) -> None:
     check_output_dir(a.out, "--out")
     if a.max_retries < 0:
         raise ValueError(f"--max-retries must be >= 0, got {a.max_retries}")
-    command = " ".join(shlex.quote(x) for x in ["slide", "sweep", *sys.argv[2:]]) if sys.argv[1:2] == ["sweep"] else None
-    run_sweep(req, a.out, address=a.address, cpus=a.cpus_per_run, max_retries=a.max_retries, command=command)
+    run_sweep(req, a.out, address=a.address, cpus=a.cpus_per_run, max_retries=a.max_retries)
 
 
 def report_args(p: argparse.ArgumentParser) -> None:
@@ -184,7 +181,7 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
     out = Path(out)
     with _folder_lock(out):
         man = open_manifest(out, req)
-        man["command"] = command or man.get("command")
+        man["command"] = command or req.command(out)
         tasks = plan(req, out, cpus)
         runs = man["runs"]
         for t in tasks:

@@ -117,6 +117,20 @@ class Request:
         d = asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()} | {"settings": dict(sorted(self.settings.items()))}
 
+    def command(self, out: str | os.PathLike) -> str:
+        """The `slide sweep` command line of this request into `out`."""
+        d = Request(self.methods, self.seeds)
+        parts = ["slide", "sweep", "--methods", ",".join(self.methods), "--seeds", ",".join(map(str, self.seeds)),
+                 "--scene", ",".join(self.scenes), "--preset", self.preset,
+                 *[x for k, v in sorted(self.settings.items()) for x in ("--set", f"{k}={_text(v)}")],
+                 "--eval-seeds", ",".join(map(str, self.eval_seeds)), "--trials", str(self.trials), "--human", self.human]
+        parts += ["--predictors", self.predictors] if self.predictors else []
+        parts += ["--retrain-predictors"] if self.retrain_predictors else []
+        if self.data_trajectories != d.data_trajectories:
+            parts += ["--data-trajectories", str(self.data_trajectories)]
+        parts += ["--device", self.device] if self.device != d.device else []
+        return _command([*parts, "--out", str(out)])
+
     def solver_config(self, seed: int):
         return presets.solver_config(self.preset, None, self.settings | {"seed": seed, "device": self.device})
 
@@ -191,7 +205,9 @@ def plan(req: Request, out: str | os.PathLike, cpus: int = 1) -> list[dict]:
                         "evaluate", "--scene", scene, "--methods", method, "--human", req.human, "--trials",
                         req.trials, "--seed", e, "--policy-dir", f"{method}={export}")) for e in req.eval_seeds),
                     "params": {"scene": scene, "method": method, "export": str(export), "human": req.human,
-                               "trials": req.trials, "eval_seeds": list(req.eval_seeds), "files": evals}})
+                               "trials": req.trials, "eval_seeds": list(req.eval_seeds), "files": evals},
+                    # a policy trained on cuda loads onto cuda (its config's device)
+                    "num_gpus": 1 if req.device == "cuda" else 0})
     for t in tasks:
         t.setdefault("command", _command(t["argv"]))
     return tasks

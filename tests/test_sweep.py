@@ -89,7 +89,12 @@ def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
     assert slide_v["config"]["seed"] == 1 and slide_v["config"]["failure_penalty"] == 1.5
     assert tasks["eval/viscous/slide-s1"]["needs"] == ["train/viscous/slide-s1"]
     gpu = {t["id"]: t["num_gpus"] for t in plan(Request(("robust-ra",), (0,), device="cuda"), tmp_path)}
-    assert gpu == {"train/fast-robot/robust-ra-s0": 1, "eval/fast-robot/robust-ra-s0": 0}
+    assert gpu == {"train/fast-robot/robust-ra-s0": 1, "eval/fast-robot/robust-ra-s0": 1}
+    assert plan(req, tmp_path)[0]["num_gpus"] == 0
+    assert req.command("runs/sweeps/x") == (
+        "slide sweep --methods robust-ra,marginal-ra,slide --seeds 0,1 --scene fast-robot,viscous --preset quick "
+        "--set failure_penalty=1.5 --set propagate_failure=true --eval-seeds 1,2 --trials 1000 --human influenceable "
+        "--out runs/sweeps/x")
 
 
 def test_progress_estimates_the_time_left_from_finished_runs_of_the_same_kind(tmp_path):
