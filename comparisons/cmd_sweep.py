@@ -20,9 +20,14 @@ import time
 import uuid
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from .cli_args import check_output_dir, positive_int
-from .sweep import MANIFEST, Request, execute, is_done, open_manifest, parse_list, parse_seeds, plan, task_file, \
-    write_manifest
+
+if TYPE_CHECKING:
+    from .sweep import Request
+# comparisons.sweep (and the slide modules it needs) is imported where it is used, so that every other
+# `slide` command starts as fast as before
 
 RAY_MISSING = "slide sweep runs its tasks on Ray, which is not installed here: pip install '.[distributed]'"
 
@@ -57,6 +62,8 @@ def request_from_args(a: argparse.Namespace) -> Request:
     from slide import presets
     from slide.config import SCENES
     from slide.policy_io import POLICY_METHODS
+
+    from .sweep import Request, parse_list, parse_seeds
 
     return Request(methods=parse_list(a.methods, POLICY_METHODS, "--methods"), seeds=parse_seeds(a.seeds),
                    scenes=parse_list(a.scene, tuple(SCENES), "--scene"), preset=a.preset,
@@ -93,6 +100,8 @@ class RayBackend:
             import ray
         except ImportError:
             raise ValueError(RAY_MISSING) from None
+        from .sweep import execute
+
         self.ray, self.max_retries = ray, max_retries
         self.owned = not ray.is_initialized()
         if self.owned:
@@ -178,6 +187,8 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
               command: str | None = None, progress_every: float = 30.0, log=print) -> dict:
     """Run (or finish) the sweep of `req` in `out`, write its report, and return the manifest. Raises
     ValueError naming the failed tasks (and their logs) if any failed; the rest still completes."""
+    from .sweep import MANIFEST, is_done, open_manifest, plan, write_manifest
+
     out = Path(out)
     with _folder_lock(out):
         man = open_manifest(out, req)
@@ -246,6 +257,8 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
 def _mark_running(tasks: list[dict], runs: dict, pending: dict, out: Path, session: str) -> bool:
     """Submitted tasks that have started (their marker names this session) are running; True if any changed."""
     import json
+
+    from .sweep import task_file
 
     changed = False
     for tid in pending.values():

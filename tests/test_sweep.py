@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -244,7 +245,9 @@ def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(st
 def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     """`slide sweep` killed (its whole process group, Ray with it) once a training run has finished;
     the finished run's export marker removed too (as if killed between its last checkpoint and its
-    export); the same command again resumes it from its checkpoint and ends with the same report."""
+    export); the same command again resumes it from its checkpoint and ends with the same report.
+    During that second sweep one Ray worker is killed mid-training: Ray retries its task, which
+    resumes from the checkpoint the killed attempt wrote."""
     from comparisons.cmd_sweep import run_sweep
 
     out = tmp_path / "sweep"
@@ -266,13 +269,41 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     finished[0].unlink()
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < 8
+    killed = []
+    watcher = threading.Thread(target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), killed), daemon=True)
+    watcher.start()
     cwd = os.getcwd()
     os.chdir(ROOT)
     try:
         run_sweep(Request(("robust-ra", "slide"), (0, 1), preset="quick", trials=8), out, log=lambda s: None)
     finally:
         os.chdir(cwd)
+    watcher.join(1)
     man = json.loads((out / "manifest.json").read_text())
     assert " --resume " in man["runs"][f"train/fast-robot/{run}"]["command"]
     assert len(man["sessions"]) == 2 and man["progress"]["done"] == 8
+    assert killed, "no training task was caught between its checkpoint and its export"
+    # Ray ran the killed task again and it resumed its checkpoint (its log shows both attempts)
+    log = (out / "tasks" / (killed[0].replace("/", "__") + ".log")).read_text()
+    assert log.count("--- ") >= 2 and "--resume" in log.split("--- ")[-1].splitlines()[0]
     assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
+
+
+def _kill_a_worker_after_its_checkpoint(out: Path, since: float, killed: list) -> None:
+    """SIGKILL the Ray worker of the first training task of this session that has written a checkpoint
+    but not its export (the pid comes from the task's started marker)."""
+    deadline = time.time() + 60
+    while time.time() < deadline and not killed:
+        for marker in (out / "tasks").glob("train__*.started.json"):
+            try:
+                info = json.loads(marker.read_text())
+            except ValueError:
+                continue
+            run = out / "runs" / "fast-robot" / marker.name.split("__")[-1].removesuffix(".started.json")
+            ckpt = run / "run" / "checkpoint.pt"
+            if info["started"] > since and ckpt.is_file() and ckpt.stat().st_mtime > info["started"] \
+                    and not (run / "export" / "meta.json").exists():
+                os.kill(info["pid"], signal.SIGKILL)
+                killed.append(f"train/fast-robot/{run.name}")
+                return
+        time.sleep(0.05)
