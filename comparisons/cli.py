@@ -162,6 +162,13 @@ COMMANDS += [("sweep", "train and evaluate methods x training seeds x scenes on 
              ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args,
               _sw.report_run)]
 
+from . import cmd_verify as _vf  # noqa: E402  (issue 31: calibrated bounds, verified safe sets)
+
+COMMANDS += [("verify", "post-verify learned safe sets: certified starts' safe-and-reach rates", _vf.verify_args,
+              _vf.verify_run),
+             ("calibrate-bound", "split-conformal calibration of the inferred human control bound",
+              _vf.calibrate_args, _vf.calibrate_run)]
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slide", description=__doc__.splitlines()[0])

@@ -96,6 +96,18 @@ def _slide_filter(scene: Scene, policy_dir=None):
     return Tracking(Filtered(NominalController(scene), LearnedValueFilter(solver, tracker, config)), tracker)
 
 
+def _slide_hybrid(scene: Scene, policy_dir=None):
+    """SLIDE's policy, handing control to Robust-RA's shipped policy while the person's torque
+    (inferred from consecutive joint states) leaves SLIDE's inferred bound, and back after clean
+    steps (slide.hybrid_deploy; issue 31). `policy_dir` swaps the SLIDE checkpoint only."""
+    from slide.hybrid_deploy import hybrid_controller
+    from slide.policy_io import load_policy
+
+    slide_solver, slide_game = load_policy("slide", policy_dir, scene.config)
+    robust_solver, robust_game = load_policy("robust-ra", None, scene.config)
+    return hybrid_controller(slide_solver, slide_game, robust_solver, robust_game)
+
+
 # name -> factory; learned methods load their shipped checkpoints when built
 METHODS: dict[str, MethodFactory] = {
     "nosafety": _nosafety,
@@ -108,15 +120,17 @@ METHODS: dict[str, MethodFactory] = {
     "robust-ra-shield": _shielded("robust-ra"),
     "marginal-ra-shield": _shielded("marginal-ra"),
     "slide-shield": _shielded("slide"),
+    "slide-hybrid": _slide_hybrid,
 }
 # what each learned method needs on disk, and the command that produces it
 NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"],
-         "robust-ra-shield": ["robust-ra"], "marginal-ra-shield": ["marginal-ra"], "slide-shield": ["slide"]}
+         "robust-ra-shield": ["robust-ra"], "marginal-ra-shield": ["marginal-ra"], "slide-shield": ["slide"],
+         "slide-hybrid": ["slide", "robust-ra"]}
 # the display names of the paper
 DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA (tuned)", "ssa-paper": "SSA (paper's)", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
            "slide": "SLIDE", "slide-filter": "SLIDE filter",
            "robust-ra-shield": "Robust-RA + shield", "marginal-ra-shield": "Marginal-RA + shield",
-           "slide-shield": "SLIDE + shield"}
+           "slide-shield": "SLIDE + shield", "slide-hybrid": "SLIDE-hybrid"}
 
 
 def parse_methods(spec: str | list[str]) -> list[str]:

@@ -1,0 +1,177 @@
+"""The `slide verify` and `slide calibrate-bound` commands (issue 31).
+
+    slide verify --method slide --starts 500 --seed 0
+    slide verify --method all --out paper_results/verify
+    slide calibrate-bound --alphas 0.05,0.1,0.2 --write-alpha 0.1 --out paper_results/conformal
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from .cli_args import positive_int, seed_int
+from .cmd_predictors import scene_arg
+
+
+def _command(argv_default: str) -> str:
+    return "slide " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if len(sys.argv) > 1 else argv_default
+
+
+# --- slide verify ----------------------------------------------------------------------------------
+
+def verify_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--method", default="all", help="robust-ra | marginal-ra | slide | all (every policy)")
+    scene_arg(p)
+    p.add_argument("--policy-dir", default=None, help="checkpoint folder (one --method only; default: the shipped one)")
+    p.add_argument("--starts", type=positive_int, default=500, help="start states sampled")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the start states and of the humans' noise")
+    p.add_argument("--out", default="paper_results/verify", help="folder for verify.md, verify.json and the maps")
+
+
+def verify_run(a: argparse.Namespace) -> None:
+    import torch
+
+    from slide.config import scene_config
+    from slide.policy_io import POLICY_METHODS, check_method
+    from slide.scene import Scene
+
+    from .verify import run_verify
+
+    methods = list(POLICY_METHODS) if a.method == "all" else [check_method(a.method)]
+    if a.policy_dir is not None and len(methods) > 1:
+        raise ValueError("--policy-dir needs one --method (it names one checkpoint folder)")
+    torch.set_num_threads(1)
+    scene = Scene(scene_config(a.scene))
+    run_verify(methods, scene, a.scene, Path(a.out), _command(f"slide verify --method {a.method}"),
+               a.policy_dir, a.starts, a.seed)
+
+
+# --- slide calibrate-bound -------------------------------------------------------------------------
+
+def _alphas(text: str) -> list[float]:
+    from slide.conformal import check_alpha
+
+    try:
+        values = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ValueError(f"--alphas wants comma-separated numbers in (0, 1), e.g. 0.05,0.1; got {text!r}") from None
+    if not values:
+        raise ValueError("--alphas is empty")
+    return [check_alpha(v) for v in values]
+
+
+def calibrate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--predictors", default=None, help="folder with marginal.pt and cbp.pt (default: the shipped ones)")
+    scene_arg(p)
+    p.add_argument("--alphas", default="0.05,0.1,0.2", help="miscoverage levels: coverage 1 - alpha is asked for")
+    p.add_argument("--calibration-trajectories", type=positive_int, default=2000,
+                   help="calibration trajectories (one prediction point drawn from each)")
+    p.add_argument("--delta", type=float, default=0.05,
+                   help="training-conditional level: with probability >= 1 - delta over the calibration set the "
+                        "coverage is >= 1 - alpha (the written checkpoints use this z); the plain split-conformal "
+                        "z (coverage >= 1 - alpha on average) is reported beside it")
+    p.add_argument("--test-trajectories", type=positive_int, default=500,
+                   help="test trajectories per human (every prediction point of each)")
+    p.add_argument("--seed", type=seed_int, default=101,
+                   help="calibration data seed; the test sets use seed+10 (influenceable), +20, +30 (never 0, training's)")
+    p.add_argument("--write-alpha", type=float, default=None,
+                   help="also write calibrated checkpoints for this alpha into OUT/predictors-alpha<alpha>/")
+    p.add_argument("--out", default="paper_results/conformal", help="folder for coverage.md and coverage.json")
+
+
+def calibrate_run(a: argparse.Namespace) -> None:
+    import torch
+
+    from slide.config import scene_config
+    from slide.conformal import bound_stats, calibrate_z, check_alpha, one_point_per_trajectory, save_calibrated
+    from slide.data import DataConfig, generate_interactions
+    from slide.humans import HUMAN_KINDS
+    from slide.io import atomic_write_text, git_commit
+    from slide.paths import predictors_dir
+    from slide.predictor_io import load_predictor
+    from slide.predictors import dataset_examples
+    from slide.scene import Scene
+
+    alphas = _alphas(a.alphas)
+    if not 0.0 < a.delta < 1.0:
+        raise ValueError(f"--delta must be in (0, 1), got {a.delta}")
+    write_alpha = None if a.write_alpha is None else check_alpha(a.write_alpha)
+    if a.seed in (0, 1, 2) or any(a.seed + k in (0, 1, 2) for k in (10, 20, 30)):
+        raise ValueError(f"--seed {a.seed} overlaps the training data's generator seeds (0, 1, 2); use e.g. 101")
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    scene = Scene(scene_config(a.scene))
+    folder = Path(a.predictors) if a.predictors else predictors_dir()
+    low, high = scene.human_low.float(), scene.human_high.float()
+    command = _command("slide calibrate-bound")
+    cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed))
+    tests = {h: generate_interactions(scene, DataConfig(trajectories=a.test_trajectories, seed=a.seed + 10 * (i + 1),
+                                                        human_kind=h)) for i, h in enumerate(HUMAN_KINDS)}
+    rec = {"command": command, "commit": git_commit(), "scene": a.scene, "predictors": str(folder),
+           "delta": a.delta,
+           "calibration": {"trajectories": a.calibration_trajectories, "seed": a.seed,
+                           "points": "one uniformly drawn prediction point per trajectory (exchangeable)"},
+           "test": {h: {"trajectories": a.test_trajectories, "seed": a.seed + 10 * (i + 1),
+                        "points": "every prediction point"} for i, h in enumerate(HUMAN_KINDS)},
+           "predictors_results": {}}
+    for kind in ("marginal", "cbp"):
+        model = load_predictor(folder / f"{kind}.pt", scene, kind)
+        cal = one_point_per_trajectory(cal_data, model, a.seed)
+        test_ex = {h: dataset_examples(d, model.config) for h, d in tests.items()}
+        res = {"epsilon": model.config.bound_epsilon, "paper_z": model.config.bound_z,
+               "paper": {h: bound_stats(model, ex, model.config.bound_z, low, high).to_dict() for h, ex in test_ex.items()},
+               "calibrated": {}}
+        for alpha in alphas:
+            z_mean, _ = calibrate_z(model, cal, alpha)
+            z, _ = calibrate_z(model, cal, alpha, delta=a.delta)
+            for key, zz in ((f"{alpha:g}", z), (f"{alpha:g}-marginal", z_mean)):
+                res["calibrated"][key] = {"z": zz, **{h: bound_stats(model, ex, zz, low, high).to_dict()
+                                                      for h, ex in test_ex.items()}}
+            if write_alpha is not None and math.isclose(alpha, write_alpha):
+                path = Path(a.out) / f"predictors-alpha{alpha:g}" / f"{kind}.pt"
+                save_calibrated(model, z, path, command=command,
+                                record={"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]})
+        rec["predictors_results"][kind] = res
+        print(f"calibrate-bound: {kind} done", flush=True)
+    if write_alpha is not None and not any(math.isclose(write_alpha, x) for x in alphas):
+        raise ValueError(f"--write-alpha {write_alpha:g} is not among --alphas {a.alphas}")
+    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "coverage.json", json.dumps(rec, indent=2) + "\n")
+    md = coverage_markdown(rec, alphas)
+    atomic_write_text(out / "coverage.md", md)
+    print(md)
+
+
+def coverage_markdown(rec: dict, alphas: list[float]) -> str:
+    from slide.humans import HUMAN_KINDS
+
+    lines = ["# Calibrated human control bounds (split conformal)", "",
+             "Coverage: the share of held-out prediction points whose next-second torques (both joints, all "
+             "10 steps) lie inside the bound. z* is the ⌈(n+1)(1−α)⌉-th smallest calibration score (score = "
+             f"the smallest z whose bound contains them all); {rec['calibration']['trajectories']} calibration "
+             f"trajectories (seed {rec['calibration']['seed']}, influenceable human), one point each; "
+             f"{rec['test']['influenceable']['trajectories']} test trajectories per human, every point. Width: "
+             "mean bound width per joint (N·m, as Table III; the box is 20 N·m). *Split conformal*: coverage >= 1 − α "
+             "on average over calibration sets; *training-conditional*: the rank raised so that coverage >= 1 − α with "
+             f"probability >= 1 − δ over the calibration set (its z is what `--write-alpha` checkpoints carry).", "",
+             "| Predictor | Bound | z | " + " | ".join(f"Coverage ({h})" for h in HUMAN_KINDS) + " | Width (influenceable) |",
+             "|---|---|---|" + "---|" * (len(HUMAN_KINDS) + 1)]
+    for kind, res in rec["predictors_results"].items():
+        rows = [(f"paper (z = {res['paper_z']:g})", res["paper_z"], res["paper"])]
+        for al in alphas:
+            for key, name in ((f"{al:g}-marginal", f"split conformal, 1 − α = {1 - al:g}"),
+                              (f"{al:g}", f"training-conditional (δ = {rec['delta']:g}), 1 − α = {1 - al:g}")):
+                rows.append((name, res["calibrated"][key]["z"], res["calibrated"][key]))
+        for name, z, cells in rows:
+            cov = " | ".join(f"{100 * cells[h]['coverage']:.1f}%" for h in HUMAN_KINDS)
+            w = cells["influenceable"]["width"]
+            lines.append(f"| {kind} | {name} | {z:.3f} | {cov} | [{w[0]:.1f}, {w[1]:.1f}] |")
+    lines += ["", f"Produced by `{rec['command']}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.", ""]
+    return "\n".join(lines)
