@@ -201,13 +201,14 @@ def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministi
     for _ in range(8):
         s._collect(None)
     seen = []
-    forward = s.critic_target.forward
+    twins = s.critic_target.twins  # the update's call of the target critic: on [obs, a_R, a_A]
 
-    def spy(obs, a_r, a_a):
+    def spy(x, detached=False):
+        obs, a_r = x[:, :s.obs_dim], x[:, s.obs_dim:s.obs_dim + s.robot_dim]
         seen.append((a_r.clone(), s.robot.deterministic(obs).detach()))
-        return forward(obs, a_r, a_a)
+        return twins(x, detached)
 
-    s.critic_target.forward = spy
+    s.critic_target.twins = spy
     s._update("robot")
     (a_r, mean), = seen
     if deterministic:
@@ -316,7 +317,7 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatc
     # the update's targets are (1 - γ^L) l + γ^L (-0.024), L = 1 one-step and the chain's length
     # (n for nearly every mean-acting row) with n-step targets: an optimistic hover value meets l sooner.
     # With margin shaping l is seen as c log(1 + l/c), computed here by hand.
-    from slide.reach_avoid import solver as solver_module
+    from slide.reach_avoid import update as update_module
 
     game = CounterGame(reach=None, max_steps=200)
     game.target_margin = lambda state: torch.full((state.shape[0],), 0.036)
@@ -327,10 +328,10 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatc
     for _ in range(40):
         s._collect("robot")
     with torch.no_grad():
-        for q in (s.critic_target.q1, s.critic_target.q2):
-            q[-1].weight.zero_(), q[-1].bias.fill_(-0.024)
-    seen, mse = [], solver_module.F.mse_loss
-    monkeypatch.setattr(solver_module.F, "mse_loss", lambda a, y: seen.append(y) or mse(a, y))
+        out = s.critic_target.layers[-1]  # both twins' output layer
+        out.weight.zero_(), out.bias.fill_(-0.024)
+    seen, loss = [], update_module.critic_loss
+    monkeypatch.setattr(update_module, "critic_loss", lambda q, y: seen.append(y) or loss(q, y))
     s.rng.manual_seed(5)
     s._update("robot")
     s.rng.manual_seed(5)

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 
 from .config import config_from_dict
+from .stacked import StackedTwinCritic, optimizer_state_from_reference, optimizer_state_to_reference
 
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "training_state", "policy_state", "slim_policy_state",
@@ -47,7 +48,7 @@ def training_state(solver: Any) -> dict:
     sd = _base(solver, "training")
     sd["nets"] = {"critic": solver.critic.state_dict(), "critic_target": solver.critic_target.state_dict(),
                   "robot": solver.robot.state_dict(), "adversary": solver.adversary.state_dict()}
-    sd["optim"] = {k: o.state_dict() for k, o in solver.opt.items()}
+    sd["optim"] = {k: _saved_optimizer_state(solver, k, o.state_dict()) for k, o in solver.opt.items()}
     sd["leaderboard"] = [dict(m, actor=a.state_dict()) for m, a in zip(solver.leaderboard, solver._lb_modules)]
     sd["robot_snapshots"] = [{"born": m["born"], "actor": m["actor"].state_dict()} for m in solver.robot_snapshots]
     sd["train"] = None
@@ -75,6 +76,23 @@ def slim_policy_state(sd: dict) -> dict:
     snapshots, optimiser or training state), everything kept bit for bit; the saved config as saved."""
     keep = ("format", "config", "dims", "log_alpha", "counters")
     return {**{k: sd[k] for k in keep}, "kind": "policy", "nets": {k: sd["nets"][k] for k in POLICY_NETS}}
+
+
+def _saved_optimizer_state(solver: Any, name: str, state: dict) -> dict:
+    """An optimiser's state as checkpoints hold it whatever the solver's layout: the reference
+    (`TwinCritic`) parameter order for the critic and a default Adam's kernel options, so
+    checkpoints of either layout load into both."""
+    if name == "critic" and isinstance(solver.critic, StackedTwinCritic):
+        return optimizer_state_to_reference(state, len(solver.critic.layers))
+    return {"state": state["state"], "param_groups": [dict(g, foreach=None, fused=None) for g in state["param_groups"]]}
+
+
+def _loaded_optimizer_state(solver: Any, name: str, state: dict) -> dict:
+    """The inverse of `_saved_optimizer_state` for this solver (its layout and Adam options)."""
+    options = {"foreach": None, "fused": None, **solver.adam_options}
+    if name == "critic" and isinstance(solver.critic, StackedTwinCritic):
+        return optimizer_state_from_reference(state, len(solver.critic.layers), options)
+    return {"state": state["state"], "param_groups": [dict(g, **options) for g in state["param_groups"]]}
 
 
 def read_state(path: str | os.PathLike, device: str | None = None) -> dict:
@@ -120,7 +138,7 @@ def restore(cls: type, path: str | os.PathLike, game: Any = None,
             self.log_alpha[k].copy_(v)
     if sd.get("optim") is not None:  # policy exports carry no optimiser state
         for k, o in self.opt.items():
-            o.load_state_dict(sd["optim"][k])
+            o.load_state_dict(_loaded_optimizer_state(self, k, sd["optim"][k]))
     self.leaderboard, self._lb_modules = [], []
     for m in sd.get("leaderboard", []):
         a = copy.deepcopy(self.adversary)

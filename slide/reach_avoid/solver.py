@@ -30,17 +30,17 @@ from typing import Callable
 
 import torch
 from torch import Tensor
-from torch.nn import functional as F
 from tqdm import tqdm
 
 from ..io import atomic_torch_save
-from . import benchmark, checkpoint, collection, leaderboard, targets
+from . import benchmark, checkpoint, collection, leaderboard, targets, update
 from .buffer import ReplayBuffer
 from .checkpoint import CheckpointError
 from .config import SolverConfig, gamma_at
 from .game import ReachAvoidGame
 from .jsonl import append_jsonl
-from .networks import SquashedGaussianActor, TwinCritic
+from .networks import SquashedGaussianActor
+from .stacked import StackedTwinCritic
 from .queries import PolicyQueries
 from .targets import reach_avoid_target, shape_margin
 
@@ -48,23 +48,13 @@ __all__ = ["SolverConfig", "ReachAvoidSolver", "ReplayBuffer", "CheckpointError"
            "shape_margin", "gamma_at", "append_jsonl", "benchmark_update_speed"]
 
 
-class _Frozen:
-    """Context manager: no gradients into these parameters."""
-
-    def __init__(self, params: list[Tensor]) -> None:
-        self.params = params
-
-    def __enter__(self) -> None:
-        for p in self.params:
-            p.requires_grad_(False)
-
-    def __exit__(self, *exc: object) -> None:
-        for p in self.params:
-            p.requires_grad_(True)
-
-
 class ReachAvoidSolver(PolicyQueries):
     """Train and query a reach-avoid actor-critic on any ``ReachAvoidGame``."""
+
+    # the twin critic's layout (reference.ReferenceSolver: networks.TwinCritic) and the Adam kernel
+    # options of every optimiser (multi-tensor kernels: the same arithmetic, fewer launches)
+    critic_class: type = StackedTwinCritic
+    adam_options: dict = {"foreach": True}
 
     def __init__(self, game: ReachAvoidGame | None, config: SolverConfig | None = None,
                  *, _dims: dict | None = None) -> None:
@@ -94,7 +84,7 @@ class ReachAvoidSolver(PolicyQueries):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             net = dict(hidden=cfg.hidden, depth=cfg.depth, activation=cfg.activation)
-            self.critic = TwinCritic(self.obs_dim, self.robot_dim, self.adv_dim, **net).to(dev)
+            self.critic = self.critic_class(self.obs_dim, self.robot_dim, self.adv_dim, **net).to(dev)
             self.robot = SquashedGaussianActor(self.obs_dim, self.robot_dim, **net).to(dev)
             self.adversary = SquashedGaussianActor(self.obs_dim, self.adv_dim, **net).to(dev)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -105,12 +95,13 @@ class ReachAvoidSolver(PolicyQueries):
             "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
             "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
         }
+        adam = self.adam_options
         self.opt = {
-            "critic": torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic),
-            "robot": torch.optim.Adam(self.robot.parameters(), lr=cfg.lr_actor),
-            "adversary": torch.optim.Adam(self.adversary.parameters(), lr=cfg.lr_actor),
-            "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha),
-            "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha),
+            "critic": torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, **adam),
+            "robot": torch.optim.Adam(self.robot.parameters(), lr=cfg.lr_actor, **adam),
+            "adversary": torch.optim.Adam(self.adversary.parameters(), lr=cfg.lr_actor, **adam),
+            "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha, **adam),
+            "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha, **adam),
         }
         self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
         self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
@@ -185,66 +176,9 @@ class ReachAvoidSolver(PolicyQueries):
         opt.step()
 
     def _update(self, phase: str) -> None:
-        """One gradient step: critic always; the phase's actor (and temperature) every actor_every."""
-        c = self.cfg
-        idx = self.buffer.sample_index(c.batch_size, self.rng)
-        b = self.buffer.take(idx)
-        gamma = gamma_at(c, self.grad_steps)
-        with torch.no_grad():
-            chains = self._chains(idx, b["mean_row"]) if c.mean_rows_n_step > 1 else None
-            nxt = b  # where the target bootstraps: the next state, or the end of each row's chain
-            if chains is not None:
-                rows, length = chains
-                last = rows.gather(1, (length - 1)[:, None]).squeeze(1)
-                nxt = self.buffer.take(last, ("next_obs", "next_low", "next_high"))
-            if c.deterministic_robot_target:
-                a_r2 = self.robot.deterministic(nxt["next_obs"])
-            else:
-                a_r2, _ = self.robot.sample(nxt["next_obs"], self.rng)
-            if phase == "robot":  # the behaviour adversary of phase 1 is uniform in its box
-                a_a2_unit = self._uniform(c.batch_size, self.adv_dim)
-            else:
-                a_a2_unit, _ = self.adversary.sample(nxt["next_obs"], self.rng)
-            _, a_a2 = self._adv_to_full(a_a2_unit, nxt["next_low"], nxt["next_high"])
-            q1t, q2t = self.critic_target(nxt["next_obs"], a_r2, a_a2)
-            q_next = 0.5 * (q1t + q2t) + 0.5 * c.target_twin_weight * (q1t - q2t).abs()
-            if chains is None:
-                y = self._backup(b["l"], b["g"], q_next, b["terminal"], gamma)
-            else:
-                y = self._chain_backup(*chains, q_next, gamma)
-        q1, q2 = self.critic(b["obs"], b["a_r"], b["a_a"])
-        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-        self._step_opt("critic", critic_loss, self._params["critic"])
-        ch = self._chunk
-        ch["critic_loss"] += float(critic_loss.detach())
-        ch["q_mean"] += float(q1.detach().mean())
-        ch["n_critic"] += 1
-
-        if self.grad_steps % c.actor_every == 0:
-            target_h = c.target_entropy_per_dim
-            if phase in ("robot", "alt_robot"):
-                a_r, logp = self.robot.sample(b["obs"], self.rng)
-                with _Frozen(self._params["critic"]):
-                    q1, q2 = self.critic(b["obs"], a_r, b["a_a"])
-                    loss = (torch.maximum(q1, q2) + self._alpha("robot") * logp).mean()
-                    self._step_opt("robot", loss, self._params["robot"])
-                self._update_alpha("robot", logp.detach(), target_h * self.robot_dim)
-                ch["robot_loss"] += float(loss.detach())
-                ch["n_robot"] += 1
-            else:
-                a_unit, logp = self.adversary.sample(b["obs"], self.rng)
-                _, a_a = self._adv_to_full(a_unit, b["low"], b["high"])
-                with _Frozen(self._params["critic"]):
-                    q1, q2 = self.critic(b["obs"], b["a_r"], a_a)
-                    loss = (-torch.minimum(q1, q2) + self._alpha("adversary") * logp).mean()
-                    self._step_opt("adversary", loss, self._params["adversary"])
-                self._update_alpha("adversary", logp.detach(), target_h * self.adv_dim)
-                ch["adversary_loss"] += float(loss.detach())
-                ch["n_adversary"] += 1
-
-        with torch.no_grad():
-            torch._foreach_lerp_(self._params["critic_target"], self._params["critic"], c.tau)
-        self.grad_steps += 1
+        """One gradient step: critic always; the phase's actor (and temperature) every actor_every
+        (update.fast_update; reference.reference_update is the pre-issue-28 code it matches)."""
+        update.fast_update(self, phase)
 
     def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
         return targets.backup(self.cfg, l, g, q_next, terminal, gamma)
