@@ -180,7 +180,8 @@ class HalfPlaneQP:
         broken = (active & ~(np.isfinite(h) & np.isfinite(g).all(-1))).any(1)  # the index overflowed
         gf, hf = np.where(np.isfinite(g), g, 0.0), np.where(np.isfinite(h), h, 0.0)
         in_box = np.all((nominal >= low) & (nominal <= high), axis=1)
-        meets = np.all(~active | (np.einsum("bpm,bm->bp", gf, nominal) <= hf), axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            meets = np.all(~active | (np.einsum("bpm,bm->bp", gf, nominal) <= hf), axis=1)
         action = clip_to_box(nominal, low, high)
         status = np.where(in_box, STATUS_PASSTHROUGH, STATUS_CLIPPED).astype(object)
         fallback = np.zeros(bsz, bool)
@@ -190,10 +191,12 @@ class HalfPlaneQP:
         failed = broken.copy()
         if need.any():
             idx = np.flatnonzero(need)  # only the items that need the QP (typically a few percent)
-            gn, hn, usable, blocked = normalize_rows(gf[idx], hf[idx], active[idx], low, high)
-            feasible = self._feasible(gn, hn, usable, blocked)
+            with np.errstate(over="ignore", invalid="ignore"):
+                gn, hn, usable, blocked = normalize_rows(gf[idx], hf[idx], active[idx], low, high)
+                feasible = self._feasible(gn, hn, usable, blocked)
             solve = self._solve_exact if self.settings.solver == "exact" else self._solve_osqp
-            u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
+            with np.errstate(over="ignore", invalid="ignore"):  # rows of ~1e300 (index overflow) may: then not done
+                u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
             u, it = np.full((bsz, 2), np.nan), np.zeros(bsz, int)
             done, relaxed = np.zeros(bsz, bool), np.zeros(bsz, bool)
             u[idx], it[idx], done[idx], relaxed[idx] = u_i, it_i, done_i, relaxed_i
@@ -232,7 +235,7 @@ class HalfPlaneQP:
     def _solve_exact(self, idx, bsz, feasible, gn, hn, usable, u_nom):
         """Items `idx` of a batch of `bsz` (arrays already restricted to them): the hard QP where
         feasible, the lexicographic relaxation elsewhere, both exact. Returns u, iterations (zeros),
-        done (all) and relaxed."""
+        done (where u is finite: rows of ~1e300 can overflow) and relaxed."""
         tol = self.settings.feasibility_tol
         u = np.full((idx.size, 2), np.nan)
         hard = np.flatnonzero(feasible)
@@ -246,7 +249,7 @@ class HalfPlaneQP:
         if soft.size:
             u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low,
                                        self.high, tol)[0]
-        return u, np.zeros(idx.size, int), np.ones(idx.size, bool), relaxed
+        return u, np.zeros(idx.size, int), np.all(np.isfinite(u), axis=1), relaxed  # non-finite: emergency
 
     def _solve_osqp(self, idx, bsz, feasible, gn, hn, usable, u_nom):
         """OSQP on the hard QPs (problem slots by batch position, for warm starts); the relaxation of

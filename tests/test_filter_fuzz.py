@@ -185,3 +185,16 @@ def test_toy_filters_non_finite_input_is_a_clear_value_error(make):
         f.filter(np.array([[0.0, np.nan, 0.0]]), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="nominal action contains NaN or inf"):
         f.filter(np.zeros((1, 3)), np.array([[np.inf, 0.0]]))
+
+
+def test_ssa_overflowing_index_fails_over_and_says_so():
+    """Joint speeds of 1e200 overflow φ̇ (inf/NaN rows): the emergency action, reported, in the box."""
+    x = POOL[:3].copy()
+    x[:, [2, 3, 6, 7]] = [1e200, -1e200, 1e200, 1e150]
+    action, rep = SSA_FILTERS["exact"].filter(x, np.full((3, 2), 5.0))
+    check(action, rep, np.full((3, 2), 5.0), LOW, HIGH)
+    with np.errstate(all="ignore"):
+        _, g, h, active = SSA_FILTERS["exact"].constraints(x)
+    broken = (active & ~(np.isfinite(h) & np.isfinite(g).all(-1))).any(1)
+    assert broken.any() and (rep.solver_status[broken] == STATUS_FAILED).all() and rep.intervened[broken].all()
+    assert rep.fallback_used[broken].all()
