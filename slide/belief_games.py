@@ -87,12 +87,12 @@ class BeliefGame(ArmGame):
 
     def _fresh(self, x: Tensor) -> Tensor:
         """History for arms that have been still: the current positions repeated (as in the data)."""
-        r, h = self.scene.end_effectors(x)
+        r, h = self.end_effectors(x)
         return self._with_history(x, r[:, None].repeat(1, self.hist, 1), h[:, None].repeat(1, self.hist, 1))
 
     def _push(self, state: Tensor, x_next: Tensor) -> Tensor:
         _, rh, hh = self._split(state)
-        r, h = self.scene.end_effectors(x_next)
+        r, h = self.end_effectors(x_next)
         return self._with_history(x_next, torch.cat([rh[:, 1:], r[:, None]], 1), torch.cat([hh[:, 1:], h[:, None]], 1))
 
     # --- game protocol ---

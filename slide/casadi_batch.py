@@ -17,7 +17,10 @@ import casadi as ca
 import numpy as np
 import torch
 
-JIT_OPTIONS = {"flags": ["-O2"], "verbose": False}  # CasADi's shell compiler (gcc by default)
+# CasADi's shell compiler (gcc by default): this machine's instruction set, no fused multiply-adds
+# (contraction would change the numbers at rounding; without it they are those of plain -O2,
+# measured bitwise on the nominal plan, which runs about 15% faster)
+JIT_OPTIONS = {"flags": ["-O2", "-march=native", "-ffp-contract=off"], "verbose": False}
 
 
 @functools.lru_cache(maxsize=None)
