@@ -28,6 +28,8 @@ def verify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="all", help="robust-ra | marginal-ra | slide | all (every policy)")
     scene_arg(p)
     p.add_argument("--policy-dir", default=None, help="checkpoint folder (one --method only; default: the shipped one)")
+    p.add_argument("--predictors", default=None,
+                   help="rebuild the belief games' predictors from this folder (e.g. calibrated checkpoints)")
     p.add_argument("--starts", type=positive_int, default=500, help="start states sampled")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the start states and of the humans' noise")
     p.add_argument("--out", default="paper_results/verify", help="folder for verify.md, verify.json and the maps")
@@ -43,12 +45,14 @@ def verify_run(a: argparse.Namespace) -> None:
     from .verify import run_verify
 
     methods = list(POLICY_METHODS) if a.method == "all" else [check_method(a.method)]
+    if a.predictors is not None:
+        methods = [m for m in methods if m != "robust-ra"] if a.method == "all" else methods
     if a.policy_dir is not None and len(methods) > 1:
         raise ValueError("--policy-dir needs one --method (it names one checkpoint folder)")
     torch.set_num_threads(1)
     scene = Scene(scene_config(a.scene))
     run_verify(methods, scene, a.scene, Path(a.out), _command(f"slide verify --method {a.method}"),
-               a.policy_dir, a.starts, a.seed)
+               a.policy_dir, a.starts, a.seed, predictor_dir=a.predictors)
 
 
 # --- slide calibrate-bound -------------------------------------------------------------------------

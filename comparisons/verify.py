@@ -29,7 +29,7 @@ from scipy.stats import beta
 from slide.deploy import policy_controller
 from slide.humans import HUMAN_KINDS
 from slide.io import atomic_write_text, git_commit
-from slide.policy_io import check_method, load_policy
+from slide.policy_io import check_method, load_policy, make_game
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop
@@ -126,12 +126,21 @@ class Verification:
 
 
 def verify_policy(method: str, scene: Scene, scene_name: str, policy_dir=None, starts: int = 500,
-                  seed: int = 0, progress: bool | None = False) -> Verification:
-    """Sample `starts` start states at `seed`, certify them, roll out against every opponent."""
+                  seed: int = 0, progress: bool | None = False, predictor_dir=None) -> Verification:
+    """Sample `starts` start states at `seed`, certify them, roll out against every opponent.
+    `predictor_dir` rebuilds a belief game's predictor from that folder (e.g. calibrated
+    checkpoints from `slide calibrate-bound --write-alpha`): its bound is then the adversary's box
+    in V(x0) and in the adversary rollout (the humans' rollouts are unchanged: the policy reads
+    only the belief, which does not depend on the bound's width)."""
     check_method(method)
     if not isinstance(starts, (int, np.integer)) or starts < 1:
         raise ValueError(f"starts must be a positive integer, got {starts!r}")
     solver, game = load_policy(method, policy_dir, scene.config)
+    if predictor_dir is not None:
+        if method == "robust-ra":
+            raise ValueError("--predictors applies to the belief games (marginal-ra, slide), not robust-ra")
+        game = make_game(method, scene_config=scene.config, predictor_dir=predictor_dir,
+                         failure_buffer=game.failure_buffer)
     trials = Trials.sample(scene, int(starts), seed)
     values = start_values(solver, game, trials.states).double().numpy()
     outcomes = {"learned adversary": adversary_rollout(solver, game, trials.states, scene.config.steps)}
@@ -160,6 +169,9 @@ def markdown(records: list[dict], command: str, commit: str) -> str:
             head = (f"{rec['method']} | {100 * rec['certified_share']:.1f}% ({rec['certified']}/{rec['starts']})"
                     if i == 0 else " | ")
             lines.append(f"| {head} | {name} | {_fmt(r['certified'])} | {_fmt(r['uncertified'])} |")
+    dirs = sorted({r["predictors"] for r in records if r.get("predictors")})
+    if dirs:
+        lines += ["", f"The belief games' predictors (their bound is the adversary's box) come from `{', '.join(dirs)}`."]
     lines += ["", "Collisions among certified starts: " + "; ".join(
         f"{rec['method']} " + ", ".join(f"{n} {r['certified']['collisions']}" for n, r in rec["opponents"].items())
         for rec in records) + ".", "", f"Produced by `{command}` at commit `{commit}`.", ""]
@@ -205,7 +217,7 @@ def plot_failures(v: Verification, scene: Scene, path: Path) -> None:
 
 
 def run_verify(methods: list[str], scene: Scene, scene_name: str, out_dir: Path, command: str,
-               policy_dir=None, starts: int = 500, seed: int = 0) -> list[dict]:
+               policy_dir=None, starts: int = 500, seed: int = 0, predictor_dir=None) -> list[dict]:
     """Verify each policy; write verify.json, verify.md and one failure map per policy into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -213,8 +225,9 @@ def run_verify(methods: list[str], scene: Scene, scene_name: str, out_dir: Path,
     records = []
     for m in methods:
         t = time.perf_counter()
-        v = verify_policy(m, scene, scene_name, policy_dir, starts, seed)
-        rec = v.record() | {"wall_time_s": round(time.perf_counter() - t, 1)}
+        v = verify_policy(m, scene, scene_name, policy_dir, starts, seed, predictor_dir=predictor_dir)
+        rec = v.record() | {"wall_time_s": round(time.perf_counter() - t, 1),
+                            "predictors": None if predictor_dir is None else str(predictor_dir)}
         records.append(rec)
         plot_failures(v, scene, out_dir / f"certified_starts_{m}.png")
         print(f"verify {m}: certified {rec['certified']}/{starts} in {rec['wall_time_s']:.0f} s", flush=True)

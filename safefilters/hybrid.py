@@ -11,7 +11,9 @@ torque bound, or a negative log-likelihood above a threshold) — and decides pe
   `window` observed steps;
 - return to the prediction-informed mode after `exit_after` consecutive clean observed steps;
 - a step with no observation (e.g. the first step, where there is no previous state) changes
-  nothing; a non-finite excess counts as a violation (the hypothesis cannot be checked).
+  nothing; a non-finite excess counts as a violation (the hypothesis cannot be checked);
+- a fresh episode starts in the prediction-informed mode, or (`start_robust`) in the robust one,
+  leaving it after `exit_after` clean observed steps.
 
 `HybridSwitch` is a controller (state batch (B, n) -> action batch (B, m)) built on it: it calls
 both controllers every step (learned controllers that track their own state must see every step),
@@ -48,6 +50,9 @@ class SwitchConfig:
     window: int = 3  # length of the sliding window in which violations are counted
     enter_after: int = 1  # violations within the window that hand control to the robust controller
     exit_after: int = 10  # consecutive clean steps in robust mode that hand control back
+    # the mode of a fresh episode: False trusts the hypothesis until evidence speaks against it; True
+    # starts robust and hands over only after exit_after clean observed steps (evidence for it)
+    start_robust: bool = False
 
     def __post_init__(self):
         t = self.tolerance
@@ -57,6 +62,8 @@ class SwitchConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"SwitchConfig.{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.start_robust, (bool, np.bool_)):
+            raise ValueError(f"SwitchConfig.start_robust must be True or False, got {self.start_robust!r}")
         if self.enter_after > self.window:
             raise ValueError(f"SwitchConfig.enter_after ({self.enter_after}) must be <= window ({self.window})")
 
@@ -72,7 +79,7 @@ class HypothesisMonitor:
     def reset(self, batch: int) -> None:
         self._ring = np.zeros((batch, self.config.window), dtype=bool)
         self._pos = np.zeros(batch, dtype=int)  # next ring slot per item (items observe at different steps)
-        self.robust = np.zeros(batch, dtype=bool)
+        self.robust = np.full(batch, bool(self.config.start_robust))
         self.clean = np.zeros(batch, dtype=int)
 
     @property

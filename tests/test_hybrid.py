@@ -87,3 +87,11 @@ def test_slide_hybrid_method_runs_in_the_closed_loop(scene):
     assert all(set(r.extras["acting"]) <= {"primary", "robust"} for r in reports)
     assert not reports[0].extras["observed"].any()  # nothing to compare on the first step
     assert reports[1].extras["observed"].all()
+
+
+def test_start_robust_hands_over_only_after_clean_evidence():
+    m = HypothesisMonitor(SwitchConfig(tolerance=0.0, window=2, enter_after=1, exit_after=2, start_robust=True))
+    m.reset(1)
+    seq = [(0.0, False), (0.0, True), (1.0, True), (0.0, True), (0.0, True)]  # (excess, observed)
+    got = [bool(m.update(np.array([e]), np.array([o]))[0][0]) for e, o in seq]
+    assert got == [True, True, True, True, False]

@@ -60,6 +60,8 @@ def test_commands_refuse_bad_arguments(capsys):
 
     assert main(["verify", "--method", "nope"]) == 2
     assert "unknown policy method" in capsys.readouterr().err
+    assert main(["verify", "--method", "robust-ra", "--predictors", "somewhere"]) == 2
+    assert "belief games" in capsys.readouterr().err
     assert main(["calibrate-bound", "--alphas", "0.1,1.5"]) == 2
     assert "alpha" in capsys.readouterr().err
     assert main(["calibrate-bound", "--seed", "1"]) == 2
