@@ -299,13 +299,13 @@ def execute(task: dict, session: str = "") -> dict:
     argv = task["argv"]
     if task["kind"] == "train" and Path(task["checkpoint"]).is_file():
         argv = task["resume_argv"]
+    command = _command(argv) if argv else task["command"]  # a training run's own: fresh or --resume
     if not is_done(task):
         log = task_file(out, task["id"], ".log")
         with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-            print(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {task.get('command') or _command(argv)}", flush=True)
+            print(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')} {command}", flush=True)
             if task["kind"] == "eval":
                 _evaluate(task["params"])
             else:
                 _run_command(argv)
-    return {"wall_time_s": round(time.time() - t0, 1), "commit": git_commit(), "host": info["host"],
-            "command": task.get("command") or _command(argv)}
+    return {"wall_time_s": round(time.time() - t0, 1), "commit": git_commit(), "host": info["host"], "command": command}

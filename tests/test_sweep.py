@@ -270,7 +270,8 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < 8
     killed = []
-    watcher = threading.Thread(target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), killed), daemon=True)
+    watcher = threading.Thread(target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), run, killed),
+                               daemon=True)
     watcher.start()
     cwd = os.getcwd()
     os.chdir(ROOT)
@@ -289,9 +290,9 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
 
 
-def _kill_a_worker_after_its_checkpoint(out: Path, since: float, killed: list) -> None:
-    """SIGKILL the Ray worker of the first training task of this session that has written a checkpoint
-    but not its export (the pid comes from the task's started marker)."""
+def _kill_a_worker_after_its_checkpoint(out: Path, since: float, skip: str, killed: list) -> None:
+    """SIGKILL the Ray worker of the first training task (other than `skip`) of this session that has
+    written a checkpoint but not its export (the pid comes from the task's started marker)."""
     deadline = time.time() + 60
     while time.time() < deadline and not killed:
         for marker in (out / "tasks").glob("train__*.started.json"):
@@ -301,7 +302,7 @@ def _kill_a_worker_after_its_checkpoint(out: Path, since: float, killed: list) -
                 continue
             run = out / "runs" / "fast-robot" / marker.name.split("__")[-1].removesuffix(".started.json")
             ckpt = run / "run" / "checkpoint.pt"
-            if info["started"] > since and ckpt.is_file() and ckpt.stat().st_mtime > info["started"] \
+            if run.name != skip and info["started"] > since and ckpt.is_file() and ckpt.stat().st_mtime > info["started"] \
                     and not (run / "export" / "meta.json").exists():
                 os.kill(info["pid"], signal.SIGKILL)
                 killed.append(f"train/fast-robot/{run.name}")
