@@ -91,7 +91,7 @@ class _Recording(Filtered):
         action = super().__call__(state)
         r = self.last_report
         status = r.solver_status
-        self.qp_items.append(status != "passthrough")
+        self.qp_items.append(~np.isin(status, ["passthrough", "clipped"]))  # a bare box clip needs no QP
         self.relaxed.append(status == "relaxed")
         self.failed.append(status == "failed")
         # a finished trial's state is frozen; it is "running" until the evaluator stops stepping it
