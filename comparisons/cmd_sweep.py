@@ -49,6 +49,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
                         "scene; for another scene they are trained once, as tasks)")
     p.add_argument("--retrain-predictors", action="store_true", help="train data and predictors even where shipped")
     p.add_argument("--data-trajectories", type=positive_int, default=3000, help="with predictors to train")
+    p.add_argument("--predictor-epochs", type=positive_int, default=30, help="with predictors to train")
     p.add_argument("--out", required=True, help="the sweep folder, e.g. runs/sweeps/NAME")
     p.add_argument("--address", default=None, help="auto | HOST:PORT: join that Ray cluster (default: start "
                    "a local Ray with this machine's cores); the folder must be on storage every node shares")
@@ -69,7 +70,7 @@ def request_from_args(a: argparse.Namespace) -> Request:
                    scenes=parse_list(a.scene, tuple(SCENES), "--scene"), preset=a.preset,
                    settings=presets.parse_settings(a.settings), eval_seeds=parse_seeds(a.eval_seeds, "--eval-seeds"),
                    trials=a.trials, human=a.human, predictors=a.predictors, retrain_predictors=a.retrain_predictors,
-                   data_trajectories=a.data_trajectories, device=a.device)
+                   data_trajectories=a.data_trajectories, predictor_epochs=a.predictor_epochs, device=a.device)
 
 
 def sweep_run(a: argparse.Namespace) -> None:
@@ -184,9 +185,10 @@ def _line(p: dict, elapsed: float) -> str:
 
 
 def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, cpus: int = 1, max_retries: int = 3,
-              command: str | None = None, progress_every: float = 30.0, log=print) -> dict:
+              command: str | None = None, progress_every: float = 30.0, log=print, backend=None) -> dict:
     """Run (or finish) the sweep of `req` in `out`, write its report, and return the manifest. Raises
-    ValueError naming the failed tasks (and their logs) if any failed; the rest still completes."""
+    ValueError naming the failed tasks (and their logs) if any failed; the rest still completes.
+    `backend` replaces the RayBackend (anything with its methods; the tests use a synchronous one)."""
     from .sweep import MANIFEST, is_done, open_manifest, plan, write_manifest
 
     out = Path(out)
@@ -202,7 +204,8 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
             if "config" in t:
                 r["config"] = t["config"]
         session, t0 = uuid.uuid4().hex, time.time()
-        backend = RayBackend(address, max_retries) if any(runs[t["id"]]["status"] != "done" for t in tasks) else None
+        if backend is None and any(runs[t["id"]]["status"] != "done" for t in tasks):
+            backend = RayBackend(address, max_retries)
         capacity = backend.capacity() if backend else 1.0
         man["sessions"].append(sess := {"id": session, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                         "address": address or "local", "cpus": capacity})
@@ -237,8 +240,9 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
                     write_manifest(out, man)
                     log(_line(man["progress"], now - t0))
                     last_print = now
-                if not pending:
-                    break
+                if not pending and not any(runs[t["id"]]["status"] == "queued" and all(
+                        runs[n]["status"] in ("done", "failed") for n in t["needs"]) for t in tasks):
+                    break  # nothing running and nothing left that could start
         finally:
             if backend:
                 backend.close()

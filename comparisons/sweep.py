@@ -86,6 +86,7 @@ class Request:
     predictors: str | None = None  # a trained predictors folder (one scene only)
     retrain_predictors: bool = False
     data_trajectories: int = 3000
+    predictor_epochs: int = 30  # slide.train_predictor.TrainConfig's default
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -93,9 +94,9 @@ class Request:
         parse_list(",".join(self.scenes), tuple(SCENES), "--scene")
         if not self.seeds or not self.eval_seeds or min(self.seeds + self.eval_seeds) < 0:
             raise ValueError("--seeds and --eval-seeds need at least one non-negative seed each")
-        if self.trials <= 0 or self.data_trajectories <= 0:
-            raise ValueError(f"--trials and --data-trajectories must be positive, got {self.trials}, "
-                             f"{self.data_trajectories}")
+        if min(self.trials, self.data_trajectories, self.predictor_epochs) <= 0:
+            raise ValueError(f"--trials, --data-trajectories and --predictor-epochs must be positive, got "
+                             f"{self.trials}, {self.data_trajectories}, {self.predictor_epochs}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"--device {self.device!r}: choose cpu or cuda")
         if "seed" in self.settings or "device" in self.settings:
@@ -128,6 +129,8 @@ class Request:
         parts += ["--retrain-predictors"] if self.retrain_predictors else []
         if self.data_trajectories != d.data_trajectories:
             parts += ["--data-trajectories", str(self.data_trajectories)]
+        if self.predictor_epochs != d.predictor_epochs:
+            parts += ["--predictor-epochs", str(self.predictor_epochs)]
         parts += ["--device", self.device] if self.device != d.device else []
         return _command([*parts, "--out", str(out)])
 
@@ -178,7 +181,8 @@ def plan(req: Request, out: str | os.PathLike, cpus: int = 1) -> list[dict]:
                 tasks.append(base | {"id": pred_tasks[k], "kind": "predictor", "needs": [f"data/{scene}"],
                                      "outputs": [str(folder / f"{k}.pt"), str(folder / f"{k}.meta.json")],
                                      "argv": _cli("train-predictor", "--kind", k, "--data", data, "--out",
-                                                  folder / f"{k}.pt", "--scene", scene, "--threads", cpus)})
+                                                  folder / f"{k}.pt", "--scene", scene, "--epochs", req.predictor_epochs,
+                                                  "--threads", cpus)})
         for method in req.methods:
             for seed in req.seeds:
                 folder = run_folder(out, scene, method, seed)

@@ -192,7 +192,7 @@ def figure(report: dict, path: Path) -> None:
                 ys = np.array([r[k] for r in v["per_seed"].values()], dtype=float) * scale
                 ax.plot(np.full(ys.size, i) + np.linspace(-0.12, 0.12, max(ys.size, 1))[:ys.size], ys, "o",
                         color="0.6", ms=4)
-                p = v["pooled"][k]
+                p = {q: math.nan if x is None else x for q, x in v["pooled"][k].items()}  # the JSON's null
                 if math.isfinite(p["mean"]):
                     ax.errorbar(i, p["mean"] * scale, yerr=[[(p["mean"] - p["lo"]) * scale], [(p["hi"] - p["mean"]) * scale]],
                                 fmt="s", color="k", capsize=4)

@@ -108,6 +108,58 @@ def test_progress_estimates_the_time_left_from_finished_runs_of_the_same_kind(tm
     assert p["eta_s"] == pytest.approx((60.0 + 100.0) / 2)
 
 
+class InlineBackend:
+    """RayBackend's interface, run at once in this process: a task 'runs' by writing fake outputs
+    (eval records of 4 trials); a task named in `fail` raises."""
+
+    def __init__(self, fail=()):
+        self.fail, self.order = set(fail), []
+
+    def capacity(self):
+        return 2.0
+
+    def submit(self, task, session):
+        self.order.append(task["id"])
+        if task["id"] not in self.fail:
+            for f in task["outputs"]:
+                Path(f).parent.mkdir(parents=True, exist_ok=True)
+                Path(f).write_text(json.dumps({"eval_seed": 1, "dt": 0.1, "collision": [0, 0, 1, 0],
+                                               "completion": [1, 1, 0, 0], "end_step": [20, 30, 5, 150]}))
+        return task["id"]
+
+    def wait(self, handles, timeout):
+        return handles[:1]
+
+    def result(self, handle):
+        if handle in self.fail:
+            raise ValueError(f"{handle} broke\nsecond line")
+        return {"wall_time_s": 1.0, "commit": "abc", "command": "fake", "host": "here"}
+
+    def close(self):
+        pass
+
+
+def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_it(tmp_path):
+    from comparisons.cmd_sweep import run_sweep
+
+    req = Request(("robust-ra", "slide"), (0,), scenes=("viscous",), preset="quick", trials=4, eval_seeds=(1,))
+    b = InlineBackend()
+    run_sweep(req, tmp_path / "a", backend=b, log=lambda s: None)  # each task finishes alone, then the next starts
+    assert b.order[:2] == ["data/viscous", "train/viscous/robust-ra-s0"] and len(b.order) == 6
+    assert (tmp_path / "a" / "report.json").is_file()
+    b = InlineBackend(fail={"predictor/viscous/cbp"})
+    with pytest.raises(ValueError, match=r"3 task\(s\) failed: predictor/viscous/cbp, train/viscous/slide-s0, "
+                                         r"eval/viscous/slide-s0 \(see "):
+        run_sweep(req, tmp_path / "b", backend=b, log=lambda s: None)
+    runs = json.loads((tmp_path / "b" / "manifest.json").read_text())["runs"]
+    assert runs["predictor/viscous/cbp"]["error"] == "ValueError: predictor/viscous/cbp broke"
+    assert runs["train/viscous/slide-s0"]["error"] == "needs predictor/viscous/cbp, which failed"
+    assert runs["eval/viscous/robust-ra-s0"]["status"] == "done"
+    b = InlineBackend()  # the same command again retries what failed and skips what is done
+    run_sweep(req, tmp_path / "b", backend=b, log=lambda s: None)
+    assert b.order == ["predictor/viscous/cbp", "train/viscous/slide-s0", "eval/viscous/slide-s0"]
+
+
 # --- the report's numbers ---
 def test_bootstrap_interval_is_scipys_percentile_bootstrap():
     from scipy.stats import bootstrap
