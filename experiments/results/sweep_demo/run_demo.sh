@@ -2,7 +2,7 @@
 # What produced this folder (issue 30): the sequential baseline, then the same runs as one sweep.
 # Wall times went to /tmp/demo/times.txt; the sweep folder was runs/sweeps/demo (copied here without .pt files).
 set -u
-cd /work/main
+cd "$(dirname "$0")/../../.."  # the repository root
 SETS=(--set pretrain_robot_steps=200 --set pretrain_adversary_steps=100 --set alternate_steps=200 --set adversary_block=100 --set robot_block=100 --set learning_starts=2000 --set gamma_anneal_steps=500 --set log_every=100 --set checkpoint_every=100)
 export OMP_NUM_THREADS=1
 rm -rf runs/sweep_demo_seq runs/sweeps/demo
