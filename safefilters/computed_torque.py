@@ -70,6 +70,8 @@ class CasadiComputedTorque:
     def __call__(self, x: np.ndarray, target: np.ndarray) -> np.ndarray:
         """x (B, 4), end-effector target (B, 2) -> torques (B, 2)."""
         n = x.shape[0]
+        if n == 0:  # CasADi cannot map over nothing
+            return np.zeros((0, 2))
         f = self._mapped.get(n)
         if f is None:
             f = self._mapped[n] = self.function.map(n, "serial")

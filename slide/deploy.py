@@ -55,7 +55,8 @@ class GameTracker:
         x = check_state(state)
         if self._state is not None and self._state.shape[0] != x.shape[0]:
             raise ValueError(f"batch changed from {self._state.shape[0]} to {x.shape[0]} rows; call reset() first")
-        self._state = self.game.track(self._state, x)
+        # an empty batch has nothing to track (the belief games' history cannot be shaped from no rows)
+        self._state = x if x.shape[0] == 0 else self.game.track(self._state, x)
         self._x, self._obs, self._box = x, None, None
         self.steps += 1
 
@@ -78,6 +79,8 @@ class GameTracker:
 
     def observation(self) -> torch.Tensor:
         """x_e's observation (B, obs_dim), float32, finite (see OBS_CLAMP)."""
+        if self._obs is None and self._require_updated().shape[0] == 0:
+            self._obs = torch.zeros(0, int(self.game.obs_dim))
         if self._obs is None:
             obs = self.game.observe(self._require_updated())
             self._obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
@@ -85,6 +88,9 @@ class GameTracker:
 
     def adversary_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The adversary's admissible box at x_e (the inferred bound for the belief games)."""
+        if self._box is None and self._require_updated().shape[0] == 0:
+            lo, hi = self.game.adversary_full_box()
+            self._box = lo.expand(0, -1), hi.expand(0, -1)
         if self._box is None:
             self._box = self.game.adversary_box(self._require_updated())
         return self._box
