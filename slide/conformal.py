@@ -73,8 +73,10 @@ def conformity_scores(logits: Tensor, mean: Tensor, std: Tensor, torques: Tensor
 @torch.no_grad()
 def bisection_scores(model: BehaviorPredictor, features: Tensor, torques: Tensor, low: Tensor, high: Tensor,
                      epsilon: float, z_max: float = 64.0, iters: int = 40) -> Tensor:
-    """The same scores by vectorised bisection on `model.bound` (the deployed code path): the
-    smallest z in [0, z_max] whose bound contains all torques (z_max where none does)."""
+    """The same scores by bisection on `model.bound` (the deployed code path, which takes one z
+    per call, so each step calls it once per distinct z): the smallest z in [0, z_max] whose bound
+    contains all torques, to 1e-5 N·m (z_max where none does). An independent check of
+    `conformity_scores` for tests; slow for many points."""
     lo_z = torch.zeros(features.shape[0], dtype=torch.float64)
     hi_z = torch.full_like(lo_z, z_max)
     y_lo, y_hi = torques.amin(1), torques.amax(1)
