@@ -44,8 +44,15 @@ def test_chain_feeds_each_output_to_the_next_and_merges_reports():
 
 
 def test_protocols_are_structural():
-    assert isinstance(lambda s: s, Controller)
-    assert isinstance(ActuatorBoxFilter([-1.0], [1.0]), SafetyFilter)
+    """Anything with the right method is a filter (no base class needed), and nothing without it is."""
+
+    class NotAFilter:
+        def __call__(self, state):
+            return state
+
+    assert isinstance(ActuatorBoxFilter([-1.0], [1.0]), SafetyFilter) and isinstance(Shift(1.0), SafetyFilter)
+    assert not isinstance(NotAFilter(), SafetyFilter) and not isinstance(object(), Controller)
+    assert isinstance(NotAFilter(), Controller)
 
 
 def test_box_filter_passthrough_and_nonfinite():
