@@ -18,8 +18,19 @@ from .cli_args import positive_int, seed_int
 from .cmd_predictors import scene_arg
 
 
-def _command(argv_default: str) -> str:
-    return "slide " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if len(sys.argv) > 1 else argv_default
+def _command(name: str, a: argparse.Namespace, add_args) -> str:
+    """The command line that produced this run: sys.argv when run as `slide`, else (called as
+    `comparisons.cli.main([...])`, e.g. from a test) rebuilt from the parsed options."""
+    if Path(sys.argv[0]).name == "slide" and len(sys.argv) > 1 and sys.argv[1] == name:
+        return "slide " + " ".join(shlex.quote(x) for x in sys.argv[1:])
+    p = argparse.ArgumentParser()
+    add_args(p)
+    parts = [f"slide {name}"]
+    for act in p._actions:
+        v = getattr(a, act.dest, None)
+        if act.option_strings and v is not None and act.dest != "help":
+            parts.append(f"{act.option_strings[0]} {shlex.quote(str(v))}")
+    return " ".join(parts)
 
 
 # --- slide verify ----------------------------------------------------------------------------------
@@ -51,7 +62,7 @@ def verify_run(a: argparse.Namespace) -> None:
         raise ValueError("--policy-dir needs one --method (it names one checkpoint folder)")
     torch.set_num_threads(1)
     scene = Scene(scene_config(a.scene))
-    run_verify(methods, scene, a.scene, Path(a.out), _command(f"slide verify --method {a.method}"),
+    run_verify(methods, scene, a.scene, Path(a.out), _command("verify", a, verify_args),
                a.policy_dir, a.starts, a.seed, predictor_dir=a.predictors)
 
 
@@ -105,6 +116,8 @@ def calibrate_run(a: argparse.Namespace) -> None:
     if not 0.0 < a.delta < 1.0:
         raise ValueError(f"--delta must be in (0, 1), got {a.delta}")
     write_alpha = None if a.write_alpha is None else check_alpha(a.write_alpha)
+    if write_alpha is not None and not any(math.isclose(write_alpha, x) for x in alphas):
+        raise ValueError(f"--write-alpha {write_alpha:g} is not among --alphas {a.alphas}")
     if a.seed in (0, 1, 2) or any(a.seed + k in (0, 1, 2) for k in (10, 20, 30)):
         raise ValueError(f"--seed {a.seed} overlaps the training data's generator seeds (0, 1, 2); use e.g. 101")
     torch.set_num_threads(1)
@@ -112,7 +125,7 @@ def calibrate_run(a: argparse.Namespace) -> None:
     scene = Scene(scene_config(a.scene))
     folder = Path(a.predictors) if a.predictors else predictors_dir()
     low, high = scene.human_low.float(), scene.human_high.float()
-    command = _command("slide calibrate-bound")
+    command = _command("calibrate-bound", a, calibrate_args)
     cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed))
     tests = {h: generate_interactions(scene, DataConfig(trajectories=a.test_trajectories, seed=a.seed + 10 * (i + 1),
                                                         human_kind=h)) for i, h in enumerate(HUMAN_KINDS)}
@@ -142,8 +155,6 @@ def calibrate_run(a: argparse.Namespace) -> None:
                                 record={"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]})
         rec["predictors_results"][kind] = res
         print(f"calibrate-bound: {kind} done", flush=True)
-    if write_alpha is not None and not any(math.isclose(write_alpha, x) for x in alphas):
-        raise ValueError(f"--write-alpha {write_alpha:g} is not among --alphas {a.alphas}")
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

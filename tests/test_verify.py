@@ -52,7 +52,8 @@ def test_verify_command_end_to_end(tmp_path):
     for r in rec["opponents"].values():
         assert r["certified"]["n"] + r["uncertified"]["n"] == 6
     assert (tmp_path / "certified_starts_robust-ra.png").stat().st_size > 1000
-    assert "Clopper-Pearson" in (tmp_path / "verify.md").read_text()
+    md = (tmp_path / "verify.md").read_text()
+    assert "Clopper-Pearson" in md and "slide verify --method robust-ra" in md and "--starts 6" in md
 
 
 def test_commands_refuse_bad_arguments(capsys):
@@ -64,5 +65,7 @@ def test_commands_refuse_bad_arguments(capsys):
     assert "belief games" in capsys.readouterr().err
     assert main(["calibrate-bound", "--alphas", "0.1,1.5"]) == 2
     assert "alpha" in capsys.readouterr().err
+    assert main(["calibrate-bound", "--alphas", "0.1", "--write-alpha", "0.2"]) == 2
+    assert "not among --alphas" in capsys.readouterr().err
     assert main(["calibrate-bound", "--seed", "1"]) == 2
     assert "training data" in capsys.readouterr().err
