@@ -105,6 +105,7 @@ class RayBackend:
 
         self.ray, self.max_retries = ray, max_retries
         self.owned = not ray.is_initialized()
+        address = address or os.environ.get("RAY_ADDRESS")  # Ray's own way to name a cluster
         if self.owned:
             kw = {"include_dashboard": False, "log_to_driver": False}
             ray.init(address=address, **kw) if address else ray.init(num_cpus=os.cpu_count(), **kw)

@@ -58,7 +58,7 @@ def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def parse_list(text: str, allowed, flag: str) -> tuple[str, ...]:
+def parse_list(text: str, allowed: tuple[str, ...] | list[str], flag: str) -> tuple[str, ...]:
     """'a,b' -> ('a', 'b'), each one of `allowed`, none twice."""
     names = tuple(s.strip() for s in str(text).split(",") if s.strip())
     if not names:
@@ -115,6 +115,7 @@ class Request:
                 raise FileNotFoundError(f"--predictors {self.predictors} lacks {', '.join(f'{k}.pt' for k in missing)}")
 
     def to_dict(self) -> dict:
+        """The request as the manifest keeps it (JSON types; what a later run into the folder must match)."""
         d = asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()} | {"settings": dict(sorted(self.settings.items()))}
 
@@ -135,6 +136,7 @@ class Request:
         return _command([*parts, "--out", str(out)])
 
     def solver_config(self, seed: int):
+        """The SolverConfig of the run at training seed `seed` (preset, then --set, then seed and device)."""
         return presets.solver_config(self.preset, None, self.settings | {"seed": seed, "device": self.device})
 
 
@@ -152,6 +154,7 @@ def task_file(out: Path, task_id: str, suffix: str) -> Path:
 
 
 def run_folder(out: Path, scene: str, method: str, seed: int) -> Path:
+    """One training run's folder in a sweep: run/ (checkpoint, log), export/, eval-sE.json."""
     return out / "runs" / scene / f"{method}-s{seed}"
 
 
@@ -222,6 +225,7 @@ def _text(v) -> str:
 
 
 def is_done(task: dict) -> bool:
+    """A task is done when all its outputs exist (each is written atomically, the last one last)."""
     return all(Path(p).is_file() for p in task["outputs"])
 
 
@@ -245,6 +249,7 @@ def open_manifest(out: Path, req: Request) -> dict:
 
 
 def write_manifest(out: Path, man: dict) -> None:
+    """The manifest, atomically (a reader or a killed sweep never sees half of it)."""
     atomic_write_text(out / MANIFEST, json.dumps(man, indent=2, sort_keys=True) + "\n")
 
 

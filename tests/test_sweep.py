@@ -160,6 +160,18 @@ def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_
     assert b.order == ["predictor/viscous/cbp", "train/viscous/slide-s0", "eval/viscous/slide-s0"]
 
 
+def test_a_second_sweep_into_a_busy_folder_is_refused(tmp_path):
+    import fcntl
+
+    from comparisons.cmd_sweep import run_sweep
+
+    tmp_path.joinpath(".lock").touch()
+    with open(tmp_path / ".lock") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(ValueError, match="another `slide sweep` is running"):
+            run_sweep(Request(("robust-ra",), (0,), preset="quick"), tmp_path, backend=InlineBackend())
+
+
 # --- the report's numbers ---
 def test_bootstrap_interval_is_scipys_percentile_bootstrap():
     from scipy.stats import bootstrap
