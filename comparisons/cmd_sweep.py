@@ -107,6 +107,7 @@ class RayBackend:
         self.owned = not ray.is_initialized()
         address = address or os.environ.get("RAY_ADDRESS")  # Ray's own way to name a cluster
         if self.owned:
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a local Ray reports nothing unless asked to
             kw = {"include_dashboard": False, "log_to_driver": False}
             ray.init(address=address, **kw) if address else ray.init(num_cpus=os.cpu_count(), **kw)
         self.remote = ray.remote(execute)
