@@ -1,7 +1,6 @@
 """Split-conformal calibration of the control bound (slide.conformal), against known answers."""
 import math
 
-import numpy as np
 import pytest
 import torch
 from scipy.stats import norm
