@@ -86,16 +86,23 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 
 
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
-    from slide.reach_avoid.solver import benchmark_update_speed
+    """The solver's gradient step beside a textbook two-player SAC update and the pre-issue-28
+    update of the same networks and batch, timed in interleaved rounds of one process
+    (slide.reach_avoid.speed): steps/s by the wall clock and by this process's CPU time (which a
+    loaded machine disturbs less), the fast update at one thread and at two."""
     from slide.presets import PAPER as ARM_SOLVER
+    from slide.reach_avoid.speed import update_rates
 
     rows = []
     for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):
-        r = benchmark_update_speed(obs_dim=obs_dim, hidden=ARM_SOLVER.hidden, depth=ARM_SOLVER.depth,
-                                   batch_size=ARM_SOLVER.batch_size, n_envs=ARM_SOLVER.n_envs,
-                                   n_updates=20 if quick else 200, n_collect=5 if quick else 50)
+        r = update_rates(obs_dim=obs_dim, hidden=ARM_SOLVER.hidden, depth=ARM_SOLVER.depth,
+                         batch_size=ARM_SOLVER.batch_size, rounds=3 if quick else 9,
+                         steps_per_round=5 if quick else 20, threads=(1, 2))["rates"]
+        base = r["textbook@1"]
+        cells = "; ".join(f"{k.replace('@', ' @ ')} thread(s) {v['wall']:.1f} steps/s wall ({v['wall'] / base['wall']:.2f}x), "
+                          f"{v['cpu']:.1f} per CPU-s ({v['cpu'] / base['cpu']:.2f}x)" for k, v in r.items())
         rows.append((f"reach-avoid SAC update, {what}, {ARM_SOLVER.depth}x{ARM_SOLVER.hidden} MLPs, "
-                     f"batch {ARM_SOLVER.batch_size}", f"{r['grad_steps_per_s']:.1f} gradient steps/s"))
+                     f"batch {ARM_SOLVER.batch_size}: textbook SAC, pre-issue-28 reference, fast", cells))
     return rows
 
 
@@ -126,39 +133,72 @@ def bench_plan(quick: bool) -> list[tuple[str, str]]:
 
 def bench_games(quick: bool) -> list[tuple[str, str]]:
     """One training env step of each game (step, observation, adversary box, margins) at the
-    solver's batch; the belief games with an untrained predictor of the right shape (the cost
-    does not depend on the weights): scene step in torch and SLIDE's plan in CasADi's virtual
-    machine (as deployed) and, at full size, each game with both compiled to C (as in training)."""
+    solver's batch, each beside the two arms' dynamics alone (the compiled scene step, same batch
+    and substeps) in the same rounds: as deployed (torch scene, SLIDE's plan in CasADi's virtual
+    machine), as trained before issue 28 (compiled scene step and plan, torch queries) and as
+    trained now (step and queries in one compiled call). Belief games use an untrained predictor
+    of the right shape (the cost does not depend on the weights). CPU time of this process, one
+    torch thread."""
     from slide.belief_games import BeliefGame
     from slide.games import ArmGame
+    from slide.nominal import NominalPlan
     from slide.predictors import BehaviorPredictor, PredictorConfig
     from slide.presets import PAPER as ARM_SOLVER
+    from slide.scene import STATE_DIM, CompiledSceneStep
 
-    n = ARM_SOLVER.n_envs
-    games = []
-    for jit in (False,) if quick else (False, True):
-        how = "compiled to C, as in training" if jit else "as deployed"
-        games += [(f"Robust-RA (arm game), {how}", ArmGame(jit=jit)),
-                  (f"Marginal-RA (belief game, marginal predictor), {how}",
-                   BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=jit)),
-                  (f"SLIDE (belief game, CBP + 2 s nominal plan), {how}",
-                   BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit))]
-    rows = []
-    for what, game in games:
-        state = game.reset(n, torch.Generator().manual_seed(0))
+    def pre_issue_28(game):
+        game.scene.step = CompiledSceneStep(game.scene.config)  # what ArmGame(jit=True) stepped with
+        if isinstance(game, BeliefGame) and game.conditional:
+            game._plan = NominalPlan(game.scene, game.plan_steps, game.plan_substeps, jit=True)
+        return game
+
+    makers = [("Robust-RA (arm game)", lambda jit: ArmGame(jit=jit))]
+    if not quick:  # compiling SLIDE's plan takes about 10 s
+        makers += [("Marginal-RA (belief game, marginal predictor)",
+                    lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=jit)),
+                   ("SLIDE (belief game, CBP + 2 s nominal plan)",
+                    lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit))]
+    n, rows = ARM_SOLVER.n_envs, []
+    for what, make in makers:
+        games = {"as deployed": make(False), "trained before issue 28": pre_issue_28(make(False)),
+                 "trained now (compiled)": make(True)}
+        state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))
         u = torch.zeros(n, 2)
-
-        def one():
-            s = game.step(state, u, u)
-            game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
-
-        dt = _median_time(one, 3 if quick else 20)
-        rows.append((f"game step, {what}, {n} envs", f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.1f} ms/step)"))
+        dynamics = CompiledSceneStep(games["as deployed"].scene.config)
+        timers = {"dynamics": lambda: dynamics(state[:, :STATE_DIM], u.double(), u.double())}
+        for how, game in games.items():
+            def one(game=game):
+                s = game.step(state, u, u)
+                game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
+            timers[how] = one
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # as the update's references: one thread, whatever the machine's load
+        try:
+            t = _interleaved_cpu_times(timers, 3 if quick else 20)
+        finally:
+            torch.set_num_threads(threads)
+        for how in games:
+            rows.append((f"game step, {what}, {how}, {n} envs",
+                         f"{t[how] * 1e3:.2f} ms CPU/step = {t[how] / t['dynamics']:.1f}x the dynamics alone "
+                         f"({t['dynamics'] * 1e3:.2f} ms, compiled scene step, {games['as deployed'].scene.config.substeps} substeps)"))
     gen = torch.Generator().manual_seed(1)
-    dt = _median_time(lambda: games[0][1].reset(5, gen), 5 if quick else 50)
+    dt = _median_time(lambda: games["as deployed"].reset(5, gen), 5 if quick else 50)
     rows.append(("reset of 5 finished envs (rejection sampling, 8 candidates per state and round)",
                  f"{dt * 1e3:.1f} ms/call"))
     return rows
+
+
+def _interleaved_cpu_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median process CPU seconds per call of each function, timed in interleaved rounds."""
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.process_time()
+            fn()
+            times[k].append(time.process_time() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def bench_collect(quick: bool) -> list[tuple[str, str]]:
@@ -234,7 +274,15 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
         m = json.loads(meta_path.read_text())
         wall = m["wall_time_s"]
         split = m.get("time_split_s") or {}
-        parts = ", ".join(f"{k} {100 * v / wall:.0f}%" for k, v in sorted(split.items(), key=lambda kv: -kv[1]))
+        n_envs = (m.get("config", {}).get("solver") or {}).get("n_envs", 128)
+        batches = max(m["env_steps"] / n_envs, 1)
+
+        def cost(k: str, v: float) -> str:  # per item: a gradient step, or a batched env step
+            if k == "update":
+                return f" ({1e3 * v / m['grad_steps']:.1f} ms/gradient step)"
+            return "" if k == "evaluate" else f" ({1e3 * v / batches:.1f} ms/env step of {n_envs} envs)"
+
+        parts = ", ".join(f"{k} {100 * v / wall:.0f}%{cost(k, v)}" for k, v in sorted(split.items(), key=lambda kv: -kv[1]))
         rows.append((f"`{m['command']}` (shipped run)",
                      f"{m['grad_steps']:,} gradient steps in {wall / 60:.1f} min: "
                      f"{m['grad_steps'] / wall:.1f} gradient steps/s, {m['env_steps'] / wall:,.0f} env steps/s"

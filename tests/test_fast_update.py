@@ -146,3 +146,11 @@ def test_shipped_exports_answer_as_the_reference_layout_bitwise():
         assert torch.equal(fast.value(obs, u_r, u_a), ref.value(obs, u_r, u_a)), path
         assert torch.equal(fast.state_value(obs), ref.state_value(obs)), path
         assert torch.equal(fast.robot_policy(obs), ref.robot_policy(obs)), path
+
+
+def test_update_rates_time_the_textbook_reference_and_fast_updates_side_by_side():
+    from slide.reach_avoid.speed import update_rates
+
+    r = update_rates(obs_dim=4, hidden=8, depth=1, batch_size=16, rounds=1, steps_per_round=2, threads=(1,))
+    assert set(r["rates"]) == {"textbook@1", "reference@1", "fast@1"}
+    assert all(v["wall"] > 0 and v["cpu"] > 0 for v in r["rates"].values())

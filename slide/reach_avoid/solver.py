@@ -3,8 +3,9 @@
 The solver composes the package's parts: `config` (SolverConfig, the discount schedule),
 `collection` (the batch of training environments), `buffer` (the replay ring), `targets` (the
 backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's weight average),
-`checkpoint` (training checkpoints and policy exports) and `queries` (what deployment calls).
-Here: construction, the schedule, the gradient step and the training loop. Conventions (paper
+`checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls) and
+`update` (the gradient step on the batched twin critic of `stacked`; `reference` keeps the
+pre-issue-28 step it matches). Here: construction, the schedule and the training loop. Conventions (paper
 Sec. III-IV, DESIGN.md Sec. 6):
 
 * critic targets are formed in `targets.py` (terminal handling, shaping, n-step chains), with
