@@ -126,10 +126,16 @@ def calibrate_run(a: argparse.Namespace) -> None:
     folder = Path(a.predictors) if a.predictors else predictors_dir()
     low, high = scene.human_low.float(), scene.human_high.float()
     command = _command("calibrate-bound", a, calibrate_args)
-    cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed))
+    # calibration and test data come from the distribution the predictors were trained on: their
+    # dataset's robot mix and goal hazard (recorded in the checkpoint), at other generator seeds
+    trained = load_predictor(folder / "cbp.pt", scene, "cbp").meta.get("data_config", {})
+    like = dict(robot_goal_hazard=float(trained.get("robot_goal_hazard", DataConfig.robot_goal_hazard)),
+                robot_mix=tuple((str(n), float(w)) for n, w in trained.get("robot_mix", DataConfig.robot_mix)))
+    cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed, **like))
     tests = {h: generate_interactions(scene, DataConfig(trajectories=a.test_trajectories, seed=a.seed + 10 * (i + 1),
-                                                        human_kind=h)) for i, h in enumerate(HUMAN_KINDS)}
+                                                        human_kind=h, **like)) for i, h in enumerate(HUMAN_KINDS)}
     rec = {"command": command, "commit": git_commit(), "scene": a.scene, "predictors": str(folder),
+           "data_like_training": {"robot_goal_hazard": like["robot_goal_hazard"], "robot_mix": like["robot_mix"]},
            "delta": a.delta,
            "calibration": {"trajectories": a.calibration_trajectories, "seed": a.seed,
                            "points": "one uniformly drawn prediction point per trajectory (exchangeable)"},
