@@ -53,9 +53,9 @@ class ReachAvoidSolver(PolicyQueries):
     """Train and query a reach-avoid actor-critic on any ``ReachAvoidGame``."""
 
     # the twin critic's layout (reference.ReferenceSolver: networks.TwinCritic) and the Adam kernel
-    # options of every optimiser (multi-tensor kernels: the same arithmetic, fewer launches)
+    # options of every optimiser (the fused kernel: the same arithmetic to rounding, fewer launches)
     critic_class: type = StackedTwinCritic
-    adam_options: dict = {"foreach": True}
+    adam_options: dict = {"fused": True}
 
     def __init__(self, game: ReachAvoidGame | None, config: SolverConfig | None = None,
                  *, _dims: dict | None = None) -> None:

@@ -8,7 +8,7 @@ float rounding (tests/test_fast_update.py); what is different is how:
 * the actor losses read the critic's weights detached instead of toggling ``requires_grad`` on
   every critic tensor around them (no gradient reaches the critic either way);
 * the critic loss is one reduction over the stacked ``(2, batch)`` values;
-* the optimisers run `torch.optim.Adam` with the solver's `adam_options` (multi-tensor kernels),
+* the optimisers run `torch.optim.Adam` with the solver's `adam_options` (the fused kernel),
   on half as many critic tensors, and the Polyak average lerps half as many.
 """
 from __future__ import annotations
