@@ -53,7 +53,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="the sweep folder, e.g. runs/sweeps/NAME")
     p.add_argument("--address", default=None, help="auto | HOST:PORT: join that Ray cluster (default: start "
                    "a local Ray with this machine's cores); the folder must be on storage every node shares")
-    p.add_argument("--device", default="cpu", help="cpu | cuda (training tasks then ask Ray for one GPU each)")
+    p.add_argument("--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)")
     p.add_argument("--cpus-per-run", type=positive_int, default=1, help="num_cpus of each task, its thread count")
     p.add_argument("--max-retries", type=int, default=3, help="Ray retries of a task whose worker died")
 
