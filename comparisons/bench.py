@@ -67,14 +67,18 @@ def bench_ssa(quick: bool) -> list[tuple[str, str]]:
     from .bench_ssa import benchmark_ssa
 
     batch = 100 if quick else 1000
-    r = benchmark_ssa(batch=batch, steps=20 if quick else 150)["per_item"]
+    both = benchmark_ssa(batch=batch, steps=20 if quick else 150)
+    r, osqp = both["exact"], both["per_item"]  # the default exact 2-D solver, beside OSQP (the solver before issue 32)
     t = time.perf_counter()
     from .tables import evaluate_methods
 
     evaluate_methods("ssa", "influenceable", batch, 0, progress=False)
     wall = time.perf_counter() - t
-    return [(f"SSA filter per step, batch {batch}", f"median {r['median_step_ms']:.1f} ms "
+    return [(f"SSA filter per step, batch {batch}, exact 2-D QP (default)", f"median {r['median_step_ms']:.1f} ms "
              f"({r['median_us_per_item']:.1f} µs/item), p90 {r['p90_step_ms']:.1f} ms"),
+            (f"SSA filter per step, batch {batch}, OSQP per item (before)", f"median {osqp['median_step_ms']:.1f} ms "
+             f"({osqp['median_us_per_item']:.1f} µs/item; {osqp['median_us_per_item'] / r['median_us_per_item']:.2f}x "
+             "the exact solver's)"),
             ("SSA intervention share (steps of running trials)", f"{100 * r['intervention_share']:.1f}%"),
             (f"`slide evaluate --methods ssa --trials {batch}` (influenceable)", f"{wall:.1f} s wall")]
 
