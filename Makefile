@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2  # both cores: the suite takes about 3 min this way, over 4 one after another
 
 reproduce: $(STAMP)
 	$(BIN)/slide reproduce

@@ -184,9 +184,19 @@ def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
     assert fast_robot_scene() == d == scene_config("fast-robot")
     assert scene_config("viscous").robot.joint_friction == (20.0, 20.0)  # 20 N·m / 1 rad/s
     for name in SCENES:  # the table, objects, timing and the humans' rules are shared by every scene
+        if name.startswith("contested"):
+            continue  # the contested scenes change the start, the reading and the geometry: below
         c = scene_config(name)
         assert replace(c, robot=d.robot, human=d.human,
                        human_model=replace(c.human_model, effort_limit=None)) == d
+    for name in ("contested", "contested-18", "contested-short-lead", "contested-wide", "contested-wide-near"):
+        c = scene_config(name)  # a capable human with a head start who reads the robot's motion
+        assert c.robot == d.robot and c.human_model.inference == "motion" and c.init_human_lead[1] > 0
+        assert c.human_model.effort_limit == d.human.torque_limit and c.human.torque_limit[0] > 10.0
+        assert replace(c, robot=d.robot, human=replace(c.human, torque_limit=d.human.torque_limit, base=d.human.base),
+                       human_model=d.human_model, init_human_lead=d.init_human_lead, objects=d.objects) == d
+    assert scene_config("contested-wide").objects == tuple((x, 0.45) for x in (-0.45, -0.15, 0.15, 0.45))
+    assert scene_config("contested-wide-near").human.base == (0.0, 0.8)
     capable = scene_config("capable-human")  # only the human's box and its chosen effort differ
     assert capable.robot == d.robot and capable.human.torque_limit == (18.0, 18.0)
     assert capable.human_model.effort_limit == d.human.torque_limit

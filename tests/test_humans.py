@@ -1,4 +1,5 @@
 """The humans' rules, pinned one by one."""
+import numpy as np
 import pytest
 import torch
 
@@ -129,3 +130,56 @@ def test_a_bad_effort_limit_is_refused_by_name():
     for bad in [(0.0, 10.0), (float("nan"), 10.0), (10.0,)]:
         with pytest.raises(ValueError, match="effort_limit"):
             HumanConfig(effort_limit=bad)
+
+
+def test_the_motion_reading_reads_a_robot_that_is_not_nosafety():
+    """Against the straight-line reacher (a velocity law, not NoSafety's torques) the motion reading names
+    the object the robot heads to far more often than the torque reading does, after 1 s."""
+    from dataclasses import replace
+
+    from comparisons.evaluate import Trials, run_closed_loop
+    from slide.config import scene_config
+    from slide.reachers import StraightLineReacher
+    from slide.scene import Scene
+
+    base = scene_config("contested-wide")
+    share = {}
+    for reading in ("motion", "torque"):
+        scene = Scene(replace(base, human_model=replace(base.human_model, inference=reading)))
+        trials = Trials.sample(scene, 40, 5)
+        robot = StraightLineReacher(scene)
+        out = run_closed_loop(scene, robot, "stubborn", trials, record=True, progress=False)
+        k = np.minimum(10, out.end_step)
+        likeliest = out.trajectory["human_belief"][np.arange(40), k].argmax(-1)
+        share[reading] = float((likeliest == robot.goal.numpy()).mean())
+    assert share["motion"] >= 0.9 and share["motion"] > share["torque"] + 0.2, share
+
+
+def test_the_motion_reading_needs_the_state_after_the_action(scene):
+    from dataclasses import replace
+
+    from slide.scene import Scene
+
+    s = Scene(replace(scene.config, human_model=replace(scene.config.human_model, inference="motion")))
+    h = SimulatedHuman(s, "influenceable", torch.zeros(2, dtype=torch.long), torch.Generator().manual_seed(0))
+    x = s.sample_initial_states(2, torch.Generator().manual_seed(1))
+    with pytest.raises(ValueError, match="x_next"):
+        h.observe(x, torch.zeros(2, 2))
+
+
+def test_the_head_start_moves_only_the_human_toward_its_goal():
+    from dataclasses import replace
+
+    from slide.config import SceneConfig
+    from slide.scene import Scene
+
+    rest = Scene(SceneConfig())
+    lead = Scene(replace(SceneConfig(), init_human_lead=(1.0, 1.0)))
+    x0, g0 = rest.sample_starts(64, torch.Generator().manual_seed(3))
+    x1, g1 = lead.sample_starts(64, torch.Generator().manual_seed(3))
+    assert torch.equal(g0, g1)
+    assert torch.all(x1[:, 2:4] == 0) and torch.all(x1[:, 6:8].abs().sum(1) > 0)  # robot at rest, human moving
+    h0, h1 = rest.human.points(x0[:, 4:])[2], lead.human.points(x1[:, 4:])[2]
+    d0, d1 = (h0 - rest.objects[g0]).norm(dim=1), (h1 - rest.objects[g1]).norm(dim=1)
+    assert (d1 < d0).float().mean() > 0.8  # (rows redrawn for clearance start elsewhere)
+    assert torch.all(lead.min_capsule_distance(x1) > lead.config.init_clearance)
