@@ -5,6 +5,16 @@ import torch
 torch.set_num_threads(1)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Every test module runs single-threaded (as the timings and the bitwise resume checks assume),
+    whatever a test before it set; the count is restored afterwards."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def scene():
     from slide.scene import Scene

@@ -18,14 +18,6 @@ from slide.reach_avoid.stacked import StackedTwinCritic
 RTOL, ATOL = 1e-5, 1e-6
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def config(**kw) -> SolverConfig:
     base = dict(hidden=32, depth=2, n_envs=16, buffer_size=2048, learning_starts=0, batch_size=64,
                 actor_every=1, pretrain_robot_steps=4, pretrain_adversary_steps=4, alternate_steps=8,

@@ -18,15 +18,6 @@ from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Single-threaded, as the timings and the bitwise resume check assume; restored afterwards."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def tiny_config(**kw) -> SolverConfig:
     base = dict(hidden=16, depth=1, n_envs=8, buffer_size=4096, learning_starts=64, batch_size=32,
                 pretrain_robot_steps=20, pretrain_adversary_steps=20, alternate_steps=60,
