@@ -97,12 +97,20 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None) -> dict:
     return {"collision_rate": float(hit.double().mean()), "completion_rate": float(reached.double().mean())}
 
 
-def g3(name: str, trials: int, seed: int, predictors: str) -> dict:
+def g3(name: str, trials: int, seed: int, predictors: str, bound_steps: int | None = None) -> dict:
+    from dataclasses import replace
+
     from slide.belief_games import BeliefGame
+    from slide.predictors import BehaviorPredictor
 
     scene = Scene(scene_config(name))
     batch = Trials.sample(scene, trials, seed)
     game = BeliefGame.for_method("slide", predictors, scene_config=scene.config)
+    if bound_steps is not None:  # the same weights, the bound over fewer predicted steps
+        p = game.predictor
+        q = BehaviorPredictor(replace(p.config, bound_steps=bound_steps))
+        q.load_state_dict(p.state_dict())
+        game = BeliefGame(q.eval(), scene.config)
     res = {"full_box": intercept_collisions(scene, batch), "cbp_bound": intercept_collisions(scene, batch, game)}
     f, b = res["full_box"]["collision_rate"], res["cbp_bound"]["collision_rate"]
     res["G3"] = bool(f >= 2 * b and f - b >= 0.10)
@@ -116,6 +124,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--g3", action="store_true", help="run G3 (needs --predictors) instead of G1 and G2")
     ap.add_argument("--predictors", default=None, help="the scene's predictors folder (marginal.pt, cbp.pt)")
+    ap.add_argument("--bound-steps", type=int, default=None,
+                    help="with --g3: the CBP's bound over this many predicted steps (1: the next step only)")
     ap.add_argument("--out", default=None, help="folder for the JSON record")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -125,7 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
         if a.g3:
             if not a.predictors:
                 raise SystemExit("--g3 needs --predictors DIR (the scene's trained predictors)")
-            r = g3(name, a.trials, a.seed, a.predictors)
+            r = g3(name, a.trials, a.seed, a.predictors, a.bound_steps)
         else:
             r = g1_g2(name, a.trials, a.seed)
         record["results"][name] = r

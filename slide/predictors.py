@@ -54,6 +54,14 @@ class PredictorConfig:
     # weight >= epsilon (the likeliest always) are united
     bound_z: float = 2.0
     bound_epsilon: float = 0.05
+    # the predicted steps the bound's time-wise min and max run over: 0 = the whole horizon (Eq. 3,
+    # the next second); 1 = the next control step only (the box the adversary's next action needs)
+    bound_steps: int = 0
+
+    def __post_init__(self):
+        if not 0 <= self.bound_steps <= self.pred_steps:
+            raise ValueError(f"PredictorConfig.bound_steps must lie in [0, pred_steps = {self.pred_steps}], "
+                             f"got {self.bound_steps}")
 
     @property
     def input_dim(self) -> int:
@@ -240,9 +248,10 @@ class BehaviorPredictor(nn.Module):
             end = F.linear(hidden, last.weight[rows_end.flatten()], last.bias[rows_end.flatten()]).view(-1, m, 2)
             end = end * self.y_std[-1, :2] + self.y_mean[-1, :2] + self.current_human_ee(features)[:, None]
             bel = torch.cat([end, torch.softmax(logits, -1)[..., None]], -1).flatten(1)
-        ys, ym = self.y_std[:, 2:].T.reshape(1, 1, 2, h), self.y_mean[:, 2:].T.reshape(1, 1, 2, h)
-        mean = F.linear(hidden, last.weight[rows_mean], last.bias[rows_mean]).view(-1, m, 2, h).mul_(ys).add_(ym)
-        std = F.softplus(F.linear(hidden, last.weight[rows_std], last.bias[rows_std])).view(-1, m, 2, h)
+        hb = c.bound_steps or h  # the steps the bound covers (rows_mean/rows_std hold only those)
+        ys, ym = self.y_std[:hb, 2:].T.reshape(1, 1, 2, hb), self.y_mean[:hb, 2:].T.reshape(1, 1, 2, hb)
+        mean = F.linear(hidden, last.weight[rows_mean], last.bias[rows_mean]).view(-1, m, 2, hb).mul_(ys).add_(ym)
+        std = F.softplus(F.linear(hidden, last.weight[rows_std], last.bias[rows_std])).view(-1, m, 2, hb)
         std.add_(c.min_std).mul_(ys)
         lo, hi = control_bound_from_torques(logits, mean, std, low, high, z, epsilon, time_dim=-1)
         return bel, lo, hi
@@ -255,7 +264,7 @@ class BehaviorPredictor(nn.Module):
             c = self.config
             m, h = c.modes, c.pred_steps
             full = torch.arange(m * 2 * h * CHANNELS).view(m, 2, h, CHANNELS)[..., 2:] + m  # (m, mean|std, h, joint)
-            full = full.transpose(-1, -2)  # (m, mean|std, joint, h)
+            full = full.transpose(-1, -2)[..., : c.bound_steps or h]  # (m, mean|std, joint, steps the bound covers)
             rows = self._torque_rows = (full[:, 0].flatten(), full[:, 1].flatten())
         return rows
 

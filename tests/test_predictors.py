@@ -286,3 +286,33 @@ def test_table3_names_the_scenes_own_torque_box():
     res = {k: {s: entry for s in ("all", "interactive", "non_interactive")} for k in ("marginal", "cbp")}
     md = table3_markdown(res, "provenance", "bench", torque_limit=(18.0, 18.0))  # the capable-human scene
     assert "the full range is 36" in md and "clipped to [-18, 18]" in md
+
+
+def test_bound_steps_limits_the_bounds_horizon_against_the_gmm_path(scene):
+    """bound_steps = pred_steps is Eq. 3 itself (0); bound_steps = 1 is Eq. 3-4 on the first predicted
+    step only, as the slow path through the predicted mixture computes it."""
+    from dataclasses import replace
+
+    from slide.bounds import control_bound_from_torques
+
+    torch.manual_seed(0)
+    base = BehaviorPredictor(PredictorConfig(kind="marginal")).eval()
+    f = torch.randn(32, base.config.input_dim)
+    lo, hi = scene.human_low.float(), scene.human_high.float()
+
+    def copy(**kw):
+        m = BehaviorPredictor(replace(base.config, **kw))
+        m.load_state_dict(base.state_dict())
+        return m.eval()
+
+    full = base.bound(f, lo, hi)
+    same = copy(bound_steps=base.config.pred_steps).bound(f, lo, hi)
+    assert all(torch.equal(a, b) for a, b in zip(full, same))
+    one = copy(bound_steps=1).bound(f, lo, hi)
+    g = base.predict(f)
+    ref = control_bound_from_torques(g.logits, g.torques[:, :, :1], g.torque_std[:, :, :1], lo, hi)
+    for a, b in zip(one, ref):
+        torch.testing.assert_close(a, b.float(), rtol=0, atol=2e-3)
+    assert torch.all(one[0] >= full[0] - 1e-5) and torch.all(one[1] <= full[1] + 1e-5)  # a sub-horizon: inside
+    with pytest.raises(ValueError, match="bound_steps"):
+        PredictorConfig(bound_steps=11)
