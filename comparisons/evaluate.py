@@ -59,6 +59,13 @@ class Outcomes:
         }
 
 
+def episode_events(scene: Scene, x: torch.Tensor, active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(collided, reached) among the running trials at joint states x: a collision ends a trial first;
+    a reach counts only without one (the one definition of a trial's end, shared by every rollout)."""
+    hit = active & (scene.failure_margin(x) > 0)
+    return hit, active & ~hit & (scene.target_margin(x) <= 0)
+
+
 def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, record: bool = False,
                     progress: bool | None = None, desc: str = "", on_step=None) -> Outcomes:
     """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans.
@@ -92,8 +99,7 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
         x_next = scene.step(x, u_r, u_h)
         human.observe(x, u_r, active, x_next=x_next)
         x = torch.where(active[:, None], x_next, x)
-        hit = active & (scene.failure_margin(x) > 0)
-        reached = active & ~hit & (scene.target_margin(x) <= 0)
+        hit, reached = episode_events(scene, x, active)
         collision |= hit
         completion |= reached
         end_step = torch.where(hit | reached, torch.full_like(end_step, k + 1), end_step)

@@ -32,7 +32,7 @@ from slide.io import atomic_write_text, git_commit
 from slide.policy_io import check_method, load_policy, make_game
 from slide.scene import Scene
 
-from .evaluate import Outcomes, Trials, run_closed_loop
+from .evaluate import Outcomes, Trials, episode_events, run_closed_loop
 
 OPPONENTS = ("learned adversary", *HUMAN_KINDS)
 
@@ -87,8 +87,7 @@ def adversary_rollout(solver, game, states: torch.Tensor, steps: int) -> Outcome
         u_a = solver.adversary_policy(obs, lo, hi).double()
         s = game.step(s, u_r, u_a)
         x = torch.where(active[:, None], s[:, :8], x)
-        hit = active & (scene.failure_margin(x) > 0)
-        reached = active & ~hit & (scene.target_margin(x) <= 0)
+        hit, reached = episode_events(scene, x, active)
         collision |= hit
         completion |= reached
         end = torch.where(hit | reached, torch.full_like(end, k + 1), end)

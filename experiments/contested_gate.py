@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from comparisons.evaluate import Trials, run_closed_loop
+from comparisons.evaluate import Trials, episode_events, run_closed_loop
 from safefilters.computed_torque import torch_computed_torque
 from slide.config import scene_config
 from slide.nominal import NominalController
@@ -87,8 +87,7 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None) -> dict:
             u_h = torch.minimum(torch.maximum(u_h, lo.double()), hi.double())
         x_next = scene.step(x, u_r, u_h)
         x = torch.where(active[:, None], x_next, x)
-        h = active & (scene.failure_margin(x) > 0)
-        r = active & ~h & (scene.target_margin(x) <= 0)
+        h, r = episode_events(scene, x, active)
         hit |= h
         reached |= r
         active &= ~(h | r)
