@@ -51,16 +51,9 @@ __all__ = ["SSAConfig", "SSAFilter", "SSAQP", "CapsulePairIndex", "IndexTerms", 
 
 @dataclass(frozen=True)
 class SSAConfig:
-    """Safety-index and QP parameters. The index defaults were tuned on the tabletop scene.
-
-    Tuning (never on the reported seed 0): closed-loop runs against the influenceable human, 500
-    trials of seed 1, over d_min in {0.02, 0.05, 0.08}, k in {0.02, 0.05, 0.1}, eta in
-    {0.05, 0.1, 0.2} (an earlier, coarser pass covered d_min up to 0.15, k up to 0.4, eta down to
-    0.01: larger k and d_min collided or timed out more); the five best by completion rate
-    (= reached an object without a collision) were rerun on 500 trials of seed 2, and the best over
-    both seeds was kept: d_min 0.05, k 0.05, eta 0.1 (2.3% collisions, 93.6% completions on those
-    1000 trials; NoSafety on seed 1: 21.2% collisions).
-    """
+    """Safety-index and QP parameters. The index defaults (d_min, k, eta) were tuned on the tabletop
+    scene on seeds 1 and 2, never on the tables' seed 0; the search and its results are in the
+    project's research log (docs/research-log.md)."""
 
     d_min: float = 0.05  # m: capsule-surface clearance the index keeps (φ ≥ 0 inside it, at rest)
     k: float = 0.05  # m·s: weight of the approach speed −ḋ in φ (larger reacts earlier)

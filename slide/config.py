@@ -51,9 +51,7 @@ class SceneConfig:
     # Viscous drives (M q̈ + C q̇ + b q̇ = u) on 20 kg links: a held torque τ settles near joint speed
     # τ/b, so the torque boxes bound speed, and the robot has the larger control authority (paper
     # Sec. V): 20 N·m at b = 10 gives it about 2 rad/s, the human's 10 N·m at b = 10 about 1 rad/s.
-    # Measured alternatives, both named scenes: `speed_limited_scene()` (1 rad/s limits on both
-    # arms: neither outruns the other, and the inferred bounds hardly bind) and
-    # `viscous_drive_scene()` (equal top speeds; the bounds bind). README, "The scene".
+    # Other drives are named scenes below (SCENES); what each measured is in docs/research-log.md.
     robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
                                  link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
     human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
@@ -105,10 +103,8 @@ def fast_robot_scene(robot_speed: float = 2.0) -> SceneConfig:
 
 def viscous_drive_scene() -> SceneConfig:
     """Equal authority: the robot's drives as damped as its torque is large (b = 20), so both arms
-    top out near 1 rad/s. The inferred bounds bind here (experiments/writeups/
-    bound_binding_viscous.md), yet the policies retrained on it collided in 6-7% of trials and SLIDE
-    was not the fastest (paper_results/viscous/). RK4 at 8 substeps is stable here
-    (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78); 10 kg links at b = 20 diverge."""
+    top out near 1 rad/s, and the inferred bounds bind (docs/research-log.md). RK4 at 8 substeps is
+    stable here (h·b·λ_max(M⁻¹) ≈ 1.6 < 2.78)."""
     return fast_robot_scene(robot_speed=1.0)
 
 
@@ -152,8 +148,7 @@ def far_human_scene() -> SceneConfig:
     """Equal authority (the viscous scene's drives, both arms ~1 rad/s) with the human's base moved
     from 0.9 m to 1.05 m across the table: its 0.7 m arm still reaches every object but no longer
     the robot's base, so the robot has a place to wait that no human can reach, which no other
-    scene has (scripts/wait_then_go_check.py against the learned adversary: holding still all
-    episode collides in 0.2% of starts here, 12-28% elsewhere; Robust-RA still races, README)."""
+    scene has (measured with experiments/wait_then_go_check.py; docs/research-log.md)."""
     base = viscous_drive_scene()
     return replace(base, human=replace(base.human, base=(0.0, 1.05)))
 
@@ -161,9 +156,7 @@ def far_human_scene() -> SceneConfig:
 def speed_limited_scene() -> SceneConfig:
     """The earlier default: 5 kg frictionless links whose joints are speed-limited to 1 rad/s on both
     arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
-    outrun the other; a time-optimal reach takes the robot about 1.2 s. Under the limit the
-    inferred torque bounds leave the human 94-95% of its reach (bound_binding_speed_limited.md), and
-    Robust-RA collided in 5-6% of trials (paper_results/checkpoints/speed-limited/)."""
+    outrun the other. What it measured (the bounds hardly bind there) is in docs/research-log.md."""
     base = SceneConfig()
     arms = {name: replace(getattr(base, name), link_masses=(5.0, 5.0), joint_friction=(0.0, 0.0),
                           max_joint_speed=(1.0, 1.0)) for name in ("robot", "human")}
