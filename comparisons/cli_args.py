@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 from pathlib import Path
 
 
@@ -57,3 +58,19 @@ def check_output_dir(path: str | None, flag: str) -> None:
         p = p.parent
     if not p.is_dir():
         raise ValueError(f"{flag} {path}: {p} is a file, not a folder")
+
+
+def command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out"), every: bool = False) -> str:
+    """The `slide NAME ...` command that reproduces a run, rebuilt from its parsed options: the
+    inputs and outputs (`always`), required options and those that differ from their defaults
+    (with `every`, every option that has a value)."""
+    p = argparse.ArgumentParser()
+    add_args(p)
+    parts = ["slide", name]
+    for act in p._actions:
+        if not act.option_strings or act.dest == "help":
+            continue
+        v = getattr(a, act.dest, None)
+        if v is not None and (every or act.required or act.dest in always or v != act.default):
+            parts += [act.option_strings[0], shlex.quote(str(v))]
+    return " ".join(parts)

@@ -10,28 +10,14 @@
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 
 from slide.paths import checkpoints_root, inside_shipped, predictor_path
 
 from .cli_args import check_output_dir, check_output_file, seed_int
+from .cli_args import command_line as _command_line
 
-
-def _command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out")) -> str:
-    """The command that reproduces this run: the inputs and outputs, required options and those
-    that differ from their defaults."""
-    p = argparse.ArgumentParser()
-    add_args(p)
-    parts = ["slide", name]
-    for act in p._actions:
-        if not act.option_strings or act.dest == "help":
-            continue
-        v = getattr(a, act.dest)
-        if v is not None and (act.required or act.dest in always or v != act.default):
-            parts += [act.option_strings[0], shlex.quote(str(v))]
-    return " ".join(parts)
 
 
 # --- data ---

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_args import positive_int, seed_int
+from .cli_args import command_line, positive_int, seed_int
 from .cmd_predictors import scene_arg
 
 
@@ -23,14 +23,7 @@ def _command(name: str, a: argparse.Namespace, add_args) -> str:
     `comparisons.cli.main([...])`, e.g. from a test) rebuilt from the parsed options."""
     if Path(sys.argv[0]).name == "slide" and len(sys.argv) > 1 and sys.argv[1] == name:
         return "slide " + " ".join(shlex.quote(x) for x in sys.argv[1:])
-    p = argparse.ArgumentParser()
-    add_args(p)
-    parts = [f"slide {name}"]
-    for act in p._actions:
-        v = getattr(a, act.dest, None)
-        if act.option_strings and v is not None and act.dest != "help":
-            parts.append(f"{act.option_strings[0]} {shlex.quote(str(v))}")
-    return " ".join(parts)
+    return command_line(name, a, add_args, every=True)
 
 
 # --- slide verify ----------------------------------------------------------------------------------
