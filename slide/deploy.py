@@ -23,6 +23,7 @@ from safefilters.interface import FilterReport
 from safefilters.rollout_shield import RolloutShield, RolloutShieldConfig
 from safefilters.value_filter import ValueFilterConfig, ValueThresholdFilter
 
+from .games import ArmGame
 from .reach_avoid.solver import ReachAvoidSolver
 from .scene import OBS_DIM, check_state
 
@@ -175,8 +176,9 @@ class RolloutShieldFilter:
     trained adversary, projected into the game's admissible box at the current state (the inferred
     bound for SLIDE). The belief and the box are held at their current values over the imagined
     horizon (re-running the predictor and the nominal plan per imagined step would cost that many
-    predictor calls), and the physics is the scene's own. A rollout that diverges (non-finite
-    states) counts as failing. Where the nominal rollout fails, the candidate torque closest to the
+    predictor calls), and the physics is the scene's own, stepped as training steps it (`ArmGame`
+    compiled to C: the torch step's numbers to rounding, without its per-op cost at small
+    batches). A rollout that diverges (non-finite states) counts as failing. Where the nominal rollout fails, the candidate torque closest to the
     nominal whose rollout is clear is used (see RolloutShield)."""
 
     def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker,
@@ -186,6 +188,8 @@ class RolloutShieldFilter:
         if not horizon_s >= dt:
             raise ValueError(f"horizon_s must be at least one control period ({dt} s), got {horizon_s}")
         self.horizon = int(round(horizon_s / dt))
+        game = tracker.game
+        self._physics = ArmGame(game.scene.config, failure_buffer=game.failure_buffer, jit=True)
         self.shield = RolloutShield(self._imagine, solver.robot_low.double().numpy(),
                                     solver.robot_high.double().numpy(), config)
         self._context: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
@@ -195,18 +199,18 @@ class RolloutShieldFilter:
                         low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
         """(K,) the largest failure margin along the imagined rollout from joint states x (K, 8);
         +inf for a rollout that leaves the finite numbers (it counts as failing)."""
-        game = self.tracker.game
-        scene = game.scene
-        worst = game.failure_margin(x).double()
+        physics = self._physics
         diverged = ~torch.isfinite(x).all(dim=1)
+        x = torch.where(diverged[:, None], torch.zeros_like(x), x)  # a placeholder the policy can read
+        worst = physics.failure_margin(x).double()
         for k in range(self.horizon):
-            x = torch.where(diverged[:, None], torch.zeros_like(x), x)  # a placeholder the policy can read
-            obs = torch.cat([scene.observe(x).float(), belief], dim=1)
+            x = torch.where(diverged[:, None], torch.zeros_like(x), x)
+            obs = torch.cat([physics.observe(x), belief], dim=1)
             obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
             u_r = u_first if k == 0 else self.solver.robot_policy(obs).double()
-            x = scene.step(x, u_r, self.solver.adversary_policy(obs, low, high).double())
+            x = physics.step(x, u_r, self.solver.adversary_policy(obs, low, high).double())
             diverged |= ~torch.isfinite(x).all(dim=1)
-            margin = game.failure_margin(torch.where(diverged[:, None], torch.zeros_like(x), x)).double()
+            margin = physics.failure_margin(torch.where(diverged[:, None], torch.zeros_like(x), x)).double()
             worst = torch.maximum(worst, margin)
         return torch.where(diverged | ~torch.isfinite(worst), torch.full_like(worst, float("inf")), worst)
 

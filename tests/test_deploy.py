@@ -114,3 +114,24 @@ def test_non_finite_input_is_a_clear_error(belief, scene):
     x[1, 0] = np.nan
     with pytest.raises(ValueError, match="NaN or inf"):
         policy_controller(solver, game)(x)
+
+
+def test_the_imagined_rollout_is_the_scene_stepped_in_torch(belief, scene):
+    """The shield imagines with the compiled physics; written out here with `Scene.step` and the
+    torch margins, the worst failure margin along each rollout is the same to rounding."""
+    solver, game = belief
+    shield = RolloutShieldFilter(solver, GameTracker(game), horizon_s=0.5)
+    gen = torch.Generator().manual_seed(8)
+    x0 = scene.sample_initial_states(6, gen)
+    x0[:, [2, 3, 6, 7]] += torch.randn(6, 4, generator=gen, dtype=x0.dtype)
+    u0 = 20 * (2 * torch.rand(6, 2, generator=gen, dtype=x0.dtype) - 1)
+    belief_obs = torch.randn(6, game.obs_dim - 24, generator=gen)
+    low, high = (t.expand(6, 2) for t in game.adversary_full_box())
+    x, worst = x0.clone(), scene.failure_margin(x0)
+    for k in range(shield.horizon):
+        obs = torch.cat([scene.observe(x).float(), belief_obs], dim=1)
+        u_r = u0 if k == 0 else solver.robot_policy(obs).double()
+        x = scene.step(x, u_r, solver.adversary_policy(obs, low, high).double())
+        worst = torch.maximum(worst, scene.failure_margin(x))
+    got = shield.imagined_margin(x0, u0, belief_obs, low, high)
+    torch.testing.assert_close(got, worst.double(), rtol=0, atol=1e-5)
