@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .arm import CASADI_OPS, TORCH_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, inverse_dynamics, kinematics
+from .casadi_map import MappedFunction
 
 
 @dataclass(frozen=True)
@@ -65,14 +66,8 @@ class CasadiComputedTorque:
         hi = params.torque_high
         u = ca.vertcat(ca.fmin(ca.fmax(u1, -hi[0]), hi[0]), ca.fmin(ca.fmax(u2, -hi[1]), hi[1]))
         self.function = ca.Function("computed_torque", [x, r], [u])
-        self._mapped: dict[int, ca.Function] = {}
+        self._mapped = MappedFunction(self.function)
 
     def __call__(self, x: np.ndarray, target: np.ndarray) -> np.ndarray:
         """x (B, 4), end-effector target (B, 2) -> torques (B, 2)."""
-        n = x.shape[0]
-        if n == 0:  # CasADi cannot map over nothing
-            return np.zeros((0, 2))
-        f = self._mapped.get(n)
-        if f is None:
-            f = self._mapped[n] = self.function.map(n, "serial")
-        return np.asarray(f(x.T, target.T)).T
+        return self._mapped(x, target)[:, :, 0]

@@ -17,6 +17,8 @@ import casadi as ca
 import numpy as np
 import torch
 
+from safefilters.casadi_map import MappedFunction
+
 # CasADi's shell compiler (gcc by default): this machine's instruction set, no fused multiply-adds
 # (contraction would change the numbers at rounding; without it they are those of plain -O2,
 # measured bitwise on the nominal plan, which runs about 15% faster)
@@ -49,22 +51,15 @@ def build_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX], jit: bo
 
 
 class BatchedFunction:
-    """Calls a single-output CasADi Function of column vectors on (B, n_i) float64 tensors, mapped over
-    the batch (one map per batch size, cached), returning the output's columns as (B, rows, cols)."""
+    """Calls a single-output CasADi Function of column vectors on (B, n_i) tensors (converted to
+    float64), mapped over the batch, returning the output's columns as (B, rows, cols) float64
+    (`safefilters.casadi_map.MappedFunction`: one map per batch size, no DM built)."""
 
     def __init__(self, function: ca.Function):
-        if function.n_out() != 1:
-            raise ValueError(f"{function.name()} must have one output, has {function.n_out()}")
+        self._mapped = MappedFunction(function)
         self.function = function
-        self.rows, self.cols = function.size1_out(0), function.size2_out(0)
-        self._mapped: dict[int, ca.Function] = {}
+        self.rows, self.cols = self._mapped.rows, self._mapped.cols
 
     def __call__(self, *args: torch.Tensor) -> torch.Tensor:
-        n = args[0].shape[0]
-        if n == 0:
-            return torch.zeros(0, self.rows, self.cols, dtype=torch.float64)
-        f = self._mapped.get(n)
-        if f is None:
-            f = self._mapped[n] = self.function.map(n, "serial")
-        out = np.asarray(f(*(a.detach().to(torch.float64).numpy().T for a in args)))  # (rows, n * cols)
-        return torch.from_numpy(out.reshape(self.rows, n, self.cols).transpose(1, 0, 2).copy())
+        out = self._mapped(*(a.detach().to(torch.float64).numpy() for a in args))
+        return torch.from_numpy(np.ascontiguousarray(out))
