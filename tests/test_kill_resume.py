@@ -14,6 +14,12 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 TIMING = ("wall_time_s", "time_split_s")
+KILLS = int(os.environ.get("KILL_RESUME_KILLS", "3"))  # CI: 3; the issue's 20 once by hand (research log)
+# the quick preset lengthened to 300 gradient steps (a few seconds), checkpointed and logged every 20,
+# so that kills land inside training rather than after it
+LONGER = ["--quick", "--set", "pretrain_robot_steps=100", "--set", "pretrain_adversary_steps=50",
+          "--set", "alternate_steps=150", "--set", "checkpoint_every=20"]
+LOGGED = list(range(20, 301, 20))
 
 
 def _launch(argv: list[str]) -> subprocess.Popen:
@@ -33,14 +39,25 @@ def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
                                if ".tmp" in p.name)
 
 
-def train_with_kills(root: Path, kills: int, seed: int) -> tuple[Path, Path, list[tuple]]:
-    """Start a quick Robust-RA run in root/run (export root/out), SIGKILL it `kills` times at random
-    points of its training (the first process's start-up time, then up to 2 s more), resuming it
-    after each (or starting it again, as the resume error says, when no checkpoint was written yet),
-    then resume it to the end. Returns the run and export folders and, per kill, its delay (s) and
-    what it left (see _state)."""
+def uninterrupted(root: Path) -> tuple[Path, float]:
+    """The lengthened quick Robust-RA run trained without a kill (root/run, root/out), and its
+    training's wall time (s)."""
+    argv = ["train-policy", "--method", "robust-ra", *LONGER, "--run-dir", str(root / "run"), "--out", str(root / "out")]
+    _, err = (proc := _launch(argv)).communicate(timeout=300)
+    assert proc.returncode == 0, err
+    return root, json.loads((root / "out" / "meta.json").read_text())["wall_time_s"]
+
+
+def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[Path, Path, list[tuple]]:
+    """Start the lengthened quick Robust-RA run in root/run (export root/out), SIGKILL it `kills` times
+    at random points (the first process's start-up time, then: the first kill between 20% and 80%
+    of `window`, the uninterrupted training's seconds; each later one up to the share of `window` that
+    the steps still to go would take, plus half a second for a resumed start-up or the export),
+    resuming it after each (or starting it again, as the resume error says, when no checkpoint was
+    written yet), then resume it to the end. Returns the run and export folders and, per kill, its
+    delay (s) and what it left (see _state)."""
     run, out = root / "run", root / "out"
-    start = ["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(run), "--out", str(out)]
+    start = ["train-policy", "--method", "robust-ra", *LONGER, "--run-dir", str(run), "--out", str(out)]
     rng, delays, startup = random.Random(seed), [], None
     for _ in range(kills):
         argv = start if not (run / "checkpoint.pt").is_file() else ["train-policy", "--method", "robust-ra",
@@ -51,7 +68,9 @@ def train_with_kills(root: Path, kills: int, seed: int) -> tuple[Path, Path, lis
             while not (run / "run.json").is_file() and proc.poll() is None:
                 time.sleep(0.01)
             startup = time.perf_counter() - t0
-        delay = startup + rng.uniform(0.0, 2.0)
+        done = _state(run)[0] or 0
+        delay = startup + (rng.uniform(0.2, 0.8) * window if not delays else
+                           rng.uniform(0.0, window * (1 - done / LOGGED[-1]) + 0.5))
         time.sleep(max(0.0, delay - (time.perf_counter() - t0)))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
@@ -75,7 +94,7 @@ def assert_same_as_uninterrupted(run: Path, out: Path, ref: Path) -> None:
         return [{k: v for k, v in json.loads(line).items() if k not in TIMING}
                 for line in (folder / "metrics.jsonl").read_text().splitlines()]
 
-    assert log(run) == log(ref / "run") and [r["grad_steps"] for r in log(run)] == [20, 40, 60, 80, 100]
+    assert log(run) == log(ref / "run") and [r["grad_steps"] for r in log(run)] == LOGGED
     assert log(out) == log(run)
     command = json.loads((out / "meta.json").read_text())["command"]
     reference = json.loads((ref / "out" / "meta.json").read_text())["command"]
@@ -84,7 +103,12 @@ def assert_same_as_uninterrupted(run: Path, out: Path, ref: Path) -> None:
     assert left == []
 
 
-def test_a_run_killed_three_times_ends_as_the_uninterrupted_one(quick_robust_run, tmp_path):
-    run, out, delays = train_with_kills(tmp_path, kills=3, seed=0)
-    assert len(delays) == 3
-    assert_same_as_uninterrupted(run, out, quick_robust_run)
+def test_a_run_killed_several_times_ends_as_the_uninterrupted_one(tmp_path):
+    ref, train_s = uninterrupted(tmp_path / "reference")
+    run, out, delays = train_with_kills(tmp_path / "killed", kills=KILLS, seed=0, window=train_s)
+    assert len(delays) == KILLS
+    print(f"training {train_s:.1f} s; kills (delay s, (checkpoint step, logged steps, temporary files)):",
+          *delays, sep="\n  ")
+    mid_training = [d for d, (step, _, _) in delays if step is None or step < LOGGED[-1]]
+    assert mid_training, "no kill landed inside training: the run is too short for the kill window"
+    assert_same_as_uninterrupted(run, out, ref)
