@@ -178,8 +178,9 @@ class RolloutShieldFilter:
     horizon (re-running the predictor and the nominal plan per imagined step would cost that many
     predictor calls), and the physics is the scene's own, stepped as training steps it (`ArmGame`
     compiled to C: the torch step's numbers to rounding, without its per-op cost at small
-    batches). A rollout that diverges (non-finite states) counts as failing. Where the nominal rollout fails, the candidate torque closest to the
-    nominal whose rollout is clear is used (see RolloutShield)."""
+    batches). A rollout that diverges (non-finite states) counts as failing. Where the nominal
+    rollout fails, the candidate torque closest to the nominal whose rollout is clear is used (see
+    RolloutShield)."""
 
     def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker,
                  config: RolloutShieldConfig = RolloutShieldConfig(), horizon_s: float = 1.0):
@@ -204,14 +205,13 @@ class RolloutShieldFilter:
         x = torch.where(diverged[:, None], torch.zeros_like(x), x)  # a placeholder the policy can read
         worst = physics.failure_margin(x).double()
         for k in range(self.horizon):
-            x = torch.where(diverged[:, None], torch.zeros_like(x), x)
             obs = torch.cat([physics.observe(x), belief], dim=1)
             obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
             u_r = u_first if k == 0 else self.solver.robot_policy(obs).double()
             x = physics.step(x, u_r, self.solver.adversary_policy(obs, low, high).double())
             diverged |= ~torch.isfinite(x).all(dim=1)
-            margin = physics.failure_margin(torch.where(diverged[:, None], torch.zeros_like(x), x)).double()
-            worst = torch.maximum(worst, margin)
+            x = torch.where(diverged[:, None], torch.zeros_like(x), x)
+            worst = torch.maximum(worst, physics.failure_margin(x).double())
         return torch.where(diverged | ~torch.isfinite(worst), torch.full_like(worst, float("inf")), worst)
 
     def _imagine(self, state: np.ndarray, u_first: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -34,3 +34,14 @@ def test_strided_inputs_repeated_calls_and_an_empty_batch():
     want = np.stack([np.asarray(f.function(x[i].numpy(), y[i].numpy())) for i in range(6)])
     np.testing.assert_array_equal(first.numpy(), want)
     assert f(x[:0], y[:0]).shape == (0, 3, 2)
+
+
+def test_without_function_buffers_the_same_numbers():
+    """The path for a CasADi without `Function.buffer` (an entry with no buffer) gives the same answer."""
+    from safefilters.casadi_map import MappedFunction
+
+    f, gen = matrix_function(), torch.Generator().manual_seed(3)
+    x, y = (torch.randn(4, d, generator=gen, dtype=torch.float64).numpy() for d in (3, 2))
+    plain = MappedFunction(f)
+    plain._mapped[4] = (f.map(4, "serial"), None, None)
+    np.testing.assert_array_equal(plain(x, y), MappedFunction(f)(x, y))
