@@ -34,6 +34,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--predictors", default=None, metavar="DIR",
                    help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
     scene_arg(p)
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
+                        "run keeps its own); numpy's BLAS runs on one")
     p.add_argument("--export-only", action="store_true",
                    help="with --resume: export the run's last checkpoint without training further")
     p.add_argument("--extend", type=int, default=0, metavar="STEPS",
@@ -75,6 +78,6 @@ def run(a: argparse.Namespace) -> None:
     meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, preset=preset_name, config=config,
                         export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer,
                         scene_config=scene_config(a.scene), predictor_dir=a.predictors,
-                        export_changes=export_changes, overwrite_shipped=a.overwrite_shipped)
+                        export_changes=export_changes, overwrite_shipped=a.overwrite_shipped, threads=a.threads)
     print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
           f"{meta['wall_time_s']:.0f} s; exported to {meta['out']}")

@@ -93,9 +93,10 @@ def _text(v) -> str:
 
 def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: str | os.PathLike,
                  out: str | os.PathLike, predictors: str | os.PathLike | None = None,
-                 failure_buffer: float = 0.0, scene: str | None = None) -> str:
+                 failure_buffer: float = 0.0, scene: str | None = None, threads: int | None = None) -> str:
     """The `slide train-policy` command that trains `cfg` again: the preset and a --set for every field
-    that differs from it (in field order), then the run's options."""
+    that differs from it (in field order), then the run's options (the thread count too: it changes
+    the floats)."""
     base = preset(preset_name)
     parts = ["slide", "train-policy", "--method", method, "--preset", preset_name]
     for name in field_names():
@@ -108,6 +109,8 @@ def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: s
         parts += ["--failure-buffer", str(failure_buffer)]
     if scene is not None:
         parts += ["--scene", scene]
+    if threads is not None:
+        parts += ["--threads", str(threads)]
     if inside_shipped(out):
         parts.append("--overwrite-shipped")
     return " ".join(shlex.quote(p) for p in parts)

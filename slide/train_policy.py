@@ -27,6 +27,7 @@ from .policy_io import check_method, make_game, policy_meta
 from .reach_avoid.checkpoint import policy_state
 from .reach_avoid.jsonl import read_jsonl, truncate_jsonl
 from .reach_avoid.solver import ReachAvoidSolver, SolverConfig
+from .threads import check_threads, default_threads, training_threads
 
 # SolverConfig fields that only choose which robot the export deploys: an export of a finished run may set them
 EXPORT_FIELDS = ("average_robot",)
@@ -79,7 +80,7 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
                  progress: bool = True, export_only: bool = False, extend: int = 0,
                  failure_buffer: float = 0.0, scene_config: SceneConfig | None = None,
                  predictor_dir: str | os.PathLike | None = None, export_changes: dict | None = None,
-                 preset: str | None = None, overwrite_shipped: bool = False) -> dict:
+                 preset: str | None = None, overwrite_shipped: bool = False, threads: int | None = None) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     The config is `config`, else the `preset` (default the method's; `quick` = "quick"). `resume`
@@ -87,7 +88,9 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     last checkpoint as it stands; `extend` (with `resume`) lengthens the alternating phase by that
     many gradient steps, as if the run had been scheduled that long from the start; `export_changes`
     (with `export_only`) sets EXPORT_FIELDS, e.g. a weight average of a finished run's snapshots.
-    `scene_config` and `predictor_dir` are as in `make_game`."""
+    `scene_config` and `predictor_dir` are as in `make_game`. `threads`: torch threads for the
+    training (default `slide.threads.default_threads()`; a resumed run keeps the count it started with,
+    which it needs to end bitwise as the uninterrupted run)."""
     check_method(method)
     run = Path(run_dir or f"runs/{method}")
     ckpt, log, run_json = run / "checkpoint.pt", run / "metrics.jsonl", run / "run.json"
@@ -97,7 +100,8 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     _refuse_shipped(out, overwrite_shipped)
     preset_name = "quick" if quick else (preset or presets.method_preset(method))
     options = {"run_dir": str(run), "out": str(out), "predictors": None if predictor_dir is None else str(predictor_dir),
-               "failure_buffer": failure_buffer, "scene": scene_name(scene_config)}
+               "failure_buffer": failure_buffer, "scene": scene_name(scene_config),
+               "threads": default_threads() if threads is None else check_threads(threads, "--threads")}
     if resume:
         if config is not None:
             raise ValueError("a resumed run keeps its own config: pass no config (only export_changes may change)")
@@ -111,11 +115,16 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
             raise ValueError(f"the run in {run} was started with --preset {recorded['preset']}; a resumed run "
                              f"keeps its own config (drop --preset/--quick)")
         preset_name = recorded.get("preset", preset_name)
-        options = recorded.get("options", options)
+        started = recorded.get("options", {}).get("threads")
+        if threads is not None and started is not None and threads != started:
+            raise ValueError(f"the run in {run} was started with --threads {started}; a resumed run keeps its "
+                             f"thread count, so that it ends as the uninterrupted run (drop --threads)")
+        options = {**options, **recorded.get("options", {})}  # a run from before --threads: the default
     elif extend:
         raise ValueError("--extend continues an existing run: pass --resume too")
     elif ckpt.exists():
         raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
+    threads = options["threads"]
     quick_game = preset_name == "quick"
     game = make_game(method, training=not (quick_game or export_only), scene_config=scene_config,
                      predictor_dir=predictor_dir, failure_buffer=failure_buffer)
@@ -140,13 +149,15 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         atomic_write_text(run_json, json.dumps({"command": command, "preset": preset_name, "options": options},
                                                indent=2) + "\n")
     if not export_only:
-        solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
+        with training_threads(threads):
+            solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
     records = read_jsonl(log)
     meta = {
         "method": method,
         # regenerated from the config, so a resumed, extended or re-exported run names what it is
         "command": presets.command_line(method, preset_name, solver.cfg, **options),
         "preset": preset_name,
+        "threads": threads,  # torch threads of the training (numpy's BLAS on one)
         "wall_time_s": round(solver.wall_time, 1),
         "commit": git_commit(),
         "config": {"solver": asdict(solver.cfg), "game": game.config_dict()},

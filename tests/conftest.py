@@ -1,8 +1,12 @@
-"""Shared test set-up: one thread (CI has 2 cores), deterministic torch."""
+"""Shared test set-up: one thread (CI has 2 cores, and pytest runs two workers), deterministic torch."""
+import os
+
 import pytest
 import torch
 
 torch.set_num_threads(1)
+# trainings started by tests (in-process or as CLI subprocesses) take their thread count from here
+os.environ["OMP_NUM_THREADS"] = "1"
 
 
 @pytest.fixture(autouse=True, scope="module")

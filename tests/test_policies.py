@@ -39,7 +39,7 @@ def test_export_holds_the_deployed_networks_its_checksum_and_the_command(quick_p
     for net in ("critic", "robot", "adversary"):
         assert all(torch.equal(exported["nets"][net][k], v) for k, v in ckpt["nets"][net].items())
     # the command is regenerated from the config: the preset and nothing that differs from it
-    assert meta["command"] == f"slide train-policy --method robust-ra --preset quick --run-dir {run} --out {out}"
+    assert meta["command"] == f"slide train-policy --method robust-ra --preset quick --run-dir {run} --out {out} --threads 1"
     assert json.loads((run / "run.json").read_text())["command"] == meta["command"]
 
 

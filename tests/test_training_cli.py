@@ -59,7 +59,7 @@ def test_config_file_and_set_reach_every_field_and_the_command_retrains_the_same
     assert solver == asdict(want)  # --set after --config after the preset
     assert meta["command"] == ("slide train-policy --method robust-ra --preset quick --set seed=3 --set gamma_end=0.95 "
                                "--set terminal_margin=0.2 --set deterministic_robot_target=true "
-                               f"--set mean_action_share=0.25 --run-dir {run} --out {out} --failure-buffer 0.02")
+                               f"--set mean_action_share=0.25 --run-dir {run} --out {out} --failure-buffer 0.02 --threads 1")
     assert _solver_of_command(meta["command"]) == want
     assert meta["config"]["game"]["failure_buffer"] == 0.02
     assert load_policy("robust-ra", out)[1].failure_buffer == 0.02
@@ -96,7 +96,7 @@ def test_the_shipped_checkpoints_are_written_only_when_asked(tmp_path, monkeypat
     assert main(["train-policy", "--method", "robust-ra", "--resume", "--export-only",
                  "--out", str(shipped / "robust-ra"), "--overwrite-shipped"]) == 0
     meta = json.loads((shipped / "robust-ra/meta.json").read_text())
-    assert meta["command"].endswith("--out runs/robust-ra/export")  # the run's original command
+    assert meta["command"].endswith("--out runs/robust-ra/export --threads 1")  # the run's original command
     load_policy("robust-ra")  # the shipped location now holds this run's export
 
 
@@ -127,7 +127,7 @@ def test_a_resume_keeps_the_original_command_and_logs_each_step_once(tmp_path, m
     err = capsys.readouterr().err
     command = err.split("start it again with `")[1].split("`")[0]
     assert command == (f"slide train-policy --method robust-ra --preset quick --set gamma_end=0.95 "
-                       f"--run-dir {run} --out {out}")
+                       f"--run-dir {run} --out {out} --threads 1")  # conftest's OMP_NUM_THREADS
     monkeypatch.setattr(ReachAvoidSolver, "train", killed_at(60))  # the suggested command, killed after step 60
     with pytest.raises(KeyboardInterrupt):
         main(shlex.split(command)[1:])
@@ -156,7 +156,7 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
     assert _solver_of_command(meta["command"]) == replace(
         presets.QUICK, failure_penalty=0.3, propagate_failure=True, mean_rows_n_step=3, margin_shaping=0.05,
         mean_action_share=0.25, average_robot=2)
-    assert meta["command"].endswith(f"--predictors {predictors} --scene viscous")
+    assert meta["command"].endswith(f"--predictors {predictors} --scene viscous --threads 1")
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert meta["robot_average"] == {"k": 2, "averaged_borns": [80, 100]} and meta["predictor_dir"] == str(predictors)
     ckpt = torch.load(run / "checkpoint.pt", weights_only=True)

@@ -1,0 +1,51 @@
+"""How many threads a training uses, and the thread pools set for it.
+
+A training's gradient step is matrix products of 256-wide layers, which a second core speeds up
+(measured in docs/research-log.md, twentieth session: 1.6-1.8x per step on 2 cores), so
+`slide train-policy` runs torch on every core it may use unless told otherwise. numpy's OpenBLAS
+is held to one thread meanwhile: the game's small numpy products gain nothing from more, and its
+waiting threads took the core torch's second thread needed. The thread count changes the floats
+(how products are split), so it is recorded with the run and a resumed run keeps it.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import torch
+
+__all__ = ["default_threads", "check_threads", "training_threads"]
+
+
+def default_threads() -> int:
+    """OMP_NUM_THREADS if set, else the cores this process may run on."""
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env:
+        return check_threads(int(env) if env.isdigit() else env, "OMP_NUM_THREADS")
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def check_threads(n, source: str = "threads") -> int:
+    """`n` as a positive thread count, or a ValueError naming `source`."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{source} must be a positive integer (torch threads for the training), got {n!r}")
+    return n
+
+
+@contextmanager
+def training_threads(n: int) -> Iterator[None]:
+    """torch on `n` threads and numpy's BLAS on one, restored afterwards."""
+    from threadpoolctl import threadpool_limits
+
+    check_threads(n)
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(before)
