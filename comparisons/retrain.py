@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from slide import paths, presets
+from slide.threads import default_threads
 from slide.train_predictor import TrainConfig
 
 # Fallback rates (whole-run gradient steps per second, one thread, 2-core machine) for when no
@@ -132,7 +133,9 @@ def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float
     """Run the stages as subprocesses, at most `jobs` at once, each once its needs are done;
     stop them all at the first failure, naming it and its log."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
+    # the cores shared among the stages that run at once (one each on 2 cores at the default 2 jobs)
+    per_stage = os.environ.get("OMP_NUM_THREADS") or str(max(1, default_threads() // jobs))
+    env = dict(os.environ, OMP_NUM_THREADS=per_stage)
     pending, running, finished = list(stages), {}, {}
     t0 = time.perf_counter()
     while pending or running:
