@@ -183,7 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # one thread unless told otherwise: the closed loop is many small tensor ops, and a second
     # thread that must be woken for each costs far more than it gains (25x slower measured
-    # on 2 shared cores); set OMP_NUM_THREADS to override
+    # on 2 shared cores); set OMP_NUM_THREADS to override. `train-policy` sets its own for the
+    # training (--threads, default every core: its gradient steps gain from a second)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     args = build_parser().parse_args(argv)
     try:

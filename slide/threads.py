@@ -1,11 +1,11 @@
 """How many threads a training uses, and the thread pools set for it.
 
 A training's gradient step is matrix products of 256-wide layers, which a second core speeds up
-(measured in docs/research-log.md, twentieth session: 1.6-1.8x per step on 2 cores), so
+(docs/research-log.md, twentieth session: 1.5-1.8x per gradient step on 2 cores), so
 `slide train-policy` runs torch on every core it may use unless told otherwise. numpy's OpenBLAS
-is held to one thread meanwhile: the game's small numpy products gain nothing from more, and its
-waiting threads took the core torch's second thread needed. The thread count changes the floats
-(how products are split), so it is recorded with the run and a resumed run keeps it.
+is held to one thread meanwhile: the game's numpy products are small, and with its own two threads
+a shortened SLIDE run took 73 s against 65 s. The thread count changes the floats (how products
+are split), so it is recorded with the run and a resumed run keeps it.
 """
 from __future__ import annotations
 
