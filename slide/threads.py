@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import torch
+from threadpoolctl import threadpool_limits
 
 __all__ = ["default_threads", "check_threads", "training_threads"]
 
@@ -39,8 +40,6 @@ def check_threads(n, source: str = "threads") -> int:
 @contextmanager
 def training_threads(n: int) -> Iterator[None]:
     """torch on `n` threads and numpy's BLAS on one, restored afterwards."""
-    from threadpoolctl import threadpool_limits
-
     check_threads(n)
     before = torch.get_num_threads()
     torch.set_num_threads(n)
