@@ -119,7 +119,9 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         if threads is not None and started is not None and threads != started:
             raise ValueError(f"the run in {run} was started with --threads {started}; a resumed run keeps its "
                              f"thread count, so that it ends as the uninterrupted run (drop --threads)")
-        options = {**options, **recorded.get("options", {})}  # a run from before --threads: the default
+        options = {**options, **recorded.get("options", {})}
+        if started is None and threads is None:  # started before --threads: the old CLI's count, to resume bitwise
+            options["threads"] = default_threads() if os.environ.get("OMP_NUM_THREADS", "").strip() else 1
     elif extend:
         raise ValueError("--extend continues an existing run: pass --resume too")
     elif ckpt.exists():
