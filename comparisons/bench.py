@@ -3,20 +3,21 @@
 Benchmarks report rates and per-item costs (medians over repeats), never pass/fail; the wall times
 of whole evaluations are measured end to end. Each section is a function returning table rows.
 """
+
 from __future__ import annotations
 
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from datetime import datetime, timezone
-from typing import Callable
+from functools import partial
 
 import torch
 
+from slide.io import atomic_write_text
 from slide.nominal import NominalController
 from slide.scene import Scene
-
-from slide.io import atomic_write_text
 
 
 def _median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -35,9 +36,13 @@ def bench_simulator(quick: bool) -> list[tuple[str, str]]:
     for n in (1, 256, 4096):
         x = scene.sample_initial_states(n, torch.Generator().manual_seed(0))
         u = torch.zeros(n, 2, dtype=torch.float64)
-        dt = _median_time(lambda: scene.step(x, u, u), 3 if quick else 20)
-        rows.append((f"scene step, {n} envs (both arms, {scene.config.substeps} RK4 substeps)",
-                     f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.2f} ms/step)"))
+        dt = _median_time(partial(scene.step, x, u, u), 3 if quick else 20)
+        rows.append(
+            (
+                f"scene step, {n} envs (both arms, {scene.config.substeps} RK4 substeps)",
+                f"{n / dt:,.0f} env-steps/s ({dt * 1e3:.2f} ms/step)",
+            )
+        )
     return rows
 
 
@@ -47,9 +52,13 @@ def bench_nominal(quick: bool) -> list[tuple[str, str]]:
     rows = []
     for n in (1, 1000):
         x = scene.sample_initial_states(n, torch.Generator().manual_seed(0)).numpy()
-        dt = _median_time(lambda: ctrl(x), 5 if quick else 50)
-        rows.append((f"NoSafety controller, batch {n} (mapped CasADi Function)",
-                     f"{dt / n * 1e6:.2f} µs/item ({dt * 1e3:.3f} ms/call)"))
+        dt = _median_time(partial(ctrl, x), 5 if quick else 50)
+        rows.append(
+            (
+                f"NoSafety controller, batch {n} (mapped CasADi Function)",
+                f"{dt / n * 1e6:.2f} µs/item ({dt * 1e3:.3f} ms/call)",
+            )
+        )
     return rows
 
 
@@ -74,13 +83,21 @@ def bench_ssa(quick: bool) -> list[tuple[str, str]]:
 
     evaluate_methods("ssa", "influenceable", batch, 0, progress=False)
     wall = time.perf_counter() - t
-    return [(f"SSA filter per step, batch {batch}, exact 2-D QP (default)", f"median {r['median_step_ms']:.1f} ms "
-             f"({r['median_us_per_item']:.1f} µs/item), p90 {r['p90_step_ms']:.1f} ms"),
-            (f"SSA filter per step, batch {batch}, OSQP per item (before)", f"median {osqp['median_step_ms']:.1f} ms "
-             f"({osqp['median_us_per_item']:.1f} µs/item; {osqp['median_us_per_item'] / r['median_us_per_item']:.2f}x "
-             "the exact solver's)"),
-            ("SSA intervention share (steps of running trials)", f"{100 * r['intervention_share']:.1f}%"),
-            (f"`slide evaluate --methods ssa --trials {batch}` (influenceable)", f"{wall:.1f} s wall")]
+    return [
+        (
+            f"SSA filter per step, batch {batch}, exact 2-D QP (default)",
+            f"median {r['median_step_ms']:.1f} ms "
+            f"({r['median_us_per_item']:.1f} µs/item), p90 {r['p90_step_ms']:.1f} ms",
+        ),
+        (
+            f"SSA filter per step, batch {batch}, OSQP per item (before)",
+            f"median {osqp['median_step_ms']:.1f} ms "
+            f"({osqp['median_us_per_item']:.1f} µs/item; {osqp['median_us_per_item'] / r['median_us_per_item']:.2f}x "
+            "the exact solver's)",
+        ),
+        ("SSA intervention share (steps of running trials)", f"{100 * r['intervention_share']:.1f}%"),
+        (f"`slide evaluate --methods ssa --trials {batch}` (influenceable)", f"{wall:.1f} s wall"),
+    ]
 
 
 def bench_predictor(quick: bool) -> list[tuple[str, str]]:
@@ -99,14 +116,28 @@ def bench_solver(quick: bool) -> list[tuple[str, str]]:
 
     rows = []
     for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):
-        r = update_rates(obs_dim=obs_dim, hidden=ARM_SOLVER.hidden, depth=ARM_SOLVER.depth,
-                         batch_size=ARM_SOLVER.batch_size, rounds=3 if quick else 9,
-                         steps_per_round=5 if quick else 20, threads=(1, 2))["rates"]
+        r = update_rates(
+            obs_dim=obs_dim,
+            hidden=ARM_SOLVER.hidden,
+            depth=ARM_SOLVER.depth,
+            batch_size=ARM_SOLVER.batch_size,
+            rounds=3 if quick else 9,
+            steps_per_round=5 if quick else 20,
+            threads=(1, 2),
+        )["rates"]
         base = r["textbook@1"]
-        cells = "; ".join(f"{k.replace('@', ' @ ')} thread(s) {v['wall']:.1f} steps/s wall ({v['wall'] / base['wall']:.2f}x), "
-                          f"{v['cpu']:.1f} per CPU-s ({v['cpu'] / base['cpu']:.2f}x)" for k, v in r.items())
-        rows.append((f"reach-avoid SAC update, {what}, {ARM_SOLVER.depth}x{ARM_SOLVER.hidden} MLPs, "
-                     f"batch {ARM_SOLVER.batch_size}: textbook SAC, pre-issue-28 reference, fast", cells))
+        cells = "; ".join(
+            f"{k.replace('@', ' @ ')} thread(s) {v['wall']:.1f} steps/s wall ({v['wall'] / base['wall']:.2f}x), "
+            f"{v['cpu']:.1f} per CPU-s ({v['cpu'] / base['cpu']:.2f}x)"
+            for k, v in r.items()
+        )
+        rows.append(
+            (
+                f"reach-avoid SAC update, {what}, {ARM_SOLVER.depth}x{ARM_SOLVER.hidden} MLPs, "
+                f"batch {ARM_SOLVER.batch_size}: textbook SAC, pre-issue-28 reference, fast",
+                cells,
+            )
+        )
     return rows
 
 
@@ -124,14 +155,22 @@ def bench_plan(quick: bool) -> list[tuple[str, str]]:
     x = scene.sample_initial_states(n, torch.Generator().manual_seed(0))
     reps = 3 if quick else 20
     torch_dt = _median_time(lambda: nominal_plan(scene, x, steps, substeps=sub), reps)
-    rows = [(f"nominal plan, {n} envs x {steps} periods x {sub} substeps, torch (eager)",
-             f"{torch_dt / n * 1e6:,.0f} us/env ({torch_dt * 1e3:.1f} ms/call)")]
+    rows = [
+        (
+            f"nominal plan, {n} envs x {steps} periods x {sub} substeps, torch (eager)",
+            f"{torch_dt / n * 1e6:,.0f} us/env ({torch_dt * 1e3:.1f} ms/call)",
+        )
+    ]
     for jit in (False, True):
         plan = NominalPlan(scene, steps, sub, jit=jit)
         what = "compiled to C (training)" if plan.compiled else "CasADi virtual machine"
-        dt = _median_time(lambda: plan(x), reps)
-        rows.append((f"nominal plan, same, one CasADi Function, {what}",
-                     f"{dt / n * 1e6:,.0f} us/env ({dt * 1e3:.1f} ms/call; {torch_dt / dt:.1f}x torch)"))
+        dt = _median_time(partial(plan, x), reps)
+        rows.append(
+            (
+                f"nominal plan, same, one CasADi Function, {what}",
+                f"{dt / n * 1e6:,.0f} us/env ({dt * 1e3:.1f} ms/call; {torch_dt / dt:.1f}x torch)",
+            )
+        )
     return rows
 
 
@@ -158,22 +197,33 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
 
     makers = [("Robust-RA (arm game)", lambda jit: ArmGame(jit=jit))]
     if not quick:  # compiling SLIDE's plan takes about 10 s
-        makers += [("Marginal-RA (belief game, marginal predictor)",
-                    lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=jit)),
-                   ("SLIDE (belief game, CBP + 2 s nominal plan)",
-                    lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit))]
+        makers += [
+            (
+                "Marginal-RA (belief game, marginal predictor)",
+                lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=jit),
+            ),
+            (
+                "SLIDE (belief game, CBP + 2 s nominal plan)",
+                lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit),
+            ),
+        ]
     n, rows = ARM_SOLVER.n_envs, []
     for what, make in makers:
-        games = {"as deployed": make(False), "trained before issue 28": pre_issue_28(make(False)),
-                 "trained now (compiled)": make(True)}
+        games = {
+            "as deployed": make(False),
+            "trained before issue 28": pre_issue_28(make(False)),
+            "trained now (compiled)": make(True),
+        }
         state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))
         u = torch.zeros(n, 2)
         dynamics = CompiledSceneStep(games["as deployed"].scene.config)
-        timers = {"dynamics": lambda: dynamics(state[:, :STATE_DIM], u.double(), u.double())}
+        timers = {"dynamics": partial(dynamics, state[:, :STATE_DIM], u.double(), u.double())}
         for how, game in games.items():
-            def one(game=game):
+
+            def one(game=game, state=state, u=u):
                 s = game.step(state, u, u)
                 game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
+
             timers[how] = one
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # as the update's references: one thread, whatever the machine's load
@@ -182,13 +232,19 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
         finally:
             torch.set_num_threads(threads)
         for how in games:
-            rows.append((f"game step, {what}, {how}, {n} envs",
-                         f"{t[how] * 1e3:.2f} ms CPU/step = {t[how] / t['dynamics']:.1f}x the dynamics alone "
-                         f"({t['dynamics'] * 1e3:.2f} ms, compiled scene step, {games['as deployed'].scene.config.substeps} substeps)"))
+            rows.append(
+                (
+                    f"game step, {what}, {how}, {n} envs",
+                    f"{t[how] * 1e3:.2f} ms CPU/step = {t[how] / t['dynamics']:.1f}x the dynamics alone "
+                    f"({t['dynamics'] * 1e3:.2f} ms, compiled scene step, "
+                    f"{games['as deployed'].scene.config.substeps} substeps)",
+                )
+            )
     gen = torch.Generator().manual_seed(1)
     dt = _median_time(lambda: games["as deployed"].reset(5, gen), 5 if quick else 50)
-    rows.append(("reset of 5 finished envs (rejection sampling, 8 candidates per state and round)",
-                 f"{dt * 1e3:.1f} ms/call"))
+    rows.append(
+        ("reset of 5 finished envs (rejection sampling, 8 candidates per state and round)", f"{dt * 1e3:.1f} ms/call")
+    )
     return rows
 
 
@@ -213,8 +269,8 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
 
     from slide.belief_games import BeliefGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
-    from slide.reach_avoid.solver import ReachAvoidSolver
     from slide.presets import PAPER as ARM_SOLVER
+    from slide.reach_avoid.solver import ReachAvoidSolver
 
     game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=not quick)
     rows, base = [], None
@@ -232,8 +288,12 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
             solver._collect(None)
         dt = (time.perf_counter() - t) / n
         base = base or dt
-        rows.append((f"solver env step, Marginal-RA game, {ARM_SOLVER.n_envs} envs, reset_pool {pool}",
-                     f"{dt * 1e3:.1f} ms/step ({base / dt:.2f}x the per-step resets)"))
+        rows.append(
+            (
+                f"solver env step, Marginal-RA game, {ARM_SOLVER.n_envs} envs, reset_pool {pool}",
+                f"{dt * 1e3:.1f} ms/step ({base / dt:.2f}x the per-step resets)",
+            )
+        )
     return rows
 
 
@@ -255,10 +315,14 @@ def bench_shield(quick: bool) -> list[tuple[str, str]]:
     rows = [(f"Robust-RA policy, batch {n} (bare)", f"{bare / n * 1e6:.1f} µs/item")]
     for what, margin in (("as deployed, margin 0", 0.0), ("every nominal flagged", 10.0)):
         ctrl = shielded_policy_controller(solver, game, RolloutShieldConfig(margin=margin))
-        dt = _median_time(lambda: ctrl(x), 2 if quick else 5)
+        dt = _median_time(partial(ctrl, x), 2 if quick else 5)
         flagged = ctrl.last_report.intervened.mean()
-        rows.append((f"Robust-RA + rollout shield, batch {n}, {what} ({100 * flagged:.0f}% flagged)",
-                     f"{dt / n * 1e6:,.0f} µs/item ({dt / bare:,.0f}x the bare policy)"))
+        rows.append(
+            (
+                f"Robust-RA + rollout shield, batch {n}, {what} ({100 * flagged:.0f}% flagged)",
+                f"{dt / n * 1e6:,.0f} µs/item ({dt / bare:,.0f}x the bare policy)",
+            )
+        )
     return rows
 
 
@@ -281,16 +345,23 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
         n_envs = (m.get("config", {}).get("solver") or {}).get("n_envs", 128)
         batches = max(m["env_steps"] / n_envs, 1)
 
-        def cost(k: str, v: float) -> str:  # per item: a gradient step, or a batched env step
+        # per item: a gradient step, or a batched env step
+        def cost(k: str, v: float, m=m, batches=batches, n_envs=n_envs) -> str:
             if k == "update":
                 return f" ({1e3 * v / m['grad_steps']:.1f} ms/gradient step)"
             return "" if k == "evaluate" else f" ({1e3 * v / batches:.1f} ms/env step of {n_envs} envs)"
 
-        parts = ", ".join(f"{k} {100 * v / wall:.0f}%{cost(k, v)}" for k, v in sorted(split.items(), key=lambda kv: -kv[1]))
-        rows.append((f"`{m['command']}` (shipped run)",
-                     f"{m['grad_steps']:,} gradient steps in {wall / 60:.1f} min: "
-                     f"{m['grad_steps'] / wall:.1f} gradient steps/s, {m['env_steps'] / wall:,.0f} env steps/s"
-                     + (f"; time: {parts}" if parts else "")))
+        parts = ", ".join(
+            f"{k} {100 * v / wall:.0f}%{cost(k, v)}" for k, v in sorted(split.items(), key=lambda kv: -kv[1])
+        )
+        rows.append(
+            (
+                f"`{m['command']}` (shipped run)",
+                f"{m['grad_steps']:,} gradient steps in {wall / 60:.1f} min: "
+                f"{m['grad_steps'] / wall:.1f} gradient steps/s, {m['env_steps'] / wall:,.0f} env steps/s"
+                + (f"; time: {parts}" if parts else ""),
+            )
+        )
     return rows
 
 
@@ -309,13 +380,20 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
 ]
 
 
-def run_benchmarks(out: str | None = "paper_results/benchmarks.md", quick: bool = False,
-                   sections: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] | None = None) -> str:
+def run_benchmarks(
+    out: str | None = "paper_results/benchmarks.md",
+    quick: bool = False,
+    sections: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] | None = None,
+) -> str:
     """Run every section (default: all of `SECTIONS`) and write the Markdown report; return its text."""
-    lines = ["# Benchmarks", "",
-             f"Produced by `slide bench` on {datetime.now(timezone.utc):%Y-%m-%d} "
-             f"({platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}"
-             f"{', quick sizes' if quick else ''}).", ""]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Produced by `slide bench` on {datetime.now(timezone.utc):%Y-%m-%d} "
+        f"({platform.processor() or platform.machine()}, torch threads {torch.get_num_threads()}"
+        f"{', quick sizes' if quick else ''}).",
+        "",
+    ]
     for title, fn in SECTIONS if sections is None else sections:
         lines += [f"## {title}", "", "| what | measured |", "|---|---|"]
         lines += [f"| {k} | {v} |" for k, v in fn(quick)]

@@ -6,6 +6,7 @@ periods) and times every `filter` call. The trials are the seed's paired trials 
 Variants: "exact" (the default QP solver, batched active-set enumeration), "per_item" and "block"
 (the OSQP back end in that layout).
 """
+
 from __future__ import annotations
 
 import time
@@ -21,13 +22,21 @@ from slide.scene import Scene
 
 from .evaluate import Trials, run_closed_loop
 
+VARIANTS = {
+    "exact": dict(solver="exact"),
+    "per_item": dict(solver="osqp", layout="per_item"),
+    "block": dict(solver="osqp", layout="block"),
+}
 
-VARIANTS = {"exact": dict(solver="exact"), "per_item": dict(solver="osqp", layout="per_item"),
-            "block": dict(solver="osqp", layout="block")}
 
-
-def benchmark_ssa(batch: int = 1000, steps: int = 150, seed: int = 0, human: str = "influenceable",
-                  layouts: tuple[str, ...] = ("exact", "per_item"), config: SSAConfig | None = None) -> dict:
+def benchmark_ssa(
+    batch: int = 1000,
+    steps: int = 150,
+    seed: int = 0,
+    human: str = "influenceable",
+    layouts: tuple[str, ...] = ("exact", "per_item"),
+    config: SSAConfig | None = None,
+) -> dict:
     """Median per-step filter cost (ms, µs per item) and the share of steps where it intervenes.
 
     One closed loop per variant in `layouts` (names of `VARIANTS`); they solve the same QPs, but
@@ -44,8 +53,13 @@ def benchmark_ssa(batch: int = 1000, steps: int = 150, seed: int = 0, human: str
     c = scene.config
     trials = Trials.sample(scene, batch, seed)
     config = config or SSAConfig()
-    out: dict = {"batch": batch, "steps": steps, "seed": seed, "human": human,
-                 "config": {"d_min": config.d_min, "k": config.k, "eta": config.eta}}
+    out: dict = {
+        "batch": batch,
+        "steps": steps,
+        "seed": seed,
+        "human": human,
+        "config": {"d_min": config.d_min, "k": config.k, "eta": config.eta},
+    }
     for layout in layouts:
         ssa = SSAFilter(c.robot, c.human, replace(config, **VARIANTS[layout]))
         controller = _Recording(NominalController(scene), ssa)
@@ -103,18 +117,22 @@ class _Recording(Filtered):
 
 
 def format_benchmark(result: dict) -> str:
-    lines = [f"SSA filter, batch {result['batch']}, {result['steps']} steps, {result['human']} human, "
-             f"seed {result['seed']}, config {result['config']}"]
+    lines = [
+        f"SSA filter, batch {result['batch']}, {result['steps']} steps, {result['human']} human, "
+        f"seed {result['seed']}, config {result['config']}"
+    ]
     for layout in VARIANTS:
         r = result.get(layout)
         if r:
-            lines.append(f"  {layout:8s}: median {r['median_step_ms']:.1f} ms/step "
-                         f"({r['median_us_per_item']:.1f} µs/item), "
-                         f"p90 {r['p90_step_ms']:.1f} ms, index {r['index_ms']:.1f} ms, "
-                         f"{r['qp_items_per_step']:.0f} QPs/step, filter total {r['total_filter_s']:.1f} s of "
-                         f"{r['loop_wall_s']:.1f} s; intervenes on {100 * r['intervention_share']:.1f}% of steps, "
-                         f"QP on {100 * r['qp_share']:.1f}%, relaxed {100 * r['relaxed_share']:.2f}%, "
-                         f"failed {r['failed_steps']}")
+            lines.append(
+                f"  {layout:8s}: median {r['median_step_ms']:.1f} ms/step "
+                f"({r['median_us_per_item']:.1f} µs/item), "
+                f"p90 {r['p90_step_ms']:.1f} ms, index {r['index_ms']:.1f} ms, "
+                f"{r['qp_items_per_step']:.0f} QPs/step, filter total {r['total_filter_s']:.1f} s of "
+                f"{r['loop_wall_s']:.1f} s; intervenes on {100 * r['intervention_share']:.1f}% of steps, "
+                f"QP on {100 * r['qp_share']:.1f}%, relaxed {100 * r['relaxed_share']:.2f}%, "
+                f"failed {r['failed_steps']}"
+            )
     return "\n".join(lines)
 
 

@@ -8,6 +8,7 @@ intervention) whose collision rate is at most SLIDE's own plus `tolerance` wins.
 sweep and the command are written beside the SLIDE checkpoint (`filter.json`), which the
 "slide-filter" method reads; without that file it uses threshold 0 and says so.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,9 +22,9 @@ from safefilters.value_filter import ValueFilterConfig
 from slide.deploy import GameTracker, LearnedValueFilter, Tracking, policy_controller
 from slide.io import atomic_write_text, git_commit
 from slide.nominal import NominalController
-from slide.scene import Scene
 from slide.paths import policy_dir
 from slide.policy_io import load_policy
+from slide.scene import Scene
 
 from .evaluate import Trials, run_closed_loop, summarise_outcomes
 
@@ -33,6 +34,8 @@ FILTER_NAME = "filter.json"  # beside the SLIDE export: the calibrated threshold
 def filter_file() -> Path:
     """The shipped SLIDE filter's calibration file."""
     return policy_dir("slide") / FILTER_NAME
+
+
 DEFAULT_THRESHOLDS = (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1, 0.2)
 
 
@@ -52,8 +55,14 @@ def choose_threshold(sweep: dict[float, dict], reference_collision: float, toler
     return (max(allowed), True) if allowed else (min(sweep), False)
 
 
-def calibrate(seeds: list[int], trials: int, thresholds: list[float], tolerance: float,
-              out: Path | None = None, command: str = "slide calibrate-filter") -> dict:
+def calibrate(
+    seeds: list[int],
+    trials: int,
+    thresholds: list[float],
+    tolerance: float,
+    out: Path | None = None,
+    command: str = "slide calibrate-filter",
+) -> dict:
     if 0 in seeds:
         raise ValueError("seed 0 is the evaluation seed of the tables; calibrate on other seeds")
     if not thresholds:
@@ -64,26 +73,39 @@ def calibrate(seeds: list[int], trials: int, thresholds: list[float], tolerance:
     batches = [Trials.sample(scene, trials, s) for s in seeds]
 
     def rates(make) -> dict:
-        rows = [summarise_outcomes(run_closed_loop(scene, make(), "influenceable", b, progress=False), scene.config.dt)
-                for b in batches]
+        rows = [
+            summarise_outcomes(run_closed_loop(scene, make(), "influenceable", b, progress=False), scene.config.dt)
+            for b in batches
+        ]
         return {k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in rows[0]} | {
-            "intervention_share": float(np.mean([r.get("intervention_share", 0.0) for r in rows]))}
+            "intervention_share": float(np.mean([r.get("intervention_share", 0.0) for r in rows]))
+        }
 
     def value_filtered(th: float) -> Tracking:
         tracker = GameTracker(game)
-        return Tracking(Filtered(NominalController(scene), LearnedValueFilter(solver, tracker, ValueFilterConfig(threshold=th))),
-                        tracker)
+        return Tracking(
+            Filtered(NominalController(scene), LearnedValueFilter(solver, tracker, ValueFilterConfig(threshold=th))),
+            tracker,
+        )
 
     reference = rates(lambda: policy_controller(solver, game))
     sweep = {}
     for th in sorted(thresholds):
         sweep[th] = rates(lambda th=th: value_filtered(th))
     chosen, feasible = choose_threshold(sweep, reference["collision_rate"], tolerance)
-    rec = {"threshold": chosen, "rule": f"largest threshold with collision rate <= SLIDE's + {tolerance:g} "
-                                        f"on the calibration seeds (else the smallest tried)",
-           "feasible": feasible, "seeds": seeds, "trials_per_seed": trials, "slide": reference,
-           "sweep": {f"{th:g}": r for th, r in sweep.items()}, "command": command, "commit": git_commit(),
-           "wall_time_s": round(time.perf_counter() - t0, 1)}
+    rec = {
+        "threshold": chosen,
+        "rule": f"largest threshold with collision rate <= SLIDE's + {tolerance:g} "
+        f"on the calibration seeds (else the smallest tried)",
+        "feasible": feasible,
+        "seeds": seeds,
+        "trials_per_seed": trials,
+        "slide": reference,
+        "sweep": {f"{th:g}": r for th, r in sweep.items()},
+        "command": command,
+        "commit": git_commit(),
+        "wall_time_s": round(time.perf_counter() - t0, 1),
+    }
     atomic_write_text(filter_file() if out is None else out, json.dumps(rec, indent=2) + "\n")
     return rec
 
@@ -92,10 +114,14 @@ def sweep_table(rec: dict) -> str:
     """The calibration sweep as Markdown."""
     lines = ["| Threshold | Collision | Completion | Time (s) | Intervention share |", "|---|---|---|---|---|"]
     s = rec["slide"]
-    lines.append(f"| SLIDE policy (reference) | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% "
-                 f"| {s['completion_time_mean']:.2f} | - |")
+    lines.append(
+        f"| SLIDE policy (reference) | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% "
+        f"| {s['completion_time_mean']:.2f} | - |"
+    )
     for th, r in rec["sweep"].items():
         mark = " (chosen)" if float(th) == rec["threshold"] else ""
-        lines.append(f"| {th}{mark} | {100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% "
-                     f"| {r['completion_time_mean']:.2f} | {100 * r['intervention_share']:.1f}% |")
+        lines.append(
+            f"| {th}{mark} | {100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% "
+            f"| {r['completion_time_mean']:.2f} | {100 * r['intervention_share']:.1f}% |"
+        )
     return "\n".join(lines)

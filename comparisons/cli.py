@@ -3,12 +3,13 @@
 Each command is a pair (add its arguments, run it) registered in `COMMANDS`; a `ValueError` or
 `FileNotFoundError` raised by a command is printed as one clear line, never a deep traceback.
 """
+
 from __future__ import annotations
 
 import argparse
 import os
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -23,9 +24,14 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--out", default=None, help="results JSON path")
     p.add_argument("--histogram", default=None, help="completion-time histogram PNG path")
-    p.add_argument("--policy-dir", action="append", default=None, metavar="METHOD=DIR",
-                   help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
-                        "instead of paper_results/checkpoints/; repeatable")
+    p.add_argument(
+        "--policy-dir",
+        action="append",
+        default=None,
+        metavar="METHOD=DIR",
+        help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
+        "instead of paper_results/checkpoints/; repeatable",
+    )
     from .cmd_predictors import scene_arg
 
     scene_arg(p)
@@ -78,9 +84,12 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="paper_results")
     p.add_argument("--trials", type=positive_int, default=1000)
     p.add_argument("--seed", type=seed_int, default=0)
-    p.add_argument("--retrain", action="store_true",
-                   help="first run the whole pipeline from nothing: data, predictors, the three policies "
-                        "(hours; the plan and its estimate are printed before anything runs)")
+    p.add_argument(
+        "--retrain",
+        action="store_true",
+        help="first run the whole pipeline from nothing: data, predictors, the three policies "
+        "(hours; the plan and its estimate are printed before anything runs)",
+    )
     p.add_argument("--jobs", type=positive_int, default=2, help="with --retrain: stages run at once")
     p.add_argument("--dry-run", action="store_true", help="with --retrain: print the plan and estimate only")
 
@@ -108,8 +117,9 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="1,2", help="calibration seeds (never 0, the tables' seed)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per seed")
     p.add_argument("--thresholds", default=",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS))
-    p.add_argument("--tolerance", type=float, default=0.005,
-                   help="allowed collision rate above SLIDE's own (0.005 = half a point)")
+    p.add_argument(
+        "--tolerance", type=float, default=0.005, help="allowed collision rate above SLIDE's own (0.005 = half a point)"
+    )
     p.add_argument("--out", default="paper_results/slide_filter_calibration.md")
 
 
@@ -122,17 +132,28 @@ def _calibrate(a: argparse.Namespace) -> None:
         seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
         thresholds = [float(t) for t in a.thresholds.split(",") if t.strip()]
     except ValueError:
-        raise ValueError(f"--seeds and --thresholds must be comma-separated numbers, got {a.seeds!r}, "
-                         f"{a.thresholds!r}") from None
+        raise ValueError(
+            f"--seeds and --thresholds must be comma-separated numbers, got {a.seeds!r}, {a.thresholds!r}"
+        ) from None
     check_output_file(a.out, "--out")
-    command = (f"slide calibrate-filter --seeds {a.seeds} --trials {a.trials} --thresholds {a.thresholds} "
-               f"--tolerance {a.tolerance:g}")
+    command = (
+        f"slide calibrate-filter --seeds {a.seeds} --trials {a.trials} --thresholds {a.thresholds} "
+        f"--tolerance {a.tolerance:g}"
+    )
     rec = calibrate(seeds, a.trials, thresholds, a.tolerance, command=command)
-    md = ["# SLIDE filter: threshold calibration", "",
-          f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
-          f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.", "",
-          f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_file()}`.", "",
-          sweep_table(rec), "", f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.", ""]
+    md = [
+        "# SLIDE filter: threshold calibration",
+        "",
+        f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
+        f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.",
+        "",
+        f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_file()}`.",
+        "",
+        sweep_table(rec),
+        "",
+        f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.",
+        "",
+    ]
     atomic_write_text(a.out, "\n".join(md))
     print("\n".join(md))
 
@@ -142,8 +163,7 @@ COMMANDS: list[Command] = [
     ("evaluate", "closed-loop evaluation of methods against a simulated human", _evaluate_args, _evaluate),
     ("bench", "simulator, controller and evaluation benchmarks", _bench_args, _bench),
     ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
-    ("calibrate-filter", "choose the SLIDE value filter's threshold on calibration seeds", _calibrate_args,
-     _calibrate),
+    ("calibrate-filter", "choose the SLIDE value filter's threshold on calibration seeds", _calibrate_args, _calibrate),
 ]
 from . import cmd_predictors as _cp  # noqa: E402  (issue 4: data and behaviour predictors)
 
@@ -157,17 +177,32 @@ from . import cmd_policies as _pol  # noqa: E402  (issues 5-6: reach-avoid polic
 COMMANDS += [("train-policy", "train a reach-avoid policy (robust-ra, marginal-ra, slide)", _pol.add_args, _pol.run)]
 from . import cmd_sweep as _sw  # noqa: E402  (issue 30: sweeps on Ray)
 
-COMMANDS += [("sweep", "train and evaluate methods x training seeds x scenes on Ray, with a report", _sw.sweep_args,
-              _sw.sweep_run),
-             ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args,
-              _sw.report_run)]
+COMMANDS += [
+    (
+        "sweep",
+        "train and evaluate methods x training seeds x scenes on Ray, with a report",
+        _sw.sweep_args,
+        _sw.sweep_run,
+    ),
+    ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args, _sw.report_run),
+]
 
 from . import cmd_verify as _vf  # noqa: E402  (issue 31: calibrated bounds, verified safe sets)
 
-COMMANDS += [("verify", "post-verify learned safe sets: certified starts' safe-and-reach rates", _vf.verify_args,
-              _vf.verify_run),
-             ("calibrate-bound", "split-conformal calibration of the inferred human control bound",
-              _vf.calibrate_args, _vf.calibrate_run)]
+COMMANDS += [
+    (
+        "verify",
+        "post-verify learned safe sets: certified starts' safe-and-reach rates",
+        _vf.verify_args,
+        _vf.verify_run,
+    ),
+    (
+        "calibrate-bound",
+        "split-conformal calibration of the inferred human control bound",
+        _vf.calibrate_args,
+        _vf.calibrate_run,
+    ),
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,6 @@
 """Argument types and checks shared by the `slide` commands: each fails before any work, in one line
 that names the flag and what is wrong."""
+
 from __future__ import annotations
 
 import argparse

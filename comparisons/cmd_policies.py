@@ -5,6 +5,7 @@ The solver's settings are one SolverConfig: `--preset NAME` (default the method'
 (any SolverConfig field, parsed by its type). The export's meta.json records the command that
 trains the same config again, regenerated from it (slide.presets.command_line).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,35 +16,81 @@ from .cmd_predictors import scene_arg
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", required=True, help="robust-ra | marginal-ra | slide")
     p.add_argument("--run-dir", default=None, help="training state, log and curve (default runs/<method>)")
-    p.add_argument("--out", default=None,
-                   help="export folder (default <run-dir>/export); one inside the shipped checkpoints needs "
-                        "--overwrite-shipped")
-    p.add_argument("--overwrite-shipped", action="store_true",
-                   help="allow --out inside the shipped checkpoints (paper_results/checkpoints or $SLIDE_CHECKPOINTS)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="export folder (default <run-dir>/export); one inside the shipped checkpoints needs --overwrite-shipped",
+    )
+    p.add_argument(
+        "--overwrite-shipped",
+        action="store_true",
+        help="allow --out inside the shipped checkpoints (paper_results/checkpoints or $SLIDE_CHECKPOINTS)",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
-    p.add_argument("--preset", default=None, metavar="NAME",
-                   help="named solver settings (slide.presets: paper, quick, or a method's name; default the method's)")
+    p.add_argument(
+        "--preset",
+        default=None,
+        metavar="NAME",
+        help="named solver settings (slide.presets: paper, quick, or a method's name; default the method's)",
+    )
     p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test (= --preset quick)")
-    p.add_argument("--config", default=None, metavar="FILE.toml",
-                   help="a TOML table of SolverConfig fields applied on top of the preset")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
-                   help="set one SolverConfig field (after --config; repeatable), e.g. --set gamma_end=0.95")
+    p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE.toml",
+        help="a TOML table of SolverConfig fields applied on top of the preset",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="settings",
+        help="set one SolverConfig field (after --config; repeatable), e.g. --set gamma_end=0.95",
+    )
     p.add_argument("--seed", type=int, default=None, help="solver seed (= --set seed=N)")
-    p.add_argument("--failure-buffer", type=float, default=0.0, metavar="M",
-                   help="train with arms closer than M metres counted as a collision (evaluation unchanged)")
-    p.add_argument("--predictors", default=None, metavar="DIR",
-                   help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)")
+    p.add_argument(
+        "--failure-buffer",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="train with arms closer than M metres counted as a collision (evaluation unchanged)",
+    )
+    p.add_argument(
+        "--predictors",
+        default=None,
+        metavar="DIR",
+        help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)",
+    )
     scene_arg(p)
-    p.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
-                        "run keeps its own); numpy's BLAS runs on one")
-    p.add_argument("--export-only", action="store_true",
-                   help="with --resume: export the run's last checkpoint without training further")
-    p.add_argument("--extend", type=int, default=0, metavar="STEPS",
-                   help="with --resume: lengthen the alternating phase by STEPS gradient steps")
-    p.add_argument("--average-robot", type=int, default=None, metavar="K",
-                   help="with --resume --export-only: export the weight average of the last K robots of a run "
-                        "trained with --set average_robot=K' (0 = the final robot)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
+        "run keeps its own); numpy's BLAS runs on one",
+    )
+    p.add_argument(
+        "--export-only",
+        action="store_true",
+        help="with --resume: export the run's last checkpoint without training further",
+    )
+    p.add_argument(
+        "--extend",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="with --resume: lengthen the alternating phase by STEPS gradient steps",
+    )
+    p.add_argument(
+        "--average-robot",
+        type=int,
+        default=None,
+        metavar="K",
+        help="with --resume --export-only: export the weight average of the last K robots of a run "
+        "trained with --set average_robot=K' (0 = the final robot)",
+    )
 
 
 def run(a: argparse.Namespace) -> None:
@@ -64,20 +111,38 @@ def run(a: argparse.Namespace) -> None:
     export_changes, config = None, None
     if a.resume:
         if a.config or settings:
-            raise ValueError("--config, --set and --seed start a new run; a resumed run keeps its own config "
-                             "(only --average-robot may change, with --export-only)")
+            raise ValueError(
+                "--config, --set and --seed start a new run; a resumed run keeps its own config "
+                "(only --average-robot may change, with --export-only)"
+            )
         if a.average_robot is not None:
             if not a.export_only:
                 raise ValueError("--average-robot chooses the exported robot of a run: pass --resume --export-only")
             export_changes = {"average_robot": a.average_robot}
     else:
         if a.average_robot is not None:
-            raise ValueError("--average-robot re-exports an existing run (with --resume --export-only); "
-                             "to train with it use --set average_robot=K")
+            raise ValueError(
+                "--average-robot re-exports an existing run (with --resume --export-only); "
+                "to train with it use --set average_robot=K"
+            )
         config = presets.solver_config(preset_name or presets.method_preset(a.method), a.config, settings)
-    meta = train_policy(a.method, a.run_dir, a.out, resume=a.resume, preset=preset_name, config=config,
-                        export_only=a.export_only, extend=a.extend, failure_buffer=a.failure_buffer,
-                        scene_config=scene_config(a.scene), predictor_dir=a.predictors,
-                        export_changes=export_changes, overwrite_shipped=a.overwrite_shipped, threads=a.threads)
-    print(f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
-          f"{meta['wall_time_s']:.0f} s; exported to {meta['out']}")
+    meta = train_policy(
+        a.method,
+        a.run_dir,
+        a.out,
+        resume=a.resume,
+        preset=preset_name,
+        config=config,
+        export_only=a.export_only,
+        extend=a.extend,
+        failure_buffer=a.failure_buffer,
+        scene_config=scene_config(a.scene),
+        predictor_dir=a.predictors,
+        export_changes=export_changes,
+        overwrite_shipped=a.overwrite_shipped,
+        threads=a.threads,
+    )
+    print(
+        f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
+        f"{meta['wall_time_s']:.0f} s; exported to {meta['out']}"
+    )

@@ -7,6 +7,7 @@
     slide eval-predictors --data runs/data/test.pt --marginal runs/predictors/marginal.pt \
         --cbp runs/predictors/cbp.pt --out runs/tables
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,6 @@ from .cli_args import check_output_dir, check_output_file, seed_int
 from .cli_args import command_line as _command_line
 
 
-
 # --- data ---
 def data_args(p: argparse.ArgumentParser) -> None:
     from slide.data import DataConfig
@@ -28,11 +28,18 @@ def data_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectories", type=int, default=d.trajectories)
     p.add_argument("--seed", type=seed_int, default=d.seed)
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
-    p.add_argument("--hazard", type=float, default=d.robot_goal_hazard,
-                   help="per-step probability that the robot re-draws its goal")
-    p.add_argument("--robot-mix", default="nominal",
-                   help="the robots of the data: 'nominal', 'deployment' (slide.data.DEPLOYMENT_MIX: the speeds "
-                        "learned policies deploy at) or NAME:WEIGHT,... of slide.data.ROBOT_CONTROLLERS")
+    p.add_argument(
+        "--hazard",
+        type=float,
+        default=d.robot_goal_hazard,
+        help="per-step probability that the robot re-draws its goal",
+    )
+    p.add_argument(
+        "--robot-mix",
+        default="nominal",
+        help="the robots of the data: 'nominal', 'deployment' (slide.data.DEPLOYMENT_MIX: the speeds "
+        "learned policies deploy at) or NAME:WEIGHT,... of slide.data.ROBOT_CONTROLLERS",
+    )
     scene_arg(p)
 
 
@@ -56,8 +63,11 @@ def scene_arg(p: argparse.ArgumentParser) -> None:
     """The --scene option of every command that builds a scene (data, predictors, evaluate)."""
     from slide.config import DEFAULT_SCENE, SCENES
 
-    p.add_argument("--scene", default=DEFAULT_SCENE,
-                   help=f"named scene ({' | '.join(SCENES)}); artefacts record it and loaders check it")
+    p.add_argument(
+        "--scene",
+        default=DEFAULT_SCENE,
+        help=f"named scene ({' | '.join(SCENES)}); artefacts record it and loaders check it",
+    )
 
 
 def data_run(a: argparse.Namespace) -> None:
@@ -70,17 +80,24 @@ def data_run(a: argparse.Namespace) -> None:
     check_output_file(a.out, "--out")
     scene = Scene(scene_config(a.scene))
     t0 = time.time()
-    data = generate_interactions(scene, DataConfig(trajectories=a.trajectories, seed=a.seed,
-                                                     robot_goal_hazard=a.hazard, robot_mix=parse_mix(a.robot_mix)),
-                                 progress=sys.stderr.isatty())
+    data = generate_interactions(
+        scene,
+        DataConfig(
+            trajectories=a.trajectories, seed=a.seed, robot_goal_hazard=a.hazard, robot_mix=parse_mix(a.robot_mix)
+        ),
+        progress=sys.stderr.isatty(),
+    )
     data["command"] = _command_line("data", a, data_args)
     save_dataset(data, a.out)
     s = summary(data)
-    print(f"wrote {a.out} in {time.time() - t0:.1f} s: {s['trajectories']} trajectories, {s['points']} points, "
-          f"{100 * s['interactive_share']:.1f}% interactive, {s['human_goal_changes_per_trajectory']:.2f} human "
-          f"and {s['robot_goal_changes_per_trajectory']:.2f} robot goal changes per trajectory, "
-          f"{100 * s['trajectories_with_contact']:.0f}% of trajectories with arm contact; robot end-effector speed "
-          f"1st/50th/99th percentile {s['robot_ee_speed_p1']:.3f}/{s['robot_ee_speed_p50']:.3f}/{s['robot_ee_speed_p99']:.3f} m/s")
+    print(
+        f"wrote {a.out} in {time.time() - t0:.1f} s: {s['trajectories']} trajectories, {s['points']} points, "
+        f"{100 * s['interactive_share']:.1f}% interactive, {s['human_goal_changes_per_trajectory']:.2f} human "
+        f"and {s['robot_goal_changes_per_trajectory']:.2f} robot goal changes per trajectory, "
+        f"{100 * s['trajectories_with_contact']:.0f}% of trajectories with arm contact; robot end-effector speed "
+        f"1st/50th/99th percentile {s['robot_ee_speed_p1']:.3f}/{s['robot_ee_speed_p50']:.3f}/"
+        f"{s['robot_ee_speed_p99']:.3f} m/s"
+    )
 
 
 # --- train-predictor ---
@@ -92,18 +109,28 @@ def train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", required=True, choices=("marginal", "cbp"))
     p.add_argument("--data", default=DEFAULT_DATA)
     p.add_argument("--out", default=None, help="checkpoint path (default runs/predictors/KIND.pt)")
-    p.add_argument("--overwrite-shipped", action="store_true",
-                   help=f"allow --out inside the shipped checkpoints ({predictor_path('KIND').parent})")
+    p.add_argument(
+        "--overwrite-shipped",
+        action="store_true",
+        help=f"allow --out inside the shipped checkpoints ({predictor_path('KIND').parent})",
+    )
     p.add_argument("--epochs", type=int, default=t.epochs)
     p.add_argument("--batch-size", type=int, default=t.batch_size)
     p.add_argument("--lr", type=float, default=t.lr)
     p.add_argument("--patience", type=int, default=t.patience)
-    p.add_argument("--max-minutes", type=float, default=t.max_minutes,
-                   help="optional wall-time cap (default none: training stops by epochs or patience, "
-                        "the same on every machine)")
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=t.max_minutes,
+        help="optional wall-time cap (default none: training stops by epochs or patience, the same on every machine)",
+    )
     p.add_argument("--seed", type=seed_int, default=t.seed)
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (1: small matrices gain little from more, and cores are shared)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (1: small matrices gain little from more, and cores are shared)",
+    )
     scene_arg(p)
 
 
@@ -121,22 +148,31 @@ def train_run(a: argparse.Namespace) -> None:
     a.out = out
     check_output_file(out, "--out")
     if inside_shipped(out) and not a.overwrite_shipped:
-        raise ValueError(f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
-                         "--overwrite-shipped to replace them, or choose another --out")
-    cfg = TrainConfig(epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience,
-                      max_minutes=a.max_minutes, seed=a.seed)
-    meta = train_from_file(a.data, a.kind, out, cfg, scene=scene,
-                           command=_command_line("train-predictor", a, train_args))
+        raise ValueError(
+            f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
+            "--overwrite-shipped to replace them, or choose another --out"
+        )
+    cfg = TrainConfig(
+        epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience, max_minutes=a.max_minutes, seed=a.seed
+    )
+    meta = train_from_file(
+        a.data, a.kind, out, cfg, scene=scene, command=_command_line("train-predictor", a, train_args)
+    )
     m = meta["metrics"]
-    print(f"wrote {out} ({m['epochs_run']} epochs, {m['stop_reason']}, {meta['wall_time_s']:.0f} s); "
-          f"validation ADE {m['best_val']['ade']:.4f} m, FDE {m['best_val']['fde']:.4f} m")
+    print(
+        f"wrote {out} ({m['epochs_run']} epochs, {m['stop_reason']}, {meta['wall_time_s']:.0f} s); "
+        f"validation ADE {m['best_val']['ade']:.4f} m, FDE {m['best_val']['fde']:.4f} m"
+    )
 
 
 # --- eval-predictors ---
 def eval_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default=None,
-                   help="held-out dataset file (default: regenerate the held-out set in memory, identical to "
-                        "`slide data --trajectories 100 --seed 1000`)")
+    p.add_argument(
+        "--data",
+        default=None,
+        help="held-out dataset file (default: regenerate the held-out set in memory, identical to "
+        "`slide data --trajectories 100 --seed 1000`)",
+    )
     p.add_argument("--marginal", default=None, help=f"default {predictor_path('marginal')}")
     p.add_argument("--cbp", default=None, help=f"default {predictor_path('cbp')}")
     p.add_argument("--out", default="paper_results", help="output folder")
@@ -151,6 +187,8 @@ def eval_run(a: argparse.Namespace) -> None:
     torch.set_num_threads(max(1, a.threads))
 
     check_output_dir(a.out, "--out")
-    res = write_prediction_tables(a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args))
+    res = write_prediction_tables(
+        a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args)
+    )
     for f in res["files"]:
         print(f"wrote {f}")

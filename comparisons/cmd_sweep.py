@@ -10,6 +10,7 @@ each as soon as what it needs is done, keeps the manifest and prints progress wi
 the time left. A killed worker's task is retried by Ray (`max_retries`) and resumes its checkpoint;
 a killed sweep started again with the same command skips what is done and resumes the rest.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,6 @@ import os
 import time
 import uuid
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from .cli_args import check_output_dir, positive_int
@@ -39,21 +39,37 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", required=True, help="training seeds: 0-4, 1,2 or 0-2,7")
     p.add_argument("--scene", default=DEFAULT_SCENE, help="named scene, or several comma-separated")
     p.add_argument("--preset", default="paper", help="solver preset (slide.presets: paper, quick)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
-                   help="a SolverConfig field for every run (repeatable), as in `slide train-policy`")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="settings",
+        help="a SolverConfig field for every run (repeatable), as in `slide train-policy`",
+    )
     p.add_argument("--eval-seeds", default="1,2", help="evaluation seeds (the trials of each)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per evaluation seed")
     p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
-    p.add_argument("--predictors", default=None, metavar="DIR",
-                   help="the scene's trained marginal.pt and cbp.pt (default: the shipped ones for the default "
-                        "scene; for another scene they are trained once, as tasks)")
+    p.add_argument(
+        "--predictors",
+        default=None,
+        metavar="DIR",
+        help="the scene's trained marginal.pt and cbp.pt (default: the shipped ones for the default "
+        "scene; for another scene they are trained once, as tasks)",
+    )
     p.add_argument("--retrain-predictors", action="store_true", help="train data and predictors even where shipped")
     p.add_argument("--data-trajectories", type=positive_int, default=3000, help="with predictors to train")
     p.add_argument("--predictor-epochs", type=positive_int, default=30, help="with predictors to train")
     p.add_argument("--out", required=True, help="the sweep folder, e.g. runs/sweeps/NAME")
-    p.add_argument("--address", default=None, help="auto | HOST:PORT: join that Ray cluster (default: start "
-                   "a local Ray with this machine's cores); the folder must be on storage every node shares")
-    p.add_argument("--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)")
+    p.add_argument(
+        "--address",
+        default=None,
+        help="auto | HOST:PORT: join that Ray cluster (default: start "
+        "a local Ray with this machine's cores); the folder must be on storage every node shares",
+    )
+    p.add_argument(
+        "--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)"
+    )
     p.add_argument("--cpus-per-run", type=positive_int, default=1, help="num_cpus of each task, its thread count")
     p.add_argument("--max-retries", type=int, default=3, help="Ray retries of a task whose worker died")
 
@@ -66,11 +82,21 @@ def request_from_args(a: argparse.Namespace) -> Request:
 
     from .sweep import Request, parse_list, parse_seeds
 
-    return Request(methods=parse_list(a.methods, POLICY_METHODS, "--methods"), seeds=parse_seeds(a.seeds),
-                   scenes=parse_list(a.scene, tuple(SCENES), "--scene"), preset=a.preset,
-                   settings=presets.parse_settings(a.settings), eval_seeds=parse_seeds(a.eval_seeds, "--eval-seeds"),
-                   trials=a.trials, human=a.human, predictors=a.predictors, retrain_predictors=a.retrain_predictors,
-                   data_trajectories=a.data_trajectories, predictor_epochs=a.predictor_epochs, device=a.device)
+    return Request(
+        methods=parse_list(a.methods, POLICY_METHODS, "--methods"),
+        seeds=parse_seeds(a.seeds),
+        scenes=parse_list(a.scene, tuple(SCENES), "--scene"),
+        preset=a.preset,
+        settings=presets.parse_settings(a.settings),
+        eval_seeds=parse_seeds(a.eval_seeds, "--eval-seeds"),
+        trials=a.trials,
+        human=a.human,
+        predictors=a.predictors,
+        retrain_predictors=a.retrain_predictors,
+        data_trajectories=a.data_trajectories,
+        predictor_epochs=a.predictor_epochs,
+        device=a.device,
+    )
 
 
 def sweep_run(a: argparse.Namespace) -> None:
@@ -116,8 +142,13 @@ class RayBackend:
         return float(self.ray.cluster_resources().get("CPU", 1.0))
 
     def submit(self, task: dict, session: str):
-        return self.remote.options(num_cpus=task["num_cpus"], num_gpus=task["num_gpus"], max_retries=self.max_retries,
-                                   retry_exceptions=False, name=task["id"]).remote(task, session)
+        return self.remote.options(
+            num_cpus=task["num_cpus"],
+            num_gpus=task["num_gpus"],
+            max_retries=self.max_retries,
+            retry_exceptions=False,
+            name=task["id"],
+        ).remote(task, session)
 
     def wait(self, handles: list, timeout: float) -> list:
         ready, _ = self.ray.wait(handles, num_returns=1, timeout=timeout)
@@ -154,8 +185,13 @@ def estimate_s(task: dict, runs: dict) -> float:
     from .retrain import FALLBACK_EPOCH_S, policy_rate
 
     group = task["id"].rsplit("-s", 1)[0] if task["kind"] in ("train", "eval") else task["id"]
-    seen = [r["wall_time_s"] for k, r in runs.items() if r.get("status") == "done" and r.get("wall_time_s")
-            and (k.rsplit("-s", 1)[0] if r.get("kind") in ("train", "eval") else k) == group]
+    seen = [
+        r["wall_time_s"]
+        for k, r in runs.items()
+        if r.get("status") == "done"
+        and r.get("wall_time_s")
+        and (k.rsplit("-s", 1)[0] if r.get("kind") in ("train", "eval") else k) == group
+    ]
     if seen:
         return sum(seen) / len(seen)
     if task["kind"] == "train":
@@ -177,17 +213,31 @@ def progress(tasks: list[dict], runs: dict, capacity: float, now: float) -> dict
         if r["status"] in ("running", "queued"):
             ran = now - r["started_at"] if r["status"] == "running" and r.get("started_at") else 0.0
             left += max(estimate_s(t, runs) - ran, 0.0) * t["num_cpus"]
-    return counts | {"total": len(tasks), "eta_s": round(left / max(capacity, 1.0), 1),
-                     "updated": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    return counts | {
+        "total": len(tasks),
+        "eta_s": round(left / max(capacity, 1.0), 1),
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
 
 
 def _line(p: dict, elapsed: float) -> str:
-    return (f"[sweep] {p['done']}/{p['total']} done, {p['running']} running, {p['queued']} queued, {p['failed']} failed; "
-            f"about {p['eta_s'] / 60:.1f} min left ({elapsed / 60:.1f} min elapsed)")
+    return (
+        f"[sweep] {p['done']}/{p['total']} done, {p['running']} running, {p['queued']} queued, {p['failed']} failed; "
+        f"about {p['eta_s'] / 60:.1f} min left ({elapsed / 60:.1f} min elapsed)"
+    )
 
 
-def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, cpus: int = 1, max_retries: int = 3,
-              command: str | None = None, progress_every: float = 30.0, log=print, backend=None) -> dict:
+def run_sweep(
+    req: Request,
+    out: str | os.PathLike,
+    address: str | None = None,
+    cpus: int = 1,
+    max_retries: int = 3,
+    command: str | None = None,
+    progress_every: float = 30.0,
+    log=print,
+    backend=None,
+) -> dict:
     """Run (or finish) the sweep of `req` in `out`, write its report, and return the manifest. Raises
     ValueError naming the failed tasks (and their logs) if any failed; the rest still completes.
     `backend` replaces the RayBackend (anything with its methods; the tests use a synchronous one)."""
@@ -209,8 +259,14 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
         if backend is None and any(runs[t["id"]]["status"] != "done" for t in tasks):
             backend = RayBackend(address, max_retries)
         capacity = backend.capacity() if backend else 1.0
-        man["sessions"].append(sess := {"id": session, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                        "address": address or "local", "cpus": capacity})
+        man["sessions"].append(
+            sess := {
+                "id": session,
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "address": address or "local",
+                "cpus": capacity,
+            }
+        )
         pending: dict = {}
         last_print = 0.0
         try:
@@ -242,8 +298,11 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
                     write_manifest(out, man)
                     log(_line(man["progress"], now - t0))
                     last_print = now
-                if not pending and not any(runs[t["id"]]["status"] == "queued" and all(
-                        runs[n]["status"] in ("done", "failed") for n in t["needs"]) for t in tasks):
+                if not pending and not any(
+                    runs[t["id"]]["status"] == "queued"
+                    and all(runs[n]["status"] in ("done", "failed") for n in t["needs"])
+                    for t in tasks
+                ):
                     break  # nothing running and nothing left that could start
         finally:
             if backend:
@@ -255,8 +314,10 @@ def run_sweep(req: Request, out: str | os.PathLike, address: str | None = None, 
         for f in write_report(out):
             log(f"wrote {f}")
     if failed:
-        raise ValueError(f"{len(failed)} task(s) failed: {', '.join(failed[:5])}{' ...' if len(failed) > 5 else ''} "
-                         f"(see {out / MANIFEST} and the logs in {out / 'tasks'}); run the same command again to retry")
+        raise ValueError(
+            f"{len(failed)} task(s) failed: {', '.join(failed[:5])}{' ...' if len(failed) > 5 else ''} "
+            f"(see {out / MANIFEST} and the logs in {out / 'tasks'}); run the same command again to retry"
+        )
     return man
 
 

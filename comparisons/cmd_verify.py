@@ -1,9 +1,10 @@
 """The `slide verify` and `slide calibrate-bound` commands (issue 31).
 
-    slide verify --method slide --starts 500 --seed 0
-    slide verify --method all --out paper_results/verify
-    slide calibrate-bound --alphas 0.05,0.1,0.2 --write-alpha 0.1 --out paper_results/conformal
+slide verify --method slide --starts 500 --seed 0
+slide verify --method all --out paper_results/verify
+slide calibrate-bound --alphas 0.05,0.1,0.2 --write-alpha 0.1 --out paper_results/conformal
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,12 +29,16 @@ def _command(name: str, a: argparse.Namespace, add_args) -> str:
 
 # --- slide verify ----------------------------------------------------------------------------------
 
+
 def verify_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="all", help="robust-ra | marginal-ra | slide | all (every policy)")
     scene_arg(p)
     p.add_argument("--policy-dir", default=None, help="checkpoint folder (one --method only; default: the shipped one)")
-    p.add_argument("--predictors", default=None,
-                   help="rebuild the belief games' predictors from this folder (e.g. calibrated checkpoints)")
+    p.add_argument(
+        "--predictors",
+        default=None,
+        help="rebuild the belief games' predictors from this folder (e.g. calibrated checkpoints)",
+    )
     p.add_argument("--starts", type=positive_int, default=500, help="start states sampled")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the start states and of the humans' noise")
     p.add_argument("--out", default="paper_results/verify", help="folder for verify.md, verify.json and the maps")
@@ -55,11 +60,21 @@ def verify_run(a: argparse.Namespace) -> None:
         raise ValueError("--policy-dir needs one --method (it names one checkpoint folder)")
     torch.set_num_threads(1)
     scene = Scene(scene_config(a.scene))
-    run_verify(methods, scene, a.scene, Path(a.out), _command("verify", a, verify_args),
-               a.policy_dir, a.starts, a.seed, predictor_dir=a.predictors)
+    run_verify(
+        methods,
+        scene,
+        a.scene,
+        Path(a.out),
+        _command("verify", a, verify_args),
+        a.policy_dir,
+        a.starts,
+        a.seed,
+        predictor_dir=a.predictors,
+    )
 
 
 # --- slide calibrate-bound -------------------------------------------------------------------------
+
 
 def _alphas(text: str) -> list[float]:
     from slide.conformal import check_alpha
@@ -77,18 +92,38 @@ def calibrate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--predictors", default=None, help="folder with marginal.pt and cbp.pt (default: the shipped ones)")
     scene_arg(p)
     p.add_argument("--alphas", default="0.05,0.1,0.2", help="miscoverage levels: coverage 1 - alpha is asked for")
-    p.add_argument("--calibration-trajectories", type=positive_int, default=2000,
-                   help="calibration trajectories (one prediction point drawn from each)")
-    p.add_argument("--delta", type=float, default=0.05,
-                   help="training-conditional level: with probability >= 1 - delta over the calibration set the "
-                        "coverage is >= 1 - alpha (the written checkpoints use this z); the plain split-conformal "
-                        "z (coverage >= 1 - alpha on average) is reported beside it")
-    p.add_argument("--test-trajectories", type=positive_int, default=500,
-                   help="test trajectories per human (every prediction point of each)")
-    p.add_argument("--seed", type=seed_int, default=101,
-                   help="calibration data seed; the test sets use seed+10 (influenceable), +20, +30 (never 0, training's)")
-    p.add_argument("--write-alpha", type=float, default=None,
-                   help="also write calibrated checkpoints for this alpha into OUT/predictors-alpha<alpha>/")
+    p.add_argument(
+        "--calibration-trajectories",
+        type=positive_int,
+        default=2000,
+        help="calibration trajectories (one prediction point drawn from each)",
+    )
+    p.add_argument(
+        "--delta",
+        type=float,
+        default=0.05,
+        help="training-conditional level: with probability >= 1 - delta over the calibration set the "
+        "coverage is >= 1 - alpha (the written checkpoints use this z); the plain split-conformal "
+        "z (coverage >= 1 - alpha on average) is reported beside it",
+    )
+    p.add_argument(
+        "--test-trajectories",
+        type=positive_int,
+        default=500,
+        help="test trajectories per human (every prediction point of each)",
+    )
+    p.add_argument(
+        "--seed",
+        type=seed_int,
+        default=101,
+        help="calibration data seed; the test sets use seed+10 (influenceable), +20, +30 (never 0, training's)",
+    )
+    p.add_argument(
+        "--write-alpha",
+        type=float,
+        default=None,
+        help="also write calibrated checkpoints for this alpha into OUT/predictors-alpha<alpha>/",
+    )
     p.add_argument("--out", default="paper_results/conformal", help="folder for coverage.md and coverage.json")
 
 
@@ -122,36 +157,64 @@ def calibrate_run(a: argparse.Namespace) -> None:
     # calibration and test data come from the distribution the predictors were trained on: their
     # dataset's robot mix and goal hazard (recorded in the checkpoint), at other generator seeds
     trained = load_predictor(folder / "cbp.pt", scene, "cbp").meta.get("data_config", {})
-    like = dict(robot_goal_hazard=float(trained.get("robot_goal_hazard", DataConfig.robot_goal_hazard)),
-                robot_mix=tuple((str(n), float(w)) for n, w in trained.get("robot_mix", DataConfig.robot_mix)))
+    like = dict(
+        robot_goal_hazard=float(trained.get("robot_goal_hazard", DataConfig.robot_goal_hazard)),
+        robot_mix=tuple((str(n), float(w)) for n, w in trained.get("robot_mix", DataConfig.robot_mix)),
+    )
     cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed, **like))
-    tests = {h: generate_interactions(scene, DataConfig(trajectories=a.test_trajectories, seed=a.seed + 10 * (i + 1),
-                                                        human_kind=h, **like)) for i, h in enumerate(HUMAN_KINDS)}
-    rec = {"command": command, "commit": git_commit(), "scene": a.scene, "predictors": str(folder),
-           "data_like_training": {"robot_goal_hazard": like["robot_goal_hazard"], "robot_mix": like["robot_mix"]},
-           "delta": a.delta,
-           "calibration": {"trajectories": a.calibration_trajectories, "seed": a.seed,
-                           "points": "one uniformly drawn prediction point per trajectory (exchangeable)"},
-           "test": {h: {"trajectories": a.test_trajectories, "seed": a.seed + 10 * (i + 1),
-                        "points": "every prediction point"} for i, h in enumerate(HUMAN_KINDS)},
-           "predictors_results": {}}
+    tests = {
+        h: generate_interactions(
+            scene, DataConfig(trajectories=a.test_trajectories, seed=a.seed + 10 * (i + 1), human_kind=h, **like)
+        )
+        for i, h in enumerate(HUMAN_KINDS)
+    }
+    rec = {
+        "command": command,
+        "commit": git_commit(),
+        "scene": a.scene,
+        "predictors": str(folder),
+        "data_like_training": {"robot_goal_hazard": like["robot_goal_hazard"], "robot_mix": like["robot_mix"]},
+        "delta": a.delta,
+        "calibration": {
+            "trajectories": a.calibration_trajectories,
+            "seed": a.seed,
+            "points": "one uniformly drawn prediction point per trajectory (exchangeable)",
+        },
+        "test": {
+            h: {"trajectories": a.test_trajectories, "seed": a.seed + 10 * (i + 1), "points": "every prediction point"}
+            for i, h in enumerate(HUMAN_KINDS)
+        },
+        "predictors_results": {},
+    }
     for kind in ("marginal", "cbp"):
         model = load_predictor(folder / f"{kind}.pt", scene, kind)
         cal = one_point_per_trajectory(cal_data, model, a.seed)
         test_ex = {h: dataset_examples(d, model.config) for h, d in tests.items()}
-        res = {"epsilon": model.config.bound_epsilon, "paper_z": model.config.bound_z,
-               "paper": {h: bound_stats(model, ex, model.config.bound_z, low, high).to_dict() for h, ex in test_ex.items()},
-               "calibrated": {}}
+        res = {
+            "epsilon": model.config.bound_epsilon,
+            "paper_z": model.config.bound_z,
+            "paper": {
+                h: bound_stats(model, ex, model.config.bound_z, low, high).to_dict() for h, ex in test_ex.items()
+            },
+            "calibrated": {},
+        }
         for alpha in alphas:
             z_mean, _ = calibrate_z(model, cal, alpha)
             z, _ = calibrate_z(model, cal, alpha, delta=a.delta)
             for key, zz in ((f"{alpha:g}", z), (f"{alpha:g}-marginal", z_mean)):
-                res["calibrated"][key] = {"z": zz, **{h: bound_stats(model, ex, zz, low, high).to_dict()
-                                                      for h, ex in test_ex.items()}}
+                res["calibrated"][key] = {
+                    "z": zz,
+                    **{h: bound_stats(model, ex, zz, low, high).to_dict() for h, ex in test_ex.items()},
+                }
             if write_alpha is not None and math.isclose(alpha, write_alpha):
                 path = Path(a.out) / f"predictors-alpha{alpha:g}" / f"{kind}.pt"
-                save_calibrated(model, z, path, command=command,
-                                record={"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]})
+                save_calibrated(
+                    model,
+                    z,
+                    path,
+                    command=command,
+                    record={"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]},
+                )
         rec["predictors_results"][kind] = res
         print(f"calibrate-bound: {kind} done", flush=True)
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
@@ -166,22 +229,30 @@ def calibrate_run(a: argparse.Namespace) -> None:
 def coverage_markdown(rec: dict, alphas: list[float]) -> str:
     from slide.humans import HUMAN_KINDS
 
-    lines = ["# Calibrated human control bounds (split conformal)", "",
-             "Coverage: the share of held-out prediction points whose next-second torques (both joints, all "
-             "10 steps) lie inside the bound. z* is the ⌈(n+1)(1−α)⌉-th smallest calibration score (score = "
-             f"the smallest z whose bound contains them all); {rec['calibration']['trajectories']} calibration "
-             f"trajectories (seed {rec['calibration']['seed']}, influenceable human), one point each; "
-             f"{rec['test']['influenceable']['trajectories']} test trajectories per human, every point. Width: "
-             "mean bound width per joint (N·m, as Table III; the box is 20 N·m). *Split conformal*: coverage >= 1 − α "
-             "on average over calibration sets; *training-conditional*: the rank raised so that coverage >= 1 − α with "
-             f"probability >= 1 − δ over the calibration set (its z is what `--write-alpha` checkpoints carry).", "",
-             "| Predictor | Bound | z | " + " | ".join(f"Coverage ({h})" for h in HUMAN_KINDS) + " | Width (influenceable) |",
-             "|---|---|---|" + "---|" * (len(HUMAN_KINDS) + 1)]
+    lines = [
+        "# Calibrated human control bounds (split conformal)",
+        "",
+        "Coverage: the share of held-out prediction points whose next-second torques (both joints, all "
+        "10 steps) lie inside the bound. z* is the ⌈(n+1)(1−α)⌉-th smallest calibration score (score = "
+        f"the smallest z whose bound contains them all); {rec['calibration']['trajectories']} calibration "
+        f"trajectories (seed {rec['calibration']['seed']}, influenceable human), one point each; "
+        f"{rec['test']['influenceable']['trajectories']} test trajectories per human, every point. Width: "
+        "mean bound width per joint (N·m, as Table III; the box is 20 N·m). *Split conformal*: coverage >= 1 − α "
+        "on average over calibration sets; *training-conditional*: the rank raised so that coverage >= 1 − α with "
+        f"probability >= 1 − δ over the calibration set (its z is what `--write-alpha` checkpoints carry).",
+        "",
+        "| Predictor | Bound | z | "
+        + " | ".join(f"Coverage ({h})" for h in HUMAN_KINDS)
+        + " | Width (influenceable) |",
+        "|---|---|---|" + "---|" * (len(HUMAN_KINDS) + 1),
+    ]
     for kind, res in rec["predictors_results"].items():
         rows = [(f"paper (z = {res['paper_z']:g})", res["paper_z"], res["paper"])]
         for al in alphas:
-            for key, name in ((f"{al:g}-marginal", f"split conformal, 1 − α = {1 - al:g}"),
-                              (f"{al:g}", f"training-conditional (δ = {rec['delta']:g}), 1 − α = {1 - al:g}")):
+            for key, name in (
+                (f"{al:g}-marginal", f"split conformal, 1 − α = {1 - al:g}"),
+                (f"{al:g}", f"training-conditional (δ = {rec['delta']:g}), 1 − α = {1 - al:g}"),
+            ):
                 rows.append((name, res["calibrated"][key]["z"], res["calibrated"][key]))
         for name, z, cells in rows:
             cov = " | ".join(f"{100 * cells[h]['coverage']:.1f}%" for h in HUMAN_KINDS)

@@ -5,6 +5,7 @@ human goal, and ends at a collision (g > 0), when the robot's end effector reach
 (l <= 0), or at the time limit. All methods see the same initial conditions and the same human
 noise stream for a given seed, so the rows of a table are paired comparisons.
 """
+
 from __future__ import annotations
 
 import sys
@@ -27,7 +28,7 @@ class Trials:
     seed: int
 
     @classmethod
-    def sample(cls, scene: Scene, trials: int, seed: int) -> "Trials":
+    def sample(cls, scene: Scene, trials: int, seed: int) -> Trials:
         if not isinstance(trials, (int, np.integer)) or trials <= 0:
             raise ValueError(f"trials must be a positive integer, got {trials!r}")
         gen = torch.Generator().manual_seed(int(seed))
@@ -66,8 +67,16 @@ def episode_events(scene: Scene, x: torch.Tensor, active: torch.Tensor) -> tuple
     return hit, active & ~hit & (scene.target_margin(x) <= 0)
 
 
-def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, record: bool = False,
-                    progress: bool | None = None, desc: str = "", on_step=None) -> Outcomes:
+def run_closed_loop(
+    scene: Scene,
+    controller,
+    human_kind: str,
+    trials: Trials,
+    record: bool = False,
+    progress: bool | None = None,
+    desc: str = "",
+    on_step=None,
+) -> Outcomes:
     """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans.
 
     `on_step(k, x, u_robot, u_human, active)`, if given, sees every control step before the scene
@@ -76,8 +85,7 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
     c = scene.config
     x = trials.states.clone()
     n = x.shape[0]
-    human = SimulatedHuman(scene, human_kind, trials.human_goals,
-                           torch.Generator().manual_seed(trials.seed + 1))
+    human = SimulatedHuman(scene, human_kind, trials.human_goals, torch.Generator().manual_seed(trials.seed + 1))
     if hasattr(controller, "reset"):
         controller.reset(n)
     active = torch.ones(n, dtype=torch.bool)
@@ -85,8 +93,11 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
     completion = torch.zeros(n, dtype=torch.bool)
     end_step = torch.full((n,), c.steps, dtype=torch.long)
     interventions = torch.zeros(n, dtype=torch.long)
-    traj: dict[str, list] = {"state": [x.numpy().copy()], "human_goal": [human.goal.numpy().copy()],
-                             "human_belief": [human.belief.numpy().copy()]}
+    traj: dict[str, list] = {
+        "state": [x.numpy().copy()],
+        "human_goal": [human.goal.numpy().copy()],
+        "human_belief": [human.belief.numpy().copy()],
+    }
     show = sys.stderr.isatty() if progress is None else progress
     for k in tqdm(range(c.steps), desc=desc or "closed loop", disable=not show, leave=False):
         u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
@@ -110,8 +121,14 @@ def run_closed_loop(scene: Scene, controller, human_kind: str, trials: Trials, r
             traj["human_belief"].append(human.belief.numpy().copy())  # (B, G): its belief over the robot's goal
         if not active.any():
             break
-    return Outcomes(collision.numpy(), completion.numpy(), end_step.numpy(), human.switches.numpy(),
-                    interventions.numpy(), {k: np.stack(v, 1) for k, v in traj.items()} if record else {})
+    return Outcomes(
+        collision.numpy(),
+        completion.numpy(),
+        end_step.numpy(),
+        human.switches.numpy(),
+        interventions.numpy(),
+        {k: np.stack(v, 1) for k, v in traj.items()} if record else {},
+    )
 
 
 def summarise_outcomes(out: Outcomes, dt: float) -> dict:

@@ -1,6 +1,7 @@
 """Closed-loop figures: rollouts of the learned methods from one initial condition (paper Fig. 5) and
 SLIDE against a stubborn human with the CBP's modes (Fig. 6). The trial shown is chosen by a
 stated rule, never by hand, and written beside the figure."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -31,8 +32,16 @@ def draw_scene(ax, scene: Scene) -> None:
     c = scene.config
     for k, ((x, y), cls) in enumerate(zip(c.objects, c.object_classes)):
         marker = "o" if CLASS_NAMES[cls] == "mug" else "s"
-        ax.scatter([x], [y], s=140, marker=marker, color=OBJECT_COLOURS[k], edgecolor="k", zorder=5,
-                   label=f"{k}: {CLASS_NAMES[cls]}")
+        ax.scatter(
+            [x],
+            [y],
+            s=140,
+            marker=marker,
+            color=OBJECT_COLOURS[k],
+            edgecolor="k",
+            zorder=5,
+            label=f"{k}: {CLASS_NAMES[cls]}",
+        )
     ax.set_aspect("equal")
     ax.set_xlim(-0.75, 0.75)
     ax.set_ylim(-0.1, 1.0)
@@ -82,17 +91,31 @@ def fig5_rollouts(scene: Scene, outs: dict[str, Outcomes], path: Path, provenanc
         draw_scene(ax, scene)
         draw_arms(ax, scene, states)
         switches = [f"{k * dt:.1f} s: -> {g}" for k, g in enumerate(goals[1:], 1) if g != goals[k - 1]]
-        ax.set_title(f"{DISPLAY.get(name, name)}: {_outcome(outs[name], i, dt)}\nhuman goal {goals[0]}"
-                     + (f", switches {'; '.join(switches)}" if switches else ""), fontsize=9)
+        ax.set_title(
+            f"{DISPLAY.get(name, name)}: {_outcome(outs[name], i, dt)}\nhuman goal {goals[0]}"
+            + (f", switches {'; '.join(switches)}" if switches else ""),
+            fontsize=9,
+        )
     axs[0][0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"Closed loop from one initial condition (trial {i}); robot grey, human red")
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
-    atomic_write_text(path.with_suffix(".md"), "\n".join([
-        "# Fig. 5: closed-loop rollouts from one initial condition", "", f"![rollouts]({path.name})", "",
-        f"Trial {i} of the Table I batch (influenceable human). Rule: among trials every shown method "
-        "completes, the one where SLIDE's completion time is furthest below the slowest method's.",
-        "", provenance, ""]))
+    atomic_write_text(
+        path.with_suffix(".md"),
+        "\n".join(
+            [
+                "# Fig. 5: closed-loop rollouts from one initial condition",
+                "",
+                f"![rollouts]({path.name})",
+                "",
+                f"Trial {i} of the Table I batch (influenceable human). Rule: among trials every shown method "
+                "completes, the one where SLIDE's completion time is furthest below the slowest method's.",
+                "",
+                provenance,
+                "",
+            ]
+        ),
+    )
     return i
 
 
@@ -125,14 +148,29 @@ def fig6_stubborn(scene: Scene, out: Outcomes, path: Path, provenance: str) -> i
     for k in range(0, len(modes), 3):
         m = modes[k]
         ax.scatter(m[:, 0], m[:, 1], s=10 + 60 * m[:, 2], color="tab:purple", alpha=0.2 + 0.6 * k / len(modes))
-    ax.set_title(f"SLIDE vs stubborn human (goal {goals[0]}): {_outcome(out, i, dt)}\n"
-                 "purple: CBP mode end points (size = weight)", fontsize=9)
+    ax.set_title(
+        f"SLIDE vs stubborn human (goal {goals[0]}): {_outcome(out, i, dt)}\n"
+        "purple: CBP mode end points (size = weight)",
+        fontsize=9,
+    )
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
-    atomic_write_text(path.with_suffix(".md"), "\n".join([
-        "# Fig. 6: SLIDE against a stubborn (non-influenceable) human", "", f"![stubborn]({path.name})", "",
-        f"Trial {i} of the Table IV stubborn batch. Rule: a completed trial whose final object differs from "
-        "the one nearest the robot after 0.5 s (SLIDE changed its mind), the longest such; else the longest "
-        "completed trial.", "", provenance, ""]))
+    atomic_write_text(
+        path.with_suffix(".md"),
+        "\n".join(
+            [
+                "# Fig. 6: SLIDE against a stubborn (non-influenceable) human",
+                "",
+                f"![stubborn]({path.name})",
+                "",
+                f"Trial {i} of the Table IV stubborn batch. Rule: a completed trial whose final object differs from "
+                "the one nearest the robot after 0.5 s (SLIDE changed its mind), the longest such; else the longest "
+                "completed trial.",
+                "",
+                provenance,
+                "",
+            ]
+        ),
+    )
     return i

@@ -7,6 +7,7 @@ the sweep reports and the README's summary.
   most 1.5 points more than Robust-RA.
 * Rule C: SLIDE's mean time is at least 0.1 s below both Robust-RA's and Marginal-RA's.
 """
+
 from __future__ import annotations
 
 from .paper_numbers import TABLE1
@@ -26,8 +27,12 @@ def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool | None]:
     m, s = means["marginal-ra"], means["slide"]
     t = s["completion_time_mean"]
     others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]
-    rule_b = (t < min(others) and t < m["completion_time_mean"] and s["completion_rate"] >= r["completion_rate"]
-              and s["collision_rate"] <= r["collision_rate"] + COLLISION_SLACK)
+    rule_b = (
+        t < min(others)
+        and t < m["completion_time_mean"]
+        and s["completion_rate"] >= r["completion_rate"]
+        and s["collision_rate"] <= r["collision_rate"] + COLLISION_SLACK
+    )
     rule_c = t <= r["completion_time_mean"] - TIME_MARGIN_S and t <= m["completion_time_mean"] - TIME_MARGIN_S
     return {"A": rule_a, "B": rule_b, "C": rule_c}
 
@@ -44,10 +49,12 @@ def headline_summary(results: dict) -> str:
     holds = check_rules(rows)["B"]
     p_s, p_r, p_m = TABLE1["slide"], TABLE1["robust-ra"], TABLE1["marginal-ra"]
     pct = lambda x: f"{100 * x:.1f}%"  # noqa: E731
-    return (f"On Table I's {results['trials']} trials (seed {results['seed']}) the paper's headline "
-            f"{'holds' if holds else 'does not hold'}: the fastest method is `{fastest}` "
-            f"({done[fastest]['completion_time_mean']:.2f} s); SLIDE takes {s['completion_time_mean']:.2f} s against "
-            f"Robust-RA's {r['completion_time_mean']:.2f} s and Marginal-RA's {m['completion_time_mean']:.2f} s "
-            f"(the paper: {p_s[2]}, {p_r[2]}, {p_m[2]} s), completes {pct(s['completion_rate'])} against Robust-RA's "
-            f"{pct(r['completion_rate'])} and collides in {pct(s['collision_rate'])} against "
-            f"{pct(r['collision_rate'])} (the rule allows {100 * COLLISION_SLACK:.1f} points more).")
+    return (
+        f"On Table I's {results['trials']} trials (seed {results['seed']}) the paper's headline "
+        f"{'holds' if holds else 'does not hold'}: the fastest method is `{fastest}` "
+        f"({done[fastest]['completion_time_mean']:.2f} s); SLIDE takes {s['completion_time_mean']:.2f} s against "
+        f"Robust-RA's {r['completion_time_mean']:.2f} s and Marginal-RA's {m['completion_time_mean']:.2f} s "
+        f"(the paper: {p_s[2]}, {p_r[2]}, {p_m[2]} s), completes {pct(s['completion_rate'])} against Robust-RA's "
+        f"{pct(r['completion_rate'])} and collides in {pct(s['collision_rate'])} against "
+        f"{pct(r['collision_rate'])} (the rule allows {100 * COLLISION_SLACK:.1f} points more)."
+    )

@@ -3,12 +3,13 @@
 A method is a name and a factory `(scene) -> controller`; a controller maps a numpy state batch
 (B, 8) to robot torques (B, 2) and may have `reset(batch)` and a `last_report` (filters).
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from typing import Callable
 
 from slide.nominal import NominalController
 from slide.scene import Scene
@@ -48,7 +49,9 @@ def _ssa_paper(scene: Scene, policy_dir=None):
     c = scene.config
     unbounded = replace(c.robot, torque_limit=(1e6, 1e6))
     ssa = SSAFilter(unbounded, c.human, SSAConfig(**SSA_PAPER), (0, 1, 2, 3), (4, 5, 6, 7))
-    box = ActuatorBoxFilter(-np.asarray(c.robot.torque_limit, dtype=float), np.asarray(c.robot.torque_limit, dtype=float))
+    box = ActuatorBoxFilter(
+        -np.asarray(c.robot.torque_limit, dtype=float), np.asarray(c.robot.torque_limit, dtype=float)
+    )
     return Filtered(NominalController(scene), chain(ssa, box))
 
 
@@ -123,14 +126,30 @@ METHODS: dict[str, MethodFactory] = {
     "slide-hybrid": _slide_hybrid,
 }
 # what each learned method needs on disk, and the command that produces it
-NEEDS = {"robust-ra": ["robust-ra"], "marginal-ra": ["marginal-ra"], "slide": ["slide"], "slide-filter": ["slide"],
-         "robust-ra-shield": ["robust-ra"], "marginal-ra-shield": ["marginal-ra"], "slide-shield": ["slide"],
-         "slide-hybrid": ["slide", "robust-ra"]}
+NEEDS = {
+    "robust-ra": ["robust-ra"],
+    "marginal-ra": ["marginal-ra"],
+    "slide": ["slide"],
+    "slide-filter": ["slide"],
+    "robust-ra-shield": ["robust-ra"],
+    "marginal-ra-shield": ["marginal-ra"],
+    "slide-shield": ["slide"],
+    "slide-hybrid": ["slide", "robust-ra"],
+}
 # the display names of the paper
-DISPLAY = {"nosafety": "NoSafety", "ssa": "SSA (tuned)", "ssa-paper": "SSA (paper's)", "robust-ra": "Robust-RA", "marginal-ra": "Marginal-RA",
-           "slide": "SLIDE", "slide-filter": "SLIDE filter",
-           "robust-ra-shield": "Robust-RA + shield", "marginal-ra-shield": "Marginal-RA + shield",
-           "slide-shield": "SLIDE + shield", "slide-hybrid": "SLIDE-hybrid"}
+DISPLAY = {
+    "nosafety": "NoSafety",
+    "ssa": "SSA (tuned)",
+    "ssa-paper": "SSA (paper's)",
+    "robust-ra": "Robust-RA",
+    "marginal-ra": "Marginal-RA",
+    "slide": "SLIDE",
+    "slide-filter": "SLIDE filter",
+    "robust-ra-shield": "Robust-RA + shield",
+    "marginal-ra-shield": "Marginal-RA + shield",
+    "slide-shield": "SLIDE + shield",
+    "slide-hybrid": "SLIDE-hybrid",
+}
 
 
 def parse_methods(spec: str | list[str]) -> list[str]:
@@ -186,6 +205,8 @@ def missing_artifact(name: str) -> str | None:
     for policy in needs:
         path = policy_dir(policy) / "policy.pt"
         if not path.is_file():
-            return (f"no {where(path)}; or train it with `{train_command(policy)}` and pass --policy-dir "
-                    f"{policy}=runs/{policy}/export (or --out {policy_dir(policy)} --overwrite-shipped to replace it)")
+            return (
+                f"no {where(path)}; or train it with `{train_command(policy)}` and pass --policy-dir "
+                f"{policy}=runs/{policy}/export (or --out {policy_dir(policy)} --overwrite-shipped to replace it)"
+            )
     return None

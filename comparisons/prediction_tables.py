@@ -10,6 +10,7 @@ JSON (both tables hold the same object):
     {"marginal"|"cbp": {"all"|"interactive"|"non_interactive": {"ade", "fde", "bound_size": [j1, j2], "points"}}}
 ADE/FDE: metres, most likely mode; bound_size: mean width per joint (N·m) of the inferred bound.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,14 +21,13 @@ from pathlib import Path
 import torch
 
 from slide.bounds import bound_size
-from slide.io import atomic_write_text, save_figure
 from slide.data import DataConfig, generate_interactions, load_dataset
+from slide.io import atomic_write_text, git_commit, save_figure
 from slide.nominal import nominal_plan
-from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
-from slide.scene import Scene
-from slide.io import git_commit
 from slide.paths import predictor_path
 from slide.predictor_io import load_predictor
+from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
+from slide.scene import Scene
 
 from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
 
@@ -43,14 +43,19 @@ def per_point_errors(model: BehaviorPredictor, data: dict, scene: Scene, batch: 
     f, y = ex["features"], ex["targets"]
     ade, fde, size = [], [], []
     for i in range(0, f.shape[0], batch):
-        fb = f[i:i + batch]
+        fb = f[i : i + batch]
         gmm = model.predict(fb)
         now = model.current_human_ee(fb)
-        a, e = displacement_errors(gmm, y[i:i + batch, :, :2] + now[:, None])
+        a, e = displacement_errors(gmm, y[i : i + batch, :, :2] + now[:, None])
         lo, hi = model.bound(fb, scene.human_low, scene.human_high)
         ade.append(a), fde.append(e), size.append(bound_size(lo, hi))
-    return {"ade": torch.cat(ade), "fde": torch.cat(fde), "bound_size": torch.cat(size),
-            "interactive": ex["interactive"], "trajectory": ex["trajectory"]}
+    return {
+        "ade": torch.cat(ade),
+        "fde": torch.cat(fde),
+        "bound_size": torch.cat(size),
+        "interactive": ex["interactive"],
+        "trajectory": ex["trajectory"],
+    }
 
 
 def summarise(points: dict) -> dict:
@@ -96,57 +101,94 @@ def _fmt_err(r: dict) -> str:
 
 
 def _diff_lines(diffs: dict, key: str, unit: str) -> list[str]:
-    return [f"- {SUBSET_NAMES[sub]}: {v:+.4f} {unit} (95% interval over trajectories [{lo:+.4f}, {hi:+.4f}])"
-            for (k, sub), (v, lo, hi) in diffs.items() if k == key]
+    return [
+        f"- {SUBSET_NAMES[sub]}: {v:+.4f} {unit} (95% interval over trajectories [{lo:+.4f}, {hi:+.4f}])"
+        for (k, sub), (v, lo, hi) in diffs.items()
+        if k == key
+    ]
 
 
 def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> str:
     pts = res["marginal"]
     head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
-    lines = ["# Table II: open-loop prediction error, ADE (FDE) in metres", "",
-             "Most likely mode, human end effector over the next 1 s. Ours on the held-out set; "
-             "the paper's below (its point counts: " +
-             ", ".join(f"{SUBSET_NAMES[s].lower()} {TABLE2_POINTS[s]:,}" for s in SUBSETS) + ").", "",
-             head, "|" + "---|" * (len(SUBSETS) + 1)]
+    lines = [
+        "# Table II: open-loop prediction error, ADE (FDE) in metres",
+        "",
+        "Most likely mode, human end effector over the next 1 s. Ours on the held-out set; "
+        "the paper's below (its point counts: "
+        + ", ".join(f"{SUBSET_NAMES[s].lower()} {TABLE2_POINTS[s]:,}" for s in SUBSETS)
+        + ").",
+        "",
+        head,
+        "|" + "---|" * (len(SUBSETS) + 1),
+    ]
     for kind in ("marginal", "cbp"):
-        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
-                     + " | ".join(_fmt_err(res[kind][s]) for s in SUBSETS) + " |")
+        lines.append(
+            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
+            + " | ".join(_fmt_err(res[kind][s]) for s in SUBSETS)
+            + " |"
+        )
     for kind in ("marginal", "cbp"):
-        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
-                     + " | ".join(f"{TABLE2[kind][s][0]} ({TABLE2[kind][s][1]})" for s in SUBSETS) + " |")
+        lines.append(
+            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
+            + " | ".join(f"{TABLE2[kind][s][0]} ({TABLE2[kind][s][1]})" for s in SUBSETS)
+            + " |"
+        )
     if diffs:
         lines += ["", "Paired difference CBP − marginal in FDE on the same points:"] + _diff_lines(diffs, "fde", "m")
         v, lo, hi = diffs[("fde", "interactive")]
-        lines += ["", "The paper's finding (CBP's FDE on interactive points below the marginal's): "
-                  + ("reproduced" if hi < 0 else "not reproduced") + f" here ({v:+.4f} m)."]
+        lines += [
+            "",
+            "The paper's finding (CBP's FDE on interactive points below the marginal's): "
+            + ("reproduced" if hi < 0 else "not reproduced")
+            + f" here ({v:+.4f} m).",
+        ]
     return "\n".join(lines + ["", provenance, ""])
 
 
-def table3_markdown(res: dict, provenance: str, bench: str, diffs: dict | None = None,
-                    torque_limit: tuple[float, float] = (10.0, 10.0)) -> str:
+def table3_markdown(
+    res: dict, provenance: str, bench: str, diffs: dict | None = None, torque_limit: tuple[float, float] = (10.0, 10.0)
+) -> str:
     """Table III; `torque_limit` is the scene's human torque box (±, per joint), which the bound is clipped to."""
+
     def per_joint(v: tuple[float, float]) -> str:  # "20", or "[20, 36]" where the joints differ
         return f"{v[0]:g}" if v[0] == v[1] else "[{:g}, {:g}]".format(*v)
 
     pts = res["marginal"]
     lim, full = per_joint(torque_limit), per_joint(tuple(2 * t for t in torque_limit))
     head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
-    lines = [f"# Table III: inferred human control-bound size per joint (N·m; the full range is {full})", "",
-             "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "
-             f"modes of weight ≥ 0.05, clipped to [-{lim}, {lim}]). Ours on the held-out set; the paper's below.", "",
-             head, "|" + "---|" * (len(SUBSETS) + 1)]
+    lines = [
+        f"# Table III: inferred human control-bound size per joint (N·m; the full range is {full})",
+        "",
+        "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "
+        f"modes of weight ≥ 0.05, clipped to [-{lim}, {lim}]). Ours on the held-out set; the paper's below.",
+        "",
+        head,
+        "|" + "---|" * (len(SUBSETS) + 1),
+    ]
     for kind in ("marginal", "cbp"):
-        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
-                     + " | ".join("[{:.1f}, {:.1f}]".format(*res[kind][s]["bound_size"]) for s in SUBSETS) + " |")
+        lines.append(
+            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
+            + " | ".join("[{:.1f}, {:.1f}]".format(*res[kind][s]["bound_size"]) for s in SUBSETS)
+            + " |"
+        )
     for kind in ("marginal", "cbp"):
-        lines.append(f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
-                     + " | ".join("[{}, {}]".format(*TABLE3[kind][s]) for s in SUBSETS) + " |")
+        lines.append(
+            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
+            + " | ".join("[{}, {}]".format(*TABLE3[kind][s]) for s in SUBSETS)
+            + " |"
+        )
     if diffs:
-        lines += ["", "Paired difference CBP − marginal in bound size (mean of the two joints, N·m):"] + \
-            _diff_lines(diffs, "bound_size", "N·m")
+        lines += ["", "Paired difference CBP − marginal in bound size (mean of the two joints, N·m):"] + _diff_lines(
+            diffs, "bound_size", "N·m"
+        )
         v, lo, hi = diffs[("bound_size", "all")]
-        lines += ["", "The paper's finding (CBP's bound smaller on all data): "
-                  + ("reproduced" if hi < 0 else "not reproduced") + f" here ({v:+.2f} N·m)."]
+        lines += [
+            "",
+            "The paper's finding (CBP's bound smaller on all data): "
+            + ("reproduced" if hi < 0 else "not reproduced")
+            + f" here ({v:+.2f} N·m).",
+        ]
     return "\n".join(lines + ["", bench, "", provenance, ""])
 
 
@@ -177,15 +219,21 @@ def bench_predictor_bound(quick: bool = False, path=None):
     except (FileNotFoundError, ValueError):
         model, what = BehaviorPredictor(PredictorConfig(kind="cbp")).eval(), "untrained CBP"
     med, best = time_bound(model, scene, 4096, 5 if quick else 20)
-    return [(f"inferred human control bound, 4096 states ({what}, forward included, "
-             f"{torch.get_num_threads()} threads)", f"{med * 1e3:.1f} ms/call (fastest {best * 1e3:.1f} ms)")]
+    return [
+        (
+            f"inferred human control bound, 4096 states ({what}, forward included, {torch.get_num_threads()} threads)",
+            f"{med * 1e3:.1f} ms/call (fastest {best * 1e3:.1f} ms)",
+        )
+    ]
 
 
 # --- Fig. 4 ----------------------------------------------------------------------------------------
 
+
 @torch.no_grad()
-def cbp_under_plans(model: BehaviorPredictor, scene: Scene, data: dict, traj: torch.Tensor, step: torch.Tensor,
-                    goals=None):
+def cbp_under_plans(
+    model: BehaviorPredictor, scene: Scene, data: dict, traj: torch.Tensor, step: torch.Tensor, goals=None
+):
     """The CBP's most likely human path (K, G, H, 2) and the plans (K, G, 20, 2), for points
     (traj[k], step[k]) of a dataset under nominal plans toward each goal in `goals`."""
     c = model.config
@@ -227,7 +275,7 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
 
     tr, st, spread, median = choose_fig4_state(model, scene, data)
     paths, plans = cbp_under_plans(model, scene, data, torch.tensor([tr]), torch.tensor([st]))
-    x = data["state"][tr:tr + 1, st]
+    x = data["state"][tr : tr + 1, st]
     r_links, h_links = scene.links(x)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     fig, ax = plt.subplots(figsize=(5.5, 6))
@@ -237,13 +285,19 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
         ax.plot(pts[:, 0], pts[:, 1], "-o", color=col, lw=6, alpha=0.55, ms=5, solid_capstyle="round", label=name)
     h0 = max(0, st - model.config.history_steps + 1)
     for key, col in (("robot_ee", "0.25"), ("human_ee", "tab:brown")):
-        tr_hist = data[key][tr, h0:st + 1].numpy()
+        tr_hist = data[key][tr, h0 : st + 1].numpy()
         ax.plot(tr_hist[:, 0], tr_hist[:, 1], ":", color=col, lw=1.5)
     for g, (obj, cls) in enumerate(zip(scene.objects.numpy(), scene.object_classes.tolist())):
-        ax.scatter(*obj, s=260, marker="s" if cls == 0 else "^", facecolor="none",
-                   edgecolor=colors[g], lw=2, zorder=3)
-        ax.annotate(f"{'mug' if cls == 0 else 'bottle'} {g}", obj, xytext=(0, -18), textcoords="offset points",
-                    ha="center", fontsize=8, color=colors[g])
+        ax.scatter(*obj, s=260, marker="s" if cls == 0 else "^", facecolor="none", edgecolor=colors[g], lw=2, zorder=3)
+        ax.annotate(
+            f"{'mug' if cls == 0 else 'bottle'} {g}",
+            obj,
+            xytext=(0, -18),
+            textcoords="offset points",
+            ha="center",
+            fontsize=8,
+            color=colors[g],
+        )
     for g in range(plans.shape[1]):
         pl, pa = plans[0, g].numpy(), paths[0, g].numpy()
         ax.plot(pl[:, 0], pl[:, 1], "--", color=colors[g], lw=1.5)
@@ -254,26 +308,37 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
     ax.set_aspect("equal")
     ax.set_xlim(-0.6, 0.6)
     ax.set_ylim(-0.05, 0.95)
-    ax.set_title(f"CBP predictions under four robot plans\n(held-out trajectory {tr}, t = {st * scene.config.dt:.1f} s)",
-                 fontsize=10)
+    ax.set_title(
+        f"CBP predictions under four robot plans\n(held-out trajectory {tr}, t = {st * scene.config.dt:.1f} s)",
+        fontsize=10,
+    )
     ax.legend(loc="lower left", fontsize=7)
     fig.tight_layout()
     save_figure(fig, path, dpi=130)
     ends = paths[0, :, -1]
-    return {"trajectory": tr, "step": st, "spread_m": spread, "median_spread_m": median,
-            "end_points": ends.tolist(), "human_goal": int(data["human_goal"][tr, st])}
+    return {
+        "trajectory": tr,
+        "step": st,
+        "spread_m": spread,
+        "median_spread_m": median,
+        "end_points": ends.tolist(),
+        "human_goal": int(data["human_goal"][tr, st]),
+    }
 
 
-def write_prediction_tables(out_dir="paper_results", data=None,
-                            marginal=None, cbp=None, command: str | None = None) -> dict:
+def write_prediction_tables(
+    out_dir="paper_results", data=None, marginal=None, cbp=None, command: str | None = None
+) -> dict:
     """Evaluate both predictors (default: the shipped ones) on held-out data; write Tables II/III
     (Markdown + JSON) and Fig. 4."""
     marginal = predictor_path("marginal") if marginal is None else marginal
     cbp = predictor_path("cbp") if cbp is None else cbp
     scene = Scene()
     if data is None:
-        data_dict, data_desc = generate_interactions(scene, HELD_OUT), (
-            f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})")
+        data_dict, data_desc = (
+            generate_interactions(scene, HELD_OUT),
+            (f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})"),
+        )
     elif isinstance(data, dict):
         data_dict, data_desc = data, "a dataset passed in memory"
     else:
@@ -283,40 +348,67 @@ def write_prediction_tables(out_dir="paper_results", data=None,
     models = {"marginal": load_predictor(marginal, scene, "marginal"), "cbp": load_predictor(cbp, scene, "cbp")}
     points = {k: per_point_errors(m, data_dict, scene) for k, m in models.items()}
     res = {k: summarise(p) for k, p in points.items()}
-    diffs = {(key, sub): paired_difference(points["marginal"], points["cbp"], key, sub)
-             for key in ("fde", "bound_size") for sub in SUBSETS}
+    diffs = {
+        (key, sub): paired_difference(points["marginal"], points["cbp"], key, sub)
+        for key in ("fde", "bound_size")
+        for sub in SUBSETS
+    }
     bench_ms = {k: [1e3 * v for v in time_bound(m, scene)] for k, m in models.items()}
     share = res["cbp"]["interactive"]["points"] / res["cbp"]["all"]["points"]
     command = command or "slide eval-predictors"
-    provenance = (f"Held-out data: {data_desc}; interactive share {100 * share:.1f}% (paper 17.5%). "
-                  f"Produced by `{command}` at commit `{git_commit()}`. "
-                  f"Checkpoints: `{marginal}` (`{models['marginal'].meta['command']}`), "
-                  f"`{cbp}` (`{models['cbp'].meta['command']}`).")
+    provenance = (
+        f"Held-out data: {data_desc}; interactive share {100 * share:.1f}% (paper 17.5%). "
+        f"Produced by `{command}` at commit `{git_commit()}`. "
+        f"Checkpoints: `{marginal}` (`{models['marginal'].meta['command']}`), "
+        f"`{cbp}` (`{models['cbp'].meta['command']}`)."
+    )
     # timings vary run to run, so they go to benchmarks.md (`slide bench`), not into the tables
-    bench = ("The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`); this run measured "
-             "it too, in the returned record.")
+    bench = (
+        "The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`); this run measured "
+        "it too, in the returned record."
+    )
     out = Path(out_dir)
     files = []
     text = json.dumps(res, indent=2) + "\n"
-    for name, md in (("table2_prediction_error", table2_markdown(res, provenance, diffs)),
-                     ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs,
-                                                                    scene.config.human.torque_limit))):
+    for name, md in (
+        ("table2_prediction_error", table2_markdown(res, provenance, diffs)),
+        ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs, scene.config.human.torque_limit)),
+    ):
         atomic_write_text(out / f"{name}.json", text)
         atomic_write_text(out / f"{name}.md", md)
         files += [out / f"{name}.json", out / f"{name}.md"]
     fig = save_fig4(models["cbp"], scene, data_dict, out / "fig4_cbp_predictions.png")
     ends = "; ".join(f"goal {g}: ({e[0]:.3f}, {e[1]:.3f})" for g, e in enumerate(fig["end_points"]))
-    atomic_write_text(out / "fig4_cbp_predictions.md", "\n".join([
-        "# Fig. 4: the CBP's most likely mode under different robot plans", "",
-        "![CBP predictions](fig4_cbp_predictions.png)", "",
-        f"One held-out state (trajectory {fig['trajectory']}, t = {fig['step'] * scene.config.dt:.1f} s, "
-        f"the human heading for object {fig['human_goal']}); dashed: the robot's 2 s nominal plan "
-        "(`nominal_plan(scene, x, 20, goal)`) toward each of the four objects; solid, same colour: the "
-        "CBP's most likely human end-effector path over the next 1 s given that plan; dotted: the last 1 s.",
-        "", "The state is chosen by the script, not by hand: among held-out states away from contact "
-        "(every 5th step), the one where the four predicted end points are most spread out "
-        f"(mean pairwise distance {fig['spread_m']:.3f} m; the median state's is {fig['median_spread_m']:.3f} m).",
-        f"Predicted end points: {ends}.", "", provenance, ""]))
+    atomic_write_text(
+        out / "fig4_cbp_predictions.md",
+        "\n".join(
+            [
+                "# Fig. 4: the CBP's most likely mode under different robot plans",
+                "",
+                "![CBP predictions](fig4_cbp_predictions.png)",
+                "",
+                f"One held-out state (trajectory {fig['trajectory']}, t = {fig['step'] * scene.config.dt:.1f} s, "
+                f"the human heading for object {fig['human_goal']}); dashed: the robot's 2 s nominal plan "
+                "(`nominal_plan(scene, x, 20, goal)`) toward each of the four objects; solid, same colour: the "
+                "CBP's most likely human end-effector path over the next 1 s given that plan; dotted: the last 1 s.",
+                "",
+                "The state is chosen by the script, not by hand: among held-out states away from contact "
+                "(every 5th step), the one where the four predicted end points are most spread out "
+                f"(mean pairwise distance {fig['spread_m']:.3f} m; "
+                f"the median state's is {fig['median_spread_m']:.3f} m).",
+                f"Predicted end points: {ends}.",
+                "",
+                provenance,
+                "",
+            ]
+        ),
+    )
     files += [out / "fig4_cbp_predictions.png", out / "fig4_cbp_predictions.md"]
-    return {"results": res, "diffs": {f"{k}/{s}": v for (k, s), v in diffs.items()}, "files": [str(f) for f in files], "bound_ms": bench_ms, "fig4": fig,
-            "interactive_share": share}
+    return {
+        "results": res,
+        "diffs": {f"{k}/{s}": v for (k, s), v in diffs.items()},
+        "files": [str(f) for f in files],
+        "bound_ms": bench_ms,
+        "fig4": fig,
+        "interactive_share": share,
+    }

@@ -5,6 +5,7 @@ seed and commit that produced it. Methods whose checkpoints are missing are left
 report says which command trains them. Run twice, it writes identical tables (timings go to
 `reproduce_meta.json` only).
 """
+
 from __future__ import annotations
 
 import json
@@ -13,14 +14,13 @@ from pathlib import Path
 
 import torch
 
+from slide.io import atomic_write_text, git_commit
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
-from .methods import DISPLAY, build, missing_artifact
 from .headline import headline_summary
+from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
-from slide.io import atomic_write_text, git_commit
-
 from .tables import markdown_table, save_histogram, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa-paper", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
@@ -55,8 +55,15 @@ class Reproduction:
     def run(self, method: str, human: str, record: bool = False) -> Outcomes:
         key = (method, human)
         if key not in self.outcomes or (record and not self.outcomes[key].trajectory):
-            self.outcomes[key] = run_closed_loop(self.scene, build(method, self.scene), human, self.batch,
-                                                 record=record, progress=self.progress, desc=f"{method} vs {human}")
+            self.outcomes[key] = run_closed_loop(
+                self.scene,
+                build(method, self.scene),
+                human,
+                self.batch,
+                record=record,
+                progress=self.progress,
+                desc=f"{method} vs {human}",
+            )
         return self.outcomes[key]
 
     def results(self, methods: list[str], human: str) -> dict:
@@ -68,9 +75,16 @@ class Reproduction:
         methods = self.available(TABLE1_METHODS)
         res = self.results(methods, "influenceable")
         write_results(res, self.out / "table1_closed_loop.json")
-        md = ["# Table I: closed-loop results, influenceable human", "",
-              f"{self.trials} paired trials (the same initial conditions and human noise for every method), "
-              f"seed {self.seed}. Ours beside the paper's.", "", markdown_table(res, TABLE1), self.provenance(), ""]
+        md = [
+            "# Table I: closed-loop results, influenceable human",
+            "",
+            f"{self.trials} paired trials (the same initial conditions and human noise for every method), "
+            f"seed {self.seed}. Ours beside the paper's.",
+            "",
+            markdown_table(res, TABLE1),
+            self.provenance(),
+            "",
+        ]
         md += self._skipped_lines(TABLE1_METHODS)
         atomic_write_text(self.out / "table1_closed_loop.md", "\n".join(md) + "\n")
         if self.out.resolve() == Path("paper_results").resolve():  # the project's own results only
@@ -78,9 +92,12 @@ class Reproduction:
             embed_in_readme(readme, markdown_table(res, TABLE1) + "\n" + self.provenance())
             embed_in_readme(readme, headline_summary(res) + "\n" + self.provenance(), "headline")
             embed_in_readme(readme, scene_summary(self.scene.config), "scene")
-        save_histogram({m: self.run(m, "influenceable") for m in methods}, self.scene.config.dt,
-                       self.out / "fig3_completion_times.png",
-                       f"Completion times, influenceable human, {self.trials} trials")
+        save_histogram(
+            {m: self.run(m, "influenceable") for m in methods},
+            self.scene.config.dt,
+            self.out / "fig3_completion_times.png",
+            f"Completion times, influenceable human, {self.trials} trials",
+        )
 
     # --- Table IV ---
     def table4(self) -> None:
@@ -92,16 +109,26 @@ class Reproduction:
         res = {"method": "slide", "trials": self.trials, "seed": self.seed, "humans": rows}
         atomic_write_text(self.out / "table4_ood_humans.json", json.dumps(res, indent=2, sort_keys=True) + "\n")
         table = {"human": "-", "trials": self.trials, "seed": self.seed, "methods": rows}
-        md = ["# Table IV: SLIDE against in- and out-of-distribution humans", "",
-              f"{self.trials} trials per human, seed {self.seed}; the same initial conditions for each.", "",
-              markdown_table(table, TABLE4).replace("| Method |", "| Human |"), self.provenance(), ""]
+        md = [
+            "# Table IV: SLIDE against in- and out-of-distribution humans",
+            "",
+            f"{self.trials} trials per human, seed {self.seed}; the same initial conditions for each.",
+            "",
+            markdown_table(table, TABLE4).replace("| Method |", "| Human |"),
+            self.provenance(),
+            "",
+        ]
         atomic_write_text(self.out / "table4_ood_humans.md", "\n".join(md) + "\n")
 
     # --- beyond the paper: every method against the out-of-distribution humans ---
     def ood_all_methods(self) -> None:
         methods = self.available(TABLE1_METHODS)
-        md = ["# Every method against the stubborn and adversarial humans (beyond the paper)", "",
-              f"{self.trials} paired trials per human, seed {self.seed}, the same initial conditions as Table I.", ""]
+        md = [
+            "# Every method against the stubborn and adversarial humans (beyond the paper)",
+            "",
+            f"{self.trials} paired trials per human, seed {self.seed}, the same initial conditions as Table I.",
+            "",
+        ]
         out = {}
         for human in HUMANS[1:]:
             res = self.results(methods, human)
@@ -133,8 +160,12 @@ class Reproduction:
             outs = {m: self.run(m, "influenceable", record=True) for m in methods}
             fig5_rollouts(self.scene, outs, self.out / "fig5_rollouts.png", self.provenance())
         if self.available(["slide"]):
-            fig6_stubborn(self.scene, self.run("slide", "stubborn", record=True), self.out / "fig6_stubborn.png",
-                          self.provenance())
+            fig6_stubborn(
+                self.scene,
+                self.run("slide", "stubborn", record=True),
+                self.out / "fig6_stubborn.png",
+                self.provenance(),
+            )
 
 
 def scene_summary(c) -> str:
@@ -142,15 +173,17 @@ def scene_summary(c) -> str:
     r, h = c.robot, c.human
     table = abs(h.base[1] - r.base[1])
     speed = lambda arm: arm.torque_limit[0] / arm.joint_friction[0] if arm.joint_friction[0] else float("inf")  # noqa: E731
-    return (f"Two 2-link planar arms (no gravity) face each other across a {table:g} m table with "
-            f"{c.n_objects} objects between them (mugs and bottles). The robot's torques are boxed to "
-            f"±{r.torque_limit[0]:g} N·m, the human's to ±{h.torque_limit[0]:g} N·m; viscous drives "
-            f"(`M(q) q̈ + C(q, q̇) q̇ + b q̇ = u`, b = {r.joint_friction[0]:g} and {h.joint_friction[0]:g} N·m·s/rad) "
-            f"make a held torque τ settle near joint speed τ/b, so the robot tops out near {speed(r):g} rad/s "
-            f"and the human near {speed(h):g} rad/s. Links are capsules; a collision is any robot-link/human-link "
-            f"overlap (failure margin `g > 0`); the robot completes when its end effector is within "
-            f"{100 * c.target_radius:g} cm of any object (target margin `l <= 0`); an episode lasts "
-            f"{c.episode_time:g} s at a {c.dt:g} s control period.")
+    return (
+        f"Two 2-link planar arms (no gravity) face each other across a {table:g} m table with "
+        f"{c.n_objects} objects between them (mugs and bottles). The robot's torques are boxed to "
+        f"±{r.torque_limit[0]:g} N·m, the human's to ±{h.torque_limit[0]:g} N·m; viscous drives "
+        f"(`M(q) q̈ + C(q, q̇) q̇ + b q̇ = u`, b = {r.joint_friction[0]:g} and {h.joint_friction[0]:g} N·m·s/rad) "
+        f"make a held torque τ settle near joint speed τ/b, so the robot tops out near {speed(r):g} rad/s "
+        f"and the human near {speed(h):g} rad/s. Links are capsules; a collision is any robot-link/human-link "
+        f"overlap (failure margin `g > 0`); the robot completes when its end effector is within "
+        f"{100 * c.target_radius:g} cm of any object (target margin `l <= 0`); an episode lasts "
+        f"{c.episode_time:g} s at a {c.dt:g} s control period."
+    )
 
 
 def embed_in_readme(readme: Path, text: str, name: str = "table1") -> None:
@@ -164,8 +197,13 @@ def embed_in_readme(readme: Path, text: str, name: str = "table1") -> None:
         atomic_write_text(readme, head + start + "\n" + text.strip() + "\n" + end + rest.split(end, 1)[1])
 
 
-def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0, progress: bool | None = None,
-              retrain_wall_time_s: dict[str, float] | None = None) -> dict:
+def reproduce(
+    out_dir: str = "paper_results",
+    trials: int = 1000,
+    seed: int = 0,
+    progress: bool | None = None,
+    retrain_wall_time_s: dict[str, float] | None = None,
+) -> dict:
     """Regenerate every table and figure whose checkpoints are present; return the run's record.
 
     `retrain_wall_time_s`: the stage times of a `--retrain` that produced the checkpoints."""
@@ -174,17 +212,29 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
     out.mkdir(parents=True, exist_ok=True)
     r = Reproduction(out, trials, seed, progress)
     timings = {}
-    for name, step in (("table1", r.table1), ("table4", r.table4), ("ood_all_methods", r.ood_all_methods),
-                       ("tables2_3", r.prediction_tables), ("figures", r.figures)):
+    for name, step in (
+        ("table1", r.table1),
+        ("table4", r.table4),
+        ("ood_all_methods", r.ood_all_methods),
+        ("tables2_3", r.prediction_tables),
+        ("figures", r.figures),
+    ):
         t = time.perf_counter()
         print(f"reproduce: {name} ...", flush=True)  # stage by stage, also where no progress bar shows
         step()
         timings[name] = round(time.perf_counter() - t, 1)
         print(f"reproduce: {name} done in {timings[name]:.0f} s", flush=True)
-    meta = {"command": r.command, "commit": r.commit, "seed": seed, "trials": trials,
-            "wall_time_s": round(time.perf_counter() - t0, 1), "step_wall_time_s": timings,
-            "skipped": r.skipped, "torch_threads": torch.get_num_threads(),
-            "scene_config": r.scene.config.to_dict()}
+    meta = {
+        "command": r.command,
+        "commit": r.commit,
+        "seed": seed,
+        "trials": trials,
+        "wall_time_s": round(time.perf_counter() - t0, 1),
+        "step_wall_time_s": timings,
+        "skipped": r.skipped,
+        "torch_threads": torch.get_num_threads(),
+        "scene_config": r.scene.config.to_dict(),
+    }
     if retrain_wall_time_s is not None:
         meta["retrain_wall_time_s"] = retrain_wall_time_s
     atomic_write_text(out / "reproduce_meta.json", json.dumps(meta, indent=2) + "\n")
@@ -193,4 +243,3 @@ def reproduce(out_dir: str = "paper_results", trials: int = 1000, seed: int = 0,
         print(f"skipped {what}: {why}")
     print(f"reproduce: wrote {out}/ in {meta['wall_time_s']:.0f} s")
     return meta
-

@@ -7,6 +7,7 @@ command), run as a subprocess, at most `jobs` at a time, each as soon as what it
 Before anything runs, the plan is printed with an estimate of every stage and of the whole.
 An interrupted retrain started again resumes the policy runs from their checkpoints.
 """
+
 from __future__ import annotations
 
 import json
@@ -57,16 +58,31 @@ def predictor_epoch_s() -> float:
 def plan_stages(run_root: Path, data: Path) -> list[Stage]:
     slide = [sys.executable, "-m", "comparisons.cli"]
     predictor_s = TrainConfig().epochs * predictor_epoch_s()  # each predictor stops at its epochs or earlier
-    stages = [Stage("data", slide + ["data", "--trajectories", "3000", "--seed", "0", "--out", str(data)],
-                    estimate_s=30)]
+    stages = [
+        Stage("data", slide + ["data", "--trajectories", "3000", "--seed", "0", "--out", str(data)], estimate_s=30)
+    ]
     for kind in ("marginal", "cbp"):
-        stages.append(Stage(f"predictor-{kind}", slide + ["train-predictor", "--kind", kind, "--data", str(data)],
-                            ["data"], predictor_s))
+        stages.append(
+            Stage(
+                f"predictor-{kind}",
+                slide + ["train-predictor", "--kind", kind, "--data", str(data)],
+                ["data"],
+                predictor_s,
+            )
+        )
     for method, needs in (("robust-ra", []), ("marginal-ra", ["predictor-marginal"]), ("slide", ["predictor-cbp"])):
         run_dir = run_root / method
         # the retrain replaces the shipped policies (the tables read them): asked for explicitly
-        argv = slide + ["train-policy", "--method", method, "--run-dir", str(run_dir),
-                        "--out", str(paths.policy_dir(method)), "--overwrite-shipped"]
+        argv = slide + [
+            "train-policy",
+            "--method",
+            method,
+            "--run-dir",
+            str(run_dir),
+            "--out",
+            str(paths.policy_dir(method)),
+            "--overwrite-shipped",
+        ]
         if (run_dir / "checkpoint.pt").is_file():
             argv.append("--resume")
         stages.append(Stage(method, argv, needs, presets.preset(method).total_steps / policy_rate(method)))
@@ -100,7 +116,9 @@ def tables_estimate(meta: Path = Path("paper_results/reproduce_meta.json")) -> s
 
     try:
         rec = json.loads(meta.read_text())
-        return f"~{_fmt(float(rec['wall_time_s']))}, as the last reproduce at {rec['trials']} trials took on its machine"
+        return (
+            f"~{_fmt(float(rec['wall_time_s']))}, as the last reproduce at {rec['trials']} trials took on its machine"
+        )
     except (OSError, ValueError, KeyError, TypeError):
         return "unknown until `slide reproduce` has run once"
 
@@ -118,8 +136,10 @@ def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False
     stages = plan_stages(root, data)
     est = schedule(stages, jobs)
     total = max(e for _, e in est.values())
-    print(f"slide reproduce --retrain: {len(stages)} stages, at most {jobs} at a time; estimated "
-          f"{_fmt(total)} before the tables (the tables: {tables_estimate()}):")
+    print(
+        f"slide reproduce --retrain: {len(stages)} stages, at most {jobs} at a time; estimated "
+        f"{_fmt(total)} before the tables (the tables: {tables_estimate()}):"
+    )
     for s in stages:
         start, end = est[s.name]
         print(f"  {s.name:<20} ~{_fmt(s.estimate_s):>7}  (from ~{_fmt(start)})  {' '.join(s.argv[3:])}")
@@ -139,11 +159,14 @@ def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float
     pending, running, finished = list(stages), {}, {}
     t0 = time.perf_counter()
     while pending or running:
-        for s in [s for s in pending if all(n in finished for n in s.needs)][:max(0, jobs - len(running))]:
+        for s in [s for s in pending if all(n in finished for n in s.needs)][: max(0, jobs - len(running))]:
             pending.remove(s)
             log = open(log_dir / f"{s.name}.log", "w")
-            running[s.name] = (subprocess.Popen(s.argv, stdout=log, stderr=subprocess.STDOUT, env=env),
-                               time.perf_counter(), log)
+            running[s.name] = (
+                subprocess.Popen(s.argv, stdout=log, stderr=subprocess.STDOUT, env=env),
+                time.perf_counter(),
+                log,
+            )
             print(f"[{_fmt(time.perf_counter() - t0)}] started {s.name}", flush=True)
         time.sleep(0.2)  # poll the running stages
         for name, (proc, t_start, log) in list(running.items()):
@@ -155,8 +178,10 @@ def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float
                 for other, _, other_log in running.values():
                     other.terminate()
                     other_log.close()
-                raise RuntimeError(f"stage {name} failed (exit {proc.returncode}); see {log_dir}/{name}.log. "
-                                   f"Run `slide reproduce --retrain` again to resume the policy runs.")
+                raise RuntimeError(
+                    f"stage {name} failed (exit {proc.returncode}); see {log_dir}/{name}.log. "
+                    f"Run `slide reproduce --retrain` again to resume the policy runs."
+                )
             finished[name] = round(time.perf_counter() - t_start, 1)
             print(f"[{_fmt(time.perf_counter() - t0)}] finished {name} in {_fmt(finished[name])}", flush=True)
     return finished

@@ -16,6 +16,7 @@ per task its status, command, commit, config and wall time. A different request 
 folder is refused, naming the difference. Paths inside a task are relative to the directory the
 sweep was started from (`cwd`), which on a cluster must be a folder every node shares.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,18 @@ from slide.config import DEFAULT_SCENE, SCENES
 from slide.io import atomic_write_text, git_commit
 from slide.policy_io import POLICY_METHODS
 
-__all__ = ["Request", "parse_seeds", "parse_list", "plan", "is_done", "execute", "open_manifest",
-           "write_manifest", "MANIFEST", "task_file"]
+__all__ = [
+    "Request",
+    "parse_seeds",
+    "parse_list",
+    "plan",
+    "is_done",
+    "execute",
+    "open_manifest",
+    "write_manifest",
+    "MANIFEST",
+    "task_file",
+]
 
 MANIFEST = "manifest.json"
 SCHEMA = 1
@@ -95,8 +106,10 @@ class Request:
         if not self.seeds or not self.eval_seeds or min(self.seeds + self.eval_seeds) < 0:
             raise ValueError("--seeds and --eval-seeds need at least one non-negative seed each")
         if min(self.trials, self.data_trajectories, self.predictor_epochs) <= 0:
-            raise ValueError(f"--trials, --data-trajectories and --predictor-epochs must be positive, got "
-                             f"{self.trials}, {self.data_trajectories}, {self.predictor_epochs}")
+            raise ValueError(
+                f"--trials, --data-trajectories and --predictor-epochs must be positive, got "
+                f"{self.trials}, {self.data_trajectories}, {self.predictor_epochs}"
+            )
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"--device {self.device!r}: choose cpu or cuda")
         if "seed" in self.settings or "device" in self.settings:
@@ -107,25 +120,46 @@ class Request:
         presets.solver_config(self.preset, None, self.settings)  # an unknown preset or a bad --set fails here
         if self.predictors is not None:
             if self.retrain_predictors or len(self.scenes) != 1:
-                raise ValueError("--predictors gives one scene's trained predictors: pass one --scene and no "
-                                 "--retrain-predictors")
-            missing = [k for m in self.methods if (k := PREDICTOR_FOR.get(m))
-                       and not (Path(self.predictors) / f"{k}.pt").is_file()]
+                raise ValueError(
+                    "--predictors gives one scene's trained predictors: pass one --scene and no --retrain-predictors"
+                )
+            missing = [
+                k
+                for m in self.methods
+                if (k := PREDICTOR_FOR.get(m)) and not (Path(self.predictors) / f"{k}.pt").is_file()
+            ]
             if missing:
                 raise FileNotFoundError(f"--predictors {self.predictors} lacks {', '.join(f'{k}.pt' for k in missing)}")
 
     def to_dict(self) -> dict:
         """The request as the manifest keeps it (JSON types; what a later run into the folder must match)."""
         d = asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()} | {"settings": dict(sorted(self.settings.items()))}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()} | {
+            "settings": dict(sorted(self.settings.items()))
+        }
 
     def command(self, out: str | os.PathLike) -> str:
         """The `slide sweep` command line of this request into `out`."""
         d = Request(self.methods, self.seeds)
-        parts = ["slide", "sweep", "--methods", ",".join(self.methods), "--seeds", ",".join(map(str, self.seeds)),
-                 "--scene", ",".join(self.scenes), "--preset", self.preset,
-                 *[x for k, v in sorted(self.settings.items()) for x in ("--set", f"{k}={_text(v)}")],
-                 "--eval-seeds", ",".join(map(str, self.eval_seeds)), "--trials", str(self.trials), "--human", self.human]
+        parts = [
+            "slide",
+            "sweep",
+            "--methods",
+            ",".join(self.methods),
+            "--seeds",
+            ",".join(map(str, self.seeds)),
+            "--scene",
+            ",".join(self.scenes),
+            "--preset",
+            self.preset,
+            *[x for k, v in sorted(self.settings.items()) for x in ("--set", f"{k}={_text(v)}")],
+            "--eval-seeds",
+            ",".join(map(str, self.eval_seeds)),
+            "--trials",
+            str(self.trials),
+            "--human",
+            self.human,
+        ]
         parts += ["--predictors", self.predictors] if self.predictors else []
         parts += ["--retrain-predictors"] if self.retrain_predictors else []
         if self.data_trajectories != d.data_trajectories:
@@ -176,45 +210,127 @@ def plan(req: Request, out: str | os.PathLike, cpus: int = 1) -> list[dict]:
         elif kinds and (scene != DEFAULT_SCENE or req.retrain_predictors):
             folder = out / "predictors" / scene
             pred_dir, data = str(folder), folder / "train.pt"
-            tasks.append(base | {"id": f"data/{scene}", "kind": "data", "needs": [], "outputs": [str(data)],
-                                 "argv": _cli("data", "--trajectories", req.data_trajectories, "--seed", 0,
-                                              "--scene", scene, "--out", data)})
+            tasks.append(
+                base
+                | {
+                    "id": f"data/{scene}",
+                    "kind": "data",
+                    "needs": [],
+                    "outputs": [str(data)],
+                    "argv": _cli(
+                        "data", "--trajectories", req.data_trajectories, "--seed", 0, "--scene", scene, "--out", data
+                    ),
+                }
+            )
             for k in kinds:
                 pred_tasks[k] = f"predictor/{scene}/{k}"
-                tasks.append(base | {"id": pred_tasks[k], "kind": "predictor", "needs": [f"data/{scene}"],
-                                     "outputs": [str(folder / f"{k}.pt"), str(folder / f"{k}.meta.json")],
-                                     "argv": _cli("train-predictor", "--kind", k, "--data", data, "--out",
-                                                  folder / f"{k}.pt", "--scene", scene, "--epochs", req.predictor_epochs,
-                                                  "--threads", cpus)})
+                tasks.append(
+                    base
+                    | {
+                        "id": pred_tasks[k],
+                        "kind": "predictor",
+                        "needs": [f"data/{scene}"],
+                        "outputs": [str(folder / f"{k}.pt"), str(folder / f"{k}.meta.json")],
+                        "argv": _cli(
+                            "train-predictor",
+                            "--kind",
+                            k,
+                            "--data",
+                            data,
+                            "--out",
+                            folder / f"{k}.pt",
+                            "--scene",
+                            scene,
+                            "--epochs",
+                            req.predictor_epochs,
+                            "--threads",
+                            cpus,
+                        ),
+                    }
+                )
         for method in req.methods:
             for seed in req.seeds:
                 folder = run_folder(out, scene, method, seed)
                 run, export = folder / "run", folder / "export"
                 game = ["--scene", scene] + (["--predictors", pred_dir] if method in PREDICTOR_FOR and pred_dir else [])
                 cfg = req.solver_config(seed)
-                argv = _cli("train-policy", "--method", method, "--preset", req.preset,
-                            *[x for k, v in sorted(req.settings.items()) for x in ("--set", f"{k}={_text(v)}")],
-                            *(["--set", f"device={req.device}"] if req.device != "cpu" else []),
-                            "--seed", seed, *game, "--run-dir", run, "--out", export)
+                argv = _cli(
+                    "train-policy",
+                    "--method",
+                    method,
+                    "--preset",
+                    req.preset,
+                    *[x for k, v in sorted(req.settings.items()) for x in ("--set", f"{k}={_text(v)}")],
+                    *(["--set", f"device={req.device}"] if req.device != "cpu" else []),
+                    "--seed",
+                    seed,
+                    *game,
+                    "--run-dir",
+                    run,
+                    "--out",
+                    export,
+                )
                 needs = [pred_tasks[PREDICTOR_FOR[method]]] if method in PREDICTOR_FOR and pred_tasks else []
                 train_id = f"train/{scene}/{method}-s{seed}"
-                tasks.append(base | {
-                    "id": train_id, "kind": "train", "needs": needs, "outputs": [str(export / "meta.json")],
-                    "argv": argv, "checkpoint": str(run / "checkpoint.pt"),
-                    "resume_argv": _cli("train-policy", "--method", method, *game, "--resume", "--run-dir", run,
-                                        "--out", export),
-                    "num_gpus": 1 if req.device == "cuda" else 0, "config": asdict(cfg)})
+                tasks.append(
+                    base
+                    | {
+                        "id": train_id,
+                        "kind": "train",
+                        "needs": needs,
+                        "outputs": [str(export / "meta.json")],
+                        "argv": argv,
+                        "checkpoint": str(run / "checkpoint.pt"),
+                        "resume_argv": _cli(
+                            "train-policy", "--method", method, *game, "--resume", "--run-dir", run, "--out", export
+                        ),
+                        "num_gpus": 1 if req.device == "cuda" else 0,
+                        "config": asdict(cfg),
+                    }
+                )
                 evals = [str(folder / f"eval-s{e}.json") for e in req.eval_seeds]
-                tasks.append(base | {
-                    "id": f"eval/{scene}/{method}-s{seed}", "kind": "eval", "needs": [train_id], "outputs": evals,
-                    # the per-trial records hold what these commands print, and each trial's outcome
-                    "argv": [], "command": " && ".join(_command(_cli(
-                        "evaluate", "--scene", scene, "--methods", method, "--human", req.human, "--trials",
-                        req.trials, "--seed", e, "--policy-dir", f"{method}={export}")) for e in req.eval_seeds),
-                    "params": {"scene": scene, "method": method, "export": str(export), "human": req.human,
-                               "trials": req.trials, "eval_seeds": list(req.eval_seeds), "files": evals},
-                    # a policy trained on cuda loads onto cuda (its config's device)
-                    "num_gpus": 1 if req.device == "cuda" else 0})
+                tasks.append(
+                    base
+                    | {
+                        "id": f"eval/{scene}/{method}-s{seed}",
+                        "kind": "eval",
+                        "needs": [train_id],
+                        "outputs": evals,
+                        # the per-trial records hold what these commands print, and each trial's outcome
+                        "argv": [],
+                        "command": " && ".join(
+                            _command(
+                                _cli(
+                                    "evaluate",
+                                    "--scene",
+                                    scene,
+                                    "--methods",
+                                    method,
+                                    "--human",
+                                    req.human,
+                                    "--trials",
+                                    req.trials,
+                                    "--seed",
+                                    e,
+                                    "--policy-dir",
+                                    f"{method}={export}",
+                                )
+                            )
+                            for e in req.eval_seeds
+                        ),
+                        "params": {
+                            "scene": scene,
+                            "method": method,
+                            "export": str(export),
+                            "human": req.human,
+                            "trials": req.trials,
+                            "eval_seeds": list(req.eval_seeds),
+                            "files": evals,
+                        },
+                        # a policy trained on cuda loads onto cuda (its config's device)
+                        "num_gpus": 1 if req.device == "cuda" else 0,
+                    }
+                )
     for t in tasks:
         t.setdefault("command", _command(t["argv"]))
     return tasks
@@ -234,8 +350,14 @@ def open_manifest(out: Path, req: Request) -> dict:
     """The folder's manifest, created for `req` if there is none; refuses one made for another request."""
     path = out / MANIFEST
     if not path.is_file():
-        return {"schema": SCHEMA, "request": req.to_dict(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                "sessions": [], "runs": {}, "progress": {}}
+        return {
+            "schema": SCHEMA,
+            "request": req.to_dict(),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "sessions": [],
+            "runs": {},
+            "progress": {},
+        }
     try:
         man = json.loads(path.read_text())
     except json.JSONDecodeError as e:
@@ -243,8 +365,10 @@ def open_manifest(out: Path, req: Request) -> dict:
     old, new = man.get("request", {}), req.to_dict()
     diff = [f"{k}: {old.get(k)!r} there, {new[k]!r} now" for k in new if old.get(k) != new[k]]
     if diff:
-        raise ValueError(f"{out} holds a sweep of another request ({'; '.join(diff)}); repeat its own command "
-                         f"(`{man.get('command', 'see its manifest.json')}`) or choose another --out")
+        raise ValueError(
+            f"{out} holds a sweep of another request ({'; '.join(diff)}); repeat its own command "
+            f"(`{man.get('command', 'see its manifest.json')}`) or choose another --out"
+        )
     return man
 
 
@@ -258,9 +382,11 @@ def _run_command(argv: list[str]) -> None:
     """A `slide` command line run in this process (as `slide` would, without importing comparisons.cli)."""
     from . import cmd_policies, cmd_predictors
 
-    table = {"train-policy": (cmd_policies.add_args, cmd_policies.run),
-             "data": (cmd_predictors.data_args, cmd_predictors.data_run),
-             "train-predictor": (cmd_predictors.train_args, cmd_predictors.train_run)}
+    table = {
+        "train-policy": (cmd_policies.add_args, cmd_policies.run),
+        "data": (cmd_predictors.data_args, cmd_predictors.data_run),
+        "train-predictor": (cmd_predictors.train_args, cmd_predictors.train_run),
+    }
     add, run = table[argv[1]]
     p = argparse.ArgumentParser(prog=f"slide {argv[1]}")
     add(p)
@@ -279,12 +405,22 @@ def _evaluate(prm: dict) -> None:
     for seed, path in zip(prm["eval_seeds"], prm["files"]):
         if Path(path).is_file():
             continue
-        results, outcomes = evaluate_methods([m], prm["human"], prm["trials"], seed, scene, progress=False,
-                                             policy_dirs={m: prm["export"]})
+        results, outcomes = evaluate_methods(
+            [m], prm["human"], prm["trials"], seed, scene, progress=False, policy_dirs={m: prm["export"]}
+        )
         o = outcomes[m]
-        rec = {"method": m, "scene": prm["scene"], "human": prm["human"], "eval_seed": seed, "trials": prm["trials"],
-               "dt": scene.config.dt, "summary": results["methods"][m], "collision": o.collision.astype(int).tolist(),
-               "completion": o.completion.astype(int).tolist(), "end_step": o.end_step.astype(int).tolist()}
+        rec = {
+            "method": m,
+            "scene": prm["scene"],
+            "human": prm["human"],
+            "eval_seed": seed,
+            "trials": prm["trials"],
+            "dt": scene.config.dt,
+            "summary": results["methods"][m],
+            "collision": o.collision.astype(int).tolist(),
+            "completion": o.completion.astype(int).tolist(),
+            "end_step": o.end_step.astype(int).tolist(),
+        }
         atomic_write_text(path, json.dumps(rec, sort_keys=True) + "\n")
 
 

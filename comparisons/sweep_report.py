@@ -12,6 +12,7 @@ above. The registered headline rules (comparisons.headline.check_rules) per seed
 The JSON holds no wall times, paths or commits (those are in the manifest and the Markdown), so a
 sweep that was interrupted and resumed writes the same bytes as one that ran straight through.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,7 +38,9 @@ RATES = ("collision_rate", "completion_rate", "timeout_rate")
 METRICS = RATES + ("completion_time_mean",)
 
 
-def bootstrap_ci(values, n_resamples: int = N_RESAMPLES, seed: int = BOOT_SEED, level: float = LEVEL) -> tuple[float, float]:
+def bootstrap_ci(
+    values, n_resamples: int = N_RESAMPLES, seed: int = BOOT_SEED, level: float = LEVEL
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of `values` (non-finite ones dropped): resample them
     with replacement `n_resamples` times (indices drawn as one (n_resamples, n) array, as
     scipy.stats.bootstrap draws them), and take the (1 - level)/2 and (1 + level)/2 quantiles
@@ -66,9 +69,14 @@ def _seed_row(records: list[dict]) -> tuple[dict, dict]:
     comp = np.concatenate([r["completion"] for r in records]).astype(bool)
     end = np.concatenate([r["end_step"] for r in records])
     times = end[comp] * records[0]["dt"]
-    row = {"collision_rate": float(col.mean()), "completion_rate": float(comp.mean()),
-           "timeout_rate": float((~col & ~comp).mean()), "trials": int(col.size), "completed": int(comp.sum()),
-           "completion_time_mean": float(times.mean()) if times.size else math.nan}
+    row = {
+        "collision_rate": float(col.mean()),
+        "completion_rate": float(comp.mean()),
+        "timeout_rate": float((~col & ~comp).mean()),
+        "trials": int(col.size),
+        "completed": int(comp.sum()),
+        "completion_time_mean": float(times.mean()) if times.size else math.nan,
+    }
     trials = {r["eval_seed"]: (np.asarray(r["completion"], bool), np.asarray(r["end_step"]) * r["dt"]) for r in records}
     return row, trials
 
@@ -77,8 +85,7 @@ def _paired(a: dict, b: dict) -> dict:
     """A's minus B's completion time on the trials both complete, per common training seed, and pooled."""
     per_seed = {}
     for s in sorted(set(a) & set(b), key=int):
-        diffs = [ta[ca & cb] - tb[ca & cb] for e, (ca, ta) in sorted(a[s].items()) if e in b[s]
-                 for cb, tb in [b[s][e]]]
+        diffs = [ta[ca & cb] - tb[ca & cb] for e, (ca, ta) in sorted(a[s].items()) if e in b[s] for cb, tb in [b[s][e]]]
         d = np.concatenate(diffs) if diffs else np.zeros(0)
         per_seed[s] = {"pairs": int(d.size), "mean_s": float(d.mean()) if d.size else math.nan}
     means = [v["mean_s"] for v in per_seed.values()]
@@ -89,10 +96,18 @@ def aggregate(out: str | os.PathLike) -> dict:
     """The report's content from the sweep folder's manifest request and its per-trial eval records."""
     out = Path(out)
     req = json.loads((out / MANIFEST).read_text())["request"]
-    report = {"request": req, "missing": [],
-              "bootstrap": {"method": "percentile", "statistic": "mean over training seeds", "level": LEVEL,
-                            "resamples": N_RESAMPLES, "seed": BOOT_SEED},
-              "scenes": {}}
+    report = {
+        "request": req,
+        "missing": [],
+        "bootstrap": {
+            "method": "percentile",
+            "statistic": "mean over training seeds",
+            "level": LEVEL,
+            "resamples": N_RESAMPLES,
+            "seed": BOOT_SEED,
+        },
+        "scenes": {},
+    }
     for scene in req["scenes"]:
         methods, trials = {}, {}
         for m in req["methods"]:
@@ -103,12 +118,16 @@ def aggregate(out: str | os.PathLike) -> dict:
                     report["missing"].append(f"{scene}/{m}-s{s}")
                     continue
                 per_seed[str(s)], trials[m][str(s)] = _seed_row([json.loads(f.read_text()) for f in files])
-            methods[m] = {"per_seed": per_seed,
-                          "pooled": {k: _pooled([r[k] for r in per_seed.values()]) for k in METRICS}}
+            methods[m] = {
+                "per_seed": per_seed,
+                "pooled": {k: _pooled([r[k] for r in per_seed.values()]) for k in METRICS},
+            }
         pairs = {f"{a} - {b}": _paired(trials[a], trials[b]) for a, b in combinations(req["methods"], 2)}
         common = sorted(set.intersection(*(set(methods[m]["per_seed"]) for m in methods)), key=int)
-        rules = {"per_seed": {s: check_rules({m: methods[m]["per_seed"][s] for m in methods}) for s in common},
-                 "pooled": check_rules({m: {k: v["mean"] for k, v in methods[m]["pooled"].items()} for m in methods})}
+        rules = {
+            "per_seed": {s: check_rules({m: methods[m]["per_seed"][s] for m in methods}) for s in common},
+            "pooled": check_rules({m: {k: v["mean"] for k, v in methods[m]["pooled"].items()} for m in methods}),
+        }
         report["scenes"][scene] = {"methods": methods, "paired_time_differences": pairs, "rules": rules}
     return report
 
@@ -138,28 +157,47 @@ def _ci(p: dict, fmt) -> str:
 def markdown(report: dict, manifest: dict) -> str:
     req, b = report["request"], report["bootstrap"]
     commits = sorted({r.get("commit") for r in manifest.get("runs", {}).values() if r.get("commit")})
-    lines = ["# Sweep report", "",
-             f"Methods {', '.join(req['methods'])} at training seeds {req['seeds']}, preset `{req['preset']}`"
-             + (f" with {', '.join(f'{k}={v}' for k, v in req['settings'].items())}" if req["settings"] else "")
-             + f"; each policy evaluated against the {req['human']} human, {req['trials']} trials at each of "
-             f"evaluation seeds {req['eval_seeds']}.", "",
-             f"Pooled rows: the mean over training seeds, with its {100 * b['level']:.0f}% percentile bootstrap "
-             f"interval ({b['resamples']} resamples of the training seeds, numpy seed {b['seed']}). Time: the mean "
-             "over completed trials (— where none completed; such a seed is left out of the pooled time).", "",
-             f"Produced by `{manifest.get('command') or 'slide sweep'}` at commit(s) {', '.join(c[:12] for c in commits)}.",
-             ""]
+    lines = [
+        "# Sweep report",
+        "",
+        f"Methods {', '.join(req['methods'])} at training seeds {req['seeds']}, preset `{req['preset']}`"
+        + (f" with {', '.join(f'{k}={v}' for k, v in req['settings'].items())}" if req["settings"] else "")
+        + f"; each policy evaluated against the {req['human']} human, {req['trials']} trials at each of "
+        f"evaluation seeds {req['eval_seeds']}.",
+        "",
+        f"Pooled rows: the mean over training seeds, with its {100 * b['level']:.0f}% percentile bootstrap "
+        f"interval ({b['resamples']} resamples of the training seeds, numpy seed {b['seed']}). Time: the mean "
+        "over completed trials (— where none completed; such a seed is left out of the pooled time).",
+        "",
+        f"Produced by `{manifest.get('command') or 'slide sweep'}` at commit(s) {', '.join(c[:12] for c in commits)}.",
+        "",
+    ]
     for scene, sc in report["scenes"].items():
-        lines += [f"## Scene {scene}", "", "| Method | Training seed | Collision | Completion | Timeout | Completion time (s) |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            f"## Scene {scene}",
+            "",
+            "| Method | Training seed | Collision | Completion | Timeout | Completion time (s) |",
+            "|---|---|---|---|---|---|",
+        ]
         for m, v in sc["methods"].items():
             for s, r in v["per_seed"].items():
-                lines.append(f"| {DISPLAY.get(m, m)} | {s} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | "
-                             f"{_pct(r['timeout_rate'])} | {_sec(r['completion_time_mean'])} |")
+                lines.append(
+                    f"| {DISPLAY.get(m, m)} | {s} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | "
+                    f"{_pct(r['timeout_rate'])} | {_sec(r['completion_time_mean'])} |"
+                )
             p = v["pooled"]
-            lines.append(f"| **{DISPLAY.get(m, m)}** | pooled ({p['collision_rate']['n_seeds']}) | "
-                         + " | ".join(_ci(p[k], _pct) for k in RATES) + f" | {_ci(p['completion_time_mean'], _sec)} |")
-        lines += ["", "Paired completion-time differences (s; A − B on the trials both complete, same evaluation seed):", "",
-                  "| A − B | per training seed: mean (pairs) | pooled mean [interval] | pairs |", "|---|---|---|---|"]
+            lines.append(
+                f"| **{DISPLAY.get(m, m)}** | pooled ({p['collision_rate']['n_seeds']}) | "
+                + " | ".join(_ci(p[k], _pct) for k in RATES)
+                + f" | {_ci(p['completion_time_mean'], _sec)} |"
+            )
+        lines += [
+            "",
+            "Paired completion-time differences (s; A − B on the trials both complete, same evaluation seed):",
+            "",
+            "| A − B | per training seed: mean (pairs) | pooled mean [interval] | pairs |",
+            "|---|---|---|---|",
+        ]
         for name, d in sc["paired_time_differences"].items():
             seeds = ", ".join(f"s{s}: {_sec(v['mean_s'])} ({v['pairs']})" for s, v in d["per_seed"].items())
             lines.append(f"| {name} | {seeds} | {_ci(d['pooled'], _sec)} | {d['pooled']['pairs']} |")
@@ -188,14 +226,25 @@ def figure(report: dict, path: Path) -> None:
         methods = report["scenes"][scene]["methods"]
         for ax, k in zip(row, METRICS):
             scale = 1.0 if k == "completion_time_mean" else 100.0
-            for i, (m, v) in enumerate(methods.items()):
+            for i, v in enumerate(methods.values()):
                 ys = np.array([r[k] for r in v["per_seed"].values()], dtype=float) * scale
-                ax.plot(np.full(ys.size, i) + np.linspace(-0.12, 0.12, max(ys.size, 1))[:ys.size], ys, "o",
-                        color="0.6", ms=4)
+                ax.plot(
+                    np.full(ys.size, i) + np.linspace(-0.12, 0.12, max(ys.size, 1))[: ys.size],
+                    ys,
+                    "o",
+                    color="0.6",
+                    ms=4,
+                )
                 p = {q: math.nan if x is None else x for q, x in v["pooled"][k].items()}  # the JSON's null
                 if math.isfinite(p["mean"]):
-                    ax.errorbar(i, p["mean"] * scale, yerr=[[(p["mean"] - p["lo"]) * scale], [(p["hi"] - p["mean"]) * scale]],
-                                fmt="s", color="k", capsize=4)
+                    ax.errorbar(
+                        i,
+                        p["mean"] * scale,
+                        yerr=[[(p["mean"] - p["lo"]) * scale], [(p["hi"] - p["mean"]) * scale]],
+                        fmt="s",
+                        color="k",
+                        capsize=4,
+                    )
             ax.set_xticks(range(len(methods)), [DISPLAY.get(m, m) for m in methods], fontsize=8)
             ax.set_title(f"{scene}: {k.replace('_', ' ')}" + (" (s)" if scale == 1.0 else " (%)"), fontsize=8)
     fig.tight_layout()

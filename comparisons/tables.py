@@ -1,4 +1,5 @@
 """Closed-loop tables: run methods on paired trials, write JSON, Markdown and the time histogram."""
+
 from __future__ import annotations
 
 import json
@@ -14,9 +15,15 @@ from .methods import DISPLAY, build, parse_methods
 from .paper_numbers import TABLE1
 
 
-def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: int,
-                     scene: Scene | None = None, progress: bool | None = None,
-                     policy_dirs: dict[str, str] | None = None) -> tuple[dict, dict[str, Outcomes]]:
+def evaluate_methods(
+    methods: str | list[str],
+    human: str,
+    trials: int,
+    seed: int,
+    scene: Scene | None = None,
+    progress: bool | None = None,
+    policy_dirs: dict[str, str] | None = None,
+) -> tuple[dict, dict[str, Outcomes]]:
     """Run each method on the same trials; return the results JSON object and per-trial outcomes.
     `policy_dirs` maps a learned method to a checkpoint directory other than the shipped one."""
     policy_dirs = policy_dirs or {}
@@ -30,8 +37,13 @@ def evaluate_methods(methods: str | list[str], human: str, trials: int, seed: in
         out = run_closed_loop(scene, controllers[name], human, batch, progress=progress, desc=name)
         outcomes[name] = out
         rows[name] = summarise_outcomes(out, scene.config.dt)
-    results = {"human": human, "trials": int(trials), "seed": int(seed), "methods": rows,
-               "scene_config": scene.config.to_dict()}
+    results = {
+        "human": human,
+        "trials": int(trials),
+        "seed": int(seed),
+        "methods": rows,
+        "scene_config": scene.config.to_dict(),
+    }
     if policy_dirs:
         results["policy_dirs"] = dict(policy_dirs)
     return results, outcomes
@@ -49,8 +61,10 @@ def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in results["methods"].items():
         t = f"{r['completion_time_mean']:.2f} ± {r['completion_time_std']:.2f}"
-        row = f"| {DISPLAY.get(name, name)} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | " \
-              f"{_pct(r['timeout_rate'])} | {t} |"
+        row = (
+            f"| {DISPLAY.get(name, name)} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | "
+            f"{_pct(r['timeout_rate'])} | {t} |"
+        )
         if paper:
             p = paper.get(name)
             row += f" {p[0]}% / {p[1]}% / {p[2]} ± {p[3]} |" if p else " — |"

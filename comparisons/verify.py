@@ -15,6 +15,7 @@ the admissible human does. This module checks the claim empirically on sampled s
 
 The rate speaks for the start distribution sampled here; it is not a proof for every state.
 """
+
 from __future__ import annotations
 
 import json
@@ -112,9 +113,16 @@ class Verification:
 
     def record(self) -> dict:
         cert = self.values <= 0
-        out = {"method": self.method, "scene": self.scene, "starts": self.starts, "seed": self.seed,
-               "certified": int(cert.sum()), "certified_share": float(cert.mean()),
-               "confidence": "one-sided 95% Clopper-Pearson lower bound", "opponents": {}}
+        out = {
+            "method": self.method,
+            "scene": self.scene,
+            "starts": self.starts,
+            "seed": self.seed,
+            "certified": int(cert.sum()),
+            "certified_share": float(cert.mean()),
+            "confidence": "one-sided 95% Clopper-Pearson lower bound",
+            "opponents": {},
+        }
         for name, o in self.outcomes.items():
             ok = o.completion.astype(bool)
             out["opponents"][name] = {
@@ -124,8 +132,16 @@ class Verification:
         return out
 
 
-def verify_policy(method: str, scene: Scene, scene_name: str, policy_dir=None, starts: int = 500,
-                  seed: int = 0, progress: bool | None = False, predictor_dir=None) -> Verification:
+def verify_policy(
+    method: str,
+    scene: Scene,
+    scene_name: str,
+    policy_dir=None,
+    starts: int = 500,
+    seed: int = 0,
+    progress: bool | None = False,
+    predictor_dir=None,
+) -> Verification:
     """Sample `starts` start states at `seed`, certify them, roll out against every opponent.
     `predictor_dir` rebuilds a belief game's predictor from that folder (e.g. calibrated
     checkpoints from `slide calibrate-bound --write-alpha`): its bound is then the adversary's box
@@ -138,14 +154,16 @@ def verify_policy(method: str, scene: Scene, scene_name: str, policy_dir=None, s
     if predictor_dir is not None:
         if method == "robust-ra":
             raise ValueError("--predictors applies to the belief games (marginal-ra, slide), not robust-ra")
-        game = make_game(method, scene_config=scene.config, predictor_dir=predictor_dir,
-                         failure_buffer=game.failure_buffer)
+        game = make_game(
+            method, scene_config=scene.config, predictor_dir=predictor_dir, failure_buffer=game.failure_buffer
+        )
     trials = Trials.sample(scene, int(starts), seed)
     values = start_values(solver, game, trials.states).double().numpy()
     outcomes = {"learned adversary": adversary_rollout(solver, game, trials.states, scene.config.steps)}
     for human in HUMAN_KINDS:
-        outcomes[human] = run_closed_loop(scene, policy_controller(solver, game), human, trials, progress=progress,
-                                          desc=f"{method} vs {human}")
+        outcomes[human] = run_closed_loop(
+            scene, policy_controller(solver, game), human, trials, progress=progress, desc=f"{method} vs {human}"
+        )
     return Verification(method, scene_name, int(starts), int(seed), values, trials.states.numpy(), outcomes)
 
 
@@ -156,24 +174,43 @@ def _fmt(r: dict) -> str:
 
 
 def markdown(records: list[dict], command: str, commit: str) -> str:
-    lines = ["# Post-verification of the learned safe sets (`slide verify`)", "",
-             "Per policy: start states sampled as the evaluation samples them; *certified* means V(x0) <= 0 "
-             "with the trained adversary inside the game's admissible box. Each cell: the rate at which "
-             "starts stayed safe AND reached an object within the episode (safe-and-reach k/n; ≥ the exact "
-             "one-sided Clopper-Pearson lower 95% bound).", "",
-             "| Policy | Certified | Opponent | Certified starts: safe & reach | Uncertified starts: safe & reach |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "# Post-verification of the learned safe sets (`slide verify`)",
+        "",
+        "Per policy: start states sampled as the evaluation samples them; *certified* means V(x0) <= 0 "
+        "with the trained adversary inside the game's admissible box. Each cell: the rate at which "
+        "starts stayed safe AND reached an object within the episode (safe-and-reach k/n; ≥ the exact "
+        "one-sided Clopper-Pearson lower 95% bound).",
+        "",
+        "| Policy | Certified | Opponent | Certified starts: safe & reach | Uncertified starts: safe & reach |",
+        "|---|---|---|---|---|",
+    ]
     for rec in records:
         for i, (name, r) in enumerate(rec["opponents"].items()):
-            head = (f"{rec['method']} | {100 * rec['certified_share']:.1f}% ({rec['certified']}/{rec['starts']})"
-                    if i == 0 else " | ")
+            head = (
+                f"{rec['method']} | {100 * rec['certified_share']:.1f}% ({rec['certified']}/{rec['starts']})"
+                if i == 0
+                else " | "
+            )
             lines.append(f"| {head} | {name} | {_fmt(r['certified'])} | {_fmt(r['uncertified'])} |")
     dirs = sorted({r["predictors"] for r in records if r.get("predictors")})
     if dirs:
-        lines += ["", f"The belief games' predictors (their bound is the adversary's box) come from `{', '.join(dirs)}`."]
-    lines += ["", "Collisions among certified starts: " + "; ".join(
-        f"{rec['method']} " + ", ".join(f"{n} {r['certified']['collisions']}" for n, r in rec["opponents"].items())
-        for rec in records) + ".", "", f"Produced by `{command}` at commit `{commit}`.", ""]
+        lines += [
+            "",
+            f"The belief games' predictors (their bound is the adversary's box) come from `{', '.join(dirs)}`.",
+        ]
+    lines += [
+        "",
+        "Collisions among certified starts: "
+        + "; ".join(
+            f"{rec['method']} " + ", ".join(f"{n} {r['certified']['collisions']}" for n, r in rec["opponents"].items())
+            for rec in records
+        )
+        + ".",
+        "",
+        f"Produced by `{command}` at commit `{commit}`.",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -191,19 +228,38 @@ def plot_failures(v: Verification, scene: Scene, path: Path) -> None:
     fig, axes = plt.subplots(1, len(v.outcomes), figsize=(4 * len(v.outcomes), 4), sharex=True, sharey=True)
     objects = np.asarray(scene.config.objects)
     for ax, (name, o) in zip(np.atleast_1d(axes), v.outcomes.items()):
-        for mask, colour, label in ((o.completion, "tab:green", "reached"), (o.collision, "tab:red", "collided"),
-                                    (~o.completion & ~o.collision, "tab:orange", "timed out")):
+        for mask, colour, label in (
+            (o.completion, "tab:green", "reached"),
+            (o.collision, "tab:red", "collided"),
+            (~o.completion & ~o.collision, "tab:orange", "timed out"),
+        ):
             m = mask.astype(bool) & cert
-            ax.scatter(r_ee[m, 0], r_ee[m, 1], s=8 if label == "reached" else 22, c=colour, marker="o",
-                       alpha=0.35 if label == "reached" else 0.9, label=f"robot ee, {label} ({m.sum()})")
-            ax.scatter(h_ee[m, 0], h_ee[m, 1], s=8 if label == "reached" else 22, c=colour, marker="^",
-                       alpha=0.35 if label == "reached" else 0.9)
+            ax.scatter(
+                r_ee[m, 0],
+                r_ee[m, 1],
+                s=8 if label == "reached" else 22,
+                c=colour,
+                marker="o",
+                alpha=0.35 if label == "reached" else 0.9,
+                label=f"robot ee, {label} ({m.sum()})",
+            )
+            ax.scatter(
+                h_ee[m, 0],
+                h_ee[m, 1],
+                s=8 if label == "reached" else 22,
+                c=colour,
+                marker="^",
+                alpha=0.35 if label == "reached" else 0.9,
+            )
         ax.scatter(objects[:, 0], objects[:, 1], c="k", marker="s", s=30, label="objects")
         ax.set_title(f"{v.method} vs {name}", fontsize=9)
         ax.set_aspect("equal")
         ax.legend(fontsize=6, loc="lower left")
-    fig.suptitle(f"Certified starts (V(x0) <= 0) by outcome; circles robot, triangles human end effector "
-                 f"({v.starts} starts, seed {v.seed})", fontsize=9)
+    fig.suptitle(
+        f"Certified starts (V(x0) <= 0) by outcome; circles robot, triangles human end effector "
+        f"({v.starts} starts, seed {v.seed})",
+        fontsize=9,
+    )
     fig.tight_layout()
     from io import BytesIO
 
@@ -215,8 +271,17 @@ def plot_failures(v: Verification, scene: Scene, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def run_verify(methods: list[str], scene: Scene, scene_name: str, out_dir: Path, command: str,
-               policy_dir=None, starts: int = 500, seed: int = 0, predictor_dir=None) -> list[dict]:
+def run_verify(
+    methods: list[str],
+    scene: Scene,
+    scene_name: str,
+    out_dir: Path,
+    command: str,
+    policy_dir=None,
+    starts: int = 500,
+    seed: int = 0,
+    predictor_dir=None,
+) -> list[dict]:
     """Verify each policy; write verify.json, verify.md and one failure map per policy into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -225,8 +290,10 @@ def run_verify(methods: list[str], scene: Scene, scene_name: str, out_dir: Path,
     for m in methods:
         t = time.perf_counter()
         v = verify_policy(m, scene, scene_name, policy_dir, starts, seed, predictor_dir=predictor_dir)
-        rec = v.record() | {"wall_time_s": round(time.perf_counter() - t, 1),
-                            "predictors": None if predictor_dir is None else str(predictor_dir)}
+        rec = v.record() | {
+            "wall_time_s": round(time.perf_counter() - t, 1),
+            "predictors": None if predictor_dir is None else str(predictor_dir),
+        }
         records.append(rec)
         plot_failures(v, scene, out_dir / f"certified_starts_{m}.png")
         print(f"verify {m}: certified {rec['certified']}/{starts} in {rec['wall_time_s']:.0f} s", flush=True)

@@ -14,6 +14,7 @@ torque-bounded dynamics; on the viscous scene, which has no speed limit, the two
 `--scene viscous --predictors paper_results/checkpoints/viscous/predictors` measures the viscous
 scene with its own predictors (experiments/writeups/bound_binding_viscous.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,8 +29,8 @@ from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
 from safefilters.arm import TorchArm
 from slide.belief_games import BeliefGame
-from slide.paths import predictors_dir
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
+from slide.paths import predictors_dir
 from slide.scene import Scene
 
 HORIZON_STEPS = 10  # 1 s, the predictor's horizon
@@ -62,7 +63,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=5, help="sample a state every this many control steps")
     ap.add_argument("--out", default=None, help="also write the report (Markdown) here")
     ap.add_argument("--scene", default=DEFAULT_SCENE, help=" | ".join(SCENES))
-    ap.add_argument("--predictors", default=str(predictors_dir()), help="folder with marginal.pt and cbp.pt for that scene")
+    ap.add_argument(
+        "--predictors", default=str(predictors_dir()), help="folder with marginal.pt and cbp.pt for that scene"
+    )
     args = ap.parse_args()
     lines: list[str] = []
 
@@ -82,9 +85,11 @@ def main() -> None:
     if c.human.max_joint_speed is not None:
         arms["unlimited (paper-style)"] = TorchArm(replace(c.human, max_joint_speed=None))
     s = out.summary(c.dt)
-    say(f"Scene `{args.scene}`: {args.trials} NoSafety trials vs the influenceable human, seed {args.seed} "
+    say(
+        f"Scene `{args.scene}`: {args.trials} NoSafety trials vs the influenceable human, seed {args.seed} "
         f"({100 * s['collision_rate']:.1f}% collisions, {s['completion_time_mean']:.2f} s); "
-        f"states every {args.every} steps while the trial runs")
+        f"states every {args.every} steps while the trial runs"
+    )
     for method in ("marginal-ra", "slide"):
         game = BeliefGame.for_method(method, args.predictors, scene_config=c)
         state, xs, los, his = None, [], [], []
@@ -98,21 +103,30 @@ def main() -> None:
         zero_in = ((lo <= 0) & (hi >= 0)).all(1).double().mean().item()
         width = (hi - lo).mean(0).tolist()
         say()
-        say(f"{method}: {len(x)} states; mean bound width [{width[0]:.1f}, {width[1]:.1f}] N·m of {2 * c.human.torque_limit[0]:g}; "
-              f"zero torque inside the bound on both joints: {100 * zero_in:.1f}%")
+        say(
+            f"{method}: {len(x)} states; mean bound width [{width[0]:.1f}, {width[1]:.1f}] N·m of {2 * c.human.torque_limit[0]:g}; "
+            f"zero torque inside the bound on both joints: {100 * zero_in:.1f}%"
+        )
         for name, arm in arms.items():
             a_in = joint_reach(arm, x[:, 4:], box_actions(lo, hi), c.dt, c.substeps)
-            a_full = joint_reach(arm, x[:, 4:], box_actions(full_lo.expand_as(lo), full_hi.expand_as(hi)),
-                                 c.dt, c.substeps)
+            a_full = joint_reach(
+                arm, x[:, 4:], box_actions(full_lo.expand_as(lo), full_hi.expand_as(hi)), c.dt, c.substeps
+            )
             ok = a_full > 1e-9
             ratio = a_in[ok] / a_full[ok]
-            say(f"- {name:26s} 1 s joint reach, inferred / full box: median {np.median(ratio):.2f}, "
-                  f"mean {ratio.mean():.2f} (full box: {np.median(a_full):.2f} rad² median)")
+            say(
+                f"- {name:26s} 1 s joint reach, inferred / full box: median {np.median(ratio):.2f}, "
+                f"mean {ratio.mean():.2f} (full box: {np.median(a_full):.2f} rad² median)"
+            )
     if args.out:
         from slide.io import atomic_write_text, git_commit
 
-        head = [f"# Does the inferred bound restrict the human? (issue 6 diagnostic)", "",
-                f"Produced by `python {' '.join(sys.argv)}` at commit `{git_commit()}`.", ""]
+        head = [
+            "# Does the inferred bound restrict the human? (issue 6 diagnostic)",
+            "",
+            f"Produced by `python {' '.join(sys.argv)}` at commit `{git_commit()}`.",
+            "",
+        ]
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(Path(args.out), "\n".join(head + lines) + "\n")
         print(f"wrote {args.out}")

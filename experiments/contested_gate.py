@@ -11,6 +11,7 @@ policy of the scene trains (registered in experiments/writeups/scene_choice_plan
     python experiments/contested_gate.py --scenes contested,contested-18,contested-short-lead --out DIR
     python experiments/contested_gate.py --scenes contested --g3 --predictors runs/contested/predictors --out DIR
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +42,10 @@ def reading_at(scene: Scene, out, check_s: float = CHECK_S) -> dict:
     x_end = torch.as_tensor(tr["state"][idx, out.end_step])
     ended_at = scene.object_distances(scene.robot.points(x_end[:, :4])[2]).argmin(1).numpy()
     done = out.completion
-    return {"completed": int(done.sum()), "reads_it": float((likeliest == ended_at)[done].mean()) if done.any() else float("nan")}
+    return {
+        "completed": int(done.sum()),
+        "reads_it": float((likeliest == ended_at)[done].mean()) if done.any() else float("nan"),
+    }
 
 
 def g1_g2(name: str, trials: int, seed: int) -> dict:
@@ -49,7 +53,9 @@ def g1_g2(name: str, trials: int, seed: int) -> dict:
     batch = Trials.sample(scene, trials, seed)
     res = {}
     for kind in ("influenceable", "stubborn"):
-        out = run_closed_loop(scene, NominalController(scene), kind, batch, record=kind == "influenceable", progress=False)
+        out = run_closed_loop(
+            scene, NominalController(scene), kind, batch, record=kind == "influenceable", progress=False
+        )
         res[f"nosafety_{kind}"] = out.summary(scene.config.dt)
         if kind == "influenceable":
             res["nosafety_reading"] = reading_at(scene, out)
@@ -75,7 +81,11 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None) -> dict:
     tracker = GameTracker(box) if box is not None else None
     x = batch.states.clone()
     n = x.shape[0]
-    active, hit, reached = torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+    active, hit, reached = (
+        torch.ones(n, dtype=torch.bool),
+        torch.zeros(n, dtype=torch.bool),
+        torch.zeros(n, dtype=torch.bool),
+    )
     full = torch.as_tensor(c.human.torque_high, dtype=torch.float64)
     for _ in range(c.steps):
         u_r = torch.as_tensor(robot(x.numpy()))
@@ -123,8 +133,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--g3", action="store_true", help="run G3 (needs --predictors) instead of G1 and G2")
     ap.add_argument("--predictors", default=None, help="the scene's predictors folder (marginal.pt, cbp.pt)")
-    ap.add_argument("--bound-steps", type=int, default=None,
-                    help="with --g3: the CBP's bound over this many predicted steps (1: the next step only)")
+    ap.add_argument(
+        "--bound-steps",
+        type=int,
+        default=None,
+        help="with --g3: the CBP's bound over this many predicted steps (1: the next step only)",
+    )
     ap.add_argument("--out", default=None, help="folder for the JSON record")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)

@@ -9,6 +9,7 @@ from ``run_checkpoint.pt`` in the same folder.
 
     .venv/bin/python experiments/double_integrator_check.py --out experiments/results/double_integrator/
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,21 +31,53 @@ from slide.reach_avoid import ReachAvoidSolver, SolverConfig  # noqa: E402
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, GridSolution, solve_grid  # noqa: E402
 
 # Full-size run: wider/deeper nets and 4x the test's gradient steps, same schedule proportions.
-FULL_CONFIG = dict(hidden=128, depth=3, n_envs=128, buffer_size=1_000_000, learning_starts=10_000,
-                   batch_size=256, lr_critic=1e-3, lr_actor=1e-3, lr_alpha=1e-3, tau=0.05,
-                   pretrain_robot_steps=20_000, pretrain_adversary_steps=10_000, alternate_steps=42_000,
-                   adversary_block=3_000, robot_block=4_000, gamma_anneal_steps=40_000,
-                   eval_envs=256, log_every=2_000, checkpoint_every=10_000)
+FULL_CONFIG = dict(
+    hidden=128,
+    depth=3,
+    n_envs=128,
+    buffer_size=1_000_000,
+    learning_starts=10_000,
+    batch_size=256,
+    lr_critic=1e-3,
+    lr_actor=1e-3,
+    lr_alpha=1e-3,
+    tau=0.05,
+    pretrain_robot_steps=20_000,
+    pretrain_adversary_steps=10_000,
+    alternate_steps=42_000,
+    adversary_block=3_000,
+    robot_block=4_000,
+    gamma_anneal_steps=40_000,
+    eval_envs=256,
+    log_every=2_000,
+    checkpoint_every=10_000,
+)
 # The slow test's configuration (tests/test_reach_avoid.py), for a quick look.
-TEST_CONFIG = dict(hidden=64, depth=2, n_envs=64, buffer_size=300_000, learning_starts=5_000,
-                   batch_size=256, lr_critic=1e-3, lr_actor=1e-3, lr_alpha=1e-3, tau=0.05,
-                   pretrain_robot_steps=6_000, pretrain_adversary_steps=3_000, alternate_steps=9_000,
-                   adversary_block=1_500, robot_block=1_500, gamma_anneal_steps=12_000,
-                   eval_envs=128, log_every=3_000)
+TEST_CONFIG = dict(
+    hidden=64,
+    depth=2,
+    n_envs=64,
+    buffer_size=300_000,
+    learning_starts=5_000,
+    batch_size=256,
+    lr_critic=1e-3,
+    lr_actor=1e-3,
+    lr_alpha=1e-3,
+    tau=0.05,
+    pretrain_robot_steps=6_000,
+    pretrain_adversary_steps=3_000,
+    alternate_steps=9_000,
+    adversary_block=1_500,
+    robot_block=1_500,
+    gamma_anneal_steps=12_000,
+    eval_envs=128,
+    log_every=3_000,
+)
 
 
-def closed_loop(solver: ReachAvoidSolver, game: DoubleIntegratorGame, x0: torch.Tensor, adversary: str,
-                steps: int) -> np.ndarray:
+def closed_loop(
+    solver: ReachAvoidSolver, game: DoubleIntegratorGame, x0: torch.Tensor, adversary: str, steps: int
+) -> np.ndarray:
     """Outcome per start state (1 success, 2 failure, 0 timeout) with the deterministic robot policy."""
     x, out = x0.clone(), np.zeros(len(x0), dtype=int)
     for _ in range(steps + 1):
@@ -78,6 +111,7 @@ def parent_agreement(fine: GridSolution, coarse: GridSolution) -> float:
 
 def plot(path: Path, ref: GridSolution, learned: np.ndarray, agreement: float) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.lines
     import matplotlib.patches
@@ -86,8 +120,10 @@ def plot(path: Path, ref: GridSolution, learned: np.ndarray, agreement: float) -
     hp, hv = (ref.p[1] - ref.p[0]) / 2, (ref.v[1] - ref.v[0]) / 2
     ext = [ref.p[0] - hp, ref.p[-1] + hp, ref.v[0] - hv, ref.v[-1] + hv]  # cell edges
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
-    for a, z, title in ((ax[0], ref.value, "grid value iteration (γ = 1)"),
-                        (ax[1], learned, "learned V(x) = Q(x, π_R(x), π_A(x))")):
+    for a, z, title in (
+        (ax[0], ref.value, "grid value iteration (γ = 1)"),
+        (ax[1], learned, "learned V(x) = Q(x, π_R(x), π_A(x))"),
+    ):
         im = a.imshow(z.T, origin="lower", extent=ext, cmap="RdBu_r", vmin=-0.4, vmax=0.4, aspect="auto")
         a.contour(ref.p, ref.v, ref.value.T, levels=[0], colors="k", linewidths=1.5)
         a.set_title(title)
@@ -103,8 +139,10 @@ def plot(path: Path, ref: GridSolution, learned: np.ndarray, agreement: float) -
     ax[2].set_title(f"sign agreement {agreement:.1%}")
     names = ["both safe", "both unsafe", "learned safe only", "grid safe only"]
     handles = [matplotlib.patches.Patch(color=c, label=n) for c, n in zip(colors, names)]
-    handles += [matplotlib.lines.Line2D([], [], color="k", label="grid V = 0"),
-                matplotlib.lines.Line2D([], [], color="lime", ls="--", label="learned V = 0")]
+    handles += [
+        matplotlib.lines.Line2D([], [], color="k", label="grid V = 0"),
+        matplotlib.lines.Line2D([], [], color="lime", ls="--", label="learned V = 0"),
+    ]
     ax[2].legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.85)
     for a in ax:
         a.set_xlabel("position p")
@@ -139,8 +177,9 @@ def main(argv: list[str] | None = None) -> int:
         solver = ReachAvoidSolver.resume(ck, game)
     else:
         log.unlink(missing_ok=True)
-        solver = ReachAvoidSolver(game, SolverConfig(seed=args.seed, **(FULL_CONFIG if args.size == "full"
-                                                                          else TEST_CONFIG)))
+        solver = ReachAvoidSolver(
+            game, SolverConfig(seed=args.seed, **(FULL_CONFIG if args.size == "full" else TEST_CONFIG))
+        )
     cfg = solver.cfg
     disc = solve_grid(prm, n=args.grid, n_actions=41, gamma=cfg.gamma_end)
     t = time.perf_counter()
@@ -156,10 +195,12 @@ def main(argv: list[str] | None = None) -> int:
     loops = {}
     for adv in ("learned", "bang-bang", "zero"):
         o = closed_loop(solver, game, pts, adv, steps=2 * game.max_steps)
-        loops[adv] = {"success_from_grid_safe": float((o[gs] == 1).mean()),
-                      "failure_from_grid_safe": float((o[gs] == 2).mean()),
-                      "success_from_grid_unsafe": float((o[~gs] == 1).mean()),
-                      "success_where_learned_safe": float((o[ls] == 1).mean()) if ls.any() else None}
+        loops[adv] = {
+            "success_from_grid_safe": float((o[gs] == 1).mean()),
+            "failure_from_grid_safe": float((o[gs] == 2).mean()),
+            "success_from_grid_unsafe": float((o[~gs] == 1).mean()),
+            "success_where_learned_safe": float((o[ls] == 1).mean()) if ls.any() else None,
+        }
     plot(out / "double_integrator_value.png", ref, learned, agreement)
     records = [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
     last = records[-1] if records else {}
@@ -170,24 +211,32 @@ def main(argv: list[str] | None = None) -> int:
         "grid_safe_fraction": float(gs.mean()),
         "learned_safe_fraction": float(ls.mean()),
         "evaluation_points": f"{args.grid}x{args.grid} cell centres of the domain, none excluded",
-        "grid": {"cells_per_axis": args.grid, "robot_actions": 41, "iterations": ref.iterations,
-                 "converged": ref.converged, "wall_time_s": round(t_grid, 2),
-                 "agreement_with_half_resolution": parent_agreement(ref, coarse),
-                 "agreement_with_robot_moving_second": same_sign(maxmin.value, ref.value),
-                 f"agreement_with_discounted_gamma_{cfg.gamma_end}": same_sign(disc.value, ref.value),
-                 "learned_agreement_with_discounted": same_sign(disc.value, learned)},
+        "grid": {
+            "cells_per_axis": args.grid,
+            "robot_actions": 41,
+            "iterations": ref.iterations,
+            "converged": ref.converged,
+            "wall_time_s": round(t_grid, 2),
+            "agreement_with_half_resolution": parent_agreement(ref, coarse),
+            "agreement_with_robot_moving_second": same_sign(maxmin.value, ref.value),
+            f"agreement_with_discounted_gamma_{cfg.gamma_end}": same_sign(disc.value, ref.value),
+            "learned_agreement_with_discounted": same_sign(disc.value, learned),
+        },
         "closed_loop_deterministic_policies": loops,
-        "training": {"grad_steps": solver.grad_steps, "env_steps": solver.env_steps,
-                     "wall_time_s": round(t_train, 1), "total_wall_time_s_incl_resumes": round(solver.wall_time, 1),
-                     "grad_steps_per_s": solver.grad_steps / max(solver.wall_time, 1e-9),
-                     "env_steps_per_s": solver.env_steps / max(solver.wall_time, 1e-9),
-                     "final_log_record": last},
+        "training": {
+            "grad_steps": solver.grad_steps,
+            "env_steps": solver.env_steps,
+            "wall_time_s": round(t_train, 1),
+            "total_wall_time_s_incl_resumes": round(solver.wall_time, 1),
+            "grad_steps_per_s": solver.grad_steps / max(solver.wall_time, 1e-9),
+            "env_steps_per_s": solver.env_steps / max(solver.wall_time, 1e-9),
+            "final_log_record": last,
+        },
         "config": asdict(cfg),
         "game": asdict(prm),
         "command": " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]),
         "wall_time_s": round(time.perf_counter() - t_start, 1),
-        "machine": {"platform": platform.platform(), "torch": torch.__version__,
-                    "threads": torch.get_num_threads()},
+        "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": torch.get_num_threads()},
     }
     atomic_write_text(out / "result.json", json.dumps(result, indent=2) + "\n")
     print(f"sign agreement {agreement:.4f} (grid {args.grid}x{args.grid}); wrote {out}")

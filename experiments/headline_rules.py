@@ -20,6 +20,7 @@ a group may lack Robust-RA or Marginal-RA (a diagnostic that trains only some of
         --group ema=runs/ema14/eval/ema_robust-ra_s1.json,runs/ema14/eval/ema_marginal-ra_s1.json,...
         --group avg3=...
 """
+
 from __future__ import annotations
 
 import argparse
@@ -68,9 +69,14 @@ def table(groups: dict[str, dict[str, dict[str, float]]], pool: bool = True) -> 
         rows["pooled"] = pooled(groups)
     lines = ["| Group | Robust-RA | Marginal-RA | SLIDE | A | B | C |", "|---|---|---|---|---|---|---|"]
     for name, means in rows.items():
-        cells = [" / ".join([*(f"{100 * means[m][k]:.2f}" for k in METRICS[:3]),
-                             f"{means[m]['completion_time_mean']:.3f} s"]) if m in means else "not run"
-                 for m in NEEDED]
+        cells = [
+            " / ".join(
+                [*(f"{100 * means[m][k]:.2f}" for k in METRICS[:3]), f"{means[m]['completion_time_mean']:.3f} s"]
+            )
+            if m in means
+            else "not run"
+            for m in NEEDED
+        ]
         rules = check_rules(means)
         verdict = {True: "holds", False: "fails", None: "n/a"}
         lines.append(f"| {name} | " + " | ".join(cells) + " | " + " | ".join(verdict[rules[k]] for k in "ABC") + " |")
@@ -79,13 +85,24 @@ def table(groups: dict[str, dict[str, dict[str, float]]], pool: bool = True) -> 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, dict[str, float]]]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--group", action="append", required=True, metavar="NAME=A.json[,B.json...]",
-                    help="one training seed's results, one file per evaluation seed (and method)")
-    ap.add_argument("--partial", action="store_true",
-                    help="allow groups without some of the three methods (their cells read 'not run', "
-                         "the rules that need them 'n/a'), e.g. a diagnostic that trains two of them")
-    ap.add_argument("--no-pooled", action="store_true",
-                    help="leave out the pooled row (groups that are not training seeds, e.g. deployments of one run)")
+    ap.add_argument(
+        "--group",
+        action="append",
+        required=True,
+        metavar="NAME=A.json[,B.json...]",
+        help="one training seed's results, one file per evaluation seed (and method)",
+    )
+    ap.add_argument(
+        "--partial",
+        action="store_true",
+        help="allow groups without some of the three methods (their cells read 'not run', "
+        "the rules that need them 'n/a'), e.g. a diagnostic that trains two of them",
+    )
+    ap.add_argument(
+        "--no-pooled",
+        action="store_true",
+        help="leave out the pooled row (groups that are not training seeds, e.g. deployments of one run)",
+    )
     a = ap.parse_args(argv)
     groups = {}
     for g in a.group:

@@ -10,16 +10,17 @@ torque box, which the human's torque never leaves (its reference row).
     python experiments/inference_hypothesis_check.py --seed 1
     python experiments/inference_hypothesis_check.py --methods slide --policy-dir slide=runs/fr/slide-s1
 """
+
 from __future__ import annotations
 
 import numpy as np
 import torch
+from policy_checks import policy_check_setup, run_policy_checks
 
 from comparisons.evaluate import Trials, run_closed_loop
-from policy_checks import policy_check_setup, run_policy_checks
 from slide.deploy import policy_controller
-from slide.scene import Scene
 from slide.policy_io import load_policy
+from slide.scene import Scene
 
 
 def outside_bound(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor, tol: float = 1e-6) -> torch.Tensor:
@@ -27,8 +28,9 @@ def outside_bound(u: torch.Tensor, low: torch.Tensor, high: torch.Tensor, tol: f
     return ((u < low - tol) | (u > high + tol)).any(dim=1)
 
 
-def violation_summary(outside: np.ndarray, active: np.ndarray, collision: np.ndarray, end_step: np.ndarray,
-                      window: int) -> dict[str, float]:
+def violation_summary(
+    outside: np.ndarray, active: np.ndarray, collision: np.ndarray, end_step: np.ndarray, window: int
+) -> dict[str, float]:
     """From per-step flags (T, B) of a trial's human leaving the bound while the trial ran: the share
     of running steps outside it, of trials with any such step, and of collisions with one in the
     `window` steps before the collision."""
@@ -36,14 +38,17 @@ def violation_summary(outside: np.ndarray, active: np.ndarray, collision: np.nda
     steps = np.arange(out.shape[0])[:, None]
     recent = out & (steps >= end_step[None] - window) & (steps < end_step[None])
     n_col = int(collision.sum())
-    return {"steps_outside": float(out.sum() / max(active.sum(), 1)),
-            "trials_outside": float(out.any(0).mean()),
-            "collisions": n_col,
-            "collisions_after_outside": float(recent.any(0)[collision].mean()) if n_col else 0.0}
+    return {
+        "steps_outside": float(out.sum() / max(active.sum(), 1)),
+        "trials_outside": float(out.any(0).mean()),
+        "collisions": n_col,
+        "collisions_after_outside": float(recent.any(0)[collision].mean()) if n_col else 0.0,
+    }
 
 
-def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str | None,
-            window_s: float = 1.0) -> dict[str, float]:
+def measure(
+    method: str, scene: Scene, trials: Trials, human: str, policy_dir: str | None, window_s: float = 1.0
+) -> dict[str, float]:
     """One policy's rollouts with the bound it was shown at every step (see violation_summary)."""
     solver, game = load_policy(method, policy_dir, scene.config)
     controller = policy_controller(solver, game)
@@ -62,11 +67,24 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     check = policy_check_setup(__doc__.splitlines()[0], argv)
-    columns = ["Method", "Collisions", "Running steps with the human outside the bound", "Trials with any",
-               "Collisions with one in the last 1 s"]
-    return run_policy_checks(check, measure, columns, lambda m, r: [
-        f"{100 * r['collision_rate']:.1f}% ({r['collisions']})", f"{100 * r['steps_outside']:.1f}%",
-        f"{100 * r['trials_outside']:.1f}%", f"{100 * r['collisions_after_outside']:.0f}%"])
+    columns = [
+        "Method",
+        "Collisions",
+        "Running steps with the human outside the bound",
+        "Trials with any",
+        "Collisions with one in the last 1 s",
+    ]
+    return run_policy_checks(
+        check,
+        measure,
+        columns,
+        lambda m, r: [
+            f"{100 * r['collision_rate']:.1f}% ({r['collisions']})",
+            f"{100 * r['steps_outside']:.1f}%",
+            f"{100 * r['trials_outside']:.1f}%",
+            f"{100 * r['collisions_after_outside']:.0f}%",
+        ],
+    )
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ end-effector velocity, log P(v | g) = β·(|v|/v_ref)·cos∠(v, g − ee), with
 (capped at 1). The policies were trained against the torque-reading human, so this only tests
 whether that human's misreading is what makes the learned policies illegible.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,16 +44,22 @@ def main() -> None:
     p.add_argument("--methods", default="nosafety,robust-ra,marginal-ra,slide")
     p.add_argument("--trials", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--inference", choices=("torque", "velocity"), default="torque",
-                   help="how the simulated human reads the robot's goal (torque: the project's model)")
+    p.add_argument(
+        "--inference",
+        choices=("torque", "velocity"),
+        default="torque",
+        help="how the simulated human reads the robot's goal (torque: the project's model)",
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.inference == "velocity":
         SimulatedHuman.goal_likelihoods = velocity_likelihoods  # this process only
     scene = Scene()
     trials = Trials.sample(scene, a.trials, a.seed)
-    rows = ["| Method | Collision | Human ends on the robot's object | Collision then / otherwise | Human switched |",
-            "|---|---|---|---|---|"]
+    rows = [
+        "| Method | Collision | Human ends on the robot's object | Collision then / otherwise | Human switched |",
+        "|---|---|---|---|---|",
+    ]
     for m in parse_methods(a.methods):
         out = run_closed_loop(scene, build(m, scene), "influenceable", trials, record=True, progress=False)
         idx = np.arange(a.trials)
@@ -62,8 +69,10 @@ def main() -> None:
         c = out.collision
         then = c[same].mean() if same.any() else float("nan")
         other = c[~same].mean() if (~same).any() else float("nan")
-        rows.append(f"| {DISPLAY[m]} | {100 * c.mean():.1f}% | {100 * same.mean():.1f}% | "
-                    f"{100 * then:.1f}% / {100 * other:.1f}% | {100 * (out.human_switches > 0).mean():.1f}% |")
+        rows.append(
+            f"| {DISPLAY[m]} | {100 * c.mean():.1f}% | {100 * same.mean():.1f}% | "
+            f"{100 * then:.1f}% / {100 * other:.1f}% | {100 * (out.human_switches > 0).mean():.1f}% |"
+        )
     print(f"Influenceable human ({a.inference} goal inference), {a.trials} paired trials, seed {a.seed}.\n")
     print("\n".join(rows))
 

@@ -1,20 +1,20 @@
 """The shared command line of the per-policy diagnostic scripts (experiments/*_check.py that roll out
 learned policies): which policies, against which human, on which trials and scene."""
+
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 
-from slide.config import scene_config
-from slide.humans import check_human_kind
-from slide.scene import Scene
-from slide.policy_io import check_method
-
 from comparisons.cmd_predictors import scene_arg
 from comparisons.evaluate import Trials
+from slide.config import scene_config
+from slide.humans import check_human_kind
+from slide.policy_io import check_method
+from slide.scene import Scene
 
 
 @dataclass
@@ -26,8 +26,9 @@ class PolicyCheck:
     policy_dirs: dict[str, str]
 
 
-def policy_check_setup(description: str, argv: list[str] | None = None,
-                       extra: Callable[[argparse.ArgumentParser], None] | None = None) -> PolicyCheck:
+def policy_check_setup(
+    description: str, argv: list[str] | None = None, extra: Callable[[argparse.ArgumentParser], None] | None = None
+) -> PolicyCheck:
     """Parse --methods, --human, --trials, --seed, --policy-dir METHOD=DIR and --scene (and what
     `extra` adds to the parser), validate them, build the scene and the trials (single-threaded
     torch), and print what is being run."""
@@ -51,8 +52,9 @@ def policy_check_setup(description: str, argv: list[str] | None = None,
     return PolicyCheck(args, scene, trials, methods, dirs)
 
 
-def run_policy_checks(check: PolicyCheck, measure: Callable[..., dict], columns: list[str],
-                      row: Callable[[str, dict], list[str]]) -> dict[str, dict]:
+def run_policy_checks(
+    check: PolicyCheck, measure: Callable[..., dict], columns: list[str], row: Callable[[str, dict], list[str]]
+) -> dict[str, dict]:
     """`measure(method, scene, trials, human, policy_dir)` for each method, printed as a Markdown table."""
     print("| " + " | ".join(columns) + " |")
     print("|" + "---|" * len(columns))

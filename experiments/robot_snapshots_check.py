@@ -10,20 +10,23 @@ and removed; see experiments/writeups/headline_investigation.md.)
     python experiments/robot_snapshots_check.py --scene capable-human-14 --methods robust-ra \\
         --policy-dir robust-ra=runs/sel14/robust-ra --run-dir robust-ra=runs/sel14/run-robust-ra
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
-from comparisons.evaluate import Trials, run_closed_loop
 from policy_checks import policy_check_setup
+
+from comparisons.evaluate import Trials, run_closed_loop
 from slide.deploy import policy_controller
+from slide.policy_io import load_policy
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
-from slide.policy_io import load_policy
 
 
-def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str,
-                      run_dir: str, averages: tuple[int, ...] = ()) -> list[dict]:
+def snapshot_outcomes(
+    method: str, scene: Scene, trials: Trials, human: str, policy_dir: str, run_dir: str, averages: tuple[int, ...] = ()
+) -> list[dict]:
     """One row per robot candidate of the run (its snapshots, then the final robot; then, per K in
     `averages`, the weight average of the last K): its closed-loop summary."""
     solver, game = load_policy(method, policy_dir, scene.config)
@@ -42,7 +45,9 @@ def snapshot_outcomes(method: str, scene: Scene, trials: Trials, human: str, pol
 
 def _extra_args(ap) -> None:
     ap.add_argument("--run-dir", action="append", default=[], metavar="METHOD=DIR", help="the run with the snapshots")
-    ap.add_argument("--average", default="", metavar="K[,K...]", help="also the weight average of the last K candidates")
+    ap.add_argument(
+        "--average", default="", metavar="K[,K...]", help="also the weight average of the last K candidates"
+    )
 
 
 def main(argv: list[str] | None = None) -> dict[str, list[dict]]:
@@ -56,12 +61,15 @@ def main(argv: list[str] | None = None) -> dict[str, list[dict]]:
     averages = tuple(int(k) for k in check.args.average.split(",") if k)
     results = {}
     for m in check.methods:
-        results[m] = snapshot_outcomes(m, check.scene, check.trials, check.args.human, check.policy_dirs[m], runs[m],
-                                       averages)
+        results[m] = snapshot_outcomes(
+            m, check.scene, check.trials, check.args.human, check.policy_dirs[m], runs[m], averages
+        )
         for r in results[m]:
-            print(f"| {m} | {r['born']} | "
-                  f"{100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% | "
-                  f"{100 * r['timeout_rate']:.1f}% | {r['completion_time_mean']:.2f} |")
+            print(
+                f"| {m} | {r['born']} | "
+                f"{100 * r['collision_rate']:.1f}% | {100 * r['completion_rate']:.1f}% | "
+                f"{100 * r['timeout_rate']:.1f}% | {r['completion_time_mean']:.2f} |"
+            )
     return results
 
 

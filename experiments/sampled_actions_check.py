@@ -13,6 +13,7 @@ hovers, the critic knows the way and the actor has not found it.
 
     python experiments/sampled_actions_check.py --scene capable-human-14 --policy-dir slide=runs/ch14q/slide
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,9 +26,9 @@ from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
 from slide.deploy import GameTracker, PolicyController, Tracking, policy_controller
 from slide.humans import check_human_kind
+from slide.policy_io import POLICY_METHODS, check_method, load_policy
 from slide.reach_avoid import ReachAvoidSolver
 from slide.scene import Scene
-from slide.policy_io import POLICY_METHODS, check_method, load_policy
 
 
 class SampledPolicyController(PolicyController):
@@ -55,8 +56,11 @@ class CriticGreedyController(PolicyController):
     def __call__(self, state) -> np.ndarray:
         self.tracker.require(state)
         obs = self.tracker.observation()
-        return greedy_torque(self.solver, obs, self.solver.adversary_policy(obs, *self.tracker.adversary_box()),
-                             self.grid).double().numpy()
+        return (
+            greedy_torque(self.solver, obs, self.solver.adversary_policy(obs, *self.tracker.adversary_box()), self.grid)
+            .double()
+            .numpy()
+        )
 
 
 @torch.no_grad()
@@ -64,8 +68,9 @@ def greedy_torque(solver: ReachAvoidSolver, obs: torch.Tensor, u_adv: torch.Tens
     """Per row, the candidate (grid rows and the actor's torque) of lowest Q(obs, u, u_adv)."""
     cands = torch.cat([grid.expand(len(obs), -1, -1), solver.robot_policy(obs)[:, None]], 1)  # (B, G+1, 2)
     g = cands.shape[1]
-    q = solver.value(obs.repeat_interleave(g, 0), cands.reshape(-1, cands.shape[-1]),
-                     u_adv.repeat_interleave(g, 0)).reshape(len(obs), g)
+    q = solver.value(
+        obs.repeat_interleave(g, 0), cands.reshape(-1, cands.shape[-1]), u_adv.repeat_interleave(g, 0)
+    ).reshape(len(obs), g)
     return cands[torch.arange(len(obs)), q.argmin(1)]
 
 
@@ -88,24 +93,36 @@ def critic_spread(solver: ReachAvoidSolver, game, state: torch.Tensor, points: i
     grid = torque_grid(solver.robot_low, solver.robot_high, points)
     q = torch.stack([solver.value(obs, u.expand(len(obs), -1), u_adv) for u in grid])  # (G, B)
     q_actor = solver.value(obs, solver.robot_policy(obs), u_adv)
-    return {"q_range": float((q.max(0).values - q.min(0).values).median()),
-            "actor_minus_best": float((q_actor - q.min(0).values).median()),
-            "q_actor": float(q_actor.median()),
-            "l": float(game.target_margin(state).median())}
+    return {
+        "q_range": float((q.max(0).values - q.min(0).values).median()),
+        "actor_minus_best": float((q_actor - q.min(0).values).median()),
+        "q_actor": float(q_actor.median()),
+        "l": float(game.target_margin(state).median()),
+    }
 
 
-def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: str | None,
-            sample_seed: int, greedy: bool = False) -> dict[str, dict]:
+def measure(
+    method: str,
+    scene: Scene,
+    trials: Trials,
+    human: str,
+    policy_dir: str | None,
+    sample_seed: int,
+    greedy: bool = False,
+) -> dict[str, dict]:
     """Mean and sampled (and critic-greedy) rollouts' summaries; the critic's spread where the mean's
     trials timed out."""
     solver, game = load_policy(method, policy_dir, scene.config)
     res = {}
+
     def tracked(make):
         tracker = GameTracker(game)
         return Tracking(make(tracker), tracker)
 
-    controllers = [("mean", policy_controller(solver, game)),
-                   ("sampled", tracked(lambda t: SampledPolicyController(solver, t, sample_seed)))]
+    controllers = [
+        ("mean", policy_controller(solver, game)),
+        ("sampled", tracked(lambda t: SampledPolicyController(solver, t, sample_seed))),
+    ]
     if greedy:
         controllers.append(("critic-greedy", tracked(lambda t: CriticGreedyController(solver, t))))
     for name, controller in controllers:
@@ -113,8 +130,10 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, policy_dir: s
         res[name] = out.summary(scene.config.dt)
         if name == "mean":
             timed_out = torch.as_tensor(~out.collision & ~out.completion)
-            res["critic at the mean's timeouts"] = {"trials": int(timed_out.sum()),
-                                                    **critic_spread(solver, game, controller.game_state[timed_out])}
+            res["critic at the mean's timeouts"] = {
+                "trials": int(timed_out.sum()),
+                **critic_spread(solver, game, controller.game_state[timed_out]),
+            }
     return res
 
 
@@ -125,8 +144,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1, help="the trials' seed")
     ap.add_argument("--sample-seed", type=int, default=0, help="the sampled actions' generator seed")
-    ap.add_argument("--policy-dir", action="append", default=[], metavar="METHOD=DIR",
-                    help="a method's checkpoint folder (default: the shipped one)")
+    ap.add_argument(
+        "--policy-dir",
+        action="append",
+        default=[],
+        metavar="METHOD=DIR",
+        help="a method's checkpoint folder (default: the shipped one)",
+    )
     ap.add_argument("--greedy", action="store_true", help="also roll out the critic's lowest-Q torque (a diagnostic)")
     scene_arg(ap)
     args = ap.parse_args(argv)
@@ -136,24 +160,30 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     scene = Scene(scene_config(args.scene))
     trials = Trials.sample(scene, args.trials, args.seed)
-    print(f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene} "
-          f"(policy methods: {', '.join(POLICY_METHODS)})")
+    print(
+        f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene} "
+        f"(policy methods: {', '.join(POLICY_METHODS)})"
+    )
     print("| Policy | Actions | Collisions | Completions | Timeouts | Time (s) |")
     print("|---|---|---|---|---|---|")
     results = {m: measure(m, scene, trials, args.human, dirs.get(m), args.sample_seed, args.greedy) for m in methods}
     for m, r in results.items():
         for name in ("mean", "sampled", "critic-greedy")[: 3 if args.greedy else 2]:
             s = r[name]
-            print(f"| {m} | {name} | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% | "
-                  f"{100 * s['timeout_rate']:.1f}% | {s['completion_time_mean']:.2f} |")
+            print(
+                f"| {m} | {name} | {100 * s['collision_rate']:.1f}% | {100 * s['completion_rate']:.1f}% | "
+                f"{100 * s['timeout_rate']:.1f}% | {s['completion_time_mean']:.2f} |"
+            )
     for m, r in results.items():
         c = r["critic at the mean's timeouts"]
         if not c["trials"]:
             print(f"{m}: the mean timed out in none of the trials, so there is no stall to ask the critic about")
             continue
-        print(f"{m}: at the last step of the mean's {c['trials']} timed-out trials (medians), l = {c['l']:.3f} m; "
-              f"Q spans {c['q_range']:.3f} over the torque grid; the actor's torque is {c['actor_minus_best']:.3f} "
-              f"above the grid's best, with Q = {c['q_actor']:.3f} there")
+        print(
+            f"{m}: at the last step of the mean's {c['trials']} timed-out trials (medians), l = {c['l']:.3f} m; "
+            f"Q spans {c['q_range']:.3f} over the torque grid; the actor's torque is {c['actor_minus_best']:.3f} "
+            f"above the grid's best, with Q = {c['q_actor']:.3f} there"
+        )
     return results
 
 

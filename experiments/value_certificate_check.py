@@ -10,6 +10,7 @@ and reports how often the claim held: collisions among starts with V(x0) <= 0 an
     python experiments/value_certificate_check.py --scene viscous --policy-dir paper_results/checkpoints/viscous/robust-ra
     python experiments/value_certificate_check.py --bins 0,0.5,1  # also collisions per V(x0) range
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,8 +24,8 @@ from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
 from slide.deploy import policy_controller
 from slide.humans import check_human_kind
-from slide.scene import Scene
 from slide.policy_io import POLICY_METHODS, load_policy
+from slide.scene import Scene
 
 
 @torch.no_grad()
@@ -60,8 +61,12 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--policy-dir", default=None, help="checkpoint folder (default: the shipped one)")
-    ap.add_argument("--bins", default=None, help="comma-separated V(x0) edges for a per-range breakdown "
-                    "(e.g. 0,0.5,1: a failure penalty P puts forced collisions near P + 0.05)")
+    ap.add_argument(
+        "--bins",
+        default=None,
+        help="comma-separated V(x0) edges for a per-range breakdown "
+        "(e.g. 0,0.5,1: a failure penalty P puts forced collisions near P + 0.05)",
+    )
     scene_arg(ap)
     args = ap.parse_args(argv)
     edges = parse_edges(args.bins) if args.bins is not None else []
@@ -75,18 +80,30 @@ def main(argv: list[str] | None = None) -> dict[str, int]:
     out = run_closed_loop(scene, policy_controller(solver, game), args.human, trials, progress=False)
     col = out.collision
     safe = v0 <= 0
-    print(f"{args.method} vs the {args.human} human, {args.trials} trials, seed {args.seed}: "
-          f"{100 * col.mean():.1f}% collisions, {100 * out.completion.mean():.1f}% completions")
-    print(f"start states the value certifies (V(x0) <= 0): {safe.sum()} ({100 * safe.mean():.1f}%), "
-          f"of which collided: {col[safe].sum()}")
-    print(f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
-          f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)")
+    print(
+        f"{args.method} vs the {args.human} human, {args.trials} trials, seed {args.seed}: "
+        f"{100 * col.mean():.1f}% collisions, {100 * out.completion.mean():.1f}% completions"
+    )
+    print(
+        f"start states the value certifies (V(x0) <= 0): {safe.sum()} ({100 * safe.mean():.1f}%), "
+        f"of which collided: {col[safe].sum()}"
+    )
+    print(
+        f"start states it does not (V(x0) > 0): {(~safe).sum()}, of which collided: {col[~safe].sum()} "
+        f"({100 * col[~safe].mean() if (~safe).any() else 0.0:.1f}%)"
+    )
     for name, rows in (value_bins(v0, edges) if edges else {}).items():
-        print(f"V(x0) in {name}: {rows.sum()} starts ({100 * rows.mean():.1f}%), collided {col[rows].sum()}, "
-              f"completed {out.completion[rows].sum()}")
-    return {"certified": int(safe.sum()), "certified_collided": int(col[safe].sum()),
-            "uncertified": int((~safe).sum()), "uncertified_collided": int(col[~safe].sum()),
-            "collisions": int(col.sum())}
+        print(
+            f"V(x0) in {name}: {rows.sum()} starts ({100 * rows.mean():.1f}%), collided {col[rows].sum()}, "
+            f"completed {out.completion[rows].sum()}"
+        )
+    return {
+        "certified": int(safe.sum()),
+        "certified_collided": int(col[safe].sum()),
+        "uncertified": int((~safe).sum()),
+        "uncertified_collided": int(col[~safe].sum()),
+        "collisions": int(col.sum()),
+    }
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ often than rushing, a cautious, slower Robust-RA (the paper's 2.6 s) has nothing
     python experiments/wait_then_go_check.py [--trials 512] [--seed 5]
     python experiments/wait_then_go_check.py --scene capable-human --policy-dir runs/ch/robust-ra
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,8 @@ import torch
 from safefilters.computed_torque import torch_computed_torque
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.nominal import NominalController
-from slide.scene import STATE_DIM
 from slide.policy_io import load_policy
+from slide.scene import STATE_DIM
 
 
 def rollout(solver, game, robot, n: int, seed: int) -> tuple[float, float, float]:
@@ -78,8 +79,11 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[float, float, float]]
     ap.add_argument("--policy-dir", default=None, help="a Robust-RA trained on that scene (default: the shipped one)")
     args = ap.parse_args(argv)
     solver, game = load_policy("robust-ra", args.policy_dir, scene_config(args.scene))
-    results = {"learned Robust-RA robot": rollout(solver, game, lambda s, obs, t: solver.robot_policy(obs),
-                                                  args.trials, args.seed)}
+    results = {
+        "learned Robust-RA robot": rollout(
+            solver, game, lambda s, obs, t: solver.robot_policy(obs), args.trials, args.seed
+        )
+    }
     waits = [float(v) for v in args.waits.split(",")]
     for w in waits:
         results[f"wait {w} s then nominal"] = rollout(solver, game, wait_then_go(game, w), args.trials, args.seed)

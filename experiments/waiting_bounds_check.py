@@ -13,6 +13,7 @@ waiting comes from its training, not from what it was told about the human.
     python experiments/waiting_bounds_check.py --scene capable-human --policy-dir slide=runs/chq/slide \
         --policy-dir marginal-ra=runs/chq/marginal-ra --seed 1
 """
+
 from __future__ import annotations
 
 import argparse
@@ -25,8 +26,8 @@ from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
 from slide.deploy import policy_controller
 from slide.humans import check_human_kind
-from slide.scene import Scene
 from slide.policy_io import load_policy
+from slide.scene import Scene
 
 BELIEF_METHODS = ("marginal-ra", "slide")
 
@@ -54,8 +55,14 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
     solver, game = games[method]
     controller = policy_controller(solver, game)
     box_low, box_high = scene.human_low.float(), scene.human_high.float()
-    steps: dict[str, list[np.ndarray]] = {"running": [], "lost": [], "l": [], "gap": [], "speed": [],
-                                          **{m: [] for m in BELIEF_METHODS}}
+    steps: dict[str, list[np.ndarray]] = {
+        "running": [],
+        "lost": [],
+        "l": [],
+        "gap": [],
+        "speed": [],
+        **{m: [] for m in BELIEF_METHODS},
+    }
 
     @torch.no_grad()
     def on_step(k, x, u_robot, u_human, active):
@@ -74,13 +81,16 @@ def measure(method: str, scene: Scene, trials: Trials, human: str, dirs: dict[st
     outcomes = outcome_rows(out.collision, out.completion)
     res = {}
     for name, rows in outcomes.items():
-        res[name] = {"trials": int(rows.sum()),
-                     **{f"{m} width": per_outcome_means(arr[m], arr["running"], rows) for m in BELIEF_METHODS},
-                     "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows),
-                     **{k: per_outcome_means(arr[k], arr["running"], rows) for k in ("l", "gap", "speed")}}
+        res[name] = {
+            "trials": int(rows.sum()),
+            **{f"{m} width": per_outcome_means(arr[m], arr["running"], rows) for m in BELIEF_METHODS},
+            "V > 0": per_outcome_means(arr["lost"].astype(float), arr["running"], rows),
+            **{k: per_outcome_means(arr[k], arr["running"], rows) for k in ("l", "gap", "speed")},
+        }
     timed_out = outcomes["timed out"]
-    res["timed out"]["at the end"] = end_of_episode(scene, out.trajectory["state"][timed_out, -1],
-                                                    out.trajectory["human_goal"][timed_out, -1])
+    res["timed out"]["at the end"] = end_of_episode(
+        scene, out.trajectory["state"][timed_out, -1], out.trajectory["human_goal"][timed_out, -1]
+    )
     return res
 
 
@@ -92,9 +102,11 @@ def end_of_episode(scene: Scene, x: np.ndarray, human_goal: np.ndarray) -> dict[
     robot_ee, hand = scene.end_effectors(torch.as_tensor(x))
     nearest = scene.object_distances(robot_ee).argmin(dim=1)
     rows = torch.arange(len(x))
-    return {"robot_to_object": float(scene.object_distances(robot_ee)[rows, nearest].median()),
-            "hand_to_object": float(scene.object_distances(hand)[rows, nearest].median()),
-            "object_is_humans_goal": float((nearest.numpy() == human_goal).mean())}
+    return {
+        "robot_to_object": float(scene.object_distances(robot_ee)[rows, nearest].median()),
+        "hand_to_object": float(scene.object_distances(hand)[rows, nearest].median()),
+        "object_is_humans_goal": float((nearest.numpy() == human_goal).mean()),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -103,8 +115,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--human", default="influenceable")
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--policy-dir", action="append", default=[], metavar="METHOD=DIR",
-                    help="checkpoint folders of both belief methods (default: the shipped ones)")
+    ap.add_argument(
+        "--policy-dir",
+        action="append",
+        default=[],
+        metavar="METHOD=DIR",
+        help="checkpoint folders of both belief methods (default: the shipped ones)",
+    )
     scene_arg(ap)
     args = ap.parse_args(argv)
     check_human_kind(args.human)
@@ -116,22 +133,30 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     scene = Scene(scene_config(args.scene))
     trials = Trials.sample(scene, args.trials, args.seed)
-    print(f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene}; "
-          "widths are shares of the human's whole box, means over running steps")
-    print("| Policy | Outcome | Trials | Marginal bound width | CBP bound width | Steps with V > 0 | "
-          "l (m) | Arm gap (m) | Robot joint speed (rad/s) |")
+    print(
+        f"{args.trials} trials vs the {args.human} human, seed {args.seed}, scene {args.scene}; "
+        "widths are shares of the human's whole box, means over running steps"
+    )
+    print(
+        "| Policy | Outcome | Trials | Marginal bound width | CBP bound width | Steps with V > 0 | "
+        "l (m) | Arm gap (m) | Robot joint speed (rad/s) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     results = {}
     for m in methods:
         results[m] = measure(m, scene, trials, args.human, dirs)
         for name, r in results[m].items():
-            print(f"| {m} | {name} | {r['trials']} | {r['marginal-ra width']:.2f} | {r['slide width']:.2f} | "
-                  f"{100 * r['V > 0']:.0f}% | {r['l']:.2f} | {r['gap']:.2f} | {r['speed']:.2f} |")
+            print(
+                f"| {m} | {name} | {r['trials']} | {r['marginal-ra width']:.2f} | {r['slide width']:.2f} | "
+                f"{100 * r['V > 0']:.0f}% | {r['l']:.2f} | {r['gap']:.2f} | {r['speed']:.2f} |"
+            )
     for m in methods:
         e = results[m]["timed out"]["at the end"]
-        print(f"{m}, timed-out trials at 15 s (medians): robot {e['robot_to_object']:.3f} m from its nearest object "
-              f"(target radius {scene.config.target_radius} m), the human's hand {e['hand_to_object']:.2f} m from it; "
-              f"that object is the human's goal in {100 * e['object_is_humans_goal']:.0f}%")
+        print(
+            f"{m}, timed-out trials at 15 s (medians): robot {e['robot_to_object']:.3f} m from its nearest object "
+            f"(target radius {scene.config.target_radius} m), the human's hand {e['hand_to_object']:.2f} m from it; "
+            f"that object is the human's goal in {100 * e['object_is_humans_goal']:.0f}%"
+        )
     return results
 
 

@@ -4,6 +4,7 @@ One definition of the arm, written once over a math backend (`sin`, `cos` and el
 arithmetic), and evaluated both symbolically with CasADi (controllers, Jacobians) and batched with
 torch (simulation, training). Angles are in the arm's base frame; positions in the world frame.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -62,10 +63,8 @@ class ArmParams:
 
 # --- backend-generic formulas (the one definition) ---------------------------------------------
 
-TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos,
-                            clip=lambda z, lo, hi: torch.clamp(z, min=lo, max=hi))
-CASADI_OPS = SimpleNamespace(sin=ca.sin, cos=ca.cos,
-                             clip=lambda z, lo, hi: ca.fmin(ca.fmax(z, lo), hi))
+TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos, clip=lambda z, lo, hi: torch.clamp(z, min=lo, max=hi))
+CASADI_OPS = SimpleNamespace(sin=ca.sin, cos=ca.cos, clip=lambda z, lo, hi: ca.fmin(ca.fmax(z, lo), hi))
 
 
 def limit_speed(qd: Any, w: Any, ops: Any) -> Any:
@@ -87,8 +86,9 @@ def coriolis_terms(p: ArmParams, q2: Any, qd1: Any, qd2: Any, ops: Any) -> tuple
     return h * qd2 * (2 * qd1 + qd2), -h * qd1 * qd1
 
 
-def forward_dynamics(p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any,
-                     friction: tuple[Any, Any] | None = None) -> tuple[Any, Any]:
+def forward_dynamics(
+    p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any, friction: tuple[Any, Any] | None = None
+) -> tuple[Any, Any]:
     """Joint accelerations q̈ = M⁻¹ (u − C q̇ − b q̇), with B = I (b: viscous friction, often 0;
     `friction` overrides the arm's b, e.g. per batch row when two arms share one integration)."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
@@ -129,8 +129,7 @@ def ee_jacobian_dot_qd(p: ArmParams, q1, q2, qd1, qd2, ops: Any) -> tuple[Any, A
     l1, l2 = p.link_lengths
     t1, t12 = q1 + p.base_angle, q1 + q2 + p.base_angle
     w1, w12 = qd1 * qd1, (qd1 + qd2) * (qd1 + qd2)
-    return (-l1 * ops.cos(t1) * w1 - l2 * ops.cos(t12) * w12,
-            -l1 * ops.sin(t1) * w1 - l2 * ops.sin(t12) * w12)
+    return (-l1 * ops.cos(t1) * w1 - l2 * ops.cos(t12) * w12, -l1 * ops.sin(t1) * w1 - l2 * ops.sin(t12) * w12)
 
 
 def kinetic_energy(p: ArmParams, q2, qd1, qd2, ops: Any):
@@ -155,15 +154,23 @@ class TorchArm:
         qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS, b)
         return torch.stack(qdd, dim=-1)
 
-    def derivative(self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None,
-                   friction: Tensor | None = None) -> Tensor:
+    def derivative(
+        self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None, friction: Tensor | None = None
+    ) -> Tensor:
         """ẋ = (q̇ within the speed limit, q̈): inside an RK4 step the joints never move faster
         than the drives allow, which keeps coarse substeps accurate when a joint is at its limit."""
         w = self.speed_limit if speed_limit is None else speed_limit
         return torch.cat([limit_speed(x[:, 2:4], w, TORCH_OPS), self.acceleration(x, u, friction)], dim=-1)
 
-    def step(self, x: Tensor, u: Tensor, dt: float, substeps: int = 1,
-             speed_limit: Tensor | None = None, friction: Tensor | None = None) -> Tensor:
+    def step(
+        self,
+        x: Tensor,
+        u: Tensor,
+        dt: float,
+        substeps: int = 1,
+        speed_limit: Tensor | None = None,
+        friction: Tensor | None = None,
+    ) -> Tensor:
         """Advance by dt with `substeps` RK4 steps, torque held constant (zero-order hold), joint
         speeds limited after each. `speed_limit` and `friction` ((2,) or (B, 2)) override the arm's
         drives, so two arms with the same links but different drives can share one integration."""
@@ -203,8 +210,19 @@ class TorchArm:
         _, elbow, ee = self.points(x)
         _, v_ee = self.point_velocities(x)
         q = x[:, :2]
-        return torch.cat([torch.cos(q[:, :1]), torch.sin(q[:, :1]), torch.cos(q[:, 1:2]),
-                          torch.sin(q[:, 1:2]), x[:, 2:4], elbow, ee, v_ee], dim=-1)
+        return torch.cat(
+            [
+                torch.cos(q[:, :1]),
+                torch.sin(q[:, :1]),
+                torch.cos(q[:, 1:2]),
+                torch.sin(q[:, 1:2]),
+                x[:, 2:4],
+                elbow,
+                ee,
+                v_ee,
+            ],
+            dim=-1,
+        )
 
 
 # --- symbolic CasADi evaluation ----------------------------------------------------------------

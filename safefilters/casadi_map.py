@@ -6,6 +6,7 @@ the output lands in a row-major (B, cols, rows) array. Through CasADi's function
 built either way (the same numbers bitwise; at small batches the conversions were about as
 costly as the arithmetic, `slide bench`).
 """
+
 from __future__ import annotations
 
 import casadi as ca

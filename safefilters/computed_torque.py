@@ -8,6 +8,7 @@ never flips branch. It is written once over a backend (see `arm.py`): `CasadiCom
 evaluates it through one CasADi Function mapped over the batch (no Python call per item),
 `torch_computed_torque` with torch for simulated humans and batched plans.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
 """Batched segment-segment and capsule distances with witness points and gradients, exact at every scale."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -92,8 +93,12 @@ def segment_distance(p0: Tensor, p1: Tensor, q0: Tensor, q1: Tensor) -> SegmentD
     # the critical point, p0 -> Q, p1 -> Q, q0 -> P, q1 -> P
     s_c = torch.stack([s_star, zero, one, _project(q0, p0, d1, a), _project(q1, p0, d1, a)], -1)
     t_c = torch.stack([t_star, _project(p0, q0, d2, e), _project(p1, q0, d2, e), zero, one], -1)
-    gap = (p0.unsqueeze(-2) + s_c.unsqueeze(-1) * d1.unsqueeze(-2)
-           - q0.unsqueeze(-2) - t_c.unsqueeze(-1) * d2.unsqueeze(-2))
+    gap = (
+        p0.unsqueeze(-2)
+        + s_c.unsqueeze(-1) * d1.unsqueeze(-2)
+        - q0.unsqueeze(-2)
+        - t_c.unsqueeze(-1) * d2.unsqueeze(-2)
+    )
     sq = _dot(gap, gap).detach()
     best = sq.argmin(-1, keepdim=True)
     s, t = s_c.gather(-1, best).squeeze(-1), t_c.gather(-1, best).squeeze(-1)

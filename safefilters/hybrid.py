@@ -21,10 +21,11 @@ takes the acting one's action, and never returns a non-finite or out-of-box acti
 row of the acting controller is replaced by the other controller's row, and if both are non-finite
 by the box centre; its `last_report` says per item which controller acted and why. Nothing here
 knows about arms or predictors (safefilters stays generic)."""
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -129,9 +130,15 @@ class HybridSwitch:
     `signal(state)` returns (excess (B,), observed (B,) bool) for this step; it is called before
     either controller. `low`, `high`: the actuator box every returned action lies in."""
 
-    def __init__(self, primary: Callable[[np.ndarray], np.ndarray], robust: Callable[[np.ndarray], np.ndarray],
-                 signal: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], low, high,
-                 config: SwitchConfig = SwitchConfig()):
+    def __init__(
+        self,
+        primary: Callable[[np.ndarray], np.ndarray],
+        robust: Callable[[np.ndarray], np.ndarray],
+        signal: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+        low,
+        high,
+        config: SwitchConfig = SwitchConfig(),
+    ):
         self.primary, self.robust, self.signal = primary, robust, signal
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
         if self.low.shape != self.high.shape or self.low.ndim != 1 or np.any(~(self.low <= self.high)):
@@ -171,11 +178,18 @@ class HybridSwitch:
         status[both_bad] = STATUS_FAILED
         ex = np.asarray(excess, dtype=float).reshape(-1)
         self.last_report = FilterReport(
-            intervened=use_robust | both_bad, safety_value=ex, solver_status=status,
+            intervened=use_robust | both_bad,
+            safety_value=ex,
+            solver_status=status,
             fallback_used=use_robust | both_bad,
-            extras={"acting": np.where(use_robust, ROBUST, PRIMARY).astype(object), "reason": reason,
-                    "violations_in_window": self.monitor.violations, "clean_steps": self.monitor.clean.copy(),
-                    "observed": np.asarray(observed, dtype=bool).reshape(-1)})
+            extras={
+                "acting": np.where(use_robust, ROBUST, PRIMARY).astype(object),
+                "reason": reason,
+                "violations_in_window": self.monitor.violations,
+                "clean_steps": self.monitor.clean.copy(),
+                "observed": np.asarray(observed, dtype=bool).reshape(-1),
+            },
+        )
         return action
 
 

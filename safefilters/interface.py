@@ -4,10 +4,12 @@ Everything is batch-first numpy: a state batch (B, n) maps to an action batch (B
 the state and a nominal action and returns a safe action plus a `FilterReport` saying, per item,
 what it did. Filters compose in user code: `Filtered(my_controller, chain(ssa, value_filter))`.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -31,7 +33,7 @@ class Controller(Protocol):
 class SafetyFilter(Protocol):
     """Maps (state (B, n), nominal action (B, m)) to (safe action (B, m), report)."""
 
-    def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, "FilterReport"]: ...
+    def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]: ...
 
 
 @dataclass
@@ -43,13 +45,14 @@ class FilterReport:
     solver_status: np.ndarray  # (B,) str: one of the STATUS_* codes
     fallback_used: np.ndarray  # (B,) bool: a fallback (relaxation, backup policy) produced the action
     extras: dict[str, np.ndarray] = field(default_factory=dict)
-    stages: list["FilterReport"] = field(default_factory=list)  # per-filter reports of a chain
+    stages: list[FilterReport] = field(default_factory=list)  # per-filter reports of a chain
 
     @classmethod
-    def passthrough(cls, batch: int, safety_value: np.ndarray | None = None) -> "FilterReport":
+    def passthrough(cls, batch: int, safety_value: np.ndarray | None = None) -> FilterReport:
         value = np.full(batch, np.nan) if safety_value is None else np.asarray(safety_value, dtype=float)
-        return cls(np.zeros(batch, bool), value, np.full(batch, STATUS_PASSTHROUGH, dtype=object),
-                   np.zeros(batch, bool))
+        return cls(
+            np.zeros(batch, bool), value, np.full(batch, STATUS_PASSTHROUGH, dtype=object), np.zeros(batch, bool)
+        )
 
 
 def check_batch(name: str, array: np.ndarray, width: int | None = None) -> np.ndarray:
@@ -70,8 +73,10 @@ def check_number(name: str, value, low: float = -np.inf, strict_low: bool = Fals
     ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
     ok = ok and bool(np.isfinite(value)) and (value > low if strict_low else value >= low) and value <= high
     if not ok:
-        rng = [f"> {low}" if strict_low else (f">= {low}" if np.isfinite(low) else ""),
-               f"<= {high}" if np.isfinite(high) else ""]
+        rng = [
+            f"> {low}" if strict_low else (f">= {low}" if np.isfinite(low) else ""),
+            f"<= {high}" if np.isfinite(high) else "",
+        ]
         want = " and ".join(r for r in rng if r)
         raise ValueError(f"{name} must be a finite number{' ' + want if want else ''}, got {value!r}")
 

@@ -7,14 +7,22 @@ item between passthrough, the hard QP, its lexicographic relaxation and a docume
 action. The QPs are solved exactly by active-set enumeration (`safefilters.qp_exact`, the default)
 or by OSQP (`safefilters.qp_osqp`, `solver="osqp"`, whose back end is not tied to m = 2).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from .interface import (STATUS_CLIPPED, STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED,
-                        check_number, clip_to_box)
+from .interface import (
+    STATUS_CLIPPED,
+    STATUS_FAILED,
+    STATUS_PASSTHROUGH,
+    STATUS_RELAXED,
+    STATUS_SOLVED,
+    check_number,
+    clip_to_box,
+)
 from .qp_exact import box_rows, min_max_violation_2d, solve_qp_2d, solve_relaxed_2d  # noqa: F401
 from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE, BlockQP, PerItemQP
 
@@ -35,8 +43,9 @@ def weight_matrix(weights, m: int) -> np.ndarray:
     return w
 
 
-def normalize_rows(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray,
-                   min_norm: float = 1e-12):
+def normalize_rows(
+    g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray, min_norm: float = 1e-12
+):
     """The active rows scaled to unit ‖g‖: the same half-planes, well conditioned, and a row's
     violation is then the action-space distance to its half-plane.
 
@@ -52,8 +61,9 @@ def normalize_rows(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.nda
     return gn, hn, usable, active & ~usable & (h < 0)
 
 
-def feasible_2d(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray,
-                tol: float = 1e-9) -> np.ndarray:
+def feasible_2d(
+    g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float = 1e-9
+) -> np.ndarray:
     """Exactly whether {u in box : g_k·u <= h_k for active k} is non-empty, per item (m = 2 only).
 
     A non-empty bounded polygon has a vertex where two non-parallel constraint lines meet, so it is
@@ -81,8 +91,6 @@ def feasible_2d(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarra
     row_scale = 1.0 + np.abs(b)[:, None, :] + np.linalg.norm(a, axis=-1)[:, None, :] * size
     inside = (resid <= tol * row_scale).all(-1) & ok
     return inside.any(-1)
-
-
 
 
 @dataclass(frozen=True)
@@ -137,8 +145,13 @@ class HalfPlaneQP:
 
     def __init__(self, low: np.ndarray, high: np.ndarray, settings: QPSettings, rows: int):
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        if (self.low.shape != (2,) or self.high.shape != (2,) or not np.all(np.isfinite(self.low))
-                or not np.all(np.isfinite(self.high)) or np.any(self.low > self.high)):
+        if (
+            self.low.shape != (2,)
+            or self.high.shape != (2,)
+            or not np.all(np.isfinite(self.low))
+            or not np.all(np.isfinite(self.high))
+            or np.any(self.low > self.high)
+        ):
             raise ValueError(f"the box must be two finite (2,) vectors with low <= high, got {low}, {high}")
         self.settings, self.rows = settings, int(rows)
         self.w = weight_matrix(settings.weights, 2)
@@ -146,9 +159,18 @@ class HalfPlaneQP:
 
     def osqp_settings(self) -> dict:
         c = self.settings
-        return dict(verbose=False, eps_abs=c.eps_abs, eps_rel=c.eps_rel, max_iter=int(c.max_iter),
-                    polishing=bool(c.polish), polish_refine_iter=5, warm_starting=True, eps_prim_inf=1e-9,
-                    eps_dual_inf=1e-9, adaptive_rho_interval=25)  # 25: OSQP's 50 stalls on some items
+        return dict(
+            verbose=False,
+            eps_abs=c.eps_abs,
+            eps_rel=c.eps_rel,
+            max_iter=int(c.max_iter),
+            polishing=bool(c.polish),
+            polish_refine_iter=5,
+            warm_starting=True,
+            eps_prim_inf=1e-9,
+            eps_dual_inf=1e-9,
+            adaptive_rho_interval=25,
+        )  # 25: OSQP's 50 stalls on some items
 
     def problem(self, batch: int):
         """The OSQP problem(s) for this batch size, set up on first use and then reused."""
@@ -162,8 +184,9 @@ class HalfPlaneQP:
         """Forget the OSQP problems and their warm starts."""
         self._qps.clear()
 
-    def solve(self, g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray,
-              priority: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    def solve(
+        self, g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray, priority: np.ndarray | None = None
+    ) -> tuple[np.ndarray, dict]:
         """g (B, P, 2), h (B, P), active (B, P) bool, nominal (B, 2) -> action (B, 2), info.
 
         info: `status` (B,) STATUS_*, `fallback` (B,), `violation` (B,), `residual` (B, P) (NaN where
@@ -172,8 +195,9 @@ class HalfPlaneQP:
         """
         bsz, npair = h.shape
         if g.shape != (bsz, npair, 2) or active.shape != (bsz, npair) or nominal.shape != (bsz, 2):
-            raise ValueError(f"inconsistent QP shapes g {g.shape}, h {h.shape}, active {active.shape}, "
-                             f"nominal {nominal.shape}")
+            raise ValueError(
+                f"inconsistent QP shapes g {g.shape}, h {h.shape}, active {active.shape}, nominal {nominal.shape}"
+            )
         if npair != self.rows:
             raise ValueError(f"this QP takes {self.rows} constraint rows per item, got {npair}")
         low, high = self.low, self.high
@@ -212,8 +236,9 @@ class HalfPlaneQP:
             if priority is None:
                 priority = np.einsum("bpm,bm->bp", gf, nominal) - hf
             priority = np.where(np.isfinite(priority), priority, np.inf)  # overflowed pairs come first
-            action[failed] = self.emergency_action(g[failed], np.where(active, priority, -np.inf)[failed],
-                                                   action[failed])
+            action[failed] = self.emergency_action(
+                g[failed], np.where(active, priority, -np.inf)[failed], action[failed]
+            )
             status[failed] = STATUS_FAILED
             fallback[failed] = True
         if not (np.all(np.isfinite(action)) and np.all(action >= low - BOX_TOL) and np.all(action <= high + BOX_TOL)):
@@ -221,8 +246,14 @@ class HalfPlaneQP:
         with np.errstate(invalid="ignore", over="ignore"):
             resid = np.where(active, np.einsum("bpm,bm->bp", g, action) - h, np.nan)
         violation = np.where(active, np.nan_to_num(resid, nan=np.inf), 0.0).clip(min=0).max(axis=1)
-        return action, {"status": status, "fallback": fallback, "violation": violation, "residual": resid,
-                        "box_violation": box_violation, "osqp_iter": iters}
+        return action, {
+            "status": status,
+            "fallback": fallback,
+            "violation": violation,
+            "residual": resid,
+            "box_violation": box_violation,
+            "osqp_iter": iters,
+        }
 
     def feasible(self, g: np.ndarray, h: np.ndarray, active: np.ndarray) -> np.ndarray:
         """Whether each item's hard QP is feasible (B,), the exact check the solver uses."""
@@ -240,15 +271,17 @@ class HalfPlaneQP:
         u = np.full((idx.size, 2), np.nan)
         hard = np.flatnonzero(feasible)
         if hard.size:
-            u[hard], found = solve_qp_2d(self.w, u_nom[hard], gn[hard], hn[hard], usable[hard], self.low,
-                                         self.high, tol)
+            u[hard], found = solve_qp_2d(
+                self.w, u_nom[hard], gn[hard], hn[hard], usable[hard], self.low, self.high, tol
+            )
             feasible = feasible.copy()
             feasible[hard[~found]] = False  # the check's tolerance let it through, no candidate did
         relaxed = ~feasible
         soft = np.flatnonzero(relaxed)
         if soft.size:
-            u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low,
-                                       self.high, tol)[0]
+            u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low, self.high, tol)[
+                0
+            ]
         return u, np.zeros(idx.size, int), np.all(np.isfinite(u), axis=1), relaxed  # non-finite: emergency
 
     def _solve_osqp(self, idx, bsz, feasible, gn, hn, usable, u_nom):
@@ -274,8 +307,16 @@ class HalfPlaneQP:
             u[feasible], it[feasible], done = ub[feasible], itb[feasible], ok
         soft = np.flatnonzero(relaxed)
         if soft.size:
-            u[soft] = solve_relaxed_2d(self.w, u_nom[soft], gn[soft], hn[soft], usable[soft], self.low,
-                                       self.high, self.settings.feasibility_tol)[0]
+            u[soft] = solve_relaxed_2d(
+                self.w,
+                u_nom[soft],
+                gn[soft],
+                hn[soft],
+                usable[soft],
+                self.low,
+                self.high,
+                self.settings.feasibility_tol,
+            )[0]
             done[soft] = True
         return u, it, done, relaxed
 

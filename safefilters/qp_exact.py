@@ -11,6 +11,7 @@ v* = min over the box of max_r (a_r·u − b_r) (an LP in (u, v) whose optimum i
 corner, two rows level on a box edge, or three rows level), then the hard QP with every row moved
 out by v*. The violation is never traded against the distance to u_nom.
 """
+
 from __future__ import annotations
 
 from itertools import combinations
@@ -77,8 +78,16 @@ def qp_candidates(w: np.ndarray, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray
     return cand, valid
 
 
-def solve_qp_2d(w: np.ndarray, u_nom: np.ndarray, g: np.ndarray, h: np.ndarray, on: np.ndarray,
-                low: np.ndarray, high: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+def solve_qp_2d(
+    w: np.ndarray,
+    u_nom: np.ndarray,
+    g: np.ndarray,
+    h: np.ndarray,
+    on: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, np.ndarray]:
     """The hard QP of each item: (u (B, 2), found (B,)); u is NaN where no candidate is feasible.
 
     The optimum is the feasible candidate of least objective. Candidates feasible to rounding
@@ -99,8 +108,9 @@ def solve_qp_2d(w: np.ndarray, u_nom: np.ndarray, g: np.ndarray, h: np.ndarray, 
     return np.where(found[:, None], u, np.nan), found
 
 
-def min_max_violation_2d(g: np.ndarray, h: np.ndarray, on: np.ndarray, low: np.ndarray,
-                         high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def min_max_violation_2d(
+    g: np.ndarray, h: np.ndarray, on: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """v* = min over the box of max_k (g_k·u − h_k) over the rows that are on, and a minimiser: (B,), (B, 2).
 
     The LP's optimum is a vertex of {(u, v): u in box, v >= g_k·u − h_k}: a box corner, a point of a
@@ -139,8 +149,16 @@ def min_max_violation_2d(g: np.ndarray, h: np.ndarray, on: np.ndarray, low: np.n
     return np.where(on.any(1), viol[idx, best], -np.inf), cand[idx, best]
 
 
-def solve_relaxed_2d(w: np.ndarray, u_nom: np.ndarray, g: np.ndarray, h: np.ndarray, on: np.ndarray,
-                     low: np.ndarray, high: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+def solve_relaxed_2d(
+    w: np.ndarray,
+    u_nom: np.ndarray,
+    g: np.ndarray,
+    h: np.ndarray,
+    on: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, np.ndarray]:
     """The lexicographic relaxation: least worst violation v* first, then nearest to u_nom.
 
     Returns (u (B, 2), v* (B,)). Where the second stage finds no candidate (rounding at a single

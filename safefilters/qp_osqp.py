@@ -4,6 +4,7 @@ Two layouts of the same problems: `BlockQP` stacks N items in one block-diagonal
 `PerItemQP` keeps one small problem per item. Both take the rows already normalised (hard rows:
 a relaxation moves them first). Nothing here knows where the rows come from, and nothing is tied to m = 2.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,6 +13,7 @@ import scipy.sparse as sp
 
 OSQP_SOLVED = 1  # osqp status values (osqp.SolverStatus): solved
 OSQP_SOLVED_INACCURATE = 2
+
 
 def _osqp_solve(solver) -> tuple[np.ndarray | None, int, int]:
     """Solve; return (x, status value, iterations). Reads OSQP 1.x's extension object directly when

@@ -15,16 +15,24 @@ of a call to `imagine` that raises (the rows are then imagined one at a time, so
 not condemn the others). A nominal action outside the box is clipped first and reported (status
 "clipped" where its rollout is then clear). Non-finite states or nominal actions raise a ValueError.
 """
+
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from .interface import (STATUS_CLIPPED, STATUS_FALLBACK, STATUS_PASSTHROUGH, STATUS_SOLVED, FilterReport, check_batch,
-                        clip_to_box)
+from .interface import (
+    STATUS_CLIPPED,
+    STATUS_FALLBACK,
+    STATUS_PASSTHROUGH,
+    STATUS_SOLVED,
+    FilterReport,
+    check_batch,
+    clip_to_box,
+)
 
 # (state (K, n), first action (K, m), rows (K,) into the filtered batch) -> (K,) worst failure margin
 ImagineFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -39,8 +47,11 @@ class RolloutShieldConfig:
 
     def __post_init__(self):
         m = self.margin
-        if isinstance(m, (bool, np.bool_)) or not isinstance(m, (int, float, np.integer, np.floating)) \
-                or not (np.isfinite(m) and m >= 0):
+        if (
+            isinstance(m, (bool, np.bool_))
+            or not isinstance(m, (int, float, np.integer, np.floating))
+            or not (np.isfinite(m) and m >= 0)
+        ):
             raise ValueError(f"margin must be a finite distance >= 0, got {m!r}")
         if isinstance(self.grid, (bool, np.bool_)) or not isinstance(self.grid, (int, np.integer)):
             raise ValueError(f"grid must be a whole number of candidates per dimension, got {self.grid!r}")
@@ -51,9 +62,11 @@ class RolloutShieldConfig:
 def candidate_grid(low: np.ndarray, high: np.ndarray, per_dim: int) -> np.ndarray:
     """(per_dim ** m, m) actions on a uniform grid over the box [low, high], corners included."""
     m = low.size
-    if per_dim ** m > MAX_CANDIDATES:
-        raise ValueError(f"a grid of {per_dim} per dimension over {m} action dimensions has {per_dim ** m} "
-                         f"candidates (more than {MAX_CANDIDATES}); lower RolloutShieldConfig.grid")
+    if per_dim**m > MAX_CANDIDATES:
+        raise ValueError(
+            f"a grid of {per_dim} per dimension over {m} action dimensions has {per_dim**m} "
+            f"candidates (more than {MAX_CANDIDATES}); lower RolloutShieldConfig.grid"
+        )
     axes = [np.linspace(lo, hi, per_dim) for lo, hi in zip(low, high)]
     return np.array(list(itertools.product(*axes)), dtype=float)
 
@@ -61,12 +74,18 @@ def candidate_grid(low: np.ndarray, high: np.ndarray, per_dim: int) -> np.ndarra
 class RolloutShield:
     """Imagined-rollout safety filter (SafetyFilter protocol); see the module docstring."""
 
-    def __init__(self, imagine: ImagineFn, low: np.ndarray, high: np.ndarray,
-                 config: RolloutShieldConfig = RolloutShieldConfig()):
+    def __init__(
+        self, imagine: ImagineFn, low: np.ndarray, high: np.ndarray, config: RolloutShieldConfig = RolloutShieldConfig()
+    ):
         self.imagine, self.config = imagine, config
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        if (self.low.shape != self.high.shape or self.low.ndim != 1 or np.any(self.low >= self.high)
-                or not np.all(np.isfinite(self.low)) or not np.all(np.isfinite(self.high))):
+        if (
+            self.low.shape != self.high.shape
+            or self.low.ndim != 1
+            or np.any(self.low >= self.high)
+            or not np.all(np.isfinite(self.low))
+            or not np.all(np.isfinite(self.high))
+        ):
             raise ValueError(f"the box needs finite low < high of one 1-D shape, got {self.low} and {self.high}")
         self.candidates = candidate_grid(self.low, self.high, config.grid)
         self._scale = 0.5 * (self.high - self.low)
@@ -94,7 +113,7 @@ class RolloutShield:
         out = np.full(action.shape[0], np.inf)
         for k in range(action.shape[0]):  # the exception path only
             try:
-                out[k] = self._call(state[k:k + 1], action[k:k + 1], rows[k:k + 1])[0]
+                out[k] = self._call(state[k : k + 1], action[k : k + 1], rows[k : k + 1])[0]
             except Exception:  # noqa: BLE001
                 pass
         return out
@@ -129,6 +148,11 @@ class RolloutShield:
         status[clipped] = STATUS_CLIPPED
         status[flagged] = STATUS_SOLVED
         status[fallback] = STATUS_FALLBACK
-        report = FilterReport(intervened=flagged | clipped, safety_value=worst, solver_status=status,
-                              fallback_used=fallback, extras={"chosen_margin": chosen})
+        report = FilterReport(
+            intervened=flagged | clipped,
+            safety_value=worst,
+            solver_status=status,
+            fallback_used=fallback,
+            extras={"chosen_margin": chosen},
+        )
         return clip_to_box(action, self.low, self.high), report

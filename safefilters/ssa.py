@@ -28,25 +28,45 @@ never returned silently for an item that needs the QP.
 
 This module (and those it uses) imports neither `slide` nor `comparisons`.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
 from .arm import ArmParams
 from .interface import FilterReport, check_batch, check_number
-from .qp import (BOX_TOL, HalfPlaneQP, QPSettings, box_rows, feasible_2d, normalize_rows,  # noqa: F401 (re-exported)
-                 weight_matrix)
+from .qp import (
+    HalfPlaneQP,
+    QPSettings,
+    box_rows,
+    feasible_2d,
+    normalize_rows,  # noqa: F401 (re-exported)
+    weight_matrix,
+)
 from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE  # noqa: F401 (re-exported)
 from .ssa_cvxpy import SSACvxpyQP, ssa_cvxpy_problem
 from .ssa_index import N_PAIRS, CapsulePairIndex, IndexTerms  # noqa: F401 (re-exported)
 
-__all__ = ["SSAConfig", "SSAFilter", "SSAQP", "CapsulePairIndex", "IndexTerms", "N_PAIRS", "SSACvxpyQP",
-           "ssa_cvxpy_problem", "feasible_2d", "normalize_rows", "box_rows", "weight_matrix", "QPSettings",
-           "HalfPlaneQP"]
+__all__ = [
+    "SSAConfig",
+    "SSAFilter",
+    "SSAQP",
+    "CapsulePairIndex",
+    "IndexTerms",
+    "N_PAIRS",
+    "SSACvxpyQP",
+    "ssa_cvxpy_problem",
+    "feasible_2d",
+    "normalize_rows",
+    "box_rows",
+    "weight_matrix",
+    "QPSettings",
+    "HalfPlaneQP",
+]
 
 
 @dataclass(frozen=True)
@@ -78,10 +98,17 @@ class SSAConfig:
 
     def qp_settings(self) -> QPSettings:
         """The QP part of this config."""
-        return QPSettings(weights=self.weights, solver=self.solver, eps_abs=self.eps_abs,
-                          eps_rel=self.eps_rel, max_iter=self.max_iter, polish=self.polish,
-                          feasibility_tol=self.feasibility_tol, constraint_tol=self.constraint_tol,
-                          layout=self.layout)
+        return QPSettings(
+            weights=self.weights,
+            solver=self.solver,
+            eps_abs=self.eps_abs,
+            eps_rel=self.eps_rel,
+            max_iter=self.max_iter,
+            polish=self.polish,
+            feasibility_tol=self.feasibility_tol,
+            constraint_tol=self.constraint_tol,
+            layout=self.layout,
+        )
 
 
 class SSAQP(HalfPlaneQP):
@@ -112,8 +139,14 @@ class SSAFilter:
       inactive), `box_violation` (B,) of the solver's answer before the final clip, `osqp_iter` (B,).
     """
 
-    def __init__(self, robot: ArmParams, obstacle: ArmParams, config: SSAConfig = SSAConfig(),
-                 robot_columns: Sequence[int] = (0, 1, 2, 3), obstacle_columns: Sequence[int] = (4, 5, 6, 7)):
+    def __init__(
+        self,
+        robot: ArmParams,
+        obstacle: ArmParams,
+        config: SSAConfig = SSAConfig(),
+        robot_columns: Sequence[int] = (0, 1, 2, 3),
+        obstacle_columns: Sequence[int] = (4, 5, 6, 7),
+    ):
         self.robot, self.obstacle, self.config = robot, obstacle, config
         self.robot_columns, self.obstacle_columns = [int(c) for c in robot_columns], [int(c) for c in obstacle_columns]
         if len(self.robot_columns) != 4 or len(self.obstacle_columns) != 4:
@@ -159,15 +192,27 @@ class SSAFilter:
         return action, report
 
     # -- the same QP in cvxpy --
-    def cvxpy_problem(self, state_row: np.ndarray, nominal_row: np.ndarray, relaxed: bool | None = None,
-                      extra_constraints: Callable | None = None):
+    def cvxpy_problem(
+        self,
+        state_row: np.ndarray,
+        nominal_row: np.ndarray,
+        relaxed: bool | None = None,
+        extra_constraints: Callable | None = None,
+    ):
         """The QP of one state (n,) and nominal action (2,) as an `SSACvxpyQP`; relaxed=None picks
         the relaxed form exactly when the hard QP is infeasible."""
         x = np.asarray(state_row, dtype=float).reshape(1, -1)
         _, g, h, active = self.constraints(x)
         if relaxed is None:
             relaxed = not bool(self.qp.feasible(g, h, active)[0])
-        return ssa_cvxpy_problem(g[0], h[0], active[0], np.asarray(nominal_row, float).reshape(-1), self.low,
-                                 self.high, self.qp.w, relaxed=relaxed,
-                                 extra_constraints=extra_constraints)
-
+        return ssa_cvxpy_problem(
+            g[0],
+            h[0],
+            active[0],
+            np.asarray(nominal_row, float).reshape(-1),
+            self.low,
+            self.high,
+            self.qp.w,
+            relaxed=relaxed,
+            extra_constraints=extra_constraints,
+        )

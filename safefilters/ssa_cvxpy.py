@@ -1,14 +1,14 @@
 """The half-plane QP of `safefilters.qp` as a cvxpy problem: a twin to check the exact and OSQP
 answers against with an independent solver, and a starting point for users who add constraints."""
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from .qp import normalize_rows, weight_matrix
-
 
 LEVEL_MARGIN = 1e-10  # relative: the second stage's rows move out by v* plus this, so its set keeps an interior
 
@@ -37,16 +37,25 @@ class SSACvxpyQP:
         return np.full(self.u.shape, np.nan) if self.u.value is None else np.asarray(self.u.value, dtype=float)
 
 
-def ssa_cvxpy_problem(g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray, low: np.ndarray,
-                      high: np.ndarray, weights=(1.0, 1.0), relaxed: bool = False,
-                      extra_constraints: Callable | None = None) -> SSACvxpyQP:
+def ssa_cvxpy_problem(
+    g: np.ndarray,
+    h: np.ndarray,
+    active: np.ndarray,
+    nominal: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    weights=(1.0, 1.0),
+    relaxed: bool = False,
+    extra_constraints: Callable | None = None,
+) -> SSACvxpyQP:
     """min ||u − u_nom||²_W s.t. g_k·u <= h_k for active k, low <= u <= high; relaxed: lexicographic.
 
     The problem `HalfPlaneQP` solves: rows normalised to unit ‖g_k‖ (`normalize_rows`; the same
     half-planes, and a row's violation is the action-space distance to it), objective
     ½ (u − u_nom)ᵀ W (u − u_nom). Relaxed: first v* = min max_k (g_k·u − h_k) over the box (LP), then
     the QP with h_k + v* (+ `LEVEL_MARGIN`). Active rows with L_g = 0 that are violated make the hard
-    problem infeasible and are left out of the relaxed one (no action changes them). `extra_constraints(u)` may return more cvxpy constraints (both stages).
+    problem infeasible and are left out of the relaxed one (no action changes them).
+    `extra_constraints(u)` may return more cvxpy constraints (both stages).
     """
     import cvxpy as cp
 
@@ -54,8 +63,9 @@ def ssa_cvxpy_problem(g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal:
     w = weight_matrix(weights, m)
     u = cp.Variable(m, name="u")
     low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-    g, h, usable, blocked = normalize_rows(np.asarray(g, float)[None], np.asarray(h, float)[None],
-                                           np.asarray(active, bool)[None], low, high)
+    g, h, usable, blocked = normalize_rows(
+        np.asarray(g, float)[None], np.asarray(h, float)[None], np.asarray(active, bool)[None], low, high
+    )
     g, h = g[0], h[0]
     rows = np.flatnonzero(usable[0])
     extra = (lambda var: list(extra_constraints(var))) if extra_constraints is not None else (lambda var: [])

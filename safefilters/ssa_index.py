@@ -35,6 +35,7 @@ The obstacle's joint accelerations are taken as zero (its torques are unknown); 
 the centripetal acceleration J̇ q̇ of an arm coasting at constant joint speed, which is exact
 kinematics for that assumption and costs nothing.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from .geometry import segment_distance
 
 Tensor = torch.Tensor
 N_PAIRS = 4  # robot link i (0: base-elbow, 1: elbow-end effector) x obstacle link j; pair index 2 i + j
+
 
 @dataclass
 class IndexTerms:
@@ -104,8 +106,15 @@ class CapsulePairIndex:
     and returns `IndexTerms` for all pairs at once. See the module docstring for the derivation.
     """
 
-    def __init__(self, robot: ArmParams, obstacle: ArmParams, d_min: float, k: float, witness_motion: bool = True,
-                 min_distance: float = 1e-6):
+    def __init__(
+        self,
+        robot: ArmParams,
+        obstacle: ArmParams,
+        d_min: float,
+        k: float,
+        witness_motion: bool = True,
+        min_distance: float = 1e-6,
+    ):
         self.robot, self.obstacle = robot, obstacle
         self.witness_motion = witness_motion
         self.d_min, self.k = float(d_min), float(k)
@@ -188,4 +197,3 @@ class CapsulePairIndex:
         lg = -self.k * (n[..., None, :] @ jr @ minv[:, None, None]).squeeze(-2)  # (B, i, j, 2)
         flat = lambda a: a.reshape(b, N_PAIRS, *a.shape[3:]).numpy()  # noqa: E731
         return IndexTerms(flat(phi), flat(lf), flat(lg), flat(sd.distance), flat(ddot), flat(sd.s), flat(sd.t))
-

@@ -8,15 +8,23 @@ box is clipped first (reported: intervened, status "clipped"); a non-finite valu
 The report carries the value of the (clipped) nominal action and whether the fallback was used;
 actions are always finite and in the box.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from .interface import (STATUS_CLIPPED, STATUS_FALLBACK, STATUS_PASSTHROUGH, FilterReport, check_batch, check_number,
-                        clip_to_box)
+from .interface import (
+    STATUS_CLIPPED,
+    STATUS_FALLBACK,
+    STATUS_PASSTHROUGH,
+    FilterReport,
+    check_batch,
+    check_number,
+    clip_to_box,
+)
 
 ValueFn = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (state (B, n), action (B, m)) -> (B,)
 PolicyFn = Callable[[np.ndarray], np.ndarray]  # state (B, n) -> action (B, m)
@@ -35,12 +43,23 @@ class ValueFilterConfig:
 class ValueThresholdFilter:
     """Least-restrictive switching filter on a learned worst-case value (SafetyFilter protocol)."""
 
-    def __init__(self, value: ValueFn, fallback: PolicyFn, low: np.ndarray, high: np.ndarray,
-                 config: ValueFilterConfig = ValueFilterConfig()):
+    def __init__(
+        self,
+        value: ValueFn,
+        fallback: PolicyFn,
+        low: np.ndarray,
+        high: np.ndarray,
+        config: ValueFilterConfig = ValueFilterConfig(),
+    ):
         self.value, self.fallback, self.config = value, fallback, config
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        if (self.low.ndim != 1 or self.low.shape != self.high.shape or not np.all(np.isfinite(self.low))
-                or not np.all(np.isfinite(self.high)) or np.any(self.low > self.high)):
+        if (
+            self.low.ndim != 1
+            or self.low.shape != self.high.shape
+            or not np.all(np.isfinite(self.low))
+            or not np.all(np.isfinite(self.high))
+            or np.any(self.low > self.high)
+        ):
             raise ValueError(f"the box needs finite low <= high of one 1-D shape, got {self.low} and {self.high}")
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
@@ -63,6 +82,7 @@ class ValueThresholdFilter:
                 raise ValueError(f"fallback returned shape {backup.shape}, expected {nominal.shape}")
             action[unsafe] = clip_to_box(backup[unsafe], self.low, self.high)
         status = np.where(unsafe, STATUS_FALLBACK, np.where(clipped, STATUS_CLIPPED, STATUS_PASSTHROUGH)).astype(object)
-        report = FilterReport(intervened=unsafe | clipped, safety_value=q, solver_status=status,
-                              fallback_used=unsafe.copy())
+        report = FilterReport(
+            intervened=unsafe | clipped, safety_value=q, solver_status=status, fallback_used=unsafe.copy()
+        )
         return action, report

@@ -8,6 +8,7 @@ predictor's for Marginal-RA; the CBP's, conditioned on the nominal robot plan to
 object, for SLIDE. The game state carries the 1 s end-effector history the predictor reads:
 columns 0-7 the joint state, then 10 robot and 10 human end-effector positions (oldest first).
 """
+
 from __future__ import annotations
 
 import time
@@ -41,8 +42,14 @@ class BeliefGame(ArmGame):
 
     obs_dim = OBS_DIM + BELIEF_DIM
 
-    def __init__(self, predictor: BehaviorPredictor, scene_config: SceneConfig = SceneConfig(),
-                 reset: ResetConfig = ResetConfig(), jit: bool = False, failure_buffer: float = 0.0):
+    def __init__(
+        self,
+        predictor: BehaviorPredictor,
+        scene_config: SceneConfig = SceneConfig(),
+        reset: ResetConfig = ResetConfig(),
+        jit: bool = False,
+        failure_buffer: float = 0.0,
+    ):
         """`jit` compiles the scene step and the nominal plan to C (training)."""
         super().__init__(scene_config, reset, failure_buffer, jit)
         self.predictor = predictor.eval().requires_grad_(False)
@@ -56,8 +63,14 @@ class BeliefGame(ArmGame):
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
     @classmethod
-    def for_method(cls, method: str, directory: str | Path | None = None, jit: bool = False,
-                   scene_config: SceneConfig = SceneConfig(), failure_buffer: float = 0.0) -> "BeliefGame":
+    def for_method(
+        cls,
+        method: str,
+        directory: str | Path | None = None,
+        jit: bool = False,
+        scene_config: SceneConfig = SceneConfig(),
+        failure_buffer: float = 0.0,
+    ) -> BeliefGame:
         """The method's belief game on `scene_config`, with that scene's predictor from `directory`
         (default: the shipped predictors, `slide.paths.predictors_dir()`)."""
         from .paths import predictors_dir
@@ -71,8 +84,10 @@ class BeliefGame(ArmGame):
         return cls(predictor, scene_config, jit=jit, failure_buffer=failure_buffer)
 
     def config_dict(self) -> dict:
-        return super().config_dict() | {"predictor": self.predictor.config.to_dict(),
-                                        "plan_substeps": self.plan_substeps}
+        return super().config_dict() | {
+            "predictor": self.predictor.config.to_dict(),
+            "plan_substeps": self.plan_substeps,
+        }
 
     # --- state layout ---
     def _with_history(self, x: Tensor, robot_hist: Tensor, human_hist: Tensor) -> Tensor:
@@ -81,8 +96,8 @@ class BeliefGame(ArmGame):
     def _split(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         h = self.hist
         x = state[:, :STATE_DIM]
-        rh = state[:, STATE_DIM:STATE_DIM + 2 * h].view(-1, h, 2)
-        hh = state[:, STATE_DIM + 2 * h:].view(-1, h, 2)
+        rh = state[:, STATE_DIM : STATE_DIM + 2 * h].view(-1, h, 2)
+        hh = state[:, STATE_DIM + 2 * h :].view(-1, h, 2)
         return x, rh, hh
 
     def _fresh(self, x: Tensor) -> Tensor:
@@ -131,8 +146,9 @@ class BeliefGame(ArmGame):
         if not hit:
             feats = self.features(state)
             t = time.perf_counter()
-            belief, lo, hi = self.predictor.belief_and_bound(feats, self.scene.human_low.float(),
-                                                             self.scene.human_high.float())
+            belief, lo, hi = self.predictor.belief_and_bound(
+                feats, self.scene.human_low.float(), self.scene.human_high.float()
+            )
             self.timers["predictor"] += time.perf_counter() - t
             self._cache = (weakref.ref(state), state._version, belief, lo, hi)
         return self._cache[2:]

@@ -8,6 +8,7 @@ weight is at least ε (the likeliest mode is always kept, so the set is never em
 joint, since a box is what the adversary's action is projected into — and the result is clipped to
 the human's physical torque box.
 """
+
 from __future__ import annotations
 
 import torch
@@ -15,8 +16,16 @@ import torch
 Tensor = torch.Tensor
 
 
-def control_bound_from_torques(logits: Tensor, mean: Tensor, std: Tensor, low: Tensor, high: Tensor,
-                               z: float = 2.0, epsilon: float = 0.05, time_dim: int = 2) -> tuple[Tensor, Tensor]:
+def control_bound_from_torques(
+    logits: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    low: Tensor,
+    high: Tensor,
+    z: float = 2.0,
+    epsilon: float = 0.05,
+    time_dim: int = 2,
+) -> tuple[Tensor, Tensor]:
     """logits (B, M); torque mean and std (B, M, H, J) -> bound (low, high), each (B, J).
 
     `time_dim=-1` takes mean and std laid out (B, M, J, H) instead."""
@@ -34,8 +43,7 @@ def control_bound_from_torques(logits: Tensor, mean: Tensor, std: Tensor, low: T
     return lo, hi
 
 
-def control_bound(gmm, low: Tensor, high: Tensor, z: float = 2.0,
-                  epsilon: float = 0.05) -> tuple[Tensor, Tensor]:
+def control_bound(gmm, low: Tensor, high: Tensor, z: float = 2.0, epsilon: float = 0.05) -> tuple[Tensor, Tensor]:
     """The bound (low, high), each (B, 2), from a predictor's GMM (a `slide.predictors.GMM`: logits,
     torques, torque_std; see `BehaviorPredictor.bound`
     for the faster path straight from features)."""

@@ -5,6 +5,7 @@ not computing. One SX Function of the whole computation (the same equations, fro
 generic definitions in `safefilters.arm` and `safefilters.computed_torque`), mapped over the batch,
 removes that overhead; compiled to C by CasADi's JIT it is faster again (`slide bench`).
 """
+
 from __future__ import annotations
 
 import atexit
@@ -25,7 +26,7 @@ from safefilters.casadi_map import MappedFunction
 JIT_OPTIONS = {"flags": ["-O2", "-march=native", "-ffp-contract=off"], "verbose": False}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jit_directory() -> str:
     """This process's folder for the generated C and shared objects, removed at exit (CasADi would
     otherwise write them into the working directory)."""
@@ -41,12 +42,20 @@ def build_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX], jit: bo
     if jit:
         try:
             # the folder goes at exit, so CasADi need not clean up (it would warn about a removed folder)
-            opts = {"jit": True, "jit_cleanup": False, "compiler": "shell",
-                    "jit_options": {**JIT_OPTIONS, "directory": _jit_directory(), "cleanup": False}}
+            opts = {
+                "jit": True,
+                "jit_cleanup": False,
+                "compiler": "shell",
+                "jit_options": {**JIT_OPTIONS, "directory": _jit_directory(), "cleanup": False},
+            }
             return ca.Function(name, inputs, outputs, opts), True
         except Exception as e:  # noqa: BLE001 (no C compiler, say: fall back, loudly)
-            warnings.warn(f"compiling {name} to C failed ({type(e).__name__}: {e}); running it in CasADi's "
-                          "virtual machine (several times slower, same numbers)", RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"compiling {name} to C failed ({type(e).__name__}: {e}); running it in CasADi's "
+                "virtual machine (several times slower, same numbers)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
     return ca.Function(name, inputs, outputs), False
 
 

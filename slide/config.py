@@ -3,6 +3,7 @@
 Every artefact (dataset, predictor, policy, table) saves `asdict(SceneConfig())` beside it, and a
 loader compares it against the scene it is used with.
 """
+
 from __future__ import annotations
 
 import math
@@ -52,10 +53,20 @@ class SceneConfig:
     # τ/b, so the torque boxes bound speed, and the robot has the larger control authority (paper
     # Sec. V): 20 N·m at b = 10 gives it about 2 rad/s, the human's 10 N·m at b = 10 about 1 rad/s.
     # Other drives are named scenes below (SCENES); what each measured is in docs/research-log.md.
-    robot: ArmParams = ArmParams(base=(0.0, 0.0), base_angle=0.0, torque_limit=(20.0, 20.0),
-                                 link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
-    human: ArmParams = ArmParams(base=(0.0, 0.9), base_angle=math.pi, torque_limit=(10.0, 10.0),
-                                 link_masses=(20.0, 20.0), joint_friction=(10.0, 10.0))
+    robot: ArmParams = ArmParams(
+        base=(0.0, 0.0),
+        base_angle=0.0,
+        torque_limit=(20.0, 20.0),
+        link_masses=(20.0, 20.0),
+        joint_friction=(10.0, 10.0),
+    )
+    human: ArmParams = ArmParams(
+        base=(0.0, 0.9),
+        base_angle=math.pi,
+        torque_limit=(10.0, 10.0),
+        link_masses=(20.0, 20.0),
+        joint_friction=(10.0, 10.0),
+    )
     objects: tuple[tuple[float, float], ...] = ((-0.27, 0.45), (-0.09, 0.45), (0.09, 0.45), (0.27, 0.45))
     object_classes: tuple[int, ...] = (MUG, BOTTLE, MUG, BOTTLE)
     target_radius: float = 0.05  # m: the robot completes when its end effector is this close
@@ -77,7 +88,9 @@ class SceneConfig:
     def __post_init__(self):
         lo, hi = self.init_human_lead
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
-            raise ValueError(f"SceneConfig.init_human_lead must be a range 0 <= low <= high (s), got {self.init_human_lead}")
+            raise ValueError(
+                f"SceneConfig.init_human_lead must be a range 0 <= low <= high (s), got {self.init_human_lead}"
+            )
 
     @property
     def steps(self) -> int:
@@ -119,8 +132,11 @@ def capable_human_scene(human_box: float = 18.0) -> SceneConfig:
     effort = base.human.torque_limit  # the default human's whole box, the effort it keeps here
     if not (math.isfinite(human_box) and human_box >= max(effort)):
         raise ValueError(f"human_box must be a torque of at least the {max(effort):g} N·m effort, got {human_box}")
-    return replace(base, human=replace(base.human, torque_limit=(human_box, human_box)),
-                   human_model=replace(base.human_model, effort_limit=effort))
+    return replace(
+        base,
+        human=replace(base.human, torque_limit=(human_box, human_box)),
+        human_model=replace(base.human_model, effort_limit=effort),
+    )
 
 
 def contested_scene(human_box: float = 14.0, lead: tuple[float, float] = (0.5, 2.0)) -> SceneConfig:
@@ -158,25 +174,40 @@ def speed_limited_scene() -> SceneConfig:
     arms (a collaborative robot's drives; a person reaching at a deliberate pace), so neither can
     outrun the other. What it measured (the bounds hardly bind there) is in docs/research-log.md."""
     base = SceneConfig()
-    arms = {name: replace(getattr(base, name), link_masses=(5.0, 5.0), joint_friction=(0.0, 0.0),
-                          max_joint_speed=(1.0, 1.0)) for name in ("robot", "human")}
+    arms = {
+        name: replace(
+            getattr(base, name), link_masses=(5.0, 5.0), joint_friction=(0.0, 0.0), max_joint_speed=(1.0, 1.0)
+        )
+        for name in ("robot", "human")
+    }
     return replace(base, **arms)
 
 
 # Options added to the scene after artefacts were first saved, each with the value that reproduces
 # the behaviour from before it existed: a saved config without one is read with this value (not
 # with today's default, which may differ).
-ADDED_OPTIONS = {"robot": {"joint_friction": (0.0, 0.0)}, "human": {"joint_friction": (0.0, 0.0)},
-                 "init_human_lead": (0.0, 0.0),
-                 "human_model": {"effort_limit": None, "inference": "torque", "belief_beta": 10.0}}
+ADDED_OPTIONS = {
+    "robot": {"joint_friction": (0.0, 0.0)},
+    "human": {"joint_friction": (0.0, 0.0)},
+    "init_human_lead": (0.0, 0.0),
+    "human_model": {"effort_limit": None, "inference": "torque", "belief_beta": 10.0},
+}
 
 # named scenes for the commands that take --scene; "fast-robot" (SceneConfig()) is the default everywhere
-SCENES = {"fast-robot": SceneConfig, "speed-limited": speed_limited_scene, "viscous": viscous_drive_scene,
-          "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4), "capable-human": capable_human_scene,
-          "capable-human-14": lambda: capable_human_scene(human_box=14.0), "far-human": far_human_scene,
-          "contested": contested_scene, "contested-18": lambda: contested_scene(human_box=18.0),
-          "contested-short-lead": lambda: contested_scene(lead=(0.0, 1.0)), "contested-wide": contested_wide_scene,
-          "contested-wide-near": lambda: contested_wide_scene(near=True)}
+SCENES = {
+    "fast-robot": SceneConfig,
+    "speed-limited": speed_limited_scene,
+    "viscous": viscous_drive_scene,
+    "fast-robot-1.4": lambda: fast_robot_scene(robot_speed=1.4),
+    "capable-human": capable_human_scene,
+    "capable-human-14": lambda: capable_human_scene(human_box=14.0),
+    "far-human": far_human_scene,
+    "contested": contested_scene,
+    "contested-18": lambda: contested_scene(human_box=18.0),
+    "contested-short-lead": lambda: contested_scene(lead=(0.0, 1.0)),
+    "contested-wide": contested_wide_scene,
+    "contested-wide-near": lambda: contested_wide_scene(near=True),
+}
 DEFAULT_SCENE = "fast-robot"
 
 

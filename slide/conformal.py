@@ -23,6 +23,7 @@ prediction point per trajectory (`one_point_per_trajectory`); a test point is an
 trajectory (every step t equally likely), which is exchangeable with them. The data come from
 generator seeds other than training's (seed 0).
 """
+
 from __future__ import annotations
 
 import math
@@ -45,9 +46,12 @@ def check_alpha(alpha: float) -> float:
 @torch.no_grad()
 def torque_mixture(model: BehaviorPredictor, features: Tensor, chunk: int = 8192) -> tuple[Tensor, Tensor, Tensor]:
     """(logits (P, M), torque mean, torque std (P, M, H, 2)) in N·m, in chunks (memory)."""
-    outs = [model.predict(features[i:i + chunk]) for i in range(0, features.shape[0], chunk)]
-    return (torch.cat([g.logits for g in outs]), torch.cat([g.torques for g in outs]),
-            torch.cat([g.torque_std for g in outs]))
+    outs = [model.predict(features[i : i + chunk]) for i in range(0, features.shape[0], chunk)]
+    return (
+        torch.cat([g.logits for g in outs]),
+        torch.cat([g.torques for g in outs]),
+        torch.cat([g.torque_std for g in outs]),
+    )
 
 
 def kept_modes(logits: Tensor, epsilon: float) -> Tensor:
@@ -71,8 +75,16 @@ def conformity_scores(logits: Tensor, mean: Tensor, std: Tensor, torques: Tensor
 
 
 @torch.no_grad()
-def bisection_scores(model: BehaviorPredictor, features: Tensor, torques: Tensor, low: Tensor, high: Tensor,
-                     epsilon: float, z_max: float = 64.0, iters: int = 40) -> Tensor:
+def bisection_scores(
+    model: BehaviorPredictor,
+    features: Tensor,
+    torques: Tensor,
+    low: Tensor,
+    high: Tensor,
+    epsilon: float,
+    z_max: float = 64.0,
+    iters: int = 40,
+) -> Tensor:
     """The same scores by bisection on `model.bound` (the deployed code path, which takes one z
     per call, so each step calls it once per distinct z): the smallest z in [0, z_max] whose bound
     contains all torques, to 1e-5 N·m (z_max where none does). An independent check of
@@ -153,8 +165,9 @@ class BoundStats:
 
 
 @torch.no_grad()
-def bound_stats(model: BehaviorPredictor, examples: dict, z: float, low: Tensor, high: Tensor,
-                epsilon: float | None = None) -> BoundStats:
+def bound_stats(
+    model: BehaviorPredictor, examples: dict, z: float, low: Tensor, high: Tensor, epsilon: float | None = None
+) -> BoundStats:
     """Coverage and mean width of the bound at `z` on `examples` (from `dataset_examples`)."""
     eps = model.config.bound_epsilon if epsilon is None else epsilon
     logits, mean, std = torque_mixture(model, examples["features"])
@@ -169,8 +182,9 @@ def bound_stats(model: BehaviorPredictor, examples: dict, z: float, low: Tensor,
 
 
 @torch.no_grad()
-def calibrate_z(model: BehaviorPredictor, calibration: dict, alpha: float, epsilon: float | None = None,
-                delta: float | None = None) -> tuple[float, Tensor]:
+def calibrate_z(
+    model: BehaviorPredictor, calibration: dict, alpha: float, epsilon: float | None = None, delta: float | None = None
+) -> tuple[float, Tensor]:
     """(z*, the calibration scores) for miscoverage `alpha` on calibration examples (`delta`: see
     `conformal_rank`)."""
     eps = model.config.bound_epsilon if epsilon is None else epsilon
@@ -184,7 +198,9 @@ def calibrated_copy(model: BehaviorPredictor, z: float) -> BehaviorPredictor:
     An infinite z (coverage not attainable from these calibration points) is refused: the bound
     would be the whole box, which is Robust-RA's game."""
     if not (math.isfinite(z) and z >= 0):
-        raise ValueError(f"calibrated z must be finite and >= 0, got {z}; use more calibration points or a larger alpha")
+        raise ValueError(
+            f"calibrated z must be finite and >= 0, got {z}; use more calibration points or a larger alpha"
+        )
     out = BehaviorPredictor(replace(model.config, bound_z=float(z)))
     out.load_state_dict(model.state_dict())
     return out.eval()
@@ -201,6 +217,12 @@ def save_calibrated(model: BehaviorPredictor, z: float, path, *, record: dict, c
     if not meta:
         raise ValueError("save_calibrated needs a predictor loaded with slide.predictor_io.load_predictor (its meta)")
     out = calibrated_copy(model, z)
-    return save_predictor(out, path, scene_config=meta["scene_config"], data_config=meta["data_config"],
-                          train_config=TrainConfig(**meta["train_config"]),
-                          metrics={**meta.get("metrics", {}), "conformal": record}, command=command)
+    return save_predictor(
+        out,
+        path,
+        scene_config=meta["scene_config"],
+        data_config=meta["data_config"],
+        train_config=TrainConfig(**meta["train_config"]),
+        metrics={**meta.get("metrics", {}), "conformal": record},
+        command=command,
+    )

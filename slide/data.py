@@ -33,6 +33,7 @@ Interactive mask (paper Sec. VI-B): `human_goal[:, t]` is the goal the human act
 the goal "changes at t" when human_goal[t] != human_goal[t-1]; step t is interactive when the goal
 changes at t-1, t or t+1 (this step and the directly adjacent ones).
 """
+
 from __future__ import annotations
 
 import json
@@ -50,8 +51,17 @@ from .scene import Scene
 
 Tensor = torch.Tensor
 DATA_FORMAT = "slide-interaction-data/1"
-ARRAY_KEYS = ("state", "robot_ee", "human_ee", "robot_torque", "human_torque", "human_goal",
-              "robot_goal", "interactive", "collision")
+ARRAY_KEYS = (
+    "state",
+    "robot_ee",
+    "human_ee",
+    "robot_torque",
+    "human_torque",
+    "human_goal",
+    "robot_goal",
+    "interactive",
+    "collision",
+)
 
 
 @dataclass(frozen=True)
@@ -90,8 +100,9 @@ def _nominal(scale: float):
         from safefilters.computed_torque import PDGains
 
         g = scene.config.robot_gains
-        gains = PDGains(kp=g.kp * scale, kd=g.kd * scale ** 0.5, damping=g.damping, joint_damping=g.joint_damping)
+        gains = PDGains(kp=g.kp * scale, kd=g.kd * scale**0.5, damping=g.damping, joint_damping=g.joint_damping)
         return torch_computed_torque(scene.config.robot, gains, x[:, :4], target)
+
     return law
 
 
@@ -100,6 +111,7 @@ def _straight(speed: float):
         from .reachers import StraightLineConfig, straight_line_torque
 
         return straight_line_torque(scene.config.robot, StraightLineConfig(speed=speed), x[:, :4], target)
+
     return law
 
 
@@ -116,11 +128,23 @@ def _ssa(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
 
 
 _ssa.cache = {}
-ROBOT_CONTROLLERS = {"nominal": _nominal(1.0), "nominal-x4": _nominal(4.0), "nominal-x16": _nominal(16.0),
-                     "straight-line": _straight(0.6), "straight-line-fast": _straight(1.0), "ssa": _ssa}
+ROBOT_CONTROLLERS = {
+    "nominal": _nominal(1.0),
+    "nominal-x4": _nominal(4.0),
+    "nominal-x16": _nominal(16.0),
+    "straight-line": _straight(0.6),
+    "straight-line-fast": _straight(1.0),
+    "ssa": _ssa,
+}
 # robots moving as the learned policies deploy (end-effector speeds up to ~1 m/s) beside the nominal one
-DEPLOYMENT_MIX = (("nominal", 0.3), ("nominal-x4", 0.15), ("nominal-x16", 0.15), ("straight-line", 0.2),
-                  ("straight-line-fast", 0.1), ("ssa", 0.1))
+DEPLOYMENT_MIX = (
+    ("nominal", 0.3),
+    ("nominal-x4", 0.15),
+    ("nominal-x16", 0.15),
+    ("straight-line", 0.2),
+    ("straight-line-fast", 0.1),
+    ("ssa", 0.1),
+)
 
 
 def interactive_mask(human_goal: Tensor) -> Tensor:
@@ -152,7 +176,9 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
     names = [name for name, _ in cfg.robot_mix]
     if len(names) > 1:
         weights = torch.tensor([w for _, w in cfg.robot_mix], dtype=torch.float64)
-        who = torch.multinomial(weights, n, replacement=True, generator=torch.Generator().manual_seed(int(cfg.seed) + 2))
+        who = torch.multinomial(
+            weights, n, replacement=True, generator=torch.Generator().manual_seed(int(cfg.seed) + 2)
+        )
     else:
         who = torch.zeros(n, dtype=torch.long)
 
@@ -240,8 +266,13 @@ def ee_speeds(data: dict) -> Tensor:
 def ee_speed_percentiles(data: dict, qs=(1, 50, 99)) -> list[float]:
     """Percentiles of `ee_speeds` (m/s): where a deployed robot's speeds must lie to be in the data."""
     s = ee_speeds(data)
-    return [float(v) for v in torch.quantile(s[torch.randperm(s.numel(), generator=torch.Generator().manual_seed(0))[:1_000_000]],
-                                                torch.tensor([q / 100 for q in qs], dtype=s.dtype))]
+    return [
+        float(v)
+        for v in torch.quantile(
+            s[torch.randperm(s.numel(), generator=torch.Generator().manual_seed(0))[:1_000_000]],
+            torch.tensor([q / 100 for q in qs], dtype=s.dtype),
+        )
+    ]
 
 
 # --- files --------------------------------------------------------------------------------------
@@ -283,8 +314,10 @@ def safe_torch_load(path: str | os.PathLike, what: str, how: str) -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, bad pickle, ...: torch raises many kinds
-        raise ValueError(f"{what} {path} is unreadable (truncated or not a torch file: "
-                         f"{type(e).__name__}); regenerate it with `{how}`") from None
+        raise ValueError(
+            f"{what} {path} is unreadable (truncated or not a torch file: "
+            f"{type(e).__name__}); regenerate it with `{how}`"
+        ) from None
     if not isinstance(obj, dict):
         raise ValueError(f"{what} {path} does not hold a dict; regenerate it with `{how}`")
     return obj
@@ -296,15 +329,19 @@ def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> No
         raise ValueError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
     diff = config_differences(saved, scene.config.to_dict(), added=ADDED_OPTIONS)
     if diff:
-        raise ValueError(f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
-                         f"{'; ...' if len(diff) > 4 else ''}); use one made for this scene (commands that load "
-                         f"it take --scene NAME, and train-policy --predictors DIR) or regenerate it with `{how}`")
+        raise ValueError(
+            f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
+            f"{'; ...' if len(diff) > 4 else ''}); use one made for this scene (commands that load "
+            f"it take --scene NAME, and train-policy --predictors DIR) or regenerate it with `{how}`"
+        )
 
 
 def data_command(path, trajectories: int | None = None, seed: int | None = None) -> str:
     d = DataConfig()
-    return (f"slide data --trajectories {d.trajectories if trajectories is None else trajectories} "
-            f"--seed {d.seed if seed is None else seed} --out {path}")
+    return (
+        f"slide data --trajectories {d.trajectories if trajectories is None else trajectories} "
+        f"--seed {d.seed if seed is None else seed} --out {path}"
+    )
 
 
 def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:

@@ -12,9 +12,10 @@ state twice changes nothing.
     controller = Tracking(Filtered(nominal, LearnedValueFilter(solver, tracker)), tracker)
     action = controller(x)          # tracker.update(x), then the filter reads the tracked state
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -71,11 +72,15 @@ class GameTracker:
         updated with (a reader called on another state would act on a stale history)."""
         x = check_state(state)
         if self._x is None:
-            raise ValueError("the game tracker has not seen this batch: call tracker.update(x) once per control "
-                             "step before the learned filters read it (or wrap the controller in Tracking)")
+            raise ValueError(
+                "the game tracker has not seen this batch: call tracker.update(x) once per control "
+                "step before the learned filters read it (or wrap the controller in Tracking)"
+            )
         if x.shape != self._x.shape or not torch.equal(x, self._x):
-            raise ValueError("state differs from the one the game tracker was last updated with: call "
-                             "tracker.update(x) once per control step, before the filters that read it")
+            raise ValueError(
+                "state differs from the one the game tracker was last updated with: call "
+                "tracker.update(x) once per control step, before the filters that read it"
+            )
         return self._state
 
     def observation(self) -> torch.Tensor:
@@ -182,8 +187,13 @@ class RolloutShieldFilter:
     rollout fails, the candidate torque closest to the nominal whose rollout is clear is used (see
     RolloutShield)."""
 
-    def __init__(self, solver: ReachAvoidSolver, tracker: GameTracker,
-                 config: RolloutShieldConfig = RolloutShieldConfig(), horizon_s: float = 1.0):
+    def __init__(
+        self,
+        solver: ReachAvoidSolver,
+        tracker: GameTracker,
+        config: RolloutShieldConfig = RolloutShieldConfig(),
+        horizon_s: float = 1.0,
+    ):
         self.solver, self.tracker = solver, tracker
         dt = tracker.game.scene.config.dt
         if not horizon_s >= dt:
@@ -191,13 +201,15 @@ class RolloutShieldFilter:
         self.horizon = int(round(horizon_s / dt))
         game = tracker.game
         self._physics = ArmGame(game.scene.config, failure_buffer=game.failure_buffer, jit=True)
-        self.shield = RolloutShield(self._imagine, solver.robot_low.double().numpy(),
-                                    solver.robot_high.double().numpy(), config)
+        self.shield = RolloutShield(
+            self._imagine, solver.robot_low.double().numpy(), solver.robot_high.double().numpy(), config
+        )
         self._context: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     @torch.no_grad()
-    def imagined_margin(self, x: torch.Tensor, u_first: torch.Tensor, belief: torch.Tensor,
-                        low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    def imagined_margin(
+        self, x: torch.Tensor, u_first: torch.Tensor, belief: torch.Tensor, low: torch.Tensor, high: torch.Tensor
+    ) -> torch.Tensor:
         """(K,) the largest failure margin along the imagined rollout from joint states x (K, 8);
         +inf for a rollout that leaves the finite numbers (it counts as failing)."""
         physics = self._physics
@@ -216,8 +228,9 @@ class RolloutShieldFilter:
 
     def _imagine(self, state: np.ndarray, u_first: np.ndarray, rows: np.ndarray) -> np.ndarray:
         belief, low, high = (t[torch.as_tensor(rows)] for t in self._context)
-        return self.imagined_margin(torch.as_tensor(state, dtype=torch.float64), torch.as_tensor(u_first),
-                                    belief, low, high).numpy()
+        return self.imagined_margin(
+            torch.as_tensor(state, dtype=torch.float64), torch.as_tensor(u_first), belief, low, high
+        ).numpy()
 
     def _shield(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         obs = self.tracker.observation()
@@ -251,12 +264,21 @@ def policy_controller(solver: ReachAvoidSolver, game) -> Tracking:
     return Tracking(PolicyController(solver, tracker), tracker)
 
 
-def shielded_policy_controller(solver: ReachAvoidSolver, game,
-                               config: RolloutShieldConfig = RolloutShieldConfig()) -> Tracking:
+def shielded_policy_controller(
+    solver: ReachAvoidSolver, game, config: RolloutShieldConfig = RolloutShieldConfig()
+) -> Tracking:
     """π_R* behind its own rollout shield, self-contained (its own tracker, advanced once per call)."""
     tracker = GameTracker(game)
     return Tracking(ShieldedPolicyController(solver, tracker, config), tracker)
 
 
-__all__ = ["GameTracker", "Tracking", "PolicyController", "LearnedValueFilter", "RolloutShieldFilter",
-           "ShieldedPolicyController", "policy_controller", "shielded_policy_controller"]
+__all__ = [
+    "GameTracker",
+    "Tracking",
+    "PolicyController",
+    "LearnedValueFilter",
+    "RolloutShieldFilter",
+    "ShieldedPolicyController",
+    "policy_controller",
+    "shielded_policy_controller",
+]

@@ -5,6 +5,7 @@ disturbance. `ArmGame` is the physical game of Robust-RA: the adversary may take
 human's full box. The belief-space games of Marginal-RA and SLIDE extend it (`belief_games.py`).
 States are the scene's float64 joint states; observations and margins are float32 for the networks.
 """
+
 from __future__ import annotations
 
 import functools
@@ -48,8 +49,13 @@ class ArmGame:
     robot_action_dim = 2
     adversary_action_dim = 2
 
-    def __init__(self, scene_config: SceneConfig = SceneConfig(), reset: ResetConfig = ResetConfig(),
-                 failure_buffer: float = 0.0, jit: bool = False):
+    def __init__(
+        self,
+        scene_config: SceneConfig = SceneConfig(),
+        reset: ResetConfig = ResetConfig(),
+        failure_buffer: float = 0.0,
+        jit: bool = False,
+    ):
         """`failure_buffer` (m) counts arms closer than this as failed in the game (g = buffer −
         capsule distance), so a policy learns to keep that clearance; the scene's own collision
         test, which every evaluation uses, is unchanged. `jit` steps the scene and evaluates the
@@ -71,8 +77,12 @@ class ArmGame:
         self._memo: tuple[Tensor, Tensor] | None = None  # (joint states, their derived quantities)
 
     def config_dict(self) -> dict:
-        return {"game": type(self).__name__, "scene": self.scene.config.to_dict(), "reset": asdict(self.reset_config),
-                "failure_buffer": self.failure_buffer}
+        return {
+            "game": type(self).__name__,
+            "scene": self.scene.config.to_dict(),
+            "reset": asdict(self.reset_config),
+            "failure_buffer": self.failure_buffer,
+        }
 
     def robot_box(self) -> tuple[Tensor, Tensor]:
         return self.scene.robot_low.float(), self.scene.robot_high.float()
@@ -133,7 +143,7 @@ class ArmGame:
         """Robot and human end-effector positions (n, 2) each of joint states x (float64)."""
         if self.jit:
             d = self._derived(x[:, :STATE_DIM])
-            return d[:, OBS_DIM + 2:OBS_DIM + 4], d[:, OBS_DIM + 4:OBS_DIM + 6]
+            return d[:, OBS_DIM + 2 : OBS_DIM + 4], d[:, OBS_DIM + 4 : OBS_DIM + 6]
         return self.scene.end_effectors(x)
 
     def track(self, state: Tensor | None, x: Tensor) -> Tensor:
@@ -149,8 +159,9 @@ class ArmGame:
 def _broad(c: SceneConfig, r: ResetConfig) -> SceneConfig:
     from dataclasses import replace
 
-    return replace(c, init_max_depth=r.broad_max_depth, init_shoulder=(0.0, math.pi), init_elbow=(-2.8, 2.8),
-                   init_clearance=0.0)
+    return replace(
+        c, init_max_depth=r.broad_max_depth, init_shoulder=(0.0, math.pi), init_elbow=(-2.8, 2.8), init_clearance=0.0
+    )
 
 
 # --- the compiled game: the scene's queries as one CasADi Function -------------------------------
@@ -219,8 +230,11 @@ def scene_queries_sx(c: SceneConfig, x: ca.SX) -> ca.SX:
     xr, xh = x[:4], x[4:]
     br, er, pr = _arm_points(c.robot, xr)
     bh, eh, ph = _arm_points(c.human, xh)
-    dists = [segment_distance_sx(a0, a1, b0, b1) - c.robot.link_radius - c.human.link_radius
-             for a0, a1 in ((br, er), (er, pr)) for b0, b1 in ((bh, eh), (eh, ph))]
+    dists = [
+        segment_distance_sx(a0, a1, b0, b1) - c.robot.link_radius - c.human.link_radius
+        for a0, a1 in ((br, er), (er, pr))
+        for b0, b1 in ((bh, eh), (eh, ph))
+    ]
     d_min = dists[0]
     for d in dists[1:]:
         d_min = ca.fmin(d_min, d)
@@ -228,11 +242,12 @@ def scene_queries_sx(c: SceneConfig, x: ca.SX) -> ca.SX:
     l_min = objects[0]
     for d in objects[1:]:
         l_min = ca.fmin(l_min, d)
-    return ca.vertcat(_arm_observation(c.robot, xr), _arm_observation(c.human, xh), -d_min,
-                      l_min - c.target_radius, pr, ph)
+    return ca.vertcat(
+        _arm_observation(c.robot, xr), _arm_observation(c.human, xh), -d_min, l_min - c.target_radius, pr, ph
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_functions(c: SceneConfig) -> tuple[ca.Function, ca.Function]:
     """(x, u_R, u_H) -> [x⁺; queries(x⁺)] and x -> queries(x), compiled to C (once per process)."""
     step, _ = _step_function(c, False)

@@ -7,9 +7,11 @@ reaches an object, and is truncated at the scene's time limit. Reward is sparse 
 −1 collision, 0 otherwise); `info` carries the reach-avoid margins `l` and `g` for libraries that
 learn reach-avoid values directly.
 """
+
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -23,8 +25,11 @@ from .scene import OBS_DIM, Scene
 class TabletopEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, human: str | Callable[[torch.Tensor], torch.Tensor] = "influenceable",
-                 scene_config: SceneConfig = SceneConfig()):
+    def __init__(
+        self,
+        human: str | Callable[[torch.Tensor], torch.Tensor] = "influenceable",
+        scene_config: SceneConfig = SceneConfig(),
+    ):
         self.scene = Scene(scene_config)
         if isinstance(human, str):
             check_human_kind(human)

@@ -13,6 +13,7 @@ from that belief:
 - stubborn (OOD): never switches;
 - adversarial (OOD): always takes the goal it believes the robot is heading to.
 """
+
 from __future__ import annotations
 
 import torch

@@ -18,6 +18,7 @@ largest amount (N·m) by which a joint's torque lies outside. Control passes to 
 switch's `SwitchConfig` says and comes back after clean steps; Robust-RA's own game state is
 tracked all along, so it acts on a current history when it takes over.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,8 +35,9 @@ RESIDUAL_TOL = 1e-4  # rad/s: a torque whose step misses the measured joint spee
 
 
 @torch.no_grad()
-def infer_human_torque(scene: Scene, x_prev: Tensor, x_next: Tensor, iters: int = 4,
-                       fd: float = 1e-5) -> tuple[Tensor, Tensor]:
+def infer_human_torque(
+    scene: Scene, x_prev: Tensor, x_next: Tensor, iters: int = 4, fd: float = 1e-5
+) -> tuple[Tensor, Tensor]:
     """(u_H (B, 2) N·m, observed (B,) bool) applied between joint states x_prev and x_next (B, 8)."""
     c = scene.config
     xh, xh1 = x_prev[:, 4:].double(), x_next[:, 4:].double()
@@ -88,17 +90,23 @@ class BoundMonitorSignal:
         return excess, observed
 
 
-def hybrid_controller(slide_solver, slide_game, robust_solver, robust_game,
-                      config: SwitchConfig = SwitchConfig()) -> Tracking:
+def hybrid_controller(
+    slide_solver, slide_game, robust_solver, robust_game, config: SwitchConfig = SwitchConfig()
+) -> Tracking:
     """SLIDE's policy switching to Robust-RA's as `config` says; self-contained (both trackers are
     advanced once per call). `last_report` is the switch's (which policy acted, and why)."""
     if slide_game.scene.config != robust_game.scene.config:
         raise ValueError("the SLIDE and Robust-RA games are on different scenes")
     t_slide, t_robust = GameTracker(slide_game), GameTracker(robust_game)
     scene = slide_game.scene
-    switch = HybridSwitch(PolicyController(slide_solver, t_slide), PolicyController(robust_solver, t_robust),
-                          BoundMonitorSignal(t_slide), scene.robot_low.double().numpy(),
-                          scene.robot_high.double().numpy(), config)
+    switch = HybridSwitch(
+        PolicyController(slide_solver, t_slide),
+        PolicyController(robust_solver, t_robust),
+        BoundMonitorSignal(t_slide),
+        scene.robot_low.double().numpy(),
+        scene.robot_high.double().numpy(),
+        config,
+    )
     return Tracking(switch, t_slide, t_robust)
 
 

@@ -5,13 +5,14 @@ before `os.replace` renames it over the destination (atomic on POSIX); the folde
 the rename so the new name survives a power cut too. A writer killed mid-way leaves at most a
 temporary `.<stem>.*.tmp<suffix>` file, which `slide.train_policy.remove_stale_temporaries` clears.
 """
+
 from __future__ import annotations
 
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 
 def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
@@ -69,7 +70,12 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> None:
 def git_commit() -> str:
     """The checkout's HEAD, recorded beside every artefact ("unknown" outside a git checkout)."""
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent,
+        ).stdout.strip()
     except Exception:
         return "unknown"

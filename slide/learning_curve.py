@@ -1,4 +1,5 @@
 """The learning-curve figure of a training run's metrics log (critic loss, mean Q, episode outcomes)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,11 +27,13 @@ def plot_learning_curve(log: Path, png: Path, title: str) -> None:
     axs[0].set_title("critic loss")
     axs[1].plot(steps, [r.get("q_mean") for r in recs])
     axs[1].set_title("mean Q (≤ 0: safe and reaching)")
-    for key, label in (("train_success_frac", "training episodes reached"),
-                       ("train_failure_frac", "training episodes failed"),
-                       ("success_vs_current", "eval vs current adversary"),
-                       ("success_vs_leaderboard_min", "eval vs strongest leaderboard adversary"),
-                       ("timeout_vs_current", "eval timeouts vs current adversary")):
+    for key, label in (
+        ("train_success_frac", "training episodes reached"),
+        ("train_failure_frac", "training episodes failed"),
+        ("success_vs_current", "eval vs current adversary"),
+        ("success_vs_leaderboard_min", "eval vs strongest leaderboard adversary"),
+        ("timeout_vs_current", "eval timeouts vs current adversary"),
+    ):
         pts = [(s, r[key]) for s, r in zip(steps, recs) if r.get(key) is not None]
         if pts:
             axs[2].plot(*zip(*pts), label=label)

@@ -7,6 +7,7 @@ same law out: `NominalPlan` as one CasADi Function of the whole 2 s rollout, map
 `nominal_plan` in torch (the reference, and for figures). Both use `computed_torque_law`, the one
 definition, and the arm's one RK4 integrator.
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,8 +44,9 @@ class NominalController:
         return self.law(x[:, :4].numpy(), target.numpy())
 
 
-def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None,
-                 substeps: int | None = None) -> Tensor:
+def nominal_plan(
+    scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None, substeps: int | None = None
+) -> Tensor:
     """Robot end-effector positions (B, steps, 2) over the next `steps` control periods when it
     follows the nominal law toward `goal` (default: the closest object now), the human ignored.
 
@@ -63,9 +65,10 @@ def nominal_plan(scene: Scene, x: Tensor, steps: int, goal: Tensor | None = None
     return torch.stack(out, dim=1)
 
 
-@functools.lru_cache(maxsize=None)
-def _plan_function(robot: ArmParams, gains: PDGains, dt: float, substeps: int, steps: int,
-                   jit: bool) -> tuple[ca.Function, bool]:
+@functools.cache
+def _plan_function(
+    robot: ArmParams, gains: PDGains, dt: float, substeps: int, steps: int, jit: bool
+) -> tuple[ca.Function, bool]:
     """(x (4), target (2)) -> end effector (2, steps) after each period under the nominal law, as
     one unrolled SX Function; with `jit`, compiled to C (about 10 s, once per process)."""
     arm = CasadiArm(robot)

@@ -4,6 +4,7 @@ The root is `paper_results/checkpoints` under the working directory (the reposit
 `slide` is meant to be run), or the folder named by the environment variable `SLIDE_CHECKPOINTS`.
 Read at call time, so a test or a user can point the toolkit elsewhere without editing code.
 """
+
 from __future__ import annotations
 
 import os

@@ -5,6 +5,7 @@ policy folder holds `policy.pt` (a policy export, see slide.reach_avoid.checkpoi
 `meta.json` (how it was trained, including the SHA-256 of policy.pt, which `load_policy`
 verifies). Errors are one line naming the file and the command that regenerates it.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -19,8 +20,17 @@ from .paths import policy_dir, where
 from .reach_avoid.checkpoint import CheckpointError
 from .reach_avoid.solver import ReachAvoidSolver
 
-__all__ = ["POLICY_METHODS", "check_method", "make_game", "train_command", "load_policy", "policy_meta",
-           "check_policy_scene", "file_sha256", "verify_checksum"]
+__all__ = [
+    "POLICY_METHODS",
+    "check_method",
+    "make_game",
+    "train_command",
+    "load_policy",
+    "policy_meta",
+    "check_policy_scene",
+    "file_sha256",
+    "verify_checksum",
+]
 
 POLICY_METHODS = ("robust-ra", "marginal-ra", "slide")
 
@@ -36,8 +46,13 @@ def train_command(method: str) -> str:
     return f"slide train-policy --method {method}"
 
 
-def make_game(method: str, training: bool = False, scene_config: SceneConfig | None = None,
-              predictor_dir: str | os.PathLike | None = None, failure_buffer: float = 0.0):
+def make_game(
+    method: str,
+    training: bool = False,
+    scene_config: SceneConfig | None = None,
+    predictor_dir: str | os.PathLike | None = None,
+    failure_buffer: float = 0.0,
+):
     """The game each method is trained on, on `scene_config` (default: the default scene), its
     predictor from `predictor_dir` (default: the shipped ones); `training` compiles the scene step
     and SLIDE's nominal plan to C (unless SLIDE_NO_COMPILE=1; about 10 s each), which pays off over
@@ -72,8 +87,10 @@ def verify_checksum(folder: Path, method: str, meta: dict) -> None:
         return
     got = file_sha256(path)
     if got != want:
-        raise FileNotFoundError(f"{path} does not match its meta.json (sha256 {got[:12]}..., recorded "
-                                f"{want[:12]}...; changed or cut short): {_regenerate(method, meta)}")
+        raise FileNotFoundError(
+            f"{path} does not match its meta.json (sha256 {got[:12]}..., recorded "
+            f"{want[:12]}...; changed or cut short): {_regenerate(method, meta)}"
+        )
 
 
 def policy_meta(folder: Path) -> dict:
@@ -84,7 +101,9 @@ def policy_meta(folder: Path) -> dict:
     try:
         return json.loads(meta.read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"{meta} is not valid JSON ({e}); restore it from the repository or re-export the policy") from None
+        raise ValueError(
+            f"{meta} is not valid JSON ({e}); restore it from the repository or re-export the policy"
+        ) from None
 
 
 def check_policy_scene(recorded: dict, folder: Path, method: str, scene_config: SceneConfig) -> None:
@@ -95,10 +114,12 @@ def check_policy_scene(recorded: dict, folder: Path, method: str, scene_config: 
         return
     diff = config_differences(saved, scene_config.to_dict(), added=ADDED_OPTIONS)
     if diff:
-        raise ValueError(f"{folder} holds a {method} policy trained on a different scene "
-                         f"({'; '.join(diff[:3])}{'; ...' if len(diff) > 3 else ''}); evaluate it on its "
-                         f"own scene (`slide evaluate --scene NAME`) or retrain with "
-                         f"`{train_command(method)}`")
+        raise ValueError(
+            f"{folder} holds a {method} policy trained on a different scene "
+            f"({'; '.join(diff[:3])}{'; ...' if len(diff) > 3 else ''}); evaluate it on its "
+            f"own scene (`slide evaluate --scene NAME`) or retrain with "
+            f"`{train_command(method)}`"
+        )
 
 
 def _predictor_dir(folder: Path, meta: dict) -> Path | None:
@@ -110,8 +131,9 @@ def _predictor_dir(folder: Path, meta: dict) -> Path | None:
     return Path(trained) if trained and Path(trained).is_dir() else None
 
 
-def load_policy(method: str, directory: str | os.PathLike | None = None,
-                scene_config: SceneConfig | None = None) -> tuple[ReachAvoidSolver, object]:
+def load_policy(
+    method: str, directory: str | os.PathLike | None = None, scene_config: SceneConfig | None = None
+) -> tuple[ReachAvoidSolver, object]:
     """The solver in `directory` (default: the shipped one) and its game on `scene_config`
     (default: the default scene), which must be the scene its meta.json records. A belief game
     takes its predictor from a `predictors/` folder beside `directory` when there is one (so an
@@ -123,8 +145,10 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     path = folder / "policy.pt"
     if not path.is_file():
         if directory is None:  # the shipped location: a training run exports elsewhere unless told
-            raise FileNotFoundError(f"no {method} checkpoint at {where(path)}; train it with `{train_command(method)}` "
-                                    f"and load runs/{method}/export (e.g. --policy-dir {method}=runs/{method}/export)")
+            raise FileNotFoundError(
+                f"no {method} checkpoint at {where(path)}; train it with `{train_command(method)}` "
+                f"and load runs/{method}/export (e.g. --policy-dir {method}=runs/{method}/export)"
+            )
         raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
     scene_config = scene_config or SceneConfig()
     meta = policy_meta(folder)
@@ -136,9 +160,15 @@ def load_policy(method: str, directory: str | os.PathLike | None = None,
     except CheckpointError as e:
         raise FileNotFoundError(f"{e}; {_regenerate(method, meta)}") from None
     # the failure buffer it was trained with (0 where none is recorded), so its value keeps its meaning
-    game = make_game(method, scene_config=scene_config, predictor_dir=_predictor_dir(folder, meta),
-                     failure_buffer=float(recorded.get("failure_buffer", 0.0)))
+    game = make_game(
+        method,
+        scene_config=scene_config,
+        predictor_dir=_predictor_dir(folder, meta),
+        failure_buffer=float(recorded.get("failure_buffer", 0.0)),
+    )
     if solver.obs_dim != game.obs_dim:
-        raise ValueError(f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
-                         f"{game.obs_dim}; retrain with `{train_command(method)}`")
+        raise ValueError(
+            f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
+            f"{game.obs_dim}; retrain with `{train_command(method)}`"
+        )
     return solver, game

@@ -19,6 +19,7 @@ normalisation has a floor on the std so they are harmless constants. Loss (the p
 Tolstaya et al.): GMM negative log-likelihood + MSE of the most likely (largest weight) mode, both
 per output dimension in normalised units.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -60,8 +61,9 @@ class PredictorConfig:
 
     def __post_init__(self):
         if not 0 <= self.bound_steps <= self.pred_steps:
-            raise ValueError(f"PredictorConfig.bound_steps must lie in [0, pred_steps = {self.pred_steps}], "
-                             f"got {self.bound_steps}")
+            raise ValueError(
+                f"PredictorConfig.bound_steps must lie in [0, pred_steps = {self.pred_steps}], got {self.bound_steps}"
+            )
 
     @property
     def input_dim(self) -> int:
@@ -76,22 +78,27 @@ class PredictorConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PredictorConfig":
+    def from_dict(cls, d: dict) -> PredictorConfig:
         d = dict(d)
         d["hidden"] = tuple(d["hidden"])
         return cls(**d)
 
 
-def make_features(robot_hist: Tensor, human_hist: Tensor, objects: Tensor, classes: Tensor,
-                  plan: Tensor | None = None) -> Tensor:
+def make_features(
+    robot_hist: Tensor, human_hist: Tensor, objects: Tensor, classes: Tensor, plan: Tensor | None = None
+) -> Tensor:
     """Flat predictor input (B, D), float32.
 
     robot_hist, human_hist: (B, 10, 2) end effectors t-9 .. t (oldest first); objects (G, 2);
     classes (G,); plan (B, 20, 2) robot end effector t+1 .. t+20 (CBP only).
     """
     b = robot_hist.shape[0]
-    parts = [robot_hist.reshape(b, -1), human_hist.reshape(b, -1),
-             objects.reshape(1, -1).expand(b, -1), classes.reshape(1, -1).to(robot_hist.dtype).expand(b, -1)]
+    parts = [
+        robot_hist.reshape(b, -1),
+        human_hist.reshape(b, -1),
+        objects.reshape(1, -1).expand(b, -1),
+        classes.reshape(1, -1).to(robot_hist.dtype).expand(b, -1),
+    ]
     if plan is not None:
         parts.append(plan.reshape(b, -1))
     return torch.cat([p.to(torch.float32) for p in parts], dim=1)
@@ -212,16 +219,18 @@ class BehaviorPredictor(nn.Module):
         pos = mean[..., :2] + now[:, None, None, :]
         return GMM(logits, torch.cat([pos, mean[..., 2:]], -1), std)
 
-    def bound(self, features: Tensor, low: Tensor, high: Tensor, z: float | None = None,
-              epsilon: float | None = None) -> tuple[Tensor, Tensor]:
+    def bound(
+        self, features: Tensor, low: Tensor, high: Tensor, z: float | None = None, epsilon: float | None = None
+    ) -> tuple[Tensor, Tensor]:
         """The inferred human control bound (B, 2) x 2 from features, in one batched call.
 
         Only the mixture weights and the torque heads of the last layer are evaluated."""
         _, lo, hi = self._fast_outputs(features, low, high, z, epsilon, belief=False)
         return lo, hi
 
-    def belief_and_bound(self, features: Tensor, low: Tensor, high: Tensor, z: float | None = None,
-                         epsilon: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    def belief_and_bound(
+        self, features: Tensor, low: Tensor, high: Tensor, z: float | None = None, epsilon: float | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """(belief (B, 15) as `belief_features(predict(f))`, bound low, bound high) in one call,
         evaluating only the heads they need (weights, end positions, torques)."""
         return self._fast_outputs(features, low, high, z, epsilon, belief=True)
@@ -270,6 +279,7 @@ class BehaviorPredictor(nn.Module):
 
 
 # --- examples from a dataset --------------------------------------------------------------------
+
 
 def point_indices(data: dict, cfg: PredictorConfig):
     """Index tensors for every prediction point of a dataset (see slide.data's time line)."""

@@ -5,10 +5,12 @@ A run's settings are one `SolverConfig`: a preset, then the fields of a TOML fil
 regenerated from the final config by `command_line`: the preset's name and a `--set` for every
 field that differs from it, so running it again trains the same config. Pure data and lookups.
 """
+
 from __future__ import annotations
 
 import os
 import shlex
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject's tomli)
@@ -19,24 +21,62 @@ from pathlib import Path
 from .paths import inside_shipped
 from .reach_avoid.config import SolverConfig, field_names, parse_field
 
-__all__ = ["PRESETS", "METHOD_PRESETS", "preset", "method_preset", "solver_config", "parse_settings",
-           "read_toml", "command_line"]
+__all__ = [
+    "PRESETS",
+    "METHOD_PRESETS",
+    "preset",
+    "method_preset",
+    "solver_config",
+    "parse_settings",
+    "read_toml",
+    "command_line",
+]
 
 # The arm game's settings, those of the shipped policies (one schedule for all three methods, so
 # their tables compare policies trained equally long); the networks have 3 hidden layers of 256.
 PAPER = SolverConfig(
-    hidden=256, depth=3, n_envs=128, buffer_size=500_000, learning_starts=20_000, batch_size=256,
-    lr_critic=5e-4, lr_actor=3e-4, gamma_start=0.9, gamma_end=0.99, gamma_anneal_steps=25_000,
-    pretrain_robot_steps=12_000, pretrain_adversary_steps=4_000, alternate_steps=24_000,
-    adversary_block=2_000, robot_block=2_000, eval_envs=256, log_every=1_000, checkpoint_every=2_000,
+    hidden=256,
+    depth=3,
+    n_envs=128,
+    buffer_size=500_000,
+    learning_starts=20_000,
+    batch_size=256,
+    lr_critic=5e-4,
+    lr_actor=3e-4,
+    gamma_start=0.9,
+    gamma_end=0.99,
+    gamma_anneal_steps=25_000,
+    pretrain_robot_steps=12_000,
+    pretrain_adversary_steps=4_000,
+    alternate_steps=24_000,
+    adversary_block=2_000,
+    robot_block=2_000,
+    eval_envs=256,
+    log_every=1_000,
+    checkpoint_every=2_000,
     terminal_margin=0.05,
     reset_pool=1024,
 )
 # tiny sizes for tests and smoke runs (seconds on a laptop core)
-QUICK = replace(PAPER, hidden=32, depth=2, n_envs=16, buffer_size=4_000, learning_starts=200,
-                batch_size=64, pretrain_robot_steps=40, pretrain_adversary_steps=20, alternate_steps=40,
-                adversary_block=10, robot_block=10, eval_envs=8, eval_steps=20, log_every=20,
-                checkpoint_every=40, gamma_anneal_steps=100)
+QUICK = replace(
+    PAPER,
+    hidden=32,
+    depth=2,
+    n_envs=16,
+    buffer_size=4_000,
+    learning_starts=200,
+    batch_size=64,
+    pretrain_robot_steps=40,
+    pretrain_adversary_steps=20,
+    alternate_steps=40,
+    adversary_block=10,
+    robot_block=10,
+    eval_envs=8,
+    eval_steps=20,
+    log_every=20,
+    checkpoint_every=40,
+    gamma_anneal_steps=100,
+)
 PRESETS: dict[str, SolverConfig] = {"paper": PAPER, "quick": QUICK}
 # each learned method's default preset
 METHOD_PRESETS: dict[str, str] = {"robust-ra": "paper", "marginal-ra": "paper", "slide": "paper"}
@@ -78,7 +118,9 @@ def read_toml(path: str | os.PathLike) -> dict:
     return {k: parse_field(k, v, source=str(p)) for k, v in table.items()}
 
 
-def solver_config(preset_name: str, file: str | os.PathLike | None = None, settings: dict | None = None) -> SolverConfig:
+def solver_config(
+    preset_name: str, file: str | os.PathLike | None = None, settings: dict | None = None
+) -> SolverConfig:
     """The preset, with the TOML file's fields, then `settings`, applied; validated."""
     cfg = preset(preset_name)
     changes = {**(read_toml(file) if file else {}), **(settings or {})}
@@ -91,9 +133,18 @@ def _text(v) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
 
 
-def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: str | os.PathLike,
-                 out: str | os.PathLike, predictors: str | os.PathLike | None = None,
-                 failure_buffer: float = 0.0, scene: str | None = None, threads: int | None = None) -> str:
+def command_line(
+    method: str,
+    preset_name: str,
+    cfg: SolverConfig,
+    *,
+    run_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    predictors: str | os.PathLike | None = None,
+    failure_buffer: float = 0.0,
+    scene: str | None = None,
+    threads: int | None = None,
+) -> str:
     """The `slide train-policy` command that trains `cfg` again: the preset and a --set for every field
     that differs from it (in field order), then the run's options (the thread count too: it changes
     the floats)."""
@@ -114,4 +165,3 @@ def command_line(method: str, preset_name: str, cfg: SolverConfig, *, run_dir: s
     if inside_shipped(out):
         parts.append("--overwrite-shipped")
     return " ".join(shlex.quote(p) for p in parts)
-

@@ -8,6 +8,7 @@ joint velocity q̇* = J⁺ v* (damped least squares), and torque u = M(q) k (q̇
 clipped to the box. A different law from NoSafety's (velocity, not position, tracking), so a test
 of "reads any robot" cannot pass by matching NoSafety's torques.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -73,5 +74,6 @@ class StraightLineReacher:
         if self.goal is None or self.goal.shape[0] != x.shape[0]:
             _, _, ee = self.scene.robot.points(x[:, :4])
             self.goal = self.scene.object_distances(ee).argmin(dim=1)
-        return straight_line_torque(self.scene.config.robot, self.config, x[:, :4],
-                                    self.scene.objects[self.goal]).numpy()
+        return straight_line_torque(
+            self.scene.config.robot, self.config, x[:, :4], self.scene.objects[self.goal]
+        ).numpy()

@@ -4,6 +4,7 @@ A joint state batch is x = (q_R, q̇_R, q_H, q̇_H), shape (B, 8): robot columns
 Margins follow the paper and ISAACS: target l(x) <= 0 when the robot's end effector is within
 `target_radius` of any object; failure g(x) > 0 when a robot and a human capsule overlap.
 """
+
 from __future__ import annotations
 
 import functools
@@ -49,14 +50,20 @@ class Scene:
         # arms with the same links share one batched integration (base and torque box do not
         # enter the rigid-body dynamics; each half keeps its own drives: speed limit and viscous
         # friction, passed per row), halving the op count
-        self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == \
-            (config.human.link_lengths, config.human.link_masses)
+        self._same_inertia = (config.robot.link_lengths, config.robot.link_masses) == (
+            config.human.link_lengths,
+            config.human.link_masses,
+        )
         inf = torch.full((2,), torch.inf, dtype=torch.float64)
-        self._fused_limits = None if self.robot.speed_limit is None and self.human.speed_limit is None else \
-            tuple(a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
+        self._fused_limits = (
+            None
+            if self.robot.speed_limit is None and self.human.speed_limit is None
+            else tuple(a.speed_limit if a.speed_limit is not None else inf for a in (self.robot, self.human))
+        )
         b_r, b_h = config.robot.joint_friction, config.human.joint_friction
-        self._fused_friction = None if b_r == b_h else \
-            (torch.tensor(b_r, dtype=torch.float64), torch.tensor(b_h, dtype=torch.float64))
+        self._fused_friction = (
+            None if b_r == b_h else (torch.tensor(b_r, dtype=torch.float64), torch.tensor(b_h, dtype=torch.float64))
+        )
 
     # --- dynamics ---
     def step(self, x: Tensor, u_robot: Tensor, u_human: Tensor) -> Tensor:
@@ -66,8 +73,14 @@ class Scene:
         u_h = torch.maximum(torch.minimum(u_human.to(x.dtype), self.human_high), self.human_low)
         if self._same_inertia:
             n = x.shape[0]
-            both = self.robot.step(torch.cat([x[:, :4], x[:, 4:]]), torch.cat([u_r, u_h]), c.dt, c.substeps,
-                                   self._limits_for(n), self._friction_for(n))
+            both = self.robot.step(
+                torch.cat([x[:, :4], x[:, 4:]]),
+                torch.cat([u_r, u_h]),
+                c.dt,
+                c.substeps,
+                self._limits_for(n),
+                self._friction_for(n),
+            )
             return torch.cat([both[:n], both[n:]], dim=-1)
         xr = self.robot.step(x[:, :4], u_r, c.dt, c.substeps)
         xh = self.human.step(x[:, 4:], u_h, c.dt, c.substeps)
@@ -197,12 +210,22 @@ class Scene:
             m = todo.numel()
             u = torch.rand(m, k, 4, generator=generator, dtype=torch.float64).view(m * k, 4)
             sh, el = c.init_shoulder, c.init_elbow
-            q = torch.stack([sh[0] + (sh[1] - sh[0]) * u[:, 0], el[0] + (el[1] - el[0]) * u[:, 1],
-                             sh[0] + (sh[1] - sh[0]) * u[:, 2], el[0] + (el[1] - el[0]) * u[:, 3]], -1)
+            q = torch.stack(
+                [
+                    sh[0] + (sh[1] - sh[0]) * u[:, 0],
+                    el[0] + (el[1] - el[0]) * u[:, 1],
+                    sh[0] + (sh[1] - sh[0]) * u[:, 2],
+                    el[0] + (el[1] - el[0]) * u[:, 3],
+                ],
+                -1,
+            )
             x = torch.zeros(m * k, STATE_DIM, dtype=torch.float64)
             x[:, [0, 1, 4, 5]] = q
-            ok = ((self.min_capsule_distance(x) > c.init_clearance) & (self.target_margin(x) > 0.05)
-                  & (self.depth_into_table(x) <= c.init_max_depth)).view(m, k)
+            ok = (
+                (self.min_capsule_distance(x) > c.init_clearance)
+                & (self.target_margin(x) > 0.05)
+                & (self.depth_into_table(x) <= c.init_max_depth)
+            ).view(m, k)
             found = ok.any(dim=1)
             first = ok.to(torch.int8).argmax(dim=1)  # the first valid candidate of each row
             x = x.view(m, k, STATE_DIM)[torch.arange(m), first]
@@ -213,7 +236,7 @@ class Scene:
         raise RuntimeError("could not sample collision-free initial states; check init ranges in SceneConfig")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _step_function(config: SceneConfig, jit: bool) -> tuple[ca.Function, bool]:
     """(x (8), u_robot (2), u_human (2)) -> x⁺ (8): `Scene.step` as one SX Function (each arm with
     its own drives and the same RK4 as `TorchArm.step`); with `jit`, compiled to C."""

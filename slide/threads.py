@@ -7,6 +7,7 @@ is held to one thread meanwhile: the game's numpy products are small, and with i
 a shortened SLIDE run took 73 s against 65 s. The thread count changes the floats (how products
 are split), so it is recorded with the run and a resumed run keeps it.
 """
+
 from __future__ import annotations
 
 import os

@@ -8,6 +8,7 @@ policy is exported without the training state to `--out` (default `<run-dir>/exp
 `slide evaluate --policy-dir METHOD=DIR` can load it. Nothing is written into the shipped
 checkpoints (slide.paths.checkpoints_root) unless `overwrite_shipped` says so.
 """
+
 from __future__ import annotations
 
 import io
@@ -59,8 +60,10 @@ def remove_stale_temporaries(*folders: Path) -> list[Path]:
 
 def _refuse_shipped(out: Path, overwrite_shipped: bool) -> None:
     if inside_shipped(out) and not overwrite_shipped:
-        raise ValueError(f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
-                         "--overwrite-shipped to replace them, or choose another --out")
+        raise ValueError(
+            f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
+            "--overwrite-shipped to replace them, or choose another --out"
+        )
 
 
 def _check_same_game(recorded: dict, options: dict) -> None:
@@ -70,17 +73,32 @@ def _check_same_game(recorded: dict, options: dict) -> None:
         return
     differ = [k for k in ("scene", "predictors", "failure_buffer") if saved.get(k) != options[k]]
     if differ:
-        raise ValueError(f"the run in {options['run_dir']} was started with " + ", ".join(
-            f"{k}={saved.get(k)!r}" for k in differ) + f"; resume it with the same options (started as "
-            f"`{recorded.get('command')}`)")
+        raise ValueError(
+            f"the run in {options['run_dir']} was started with "
+            + ", ".join(f"{k}={saved.get(k)!r}" for k in differ)
+            + f"; resume it with the same options (started as "
+            f"`{recorded.get('command')}`)"
+        )
 
 
-def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir: str | os.PathLike | None = None,
-                 resume: bool = False, quick: bool = False, config: SolverConfig | None = None,
-                 progress: bool = True, export_only: bool = False, extend: int = 0,
-                 failure_buffer: float = 0.0, scene_config: SceneConfig | None = None,
-                 predictor_dir: str | os.PathLike | None = None, export_changes: dict | None = None,
-                 preset: str | None = None, overwrite_shipped: bool = False, threads: int | None = None) -> dict:
+def train_policy(
+    method: str,
+    run_dir: str | os.PathLike | None = None,
+    out_dir: str | os.PathLike | None = None,
+    resume: bool = False,
+    quick: bool = False,
+    config: SolverConfig | None = None,
+    progress: bool = True,
+    export_only: bool = False,
+    extend: int = 0,
+    failure_buffer: float = 0.0,
+    scene_config: SceneConfig | None = None,
+    predictor_dir: str | os.PathLike | None = None,
+    export_changes: dict | None = None,
+    preset: str | None = None,
+    overwrite_shipped: bool = False,
+    threads: int | None = None,
+) -> dict:
     """Train (or resume) a policy, export it, and return its meta record.
 
     The config is `config`, else the `preset` (default the method's; `quick` = "quick"). `resume`
@@ -99,26 +117,38 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
     out = Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
     _refuse_shipped(out, overwrite_shipped)
     preset_name = "quick" if quick else (preset or presets.method_preset(method))
-    options = {"run_dir": str(run), "out": str(out), "predictors": None if predictor_dir is None else str(predictor_dir),
-               "failure_buffer": failure_buffer, "scene": scene_name(scene_config),
-               "threads": default_threads() if threads is None else check_threads(threads, "--threads")}
+    options = {
+        "run_dir": str(run),
+        "out": str(out),
+        "predictors": None if predictor_dir is None else str(predictor_dir),
+        "failure_buffer": failure_buffer,
+        "scene": scene_name(scene_config),
+        "threads": default_threads() if threads is None else check_threads(threads, "--threads"),
+    }
     if resume:
         if config is not None:
             raise ValueError("a resumed run keeps its own config: pass no config (only export_changes may change)")
         if not ckpt.is_file():
             start = recorded.get("command") or presets.command_line(
-                method, preset_name, config or presets.preset(preset_name), **options)
-            raise FileNotFoundError(f"nothing to resume: {ckpt} does not exist (the run stopped before its first "
-                                    f"checkpoint); start it again with `{start}`")
+                method, preset_name, config or presets.preset(preset_name), **options
+            )
+            raise FileNotFoundError(
+                f"nothing to resume: {ckpt} does not exist (the run stopped before its first "
+                f"checkpoint); start it again with `{start}`"
+            )
         _check_same_game(recorded, options)
         if (quick or preset) and recorded.get("preset", preset_name) != preset_name:
-            raise ValueError(f"the run in {run} was started with --preset {recorded['preset']}; a resumed run "
-                             f"keeps its own config (drop --preset/--quick)")
+            raise ValueError(
+                f"the run in {run} was started with --preset {recorded['preset']}; a resumed run "
+                f"keeps its own config (drop --preset/--quick)"
+            )
         preset_name = recorded.get("preset", preset_name)
         started = recorded.get("options", {}).get("threads")
         if threads is not None and started is not None and threads != started:
-            raise ValueError(f"the run in {run} was started with --threads {started}; a resumed run keeps its "
-                             f"thread count, so that it ends as the uninterrupted run (drop --threads)")
+            raise ValueError(
+                f"the run in {run} was started with --threads {started}; a resumed run keeps its "
+                f"thread count, so that it ends as the uninterrupted run (drop --threads)"
+            )
         options = {**options, **recorded.get("options", {})}
         if started is None and threads is None:  # started before --threads: the old CLI's count, to resume bitwise
             options["threads"] = default_threads() if os.environ.get("OMP_NUM_THREADS", "").strip() else 1
@@ -128,8 +158,13 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
     threads = options["threads"]
     quick_game = preset_name == "quick"
-    game = make_game(method, training=not (quick_game or export_only), scene_config=scene_config,
-                     predictor_dir=predictor_dir, failure_buffer=failure_buffer)
+    game = make_game(
+        method,
+        training=not (quick_game or export_only),
+        scene_config=scene_config,
+        predictor_dir=predictor_dir,
+        failure_buffer=failure_buffer,
+    )
     remove_stale_temporaries(run, out)
     if resume:
         solver = ReachAvoidSolver.resume(ckpt, game)
@@ -138,8 +173,10 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
             solver.extend(extend)
         if export_changes:
             if not export_only or set(export_changes) - set(EXPORT_FIELDS):
-                raise ValueError(f"only {', '.join(EXPORT_FIELDS)} may change on a resumed run, and only "
-                                 f"with export_only; got {sorted(export_changes)}")
+                raise ValueError(
+                    f"only {', '.join(EXPORT_FIELDS)} may change on a resumed run, and only "
+                    f"with export_only; got {sorted(export_changes)}"
+                )
             solver.cfg = replace(solver.cfg, **export_changes)
             solver.cfg.validate()
     else:
@@ -148,8 +185,9 @@ def train_policy(method: str, run_dir: str | os.PathLike | None = None, out_dir:
         run.mkdir(parents=True, exist_ok=True)
         log.unlink(missing_ok=True)
         command = presets.command_line(method, preset_name, cfg, **options)
-        atomic_write_text(run_json, json.dumps({"command": command, "preset": preset_name, "options": options},
-                                               indent=2) + "\n")
+        atomic_write_text(
+            run_json, json.dumps({"command": command, "preset": preset_name, "options": options}, indent=2) + "\n"
+        )
     if not export_only:
         with training_threads(threads):
             solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)

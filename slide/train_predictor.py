@@ -6,6 +6,7 @@ state is kept), a learning-rate halving on plateaus and an optional wall-time ca
 weights with the normalisation statistics, the predictor and training configs, the scene and data
 configs, the metrics and the wall time; it is written atomically.
 """
+
 from __future__ import annotations
 
 import copy
@@ -19,11 +20,16 @@ import torch
 
 from .data import load_dataset
 from .io import atomic_write_bytes
-from .predictors import (BehaviorPredictor, PredictorConfig, check_kind, dataset_examples,
-                         displacement_errors, predictor_loss)
-from .scene import Scene
 from .predictor_io import save_predictor, train_command
-
+from .predictors import (
+    BehaviorPredictor,
+    PredictorConfig,
+    check_kind,
+    dataset_examples,
+    displacement_errors,
+    predictor_loss,
+)
+from .scene import Scene
 
 
 @dataclass(frozen=True)
@@ -45,7 +51,7 @@ def _evaluate(model: BehaviorPredictor, feats, targets, batch: int = 8192) -> di
     tot = {"loss": 0.0, "nll": 0.0, "mse": 0.0, "ade": 0.0, "fde": 0.0}
     n = feats.shape[0]
     for i in range(0, n, batch):
-        f, y = feats[i:i + batch], targets[i:i + batch]
+        f, y = feats[i : i + batch], targets[i : i + batch]
         logits, mean, std = model(f)
         loss, nll, mse = predictor_loss(logits, mean, std, model.normalise_targets(y))
         gmm = model.predict(f)
@@ -57,9 +63,14 @@ def _evaluate(model: BehaviorPredictor, feats, targets, batch: int = 8192) -> di
     return {k: v / n for k, v in tot.items()}
 
 
-def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
-                    pcfg: PredictorConfig | None = None, progress: bool | None = None,
-                    log=print) -> tuple[BehaviorPredictor, dict]:
+def train_predictor(
+    data: dict,
+    kind: str,
+    cfg: TrainConfig = TrainConfig(),
+    pcfg: PredictorConfig | None = None,
+    progress: bool | None = None,
+    log=print,
+) -> tuple[BehaviorPredictor, dict]:
     """Train on a dataset dict (from `load_dataset`); return the best model and its metrics."""
     check_kind(kind)
     t0 = time.time()
@@ -97,7 +108,7 @@ def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
         order = torch.randperm(p, generator=g)
         run = 0.0
         for i in range(0, p, cfg.batch_size):
-            idx = order[i:i + cfg.batch_size]
+            idx = order[i : i + cfg.batch_size]
             logits, mean, std = model(x_train[idx])
             loss, _, _ = predictor_loss(logits, mean, std, model.normalise_targets(y_train[idx]))
             opt.zero_grad(set_to_none=True)
@@ -107,13 +118,20 @@ def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
         model.eval()
         val = _evaluate(model, va["features"], va["targets"])
         sched.step(val["loss"])
-        row = {"epoch": epoch + 1, "train_loss": run / p, **{f"val_{k}": v for k, v in val.items()},
-               "lr": opt.param_groups[0]["lr"], "time_s": time.time() - t0}
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": run / p,
+            **{f"val_{k}": v for k, v in val.items()},
+            "lr": opt.param_groups[0]["lr"],
+            "time_s": time.time() - t0,
+        }
         history.append(row)
         bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{val['loss']:.3f}", fde=f"{val['fde']:.3f}")
         if not show and log is not None:
-            log(f"epoch {epoch + 1}: train {row['train_loss']:.4f} val {val['loss']:.4f} "
-                f"ade {val['ade']:.4f} fde {val['fde']:.4f} ({row['time_s']:.0f} s)")
+            log(
+                f"epoch {epoch + 1}: train {row['train_loss']:.4f} val {val['loss']:.4f} "
+                f"ade {val['ade']:.4f} fde {val['fde']:.4f} ({row['time_s']:.0f} s)"
+            )
         if val["loss"] < best - 1e-4:
             best, best_state, since_best = val["loss"], copy.deepcopy(model.state_dict()), 0
         else:
@@ -130,16 +148,28 @@ def train_predictor(data: dict, kind: str, cfg: TrainConfig = TrainConfig(),
     model.eval()
     final = _evaluate(model, va["features"], va["targets"])
     metrics = {
-        "train_trajectories": int(train_tr.numel()), "val_trajectories": int(n_val),
-        "train_points": int(p), "val_points": int(va["features"].shape[0]),
-        "epochs_run": len(history), "stop_reason": stop_reason,
-        "best_val": final, "history": history, "wall_time_s": time.time() - t0,
+        "train_trajectories": int(train_tr.numel()),
+        "val_trajectories": int(n_val),
+        "train_points": int(p),
+        "val_points": int(va["features"].shape[0]),
+        "epochs_run": len(history),
+        "stop_reason": stop_reason,
+        "best_val": final,
+        "history": history,
+        "wall_time_s": time.time() - t0,
     }
     return model, metrics
 
 
-def train_from_file(data_path, kind: str, out, cfg: TrainConfig = TrainConfig(), scene: Scene | None = None,
-                    progress: bool | None = None, command: str | None = None) -> dict:
+def train_from_file(
+    data_path,
+    kind: str,
+    out,
+    cfg: TrainConfig = TrainConfig(),
+    scene: Scene | None = None,
+    progress: bool | None = None,
+    command: str | None = None,
+) -> dict:
     """The `slide train-predictor` body: load, train, save checkpoint and `<out>.meta.json`."""
     import json
 
@@ -147,11 +177,19 @@ def train_from_file(data_path, kind: str, out, cfg: TrainConfig = TrainConfig(),
     data = load_dataset(data_path, scene)
     model, metrics = train_predictor(data, kind, cfg, progress=progress)
     command = command or train_command(kind, out, data_path)
-    meta = save_predictor(model, out, scene_config=scene.config.to_dict(), data_config=data["data_config"],
-                          train_config=cfg, metrics=metrics, command=command)
+    meta = save_predictor(
+        model,
+        out,
+        scene_config=scene.config.to_dict(),
+        data_config=data["data_config"],
+        train_config=cfg,
+        metrics=metrics,
+        command=command,
+    )
     short = {k: v for k, v in meta.items() if k != "metrics"}
     short["metrics"] = {k: v for k, v in metrics.items() if k != "history"}
     out = Path(out)
-    atomic_write_bytes(out.with_name(out.stem + ".meta.json"),
-                       (json.dumps(short, indent=2, sort_keys=True) + "\n").encode())
+    atomic_write_bytes(
+        out.with_name(out.stem + ".meta.json"), (json.dumps(short, indent=2, sort_keys=True) + "\n").encode()
+    )
     return short

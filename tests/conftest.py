@@ -1,4 +1,5 @@
 """Shared test set-up: one thread (CI has 2 cores, and pytest runs two workers), deterministic torch."""
+
 import os
 
 import pytest
@@ -34,6 +35,19 @@ def quick_robust_run(tmp_path_factory):
     from comparisons.cli import main
 
     root = tmp_path_factory.mktemp("quick-robust-ra")
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(root / "run"),
-                 "--out", str(root / "out")]) == 0
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "robust-ra",
+                "--quick",
+                "--run-dir",
+                str(root / "run"),
+                "--out",
+                str(root / "out"),
+            ]
+        )
+        == 0
+    )
     return root

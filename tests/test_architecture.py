@@ -1,5 +1,6 @@
 """The layout's rules, read from the source with `ast` (every import, at module level or inside a function):
 no import circle between the toolkit's modules, and the dependency direction of DESIGN.md Sec. 2."""
+
 from __future__ import annotations
 
 import ast
@@ -45,8 +46,9 @@ def graph() -> dict[str, set[str]]:
     """Module -> the toolkit modules it imports (a package's __init__ is its own node)."""
     mods = toolkit_modules()
     # a module's own parent packages are imported before it whatever it says: not an edge
-    return {m: {i for i in imports_of(p) if i in mods and i != m and not m.startswith(i + ".")}
-            for m, p in mods.items()}
+    return {
+        m: {i for i in imports_of(p) if i in mods and i != m and not m.startswith(i + ".")} for m, p in mods.items()
+    }
 
 
 def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
@@ -59,7 +61,7 @@ def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
         stack.append(m)
         for n in sorted(edges.get(m, ())):
             if colour.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in colour and (c := visit(n)):
                 return c
         stack.pop()
@@ -78,7 +80,9 @@ def test_the_cycle_finder_finds_a_planted_circle_and_accepts_a_chain():
 
 
 def test_relative_imports_resolve_to_absolute_names():
-    found = imports_of(ROOT / "slide" / "deploy.py")  # `from .scene import ...`, `from safefilters.interface import ...`
+    found = imports_of(
+        ROOT / "slide" / "deploy.py"
+    )  # `from .scene import ...`, `from safefilters.interface import ...`
     assert {"slide.scene", "safefilters.interface"} <= found
 
 
@@ -87,14 +91,21 @@ def test_no_import_circle_in_the_toolkit():
     assert cycle is None, "import circle: " + " -> ".join(cycle)
 
 
-@pytest.mark.parametrize("package, forbidden", [
-    ("safefilters", ("slide", "comparisons", "experiments")),
-    ("slide", ("comparisons", "experiments")),
-    ("comparisons", ("experiments",)),
-])
+@pytest.mark.parametrize(
+    "package, forbidden",
+    [
+        ("safefilters", ("slide", "comparisons", "experiments")),
+        ("slide", ("comparisons", "experiments")),
+        ("comparisons", ("experiments",)),
+    ],
+)
 def test_dependency_direction(package, forbidden):
-    wrong = sorted(f"{module_name(p)} imports {i}" for p in (ROOT / package).rglob("*.py")
-                   for i in imports_of(p) if i.split(".")[0] in forbidden)
+    wrong = sorted(
+        f"{module_name(p)} imports {i}"
+        for p in (ROOT / package).rglob("*.py")
+        for i in imports_of(p)
+        if i.split(".")[0] in forbidden
+    )
     assert not wrong, "; ".join(wrong)
 
 

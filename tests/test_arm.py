@@ -1,16 +1,30 @@
 """The one arm definition: CasADi and torch agree, energy is conserved, kinematics match finite differences."""
+
 import numpy as np
 import pytest
 import torch
 
+from safefilters.arm import (
+    TORCH_OPS,
+    ArmParams,
+    CasadiArm,
+    TorchArm,
+    ee_jacobian,
+    ee_jacobian_dot_qd,
+    forward_dynamics,
+    inverse_dynamics,
+    kinematics,
+)
 from slide.config import SceneConfig
-from safefilters.arm import (TORCH_OPS, ArmParams, CasadiArm, TorchArm, ee_jacobian, ee_jacobian_dot_qd,
-                             forward_dynamics, inverse_dynamics, kinematics)
 
-PARAMS = [ArmParams(), ArmParams(base=(0.1, 0.9), base_angle=np.pi, link_lengths=(0.3, 0.45),
-                                 link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0)),
-          ArmParams(max_joint_speed=(0.75, 2.0)),
-          ArmParams(link_masses=(20.0, 20.0), joint_friction=(20.0, 10.0))]
+PARAMS = [
+    ArmParams(),
+    ArmParams(
+        base=(0.1, 0.9), base_angle=np.pi, link_lengths=(0.3, 0.45), link_masses=(3.0, 1.5), torque_limit=(10.0, 10.0)
+    ),
+    ArmParams(max_joint_speed=(0.75, 2.0)),
+    ArmParams(link_masses=(20.0, 20.0), joint_friction=(20.0, 10.0)),
+]
 
 
 def random_states(n, seed=0):
@@ -69,20 +83,24 @@ def test_jacobians_match_finite_differences():
     x = torch.from_numpy(random_states(20, 3)[0])
     q1, q2, qd1, qd2 = x.unbind(-1)
     h = 1e-6
-    j = torch.stack([torch.stack(r, -1) for r in
-                     (ee_jacobian(p, q1, q2, TORCH_OPS)[:2], ee_jacobian(p, q1, q2, TORCH_OPS)[2:])], 1)
+    j = torch.stack(
+        [torch.stack(r, -1) for r in (ee_jacobian(p, q1, q2, TORCH_OPS)[:2], ee_jacobian(p, q1, q2, TORCH_OPS)[2:])], 1
+    )
     for k, (dq1, dq2) in enumerate(((h, 0), (0, h))):
         plus = kinematics(p, q1 + dq1, q2 + dq2, TORCH_OPS)[2:]
         minus = kinematics(p, q1 - dq1, q2 - dq2, TORCH_OPS)[2:]
         fd = torch.stack([(a - b) / (2 * h) for a, b in zip(plus, minus)], -1)
         np.testing.assert_allclose(j[:, :, k].numpy(), fd.numpy(), atol=1e-8)
+
     # J̇ q̇ = d/dt (J q̇) at fixed q̇, along q(t) = q + t q̇
     def jq(t):
         j = ee_jacobian(p, q1 + t * qd1, q2 + t * qd2, TORCH_OPS)
         return torch.stack([j[0] * qd1 + j[1] * qd2, j[2] * qd1 + j[3] * qd2], -1)
+
     fd = (jq(h) - jq(-h)) / (2 * h)
-    np.testing.assert_allclose(torch.stack(ee_jacobian_dot_qd(p, q1, q2, qd1, qd2, TORCH_OPS), -1).numpy(),
-                               fd.numpy(), atol=1e-6)
+    np.testing.assert_allclose(
+        torch.stack(ee_jacobian_dot_qd(p, q1, q2, qd1, qd2, TORCH_OPS), -1).numpy(), fd.numpy(), atol=1e-6
+    )
     # the symbolic CasADi Jacobian agrees with the analytic one
     ca_j = CasadiArm(p).ee_jacobian
     for i in range(5):
@@ -128,6 +146,7 @@ def test_speed_limited_arm_cannot_be_driven_past_its_no_load_speed():
 
 def test_fused_scene_step_keeps_each_arm_its_own_motor():
     from slide.scene import Scene
+
     scene = Scene(SceneConfig())
     x = scene.sample_initial_states(16, torch.Generator().manual_seed(1))
     x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64)
@@ -135,8 +154,9 @@ def test_fused_scene_step_keeps_each_arm_its_own_motor():
     u_h = torch.full((16, 2), -10.0, dtype=torch.float64)
     fused = scene.step(x, u_r, u_h)
     c = scene.config
-    separate = torch.cat([scene.robot.step(x[:, :4], u_r, c.dt, c.substeps),
-                          scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], -1)
+    separate = torch.cat(
+        [scene.robot.step(x[:, :4], u_r, c.dt, c.substeps), scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], -1
+    )
     torch.testing.assert_close(fused, separate, rtol=0, atol=1e-12)
 
 
@@ -172,7 +192,10 @@ def test_fast_robot_scene_gives_the_robot_twice_the_humans_top_speed():
         u = torch.tensor([[p.torque_limit[0], 0.0]], dtype=torch.float64)
         for _ in range(60):
             x = arm.step(x, u, c.dt, c.substeps)
-        assert abs(x[0, 2].item() - p.torque_limit[0] / p.joint_friction[0]) < 0.03 * p.torque_limit[0] / p.joint_friction[0]
+        assert (
+            abs(x[0, 2].item() - p.torque_limit[0] / p.joint_friction[0])
+            < 0.03 * p.torque_limit[0] / p.joint_friction[0]
+        )
 
 
 def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
@@ -187,14 +210,22 @@ def test_named_scenes_differ_only_in_the_arms_and_the_humans_effort():
         if name.startswith("contested"):
             continue  # the contested scenes change the start, the reading and the geometry: below
         c = scene_config(name)
-        assert replace(c, robot=d.robot, human=d.human,
-                       human_model=replace(c.human_model, effort_limit=None)) == d
+        assert replace(c, robot=d.robot, human=d.human, human_model=replace(c.human_model, effort_limit=None)) == d
     for name in ("contested", "contested-18", "contested-short-lead", "contested-wide", "contested-wide-near"):
         c = scene_config(name)  # a capable human with a head start who reads the robot's motion
         assert c.robot == d.robot and c.human_model.inference == "motion" and c.init_human_lead[1] > 0
         assert c.human_model.effort_limit == d.human.torque_limit and c.human.torque_limit[0] > 10.0
-        assert replace(c, robot=d.robot, human=replace(c.human, torque_limit=d.human.torque_limit, base=d.human.base),
-                       human_model=d.human_model, init_human_lead=d.init_human_lead, objects=d.objects) == d
+        assert (
+            replace(
+                c,
+                robot=d.robot,
+                human=replace(c.human, torque_limit=d.human.torque_limit, base=d.human.base),
+                human_model=d.human_model,
+                init_human_lead=d.init_human_lead,
+                objects=d.objects,
+            )
+            == d
+        )
     assert scene_config("contested-wide").objects == tuple((x, 0.45) for x in (-0.45, -0.15, 0.15, 0.45))
     assert scene_config("contested-wide-near").human.base == (0.0, 0.8)
     capable = scene_config("capable-human")  # only the human's box and its chosen effort differ

@@ -1,4 +1,5 @@
 """`BatchedFunction` (one mapped CasADi call for a torch batch) against the Function called per item."""
+
 import casadi as ca
 import numpy as np
 import pytest

@@ -1,5 +1,6 @@
 """Bad command-line input fails before any work: one line naming the input, a non-zero exit, and no
 file written or changed (issue 29's rows, one test each)."""
+
 import os
 import shutil
 from pathlib import Path
@@ -34,37 +35,63 @@ def fails_cleanly(argv: list[str], capsys, match: str, folder: Path) -> str:
 def test_out_naming_a_folder_fails_before_the_evaluation(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "results").mkdir()
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "results"], capsys,
-                  "--out results is a folder", tmp_path)
+    fails_cleanly(
+        ["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "results"],
+        capsys,
+        "--out results is a folder",
+        tmp_path,
+    )
 
 
 def test_out_under_a_file_fails_before_the_evaluation(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "file.txt").write_text("x")
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "file.txt/r.json"], capsys,
-                  "file.txt is a file, not a folder", tmp_path)
+    fails_cleanly(
+        ["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "file.txt/r.json"],
+        capsys,
+        "file.txt is a file, not a folder",
+        tmp_path,
+    )
 
 
 def test_bad_histogram_fails_before_the_json_is_written(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "file.txt").write_text("x")
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "r.json",
-                   "--histogram", "file.txt/h.png"], capsys, "--histogram", tmp_path)
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "r.json",
-                   "--histogram", "h.txt"], capsys, ".png, .pdf or .svg", tmp_path)
+    fails_cleanly(
+        ["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "r.json", "--histogram", "file.txt/h.png"],
+        capsys,
+        "--histogram",
+        tmp_path,
+    )
+    fails_cleanly(
+        ["evaluate", "--methods", "nosafety", "--trials", "500", "--out", "r.json", "--histogram", "h.txt"],
+        capsys,
+        ".png, .pdf or .svg",
+        tmp_path,
+    )
 
 
 def test_policy_dir_for_a_method_not_requested_is_refused(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "5",
-                   "--policy-dir", "robust-ra=paper_results/checkpoints/robust-ra"], capsys,
-                  "--policy-dir names robust-ra, which --methods does not request", tmp_path)
+    fails_cleanly(
+        [
+            "evaluate",
+            "--methods",
+            "nosafety",
+            "--trials",
+            "5",
+            "--policy-dir",
+            "robust-ra=paper_results/checkpoints/robust-ra",
+        ],
+        capsys,
+        "--policy-dir names robust-ra, which --methods does not request",
+        tmp_path,
+    )
 
 
 @pytest.mark.parametrize("seed", ["-1", str(2**63), "1e3"])
 def test_out_of_range_seed_names_the_range(seed, tmp_path, capsys):
-    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "5", "--seed", seed], capsys,
-                  "--seed", tmp_path)
+    fails_cleanly(["evaluate", "--methods", "nosafety", "--trials", "5", "--seed", seed], capsys, "--seed", tmp_path)
 
 
 def test_a_broken_later_checkpoint_fails_before_earlier_methods_run(tmp_path, capsys, monkeypatch):
@@ -78,8 +105,12 @@ def test_a_broken_later_checkpoint_fails_before_earlier_methods_run(tmp_path, ca
     import comparisons.tables as tables
 
     monkeypatch.setattr(tables, "run_closed_loop", lambda *a, **k: calls.append(1))
-    fails_cleanly(["evaluate", "--methods", "nosafety,robust-ra", "--trials", "1000",
-                   "--policy-dir", f"robust-ra={bad}"], capsys, "policy.pt", tmp_path)
+    fails_cleanly(
+        ["evaluate", "--methods", "nosafety,robust-ra", "--trials", "1000", "--policy-dir", f"robust-ra={bad}"],
+        capsys,
+        "policy.pt",
+        tmp_path,
+    )
     assert not calls
 
 
@@ -95,15 +126,22 @@ def test_train_predictor_never_writes_into_the_shipped_checkpoints_unasked(tmp_p
     shutil.copytree(ROOT / "paper_results/checkpoints/predictors", shipped / "predictors")
     monkeypatch.setenv("SLIDE_CHECKPOINTS", str(shipped))
     monkeypatch.chdir(tmp_path)
-    fails_cleanly(["train-predictor", "--kind", "cbp", "--data", "missing.pt", "--out",
-                   str(shipped / "predictors" / "cbp.pt")], capsys, "--overwrite-shipped", tmp_path)
+    fails_cleanly(
+        ["train-predictor", "--kind", "cbp", "--data", "missing.pt", "--out", str(shipped / "predictors" / "cbp.pt")],
+        capsys,
+        "--overwrite-shipped",
+        tmp_path,
+    )
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["reproduce", "--out", "file.txt", "--trials", "2"], "file.txt is a file"),
-    (["bench", "--out", "."], "is a folder"),
-    (["data", "--trajectories", "2", "--out", "file.txt/d.pt"], "file.txt is a file"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["reproduce", "--out", "file.txt", "--trials", "2"], "file.txt is a file"),
+        (["bench", "--out", "."], "is a folder"),
+        (["data", "--trajectories", "2", "--out", "file.txt/d.pt"], "file.txt is a file"),
+    ],
+)
 def test_other_commands_check_their_outputs_first(argv, match, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "file.txt").write_text("x")

@@ -1,12 +1,19 @@
 """Split-conformal calibration of the control bound (slide.conformal), against known answers."""
+
 import math
 
 import pytest
 import torch
 from scipy.stats import norm
 
-from slide.conformal import (bisection_scores, calibrated_copy, conformal_quantile, conformal_rank, conformity_scores,
-                             torque_mixture)
+from slide.conformal import (
+    bisection_scores,
+    calibrated_copy,
+    conformal_quantile,
+    conformal_rank,
+    conformity_scores,
+    torque_mixture,
+)
 from slide.predictors import BehaviorPredictor, PredictorConfig
 
 
@@ -83,7 +90,7 @@ def test_closed_form_scores_match_bisection_on_the_deployed_bound(random_predict
     assert torch.allclose(closed, bis, atol=1e-3)
     # and the bound at each score contains all of that point's torques
     for i in range(0, 64, 8):
-        lo, hi = m.bound(feats[i:i + 1], low, high, z=float(closed[i]) + 1e-4)
+        lo, hi = m.bound(feats[i : i + 1], low, high, z=float(closed[i]) + 1e-4)
         assert (lo <= torques[i].amin(0) + 1e-5).all() and (hi >= torques[i].amax(0) - 1e-5).all()
 
 

@@ -1,12 +1,20 @@
 """Deployed learned policies read one explicit game tracker, advanced once per control step."""
+
 import numpy as np
 import pytest
 import torch
 
 from safefilters.interface import Filtered, chain
 from slide.belief_games import BeliefGame
-from slide.deploy import (GameTracker, LearnedValueFilter, PolicyController, RolloutShieldFilter, Tracking,
-                          policy_controller, shielded_policy_controller)
+from slide.deploy import (
+    GameTracker,
+    LearnedValueFilter,
+    PolicyController,
+    RolloutShieldFilter,
+    Tracking,
+    policy_controller,
+    shielded_policy_controller,
+)
 from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.solver import ReachAvoidSolver, SolverConfig
 
@@ -39,7 +47,7 @@ def test_the_tracked_history_is_the_game_tracked_once_per_step_by_hand(belief, s
     ctrl = Tracking(PolicyController(solver, tracker), tracker)
     x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
     by_hand = None
-    for k in range(4):
+    for _ in range(4):
         ctrl(x.numpy())
         by_hand = game.track(by_hand, x)
         torch.testing.assert_close(tracker.state, by_hand, rtol=0, atol=0)

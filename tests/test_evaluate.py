@@ -1,4 +1,5 @@
 """The closed-loop evaluator and the command line: pairing, determinism, clear errors."""
+
 import json
 from pathlib import Path
 
@@ -54,8 +55,9 @@ def test_cli_json_is_byte_identical_for_the_same_seed(tmp_path, capsys):
     r = json.loads(paths[0].read_text())
     assert set(r) == {"human", "trials", "seed", "methods", "scene_config"}
     assert r["scene_config"]["robot"]["joint_friction"] == [10.0, 10.0]  # the default (fast-robot) scene
-    assert {"collision_rate", "completion_rate", "timeout_rate", "completion_time_mean",
-            "completion_time_std"} <= set(r["methods"]["nosafety"])
+    assert {"collision_rate", "completion_rate", "timeout_rate", "completion_time_mean", "completion_time_std"} <= set(
+        r["methods"]["nosafety"]
+    )
 
 
 def test_cli_histogram(tmp_path, capsys):
@@ -64,10 +66,13 @@ def test_cli_histogram(tmp_path, capsys):
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["evaluate", "--methods", "nosafety,warp"], "unknown method 'warp'"),
-    (["evaluate", "--human", "lazy"], "unknown human 'lazy'"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["evaluate", "--methods", "nosafety,warp"], "unknown method 'warp'"),
+        (["evaluate", "--human", "lazy"], "unknown human 'lazy'"),
+    ],
+)
 def test_cli_bad_names_give_one_clear_line(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -98,8 +103,10 @@ def test_bench_report_formats_each_section_as_a_table(tmp_path):
     text = run_benchmarks(str(tmp_path / "b.md"), quick=True, sections=fake)
     assert (tmp_path / "b.md").read_text() == text
     body = text.split("\n\n", 2)[2]
-    assert body == ("## First\n\n| what | measured |\n|---|---|\n| a | 1 ms |\n\n"
-                    "## Second\n\n| what | measured |\n|---|---|\n| b | 2 µs |\n| c | 3 |\n")
+    assert body == (
+        "## First\n\n| what | measured |\n|---|---|\n| a | 1 ms |\n\n"
+        "## Second\n\n| what | measured |\n|---|---|\n| b | 2 µs |\n| c | 3 |\n"
+    )
     assert all(callable(fn) for _, fn in SECTIONS)
     rows = bench_simulator(True)  # one real section at quick size: rows of (what, measured)
     assert rows and all(isinstance(k, str) and isinstance(v, str) for k, v in rows)
@@ -114,8 +121,13 @@ def test_viscous_scene_policies_run_on_their_scene_and_are_refused_on_another(tm
     archive = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/viscous"
     dirs = ["--policy-dir", f"robust-ra={archive / 'robust-ra'}", "--policy-dir", f"slide={archive / 'slide'}"]
     out = tmp_path / "r.json"
-    assert main(["evaluate", "--scene", "viscous", "--methods", "robust-ra,slide", "--trials", "4",
-                 "--out", str(out)] + dirs) == 0
+    assert (
+        main(
+            ["evaluate", "--scene", "viscous", "--methods", "robust-ra,slide", "--trials", "4", "--out", str(out)]
+            + dirs
+        )
+        == 0
+    )
     assert json.loads(out.read_text())["scene_config"]["robot"]["joint_friction"] == [20.0, 20.0]
     capsys.readouterr()
     assert main(["evaluate", "--methods", "robust-ra", "--trials", "4"] + dirs[:2]) == 2

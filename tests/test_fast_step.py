@@ -1,6 +1,7 @@
 """The compiled game step (ArmGame / BeliefGame with jit: step, observation, margins and end
 effectors in one CasADi call) against the torch game on random batches: the same states,
 observations, margins and adversary bounds to rounding."""
+
 from __future__ import annotations
 
 import pytest
@@ -27,8 +28,13 @@ def actions(n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def queries(game, s: torch.Tensor) -> list[torch.Tensor]:
-    return [game.observe(s), game.target_margin(s), game.failure_margin(s), *game.adversary_box(s),
-            *game.end_effectors(s[:, :STATE_DIM])]
+    return [
+        game.observe(s),
+        game.target_margin(s),
+        game.failure_margin(s),
+        *game.adversary_box(s),
+        *game.end_effectors(s[:, :STATE_DIM]),
+    ]
 
 
 @pytest.mark.parametrize("name", list(SCENES))

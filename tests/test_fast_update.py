@@ -1,6 +1,7 @@
 """The fast gradient step (update.py, StackedTwinCritic, multi-tensor Adam) against the reference
 one (reference.py: the pre-issue-28 update, TwinCritic, default Adam): same seeds give the same
 losses, gradients and weights to float tolerance; checkpoints of either layout load into both."""
+
 from __future__ import annotations
 
 import glob
@@ -19,9 +20,22 @@ RTOL, ATOL = 1e-5, 1e-6
 
 
 def config(**kw) -> SolverConfig:
-    base = dict(hidden=32, depth=2, n_envs=16, buffer_size=2048, learning_starts=0, batch_size=64,
-                actor_every=1, pretrain_robot_steps=4, pretrain_adversary_steps=4, alternate_steps=8,
-                adversary_block=2, robot_block=2, gamma_anneal_steps=10, seed=3)
+    base = dict(
+        hidden=32,
+        depth=2,
+        n_envs=16,
+        buffer_size=2048,
+        learning_starts=0,
+        batch_size=64,
+        actor_every=1,
+        pretrain_robot_steps=4,
+        pretrain_adversary_steps=4,
+        alternate_steps=8,
+        adversary_block=2,
+        robot_block=2,
+        gamma_anneal_steps=10,
+        seed=3,
+    )
     base.update(kw)
     return SolverConfig(**base)
 
@@ -64,13 +78,22 @@ def assert_same_state(fast: ReachAvoidSolver, ref: ReachAvoidSolver) -> None:
 PHASES = ["robot", "robot", "adversary", "alt_adversary", "alt_robot", "alt_robot", "alt_adversary"]
 
 
-@pytest.mark.parametrize("options", [
-    {},
-    {"mean_action_share": 0.5, "mean_rows_n_step": 3, "deterministic_robot_target": True},
-    {"target_twin_weight": 0.3, "grad_clip": 0.5, "margin_shaping": 0.05, "terminal_margin": 0.05,
-     "actor_every": 2, "activation": "tanh"},
-    {"activation": "elu", "depth": 1},
-])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"mean_action_share": 0.5, "mean_rows_n_step": 3, "deterministic_robot_target": True},
+        {
+            "target_twin_weight": 0.3,
+            "grad_clip": 0.5,
+            "margin_shaping": 0.05,
+            "terminal_margin": 0.05,
+            "actor_every": 2,
+            "activation": "tanh",
+        },
+        {"activation": "elu", "depth": 1},
+    ],
+)
 def test_fast_update_gives_the_reference_losses_gradients_and_weights(options):
     fast, ref = pair(config(**options))
     assert isinstance(fast.critic, StackedTwinCritic) and isinstance(ref.critic, TwinCritic)

@@ -5,6 +5,7 @@ Never a crash other than a clear ValueError for non-finite input, never a non-fi
 action, and every clip or fallback reported as an intervention. FUZZ_EXAMPLES sets the example count
 per filter (CI: 50).
 """
+
 import os
 
 import numpy as np
@@ -13,8 +14,15 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safefilters.interface import (STATUS_CLIPPED, STATUS_FAILED, STATUS_FALLBACK, STATUS_PASSTHROUGH, STATUS_RELAXED,
-                                   STATUS_SOLVED, ActuatorBoxFilter)
+from safefilters.interface import (
+    STATUS_CLIPPED,
+    STATUS_FAILED,
+    STATUS_FALLBACK,
+    STATUS_PASSTHROUGH,
+    STATUS_RELAXED,
+    STATUS_SOLVED,
+    ActuatorBoxFilter,
+)
 from safefilters.rollout_shield import RolloutShield, RolloutShieldConfig
 from safefilters.ssa import SSAConfig, SSAFilter
 from safefilters.value_filter import ValueFilterConfig, ValueThresholdFilter
@@ -43,8 +51,11 @@ def _near_pool(n=400, seed=0):
 
 POOL = _near_pool()
 # magnitudes from tiny to 1e200, both signs, and exact zeros
-big = st.one_of(st.just(0.0), st.floats(-30, 30), st.builds(lambda e, s: s * 10.0 ** e, st.floats(-3, 200),
-                                                             st.sampled_from([-1.0, 1.0])))
+big = st.one_of(
+    st.just(0.0),
+    st.floats(-30, 30),
+    st.builds(lambda e, s: s * 10.0**e, st.floats(-3, 200), st.sampled_from([-1.0, 1.0])),
+)
 
 
 @st.composite
@@ -175,10 +186,13 @@ def test_fuzz_actuator_box(inp):
     assert np.all(rep.solver_status[rep.intervened] == STATUS_CLIPPED)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: ValueThresholdFilter(wild_value, wild_fallback, BOX_LOW, BOX_HIGH),
-    lambda: RolloutShield(wild_imagine, BOX_LOW, BOX_HIGH),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: ValueThresholdFilter(wild_value, wild_fallback, BOX_LOW, BOX_HIGH),
+        lambda: RolloutShield(wild_imagine, BOX_LOW, BOX_HIGH),
+    ],
+)
 def test_toy_filters_non_finite_input_is_a_clear_value_error(make):
     f = make()
     with pytest.raises(ValueError, match="state contains NaN or inf"):

@@ -1,4 +1,6 @@
-"""Segment distance against an independent dense-sampling + ternary-search reference, and gradients by finite differences."""
+"""Segment distance against an independent dense-sampling + ternary-search reference, and gradients by finite
+differences."""
+
 import numpy as np
 import torch
 
@@ -13,7 +15,10 @@ def point_segment(p, a, b):
 
 def reference_distance(p0, p1, q0, q1):
     """Dense sampling of s, then ternary search (f(s) = dist(P(s), Q) is convex in s)."""
-    f = lambda s: point_segment(p0 + s * (p1 - p0), q0, q1)
+
+    def f(s):
+        return point_segment(p0 + s * (p1 - p0), q0, q1)
+
     grid = np.linspace(0, 1, 2001)
     k = int(np.argmin([f(s) for s in grid]))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, 2000)]
@@ -80,6 +85,7 @@ def test_capsule_distance_subtracts_radii():
 
 def reference_distance_golden(p0, p1, q0, q1):
     """Brute force: f(s) = dist(P(s), Q) is convex; a dense grid, then golden-section search, float64."""
+
     def f(s):
         pts = p0 + np.multiply.outer(np.atleast_1d(s), p1 - p0)
         ab = q1 - q0
@@ -164,7 +170,9 @@ def hard_segment_cases(rng, dim):
         base[1] = y
         base2 = np.zeros(dim)
         base2[1] = y2
-        cases.append((base + x0 * e0, base + (x0 + l1) * e0, base2 + (x0 + x1 * l1) * e0, base2 + (x0 + x1 * l1 + l2) * e0))
+        cases.append(
+            (base + x0 * e0, base + (x0 + l1) * e0, base2 + (x0 + x1 * l1) * e0, base2 + (x0 + x1 * l1 + l2) * e0)
+        )
     p = rng.uniform(-1, 1, dim)
     cases.append((p, p, p + 1e-4, p + 1e-4))  # two points
     cases.append((p, p, p - 1e-5, p + 1e-5))  # a point on a segment

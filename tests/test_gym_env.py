@@ -1,4 +1,5 @@
 """The Gymnasium environment passes gymnasium's own checker and follows the batched scene exactly."""
+
 import numpy as np
 import torch
 from gymnasium.utils.env_checker import check_env

@@ -1,4 +1,5 @@
 """The humans' rules, pinned one by one."""
+
 import numpy as np
 import pytest
 import torch
@@ -112,7 +113,10 @@ def test_capable_human_reaches_with_its_effort_while_its_arm_and_adversary_keep_
     u = h.act(x)
     # reference: the PD law plus the same noise, clipped to ±10 by hand
     pd = torch_computed_torque(c.human, c.human_model.gains, x[:, 4:], scene.objects[goals])
-    noise = torch.randn(pd.shape, generator=torch.Generator().manual_seed(5), dtype=pd.dtype) * c.human_model.torque_noise_std
+    noise = (
+        torch.randn(pd.shape, generator=torch.Generator().manual_seed(5), dtype=pd.dtype)
+        * c.human_model.torque_noise_std
+    )
     torch.testing.assert_close(u, (pd + noise).clamp(-10.0, 10.0))
     assert u.abs().max() <= 10.0 and (pd + noise).abs().max() > 10.0  # the limit acted
     # the arm itself still takes 18 N·m, and Robust-RA's adversary gets the whole box

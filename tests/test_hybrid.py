@@ -1,4 +1,5 @@
 """The hybrid switch (safefilters.hybrid) and SLIDE's fallback to Robust-RA (slide.hybrid_deploy)."""
+
 import numpy as np
 import pytest
 import torch
@@ -11,11 +12,22 @@ def test_hysteresis_on_a_scripted_sequence():
     A None step is unobserved: it changes nothing; NaN counts as a violation."""
     m = HypothesisMonitor(SwitchConfig(tolerance=0.5, window=3, enter_after=2, exit_after=3))
     script = [  # (excess, observed, robust after the step)
-        (0.0, True, False), (1.0, True, False), (0.2, True, False), (0.0, True, False),  # ring: 1 of 3 fade out
-        (0.9, True, False), (0.0, None, False), (0.7, True, True),  # 2 in window (unobserved skipped): enter
-        (0.0, True, True), (0.0, True, True), (2.0, True, True),  # a violation resets the clean count
-        (0.0, True, True), (0.0, None, True), (0.0, True, True), (0.0, True, False),  # 3 clean observed: back
-        (0.6, True, False), (float("nan"), True, True),  # a fresh window; NaN is the second violation
+        (0.0, True, False),
+        (1.0, True, False),
+        (0.2, True, False),
+        (0.0, True, False),  # ring: 1 of 3 fade out
+        (0.9, True, False),
+        (0.0, None, False),
+        (0.7, True, True),  # 2 in window (unobserved skipped): enter
+        (0.0, True, True),
+        (0.0, True, True),
+        (2.0, True, True),  # a violation resets the clean count
+        (0.0, True, True),
+        (0.0, None, True),
+        (0.0, True, True),
+        (0.0, True, False),  # 3 clean observed: back
+        (0.6, True, False),
+        (float("nan"), True, True),  # a fresh window; NaN is the second violation
     ]
     seen = []
     for excess, observed, _ in script:
@@ -32,9 +44,17 @@ def test_reasons_name_entering_and_returning():
     assert robust.tolist() == [False, False] and reason[0].startswith("returned")
 
 
-@pytest.mark.parametrize("kwargs, field", [({"window": 0}, "window"), ({"enter_after": 4, "window": 3}, "enter_after"),
-                                           ({"exit_after": 1.5}, "exit_after"), ({"tolerance": float("nan")}, "tolerance"),
-                                           ({"tolerance": -1.0}, "tolerance"), ({"window": True}, "window")])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"window": 0}, "window"),
+        ({"enter_after": 4, "window": 3}, "enter_after"),
+        ({"exit_after": 1.5}, "exit_after"),
+        ({"tolerance": float("nan")}, "tolerance"),
+        ({"tolerance": -1.0}, "tolerance"),
+        ({"window": True}, "window"),
+    ],
+)
 def test_config_refuses_bad_values(kwargs, field):
     with pytest.raises(ValueError, match=f"SwitchConfig.{field}"):
         SwitchConfig(**kwargs)
@@ -44,8 +64,14 @@ def test_switch_never_returns_nonfinite_or_out_of_box_actions_and_says_why():
     excess = {"v": np.zeros(4)}
     primary = lambda s: np.array([[1.0, 1.0], [np.nan, 0.0], [np.nan, 0.0], [50.0, -50.0]])  # noqa: E731
     robust = lambda s: np.array([[-1.0, -1.0], [-2.0, -2.0], [np.inf, 0.0], [0.0, 0.0]])  # noqa: E731
-    sw = HybridSwitch(primary, robust, lambda s: (excess["v"], np.ones(4, bool)), [-5.0, -5.0], [5.0, 5.0],
-                      SwitchConfig(tolerance=0.0, window=1, enter_after=1, exit_after=2))
+    sw = HybridSwitch(
+        primary,
+        robust,
+        lambda s: (excess["v"], np.ones(4, bool)),
+        [-5.0, -5.0],
+        [5.0, 5.0],
+        SwitchConfig(tolerance=0.0, window=1, enter_after=1, exit_after=2),
+    )
     a = sw(np.zeros((4, 8)))
     assert np.isfinite(a).all() and (np.abs(a) <= 5.0).all()
     np.testing.assert_allclose(a, [[1, 1], [-2, -2], [0, 0], [5, -5]])
@@ -81,8 +107,13 @@ def test_slide_hybrid_method_runs_in_the_closed_loop(scene):
         pytest.skip(missing_artifact("slide-hybrid"))
     ctl = build("slide-hybrid", scene)
     reports = []
-    out = run_closed_loop(scene, ctl, "adversarial", Trials.sample(scene, 6, 3),
-                          on_step=lambda k, x, ur, uh, a: reports.append(ctl.last_report))
+    out = run_closed_loop(
+        scene,
+        ctl,
+        "adversarial",
+        Trials.sample(scene, 6, 3),
+        on_step=lambda k, x, ur, uh, a: reports.append(ctl.last_report),
+    )
     assert out.collision.shape == (6,)
     assert all(set(r.extras["acting"]) <= {"primary", "robust"} for r in reports)
     assert not reports[0].extras["observed"].any()  # nothing to compare on the first step

@@ -1,12 +1,22 @@
 """The filter interface: the README example runs, wrapping and chaining behave, reports are explicit."""
+
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from safefilters.interface import (STATUS_PASSTHROUGH, ActuatorBoxFilter, Controller, FilterReport, Filtered,
-                                   SafetyFilter, chain, check_batch, clip_to_box)
+from safefilters.interface import (
+    STATUS_PASSTHROUGH,
+    ActuatorBoxFilter,
+    Controller,
+    Filtered,
+    FilterReport,
+    SafetyFilter,
+    chain,
+    check_batch,
+    clip_to_box,
+)
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -30,8 +40,9 @@ class Shift:
 
     def filter(self, state, nominal):
         out = nominal + self.delta
-        return out, FilterReport(np.ones(len(out), bool), np.zeros(len(out)), np.full(len(out), "solved", object),
-                                 np.zeros(len(out), bool))
+        return out, FilterReport(
+            np.ones(len(out), bool), np.zeros(len(out)), np.full(len(out), "solved", object), np.zeros(len(out), bool)
+        )
 
 
 def test_chain_feeds_each_output_to_the_next_and_merges_reports():

@@ -1,6 +1,7 @@
 """A quick training SIGKILLed at random points and resumed each time ends as an uninterrupted run:
 the same exported weights, the same log (each step once), the same recorded command, and no
 temporary file left behind."""
+
 import json
 import os
 import random
@@ -17,15 +18,30 @@ TIMING = ("wall_time_s", "time_split_s")
 KILLS = int(os.environ.get("KILL_RESUME_KILLS", "3"))  # CI: 3; the issue's 20 once by hand (research log)
 # the quick preset lengthened to 300 gradient steps (a few seconds), checkpointed and logged every 20,
 # so that kills land inside training rather than after it
-LONGER = ["--quick", "--set", "pretrain_robot_steps=100", "--set", "pretrain_adversary_steps=50",
-          "--set", "alternate_steps=150", "--set", "checkpoint_every=20"]
+LONGER = [
+    "--quick",
+    "--set",
+    "pretrain_robot_steps=100",
+    "--set",
+    "pretrain_adversary_steps=50",
+    "--set",
+    "alternate_steps=150",
+    "--set",
+    "checkpoint_every=20",
+]
 LOGGED = list(range(20, 301, 20))
 
 
 def _launch(argv: list[str]) -> subprocess.Popen:
     env = dict(os.environ, OMP_NUM_THREADS="1", SLIDE_NO_COMPILE="1")
-    return subprocess.Popen([sys.executable, "-m", "comparisons.cli", *argv], cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "comparisons.cli", *argv],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
@@ -33,16 +49,31 @@ def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
     ckpt = run / "checkpoint.pt"
     step = torch.load(ckpt, weights_only=True)["counters"]["grad_steps"] if ckpt.is_file() else None
     log = run / "metrics.jsonl"
-    steps = [json.loads(line)["grad_steps"] for line in log.read_text().splitlines() if line.endswith("}")] \
-        if log.is_file() else []
-    return step, steps, sorted(p.name for d in (run, run.parent / "out") if d.is_dir() for p in d.iterdir()
-                               if ".tmp" in p.name)
+    steps = (
+        [json.loads(line)["grad_steps"] for line in log.read_text().splitlines() if line.endswith("}")]
+        if log.is_file()
+        else []
+    )
+    return (
+        step,
+        steps,
+        sorted(p.name for d in (run, run.parent / "out") if d.is_dir() for p in d.iterdir() if ".tmp" in p.name),
+    )
 
 
 def uninterrupted(root: Path) -> tuple[Path, float]:
     """The lengthened quick Robust-RA run trained without a kill (root/run, root/out), and its
     training's wall time (s)."""
-    argv = ["train-policy", "--method", "robust-ra", *LONGER, "--run-dir", str(root / "run"), "--out", str(root / "out")]
+    argv = [
+        "train-policy",
+        "--method",
+        "robust-ra",
+        *LONGER,
+        "--run-dir",
+        str(root / "run"),
+        "--out",
+        str(root / "out"),
+    ]
     _, err = (proc := _launch(argv)).communicate(timeout=300)
     assert proc.returncode == 0, err
     return root, json.loads((root / "out" / "meta.json").read_text())["wall_time_s"]
@@ -60,8 +91,11 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
     start = ["train-policy", "--method", "robust-ra", *LONGER, "--run-dir", str(run), "--out", str(out)]
     rng, delays, startup = random.Random(seed), [], None
     for _ in range(kills):
-        argv = start if not (run / "checkpoint.pt").is_file() else ["train-policy", "--method", "robust-ra",
-                                                                   "--run-dir", str(run), "--resume"]
+        argv = (
+            start
+            if not (run / "checkpoint.pt").is_file()
+            else ["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume"]
+        )
         t0 = time.perf_counter()
         proc = _launch(argv)
         if startup is None:  # calibrate: the first process's imports and set-up end when run.json appears
@@ -69,8 +103,9 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
                 time.sleep(0.01)
             startup = time.perf_counter() - t0
         done = _state(run)[0] or 0
-        delay = startup + (rng.uniform(0.2, 0.8) * window if not delays else
-                           rng.uniform(0.0, window * (1 - done / LOGGED[-1]) + 0.5))
+        delay = startup + (
+            rng.uniform(0.2, 0.8) * window if not delays else rng.uniform(0.0, window * (1 - done / LOGGED[-1]) + 0.5)
+        )
         time.sleep(max(0.0, delay - (time.perf_counter() - t0)))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
@@ -91,8 +126,10 @@ def assert_same_as_uninterrupted(run: Path, out: Path, ref: Path) -> None:
     assert all(torch.equal(got[n][k], v) for n in want for k, v in want[n].items())
 
     def log(folder):
-        return [{k: v for k, v in json.loads(line).items() if k not in TIMING}
-                for line in (folder / "metrics.jsonl").read_text().splitlines()]
+        return [
+            {k: v for k, v in json.loads(line).items() if k not in TIMING}
+            for line in (folder / "metrics.jsonl").read_text().splitlines()
+        ]
 
     assert log(run) == log(ref / "run") and [r["grad_steps"] for r in log(run)] == LOGGED
     assert log(out) == log(run)
@@ -107,8 +144,11 @@ def test_a_run_killed_several_times_ends_as_the_uninterrupted_one(tmp_path):
     ref, train_s = uninterrupted(tmp_path / "reference")
     run, out, delays = train_with_kills(tmp_path / "killed", kills=KILLS, seed=0, window=train_s)
     assert len(delays) == KILLS
-    print(f"training {train_s:.1f} s; kills (delay s, (checkpoint step, logged steps, temporary files)):",
-          *delays, sep="\n  ")
+    print(
+        f"training {train_s:.1f} s; kills (delay s, (checkpoint step, logged steps, temporary files)):",
+        *delays,
+        sep="\n  ",
+    )
     mid_training = [d for d, (step, _, _) in delays if step is None or step < LOGGED[-1]]
     assert mid_training, "no kill landed inside training: the run is too short for the kill window"
     assert_same_as_uninterrupted(run, out, ref)

@@ -2,6 +2,7 @@
 1e200 rad/s, configurations near collision. Never a crash but a clear ValueError for non-finite
 input; never a non-finite or out-of-box torque; a filter's clip or fallback is reported as an
 intervention. FUZZ_EXAMPLES sets the examples per method (CI: a few)."""
+
 import os
 
 import numpy as np

@@ -1,5 +1,6 @@
 """The computed-torque law: CasADi and torch agree, it realises the commanded end-effector acceleration,
 and NoSafety reaches an object when alone."""
+
 import numpy as np
 import torch
 

@@ -1,4 +1,5 @@
 """Reach-avoid policies on the scene: training, export, loading, deployment, belief games, errors."""
+
 import hashlib
 import json
 import shutil
@@ -8,12 +9,17 @@ import pytest
 import torch
 
 from slide.belief_games import BeliefGame
-from slide.deploy import (GameTracker, LearnedValueFilter, RolloutShieldFilter, policy_controller,
-                          shielded_policy_controller)
+from slide.deploy import (
+    GameTracker,
+    LearnedValueFilter,
+    RolloutShieldFilter,
+    policy_controller,
+    shielded_policy_controller,
+)
 from slide.nominal import nominal_plan
+from slide.policy_io import load_policy
 from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.game import validate_game
-from slide.policy_io import load_policy
 from slide.train_policy import train_policy
 
 
@@ -39,7 +45,10 @@ def test_export_holds_the_deployed_networks_its_checksum_and_the_command(quick_p
     for net in ("critic", "robot", "adversary"):
         assert all(torch.equal(exported["nets"][net][k], v) for k, v in ckpt["nets"][net].items())
     # the command is regenerated from the config: the preset and nothing that differs from it
-    assert meta["command"] == f"slide train-policy --method robust-ra --preset quick --run-dir {run} --out {out} --threads 1"
+    assert (
+        meta["command"]
+        == f"slide train-policy --method robust-ra --preset quick --run-dir {run} --out {out} --threads 1"
+    )
     assert json.loads((run / "run.json").read_text())["command"] == meta["command"]
 
 
@@ -76,9 +85,11 @@ def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, sc
     assert results["policy_dirs"] == dirs
     # the same trials with that checkpoint loaded by hand give the same outcomes
     from comparisons.evaluate import Trials, run_closed_loop
+
     solver, game = load_policy("robust-ra", out)
-    by_hand = run_closed_loop(scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 0),
-                              progress=False)
+    by_hand = run_closed_loop(
+        scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 0), progress=False
+    )
     np.testing.assert_array_equal(outcomes["robust-ra"].end_step, by_hand.end_step)
 
 
@@ -87,15 +98,17 @@ def test_shielded_methods_evaluate_like_any_other(quick_policy, scene):
     from comparisons.tables import evaluate_methods
 
     dirs = parse_policy_dirs([f"robust-ra-shield={quick_policy[0] / 'out'}"])
-    results, outcomes = evaluate_methods("robust-ra-shield", "influenceable", 4, 0, scene, progress=False,
-                                         policy_dirs=dirs)
+    results, outcomes = evaluate_methods(
+        "robust-ra-shield", "influenceable", 4, 0, scene, progress=False, policy_dirs=dirs
+    )
     o = outcomes["robust-ra-shield"]
     assert o.interventions is not None and (o.collision | o.completion | (o.end_step == scene.config.steps)).all()
     assert DISPLAY["slide-shield"] == "SLIDE + shield"
 
 
-@pytest.mark.parametrize("spec, match", [("robust-ra", "METHOD=DIR"), ("ssa=x", "has no checkpoint"),
-                                         ("warp=x", "has no checkpoint")])
+@pytest.mark.parametrize(
+    "spec, match", [("robust-ra", "METHOD=DIR"), ("ssa=x", "has no checkpoint"), ("warp=x", "has no checkpoint")]
+)
 def test_bad_policy_dir_specs_are_named(spec, match):
     from comparisons.methods import parse_policy_dirs
 
@@ -119,8 +132,9 @@ def test_an_altered_export_is_refused_naming_the_file_and_the_command(quick_poli
     out = tmp_path / "robust-ra"
     shutil.copytree(root / "out", out)
     data = (out / "policy.pt").read_bytes()
-    (out / "policy.pt").write_bytes({"flip": data[:-9] + bytes([data[-9] ^ 1]) + data[-8:], "empty": b"",
-                                     "cut": data[: len(data) // 2]}[damage])
+    (out / "policy.pt").write_bytes(
+        {"flip": data[:-9] + bytes([data[-9] ^ 1]) + data[-8:], "empty": b"", "cut": data[: len(data) // 2]}[damage]
+    )
     with pytest.raises(FileNotFoundError) as e:
         load_policy("robust-ra", out)
     msg = str(e.value)
@@ -164,7 +178,9 @@ def test_value_filter_switches_where_the_critic_says(quick_policy, scene):
     q = solver.value(obs, torch.as_tensor(nominal, dtype=torch.float32), u_adv).numpy()
     np.testing.assert_array_equal(rep.fallback_used, q > 0)
     np.testing.assert_allclose(action[~rep.fallback_used], nominal[~rep.fallback_used])
-    np.testing.assert_allclose(action[rep.fallback_used], solver.robot_policy(obs).numpy()[rep.fallback_used], atol=1e-6)
+    np.testing.assert_allclose(
+        action[rep.fallback_used], solver.robot_policy(obs).numpy()[rep.fallback_used], atol=1e-6
+    )
 
 
 def test_rollout_shield_one_step_margin_is_the_scene_step_against_the_adversary(quick_policy, scene):
@@ -224,9 +240,9 @@ def test_belief_game_contract(kind, scene):
     # the history advances by one step with the new end effectors
     s2 = game.step(s, torch.zeros(6, 2), torch.zeros(6, 2))
     r_now, h_now = scene.end_effectors(s2[:, :8])
-    torch.testing.assert_close(s2[:, 8 + 18:8 + 20], r_now)
+    torch.testing.assert_close(s2[:, 8 + 18 : 8 + 20], r_now)
     torch.testing.assert_close(s2[:, -2:], h_now)
-    torch.testing.assert_close(s2[:, 8:8 + 18], s[:, 10:8 + 20])
+    torch.testing.assert_close(s2[:, 8 : 8 + 18], s[:, 10 : 8 + 20])
 
 
 def test_cbp_features_carry_the_nominal_plan_to_the_closest_object(scene):

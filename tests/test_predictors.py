@@ -1,4 +1,5 @@
 """Interaction data, the marginal and conditional predictors, the inferred control bound (issue 4)."""
+
 import json
 from pathlib import Path
 
@@ -7,9 +8,15 @@ import torch
 
 from slide.bounds import control_bound, control_bound_from_torques
 from slide.data import DataConfig, generate_interactions, interactive_mask, load_dataset, save_dataset
-from slide.predictors import (BehaviorPredictor, PredictorConfig, belief_features, dataset_examples,
-                              gmm_nll, make_features)
 from slide.predictor_io import load_predictor, save_predictor
+from slide.predictors import (
+    BehaviorPredictor,
+    PredictorConfig,
+    belief_features,
+    dataset_examples,
+    gmm_nll,
+    make_features,
+)
 from slide.train_predictor import TrainConfig, train_predictor
 
 SHIPPED_CBP = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/predictors/cbp.pt"
@@ -148,8 +155,12 @@ def test_cbp_output_depends_on_plan(scene):
     from slide.nominal import nominal_plan
 
     r, h = scene.end_effectors(x)
-    hist = dict(robot_hist=r[:, None].expand(4, 10, 2), human_hist=h[:, None].expand(4, 10, 2),
-                objects=scene.objects, classes=scene.object_classes)
+    hist = dict(
+        robot_hist=r[:, None].expand(4, 10, 2),
+        human_hist=h[:, None].expand(4, 10, 2),
+        objects=scene.objects,
+        classes=scene.object_classes,
+    )
     with torch.no_grad():
         p0 = model.predict(make_features(**hist, plan=nominal_plan(scene, x, 20, torch.zeros(4, dtype=torch.long))))
         p3 = model.predict(make_features(**hist, plan=nominal_plan(scene, x, 20, torch.full((4,), 3))))
@@ -177,8 +188,15 @@ def test_loader_errors_name_file_and_command(tmp_path, scene, tiny_data):
         load_predictor(missing, scene)
     model = BehaviorPredictor(PredictorConfig(kind="marginal"))
     good = tmp_path / "m.pt"
-    save_predictor(model, good, scene_config=scene.config.to_dict(), data_config=tiny_data["data_config"],
-                   train_config=TrainConfig(), metrics={}, command="test")
+    save_predictor(
+        model,
+        good,
+        scene_config=scene.config.to_dict(),
+        data_config=tiny_data["data_config"],
+        train_config=TrainConfig(),
+        metrics={},
+        command="test",
+    )
     assert load_predictor(good, scene, "marginal").config.kind == "marginal"
     trunc = tmp_path / "trunc.pt"
     trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
@@ -186,8 +204,15 @@ def test_loader_errors_name_file_and_command(tmp_path, scene, tiny_data):
         load_predictor(trunc, scene)
     other = scene.config.to_dict() | {"dt": 0.05}
     bad = tmp_path / "other.pt"
-    save_predictor(model, bad, scene_config=other, data_config=tiny_data["data_config"],
-                   train_config=TrainConfig(), metrics={}, command="test")
+    save_predictor(
+        model,
+        bad,
+        scene_config=other,
+        data_config=tiny_data["data_config"],
+        train_config=TrainConfig(),
+        metrics={},
+        command="test",
+    )
     with pytest.raises(ValueError, match=r"other\.pt.*different scene.*dt.*slide train-predictor --kind marginal"):
         load_predictor(bad, scene)
     with pytest.raises(ValueError, match=r"holds a marginal predictor.*--kind cbp"):
@@ -202,8 +227,9 @@ def test_loader_errors_name_file_and_command(tmp_path, scene, tiny_data):
 
 def test_tiny_training_reduces_loss(tiny_data):
     torch.manual_seed(0)
-    model, metrics = train_predictor(tiny_data, "cbp", TrainConfig(epochs=3, batch_size=128, patience=5),
-                                     progress=False, log=None)
+    model, metrics = train_predictor(
+        tiny_data, "cbp", TrainConfig(epochs=3, batch_size=128, patience=5), progress=False, log=None
+    )
     h = metrics["history"]
     assert len(h) == 3 and h[-1]["train_loss"] < h[0]["train_loss"]
     assert metrics["val_trajectories"] == 1 and metrics["train_points"] == 5 * 140
@@ -212,8 +238,9 @@ def test_tiny_training_reduces_loss(tiny_data):
 
 def test_optional_wall_time_cap_stops_after_the_epoch_that_passes_it(tiny_data):
     assert TrainConfig().max_minutes is None
-    _, metrics = train_predictor(tiny_data, "marginal", TrainConfig(epochs=3, batch_size=128, max_minutes=0.0),
-                                 progress=False, log=None)
+    _, metrics = train_predictor(
+        tiny_data, "marginal", TrainConfig(epochs=3, batch_size=128, max_minutes=0.0), progress=False, log=None
+    )
     assert len(metrics["history"]) == 1 and metrics["stop_reason"] == "wall-time cap (0.0 min)"
 
 
@@ -224,12 +251,42 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
     assert main(["data", "--trajectories", "5", "--seed", "2", "--out", "runs/train.pt"]) == 0
     assert main(["data", "--trajectories", "3", "--seed", "9", "--out", "runs/test.pt"]) == 0
     for kind in ("marginal", "cbp"):
-        assert main(["train-predictor", "--kind", kind, "--data", "runs/train.pt", "--out", f"ck/{kind}.pt",
-                     "--epochs", "1", "--batch-size", "256"]) == 0
+        assert (
+            main(
+                [
+                    "train-predictor",
+                    "--kind",
+                    kind,
+                    "--data",
+                    "runs/train.pt",
+                    "--out",
+                    f"ck/{kind}.pt",
+                    "--epochs",
+                    "1",
+                    "--batch-size",
+                    "256",
+                ]
+            )
+            == 0
+        )
         meta = json.loads(Path(f"ck/{kind}.meta.json").read_text())
         assert meta["kind"] == kind and "wall_time_s" in meta and meta["command"].startswith("slide train-predictor")
-    assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/marginal.pt", "--cbp", "ck/cbp.pt",
-                 "--out", "res"]) == 0
+    assert (
+        main(
+            [
+                "eval-predictors",
+                "--data",
+                "runs/test.pt",
+                "--marginal",
+                "ck/marginal.pt",
+                "--cbp",
+                "ck/cbp.pt",
+                "--out",
+                "res",
+            ]
+        )
+        == 0
+    )
     t2 = json.loads(Path("res/table2_prediction_error.json").read_text())
     assert set(t2) == {"marginal", "cbp"}
     for kind in t2:
@@ -241,8 +298,22 @@ def test_cli_end_to_end(tmp_path, monkeypatch):
     assert t3.count("paper") >= 2 and "the full range is 20" in t3 and "clipped to [-10, 10]" in t3
     assert Path("res/fig4_cbp_predictions.png").stat().st_size > 1000
     # a missing checkpoint is one clear line, exit status 2
-    assert main(["eval-predictors", "--data", "runs/test.pt", "--marginal", "ck/none.pt", "--cbp", "ck/cbp.pt",
-                 "--out", "res"]) == 2
+    assert (
+        main(
+            [
+                "eval-predictors",
+                "--data",
+                "runs/test.pt",
+                "--marginal",
+                "ck/none.pt",
+                "--cbp",
+                "ck/cbp.pt",
+                "--out",
+                "res",
+            ]
+        )
+        == 2
+    )
 
 
 def test_an_option_added_after_an_artefact_was_saved_counts_as_its_value_from_before():
@@ -255,8 +326,9 @@ def test_an_option_added_after_an_artefact_was_saved_counts_as_its_value_from_be
     assert config_differences(old, current, added=ADDED_OPTIONS) == []
     # without it the missing key is a difference, and so is a value other than the one from before
     assert config_differences(old, current) == ["robot.joint_friction: saved <missing> != current [0.0, 0.0]"]
-    assert "robot.joint_friction: saved [0.0, 0.0] != current [20.0, 20.0]" in \
-        config_differences(old, viscous_drive_scene().to_dict(), added=ADDED_OPTIONS)
+    assert "robot.joint_friction: saved [0.0, 0.0] != current [20.0, 20.0]" in config_differences(
+        old, viscous_drive_scene().to_dict(), added=ADDED_OPTIONS
+    )
     del old["human_model"]["effort_limit"]  # the human used its whole box before effort_limit existed
     assert config_differences(old, current, added=ADDED_OPTIONS) == []
 

@@ -1,4 +1,5 @@
 """The exact 2-D QP solver and its lexicographic relaxation against cvxpy (CLARABEL, tight tolerances)."""
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -37,8 +38,9 @@ def cvxpy_lexicographic(w, g, h, on, nominal):
     cp.Problem(cp.Minimize(v), [u >= LOW, u <= HIGH, g[rows] @ u - h[rows] <= v]).solve(**TIGHT)
     vstar = float(v.value)
     u2 = cp.Variable(2)
-    prob = cp.Problem(cp.Minimize(cp.quad_form(u2 - nominal, w)),
-                      [u2 >= LOW, u2 <= HIGH, g[rows] @ u2 <= h[rows] + vstar + 1e-10])
+    prob = cp.Problem(
+        cp.Minimize(cp.quad_form(u2 - nominal, w)), [u2 >= LOW, u2 <= HIGH, g[rows] @ u2 <= h[rows] + vstar + 1e-10]
+    )
     prob.solve(**TIGHT)
     return vstar, u2.value
 
@@ -66,7 +68,7 @@ def test_thin_strips_against_the_box_match_cvxpy():
     g[:, 0] = np.stack([tilt, -np.ones(n)], -1) / np.sqrt(1 + tilt[:, None] ** 2)  # -u2 + tilt u1 <= h
     width = 10.0 ** rng.uniform(-6, -3, n)
     h = np.zeros((n, 4))
-    h[:, 0] = (-HIGH[1] + width) / np.sqrt(1 + tilt ** 2)  # u2 >= 20 - width (at u1 = 0)
+    h[:, 0] = (-HIGH[1] + width) / np.sqrt(1 + tilt**2)  # u2 >= 20 - width (at u1 = 0)
     on = np.zeros((n, 4), bool)
     on[:, 0] = True
     nominal = rng.uniform(-30, 30, (n, 2))

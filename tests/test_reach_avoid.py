@@ -1,4 +1,5 @@
 """Reach-avoid solver: backup, terminal handling, projection, checkpoints, and the known-answer game."""
+
 from __future__ import annotations
 
 import json
@@ -12,17 +13,38 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from slide.reach_avoid import (CheckpointError, ReachAvoidSolver, SolverConfig, gamma_at,
-                               reach_avoid_target, validate_game)
+from slide.reach_avoid import (
+    CheckpointError,
+    ReachAvoidSolver,
+    SolverConfig,
+    gamma_at,
+    reach_avoid_target,
+    validate_game,
+)
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
 
 def tiny_config(**kw) -> SolverConfig:
-    base = dict(hidden=16, depth=1, n_envs=8, buffer_size=4096, learning_starts=64, batch_size=32,
-                pretrain_robot_steps=20, pretrain_adversary_steps=20, alternate_steps=60,
-                adversary_block=10, robot_block=10, leaderboard_size=2, eval_envs=8, eval_steps=10,
-                gamma_anneal_steps=50, log_every=25, updates_per_iter=2)
+    base = dict(
+        hidden=16,
+        depth=1,
+        n_envs=8,
+        buffer_size=4096,
+        learning_starts=64,
+        batch_size=32,
+        pretrain_robot_steps=20,
+        pretrain_adversary_steps=20,
+        alternate_steps=60,
+        adversary_block=10,
+        robot_block=10,
+        leaderboard_size=2,
+        eval_envs=8,
+        eval_steps=10,
+        gamma_anneal_steps=50,
+        log_every=25,
+        updates_per_iter=2,
+    )
     base.update(kw)
     return SolverConfig(**base)
 
@@ -119,8 +141,9 @@ def test_failure_penalty_is_capped_one_step_before_a_collision_unless_propagated
     # below W, a state waiting clear 0.4 m from any object (its fixed point is its l, 0.4): the
     # shallow collision stays the cheaper loss. Propagated, B is worth about C's value.
     gamma, pen, margin = 0.99, 1.5, 0.05
-    y_c = reach_avoid_target(torch.tensor([0.08]), torch.tensor([0.002]), torch.tensor([0.0]),
-                             torch.tensor([True]), gamma, margin, pen)
+    y_c = reach_avoid_target(
+        torch.tensor([0.08]), torch.tensor([0.002]), torch.tensor([0.0]), torch.tensor([True]), gamma, margin, pen
+    )
     torch.testing.assert_close(y_c, torch.tensor([0.08 + margin + pen]))
     l_b, g_b = torch.tensor([0.1]), torch.tensor([-0.01])
     capped = reach_avoid_target(l_b, g_b, y_c, torch.tensor([False]), gamma, margin, pen)
@@ -129,13 +152,17 @@ def test_failure_penalty_is_capped_one_step_before_a_collision_unless_propagated
     torch.testing.assert_close(propagated, (1 - gamma) * 0.1 + gamma * y_c)
     l_w, g_w = torch.tensor([0.4]), torch.tensor([-0.3])
     for flag in (False, True):  # W's value is its own fixed point, 0.4, with either continuation
-        torch.testing.assert_close(reach_avoid_target(l_w, g_w, l_w, torch.tensor([False]), gamma, margin, pen, flag), l_w)
+        torch.testing.assert_close(
+            reach_avoid_target(l_w, g_w, l_w, torch.tensor([False]), gamma, margin, pen, flag), l_w
+        )
     assert capped < l_w < propagated
     # where Q' <= l (every winning state, and a lost one whose future is no worse) nothing changes
     l, g, q = torch.tensor([0.3, 0.2]), torch.tensor([-0.1, -0.2]), torch.tensor([-0.04, 0.15])
     never = torch.tensor([False, False])
-    torch.testing.assert_close(reach_avoid_target(l, g, q, never, gamma, margin, pen, True),
-                               reach_avoid_target(l, g, q, never, gamma, margin, pen, False))
+    torch.testing.assert_close(
+        reach_avoid_target(l, g, q, never, gamma, margin, pen, True),
+        reach_avoid_target(l, g, q, never, gamma, margin, pen, False),
+    )
 
 
 def test_backup_fixed_point_is_reach_avoid_value_for_gamma_one():
@@ -150,7 +177,7 @@ def test_gamma_schedule_anneals_monotonically():
     gs = [gamma_at(cfg, k) for k in range(0, 150, 10)]
     assert gs[0] == pytest.approx(0.9) and gs[-1] == pytest.approx(0.999)
     assert all(b >= a for a, b in zip(gs, gs[1:]))
-    assert gamma_at(cfg, 50) == pytest.approx(1 - 0.1 * 0.01 ** 0.5)
+    assert gamma_at(cfg, 50) == pytest.approx(1 - 0.1 * 0.01**0.5)
 
 
 # ---------------------------------------------------------------------------- terminals
@@ -186,8 +213,10 @@ def test_time_limit_is_a_truncation_not_a_terminal():
 def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministic):
     # the robot's next action in the target is the deployed policy (tanh of the actor's mean) with
     # deterministic_robot_target, else a sample of the actor, which differs from the mean
-    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
-                         tiny_config(n_envs=8, learning_starts=0, deterministic_robot_target=deterministic))
+    s = ReachAvoidSolver(
+        CounterGame(reach=None, max_steps=50),
+        tiny_config(n_envs=8, learning_starts=0, deterministic_robot_target=deterministic),
+    )
     s._init_training()
     for _ in range(8):
         s._collect(None)
@@ -195,13 +224,13 @@ def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministi
     twins = s.critic_target.twins  # the update's call of the target critic: on [obs, a_R, a_A]
 
     def spy(x, detached=False):
-        obs, a_r = x[:, :s.obs_dim], x[:, s.obs_dim:s.obs_dim + s.robot_dim]
+        obs, a_r = x[:, : s.obs_dim], x[:, s.obs_dim : s.obs_dim + s.robot_dim]
         seen.append((a_r.clone(), s.robot.deterministic(obs).detach()))
         return twins(x, detached)
 
     s.critic_target.twins = spy
     s._update("robot")
-    (a_r, mean), = seen
+    ((a_r, mean),) = seen
     if deterministic:
         torch.testing.assert_close(a_r, mean)
     else:
@@ -211,8 +240,9 @@ def test_critic_target_bootstraps_on_the_robot_mean_only_when_asked(deterministi
 def test_mean_action_share_makes_the_last_environments_play_the_actors_mean():
     # 8 environments, share 0.25: the last 2 act with tanh of the actor's mean (stored normalised),
     # the first 6 with samples, which differ from it
-    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
-                         tiny_config(n_envs=8, learning_starts=0, mean_action_share=0.25))
+    s = ReachAvoidSolver(
+        CounterGame(reach=None, max_steps=50), tiny_config(n_envs=8, learning_starts=0, mean_action_share=0.25)
+    )
     s._init_training()
     obs = s._obs.clone()
     s._collect("robot")
@@ -241,9 +271,17 @@ def test_mean_rows_follow_their_own_episode_for_n_steps():
     # and environment wrote each row: a mean row's chain is its environment's next rows, as many
     # as n, the steps left in its episode and the steps collected since allow; other rows get 1.
     n_envs, cap, max_steps, n_step, calls = 3, 20, 4, 3, 17
-    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=max_steps),
-                         tiny_config(n_envs=n_envs, buffer_size=cap, batch_size=4, learning_starts=0,
-                                     mean_action_share=1 / 3, mean_rows_n_step=n_step))
+    s = ReachAvoidSolver(
+        CounterGame(reach=None, max_steps=max_steps),
+        tiny_config(
+            n_envs=n_envs,
+            buffer_size=cap,
+            batch_size=4,
+            learning_starts=0,
+            mean_action_share=1 / 3,
+            mean_rows_n_step=n_step,
+        ),
+    )
     s._init_training()
     ledger = {}
     for t in range(calls):
@@ -265,9 +303,10 @@ def test_mean_rows_follow_their_own_episode_for_n_steps():
 
 
 def test_chain_backup_matches_a_scalar_recursion_and_the_hover_closed_form():
-    s = ReachAvoidSolver(CounterGame(reach=None, max_steps=50),
-                         tiny_config(buffer_size=64, terminal_margin=0.05, failure_penalty=1.5,
-                                     mean_rows_n_step=4))
+    s = ReachAvoidSolver(
+        CounterGame(reach=None, max_steps=50),
+        tiny_config(buffer_size=64, terminal_margin=0.05, failure_penalty=1.5, mean_rows_n_step=4),
+    )
     s._init_training()
     gen = torch.Generator().manual_seed(3)
     data = s.buffer.data
@@ -280,8 +319,9 @@ def test_chain_backup_matches_a_scalar_recursion_and_the_hover_closed_form():
     y = s._chain_backup(rows, length, q, 0.97)
     for b in range(40):
         r = rows[b, : length[b]].tolist()
-        want = _scalar_chain_backup(data["l"][r].tolist(), data["g"][r].tolist(), data["terminal"][r].tolist(),
-                                    float(q[b]), 0.97, 0.05, 1.5)
+        want = _scalar_chain_backup(
+            data["l"][r].tolist(), data["g"][r].tolist(), data["terminal"][r].tolist(), float(q[b]), 0.97, 0.05, 1.5
+        )
         assert float(y[b]) == pytest.approx(want, abs=1e-6)
     # hovering n steps at l with a value q <= l to bootstrap on: (1 - γ^n) l + γ^n q
     data["l"][:4], data["g"][:4], data["terminal"][:4] = 0.036, -1.0, False
@@ -312,9 +352,18 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatc
 
     game = CounterGame(reach=None, max_steps=200)
     game.target_margin = lambda state: torch.full((state.shape[0],), 0.036)
-    s = ReachAvoidSolver(game, tiny_config(n_envs=4, learning_starts=0, mean_action_share=1.0,
-                                           mean_rows_n_step=n, gamma_start=0.9, gamma_end=0.9,
-                                           margin_shaping=shaping))
+    s = ReachAvoidSolver(
+        game,
+        tiny_config(
+            n_envs=4,
+            learning_starts=0,
+            mean_action_share=1.0,
+            mean_rows_n_step=n,
+            gamma_start=0.9,
+            gamma_end=0.9,
+            margin_shaping=shaping,
+        ),
+    )
     s._init_training()
     for _ in range(40):
         s._collect("robot")
@@ -329,7 +378,7 @@ def test_update_targets_of_a_hover_follow_the_closed_form(n, shaping, monkeypatc
     idx = s.buffer.sample_index(s.cfg.batch_size, s.rng)
     length = s._chains(idx, s.buffer.data["mean_row"][idx])[1] if n > 1 else torch.ones(len(idx))
     l = shaping * math.log(1 + 0.036 / shaping) if shaping else 0.036
-    want = (1 - 0.9 ** length) * l + 0.9 ** length * -0.024
+    want = (1 - 0.9**length) * l + 0.9**length * -0.024
     torch.testing.assert_close(seen[0], want.float(), atol=1e-6, rtol=0)
     assert int(length.median()) == n
 
@@ -341,14 +390,19 @@ def test_leaderboard_logs_the_deterministic_robots_outcomes(reach, outcome):
     recs = [r for r in s.train(progress=False) if "success_vs_current" in r]
     assert recs
     for r in recs:
-        got = {"success": r["success_vs_current"], "failure": r["failure_vs_current"],
-               "timeout": r["timeout_vs_current"]}
+        got = {
+            "success": r["success_vs_current"],
+            "failure": r["failure_vs_current"],
+            "timeout": r["timeout_vs_current"],
+        }
         assert got == {k: float(k == outcome) for k in got}
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.lists(st.one_of(st.just(0.0), st.floats(1e-9, 2), st.floats(-2, -1e-9)), min_size=2, max_size=30),
-       st.floats(0.001, 1.0))
+@given(
+    st.lists(st.one_of(st.just(0.0), st.floats(1e-9, 2), st.floats(-2, -1e-9)), min_size=2, max_size=30),
+    st.floats(0.001, 1.0),
+)
 def test_margin_shaping_is_odd_increasing_and_the_identity_near_zero(ms, c):
     # margins in metres, zero or at least a nanometre from it (subnormal floats underflow in log1p)
     from slide.reach_avoid import shape_margin
@@ -373,8 +427,12 @@ def test_shaped_margins_give_the_same_reach_avoid_game_by_brute_force():
     xs, ys = range(-3, 4), range(-3, 4)
     l = {(x, y): float(v) for (x, y), v in zip([(x, y) for x in xs for y in ys], rng.uniform(-0.1, 0.8, 49))}
     g = {(x, y): float(v) for (x, y), v in zip([(x, y) for x in xs for y in ys], rng.uniform(-0.6, 0.1, 49))}
-    phi = lambda v: float(shape_margin(torch.tensor(v, dtype=torch.float64), 0.05))
-    clip = lambda v: max(-3, min(3, v))
+
+    def phi(v):
+        return float(shape_margin(torch.tensor(v, dtype=torch.float64), 0.05))
+
+    def clip(v):
+        return max(-3, min(3, v))
 
     def solve(lm, gm):
         v = {s: max(lm[s], gm[s]) for s in lm}
@@ -450,8 +508,13 @@ def test_robot_snapshots_are_the_robot_at_each_cycle_start_and_survive_a_checkpo
     cfg = tiny_config(average_robot=2)
     full = ReachAvoidSolver(game, cfg)
     full.train(checkpoint_path=tmp_path / "run.pt", progress=False)
-    starts = list(range(cfg.pretrain_robot_steps + cfg.pretrain_adversary_steps, cfg.total_steps,
-                        cfg.adversary_block + cfg.robot_block))
+    starts = list(
+        range(
+            cfg.pretrain_robot_steps + cfg.pretrain_adversary_steps,
+            cfg.total_steps,
+            cfg.adversary_block + cfg.robot_block,
+        )
+    )
     assert [m["born"] for m in full.robot_snapshots] == starts
     for m in full.robot_snapshots:  # an independent run stopped there holds the same robot
         part = ReachAvoidSolver(game, cfg)
@@ -472,8 +535,13 @@ def test_robot_average_is_the_parameter_mean_of_the_last_k_candidates():
     s.train(progress=False)
     record, avg = s.average_robot_snapshots(3)
     assert record == {"k": 3, "averaged_borns": [60, 80, 100]}
-    by_hand = zip(s.robot_snapshots[-2]["actor"].parameters(), s.robot_snapshots[-1]["actor"].parameters(),
-                  s.robot.parameters(), avg.parameters(), strict=True)
+    by_hand = zip(
+        s.robot_snapshots[-2]["actor"].parameters(),
+        s.robot_snapshots[-1]["actor"].parameters(),
+        s.robot.parameters(),
+        avg.parameters(),
+        strict=True,
+    )
     for a, b, c, mean in by_hand:
         torch.testing.assert_close(mean, (a + b + c) / 3, rtol=0, atol=1e-7)
     obs = torch.rand(16, 2) * 2 - 1
@@ -550,8 +618,7 @@ def test_extended_run_equals_a_run_scheduled_that_long(tmp_path):
 
 def test_save_load_roundtrip_without_game(tmp_path):
     game = DoubleIntegratorGame()
-    s = ReachAvoidSolver(game, tiny_config(pretrain_robot_steps=10, pretrain_adversary_steps=0,
-                                           alternate_steps=0))
+    s = ReachAvoidSolver(game, tiny_config(pretrain_robot_steps=10, pretrain_adversary_steps=0, alternate_steps=0))
     s.train(progress=False)
     p = tmp_path / "sub" / "policy.pt"
     s.save(p)
@@ -565,7 +632,9 @@ def test_save_load_roundtrip_without_game(tmp_path):
     small = tmp_path / "policy_only.pt"
     s.save(small, training_state=False)
     assert os.path.getsize(small) < os.path.getsize(p)
-    torch.testing.assert_close(ReachAvoidSolver.load(small, DoubleIntegratorGame()).state_value(obs), s.state_value(obs))
+    torch.testing.assert_close(
+        ReachAvoidSolver.load(small, DoubleIntegratorGame()).state_value(obs), s.state_value(obs)
+    )
 
 
 def test_missing_and_truncated_checkpoints_raise_clear_errors(tmp_path):
@@ -638,11 +707,26 @@ def sign_agreement(solver: ReachAvoidSolver, n: int = 100) -> float:
 
 
 # 9,000 gradient steps: the smallest schedule measured to clear the 0.90 bar with margin at several seeds
-DI_TEST_CONFIG = dict(hidden=64, depth=2, n_envs=64, buffer_size=300_000, learning_starts=2_500,
-                      batch_size=256, lr_critic=1e-3, lr_actor=1e-3, lr_alpha=1e-3, tau=0.05,
-                      pretrain_robot_steps=3_000, pretrain_adversary_steps=1_500, alternate_steps=4_500,
-                      adversary_block=750, robot_block=750, gamma_anneal_steps=6_000,
-                      eval_envs=128, log_every=3_000)
+DI_TEST_CONFIG = dict(
+    hidden=64,
+    depth=2,
+    n_envs=64,
+    buffer_size=300_000,
+    learning_starts=2_500,
+    batch_size=256,
+    lr_critic=1e-3,
+    lr_actor=1e-3,
+    lr_alpha=1e-3,
+    tau=0.05,
+    pretrain_robot_steps=3_000,
+    pretrain_adversary_steps=1_500,
+    alternate_steps=4_500,
+    adversary_block=750,
+    robot_block=750,
+    gamma_anneal_steps=6_000,
+    eval_envs=128,
+    log_every=3_000,
+)
 
 
 @pytest.mark.slow
@@ -685,8 +769,17 @@ def test_checkpoints_with_removed_options_load_when_off_and_are_refused_when_on(
     s = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config(pretrain_adversary_steps=0, alternate_steps=0))
     s.train(progress=False)
     sd = s.state_dict()
-    old_fields = dict(greedy_actor_weight=0.0, greedy_actor_rows=32, greedy_actor_grid=9, greedy_actor_gap=0.002,
-                      select_robot=False, select_envs=0, ema_robot=0.0, deploy_ema=False, ema_robot_acts=False)
+    old_fields = dict(
+        greedy_actor_weight=0.0,
+        greedy_actor_rows=32,
+        greedy_actor_grid=9,
+        greedy_actor_gap=0.002,
+        select_robot=False,
+        select_envs=0,
+        ema_robot=0.0,
+        deploy_ema=False,
+        ema_robot_acts=False,
+    )
     sd["config"] = {**sd["config"], **old_fields}
     sd["robot_ema"] = None
     torch.save(sd, tmp_path / "old.pt")
@@ -724,8 +817,9 @@ def test_log_truncation_keeps_the_records_up_to_the_checkpoint(tmp_path):
     from slide.reach_avoid.jsonl import read_jsonl, truncate_jsonl
 
     log = tmp_path / "metrics.jsonl"
-    log.write_text("".join(json.dumps({"grad_steps": k, "x": k / 10}) + "\n" for k in (20, 40, 60, 80))
-                   + '{"grad_steps": 100, "x"')  # a line torn by a kill
+    log.write_text(
+        "".join(json.dumps({"grad_steps": k, "x": k / 10}) + "\n" for k in (20, 40, 60, 80)) + '{"grad_steps": 100, "x"'
+    )  # a line torn by a kill
     assert truncate_jsonl(log, 40) == 3
     assert [r["grad_steps"] for r in read_jsonl(log)] == [20, 40]
     assert log.read_text().endswith("}\n") and [p.name for p in tmp_path.iterdir()] == ["metrics.jsonl"]
@@ -739,8 +833,12 @@ def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
     assert parse_field("propagate_failure", "true") is True and parse_field("learn_alpha", "0") is False
     assert parse_field("buffer_size", "4_000") == 4000 and parse_field("device", "cpu") == "cpu"
     assert parse_field("terminal_margin", 1) == 1.0  # a TOML integer for a float field
-    for name, value, msg in (("seed", "1.5", "seed takes an int"), ("learn_alpha", "maybe", "true or false"),
-                             ("seed", True, "seed takes an int"), ("gamma_end", "x", "takes a float")):
+    for name, value, msg in (
+        ("seed", "1.5", "seed takes an int"),
+        ("learn_alpha", "maybe", "true or false"),
+        ("seed", True, "seed takes an int"),
+        ("gamma_end", "x", "takes a float"),
+    ):
         with pytest.raises(ValueError, match=msg):
             parse_field(name, value)
     with pytest.raises(ValueError, match=r"'select_robot' \(removed in issue 26\); valid fields: seed, device"):

@@ -1,12 +1,13 @@
 """The README's numbers are the committed results': every block `slide reproduce` writes is checked
 against the JSON it was written from, and the README links nothing outside the repository."""
+
 import json
 import re
 from pathlib import Path
 
 from comparisons.headline import check_rules, headline_summary
-from comparisons.reproduce import TABLE1_METHODS, scene_summary
 from comparisons.paper_numbers import TABLE1
+from comparisons.reproduce import TABLE1_METHODS, scene_summary
 from comparisons.tables import markdown_table
 from slide.config import SceneConfig
 

@@ -1,5 +1,6 @@
 """`slide reproduce` end to end at a tiny size: every artefact appears, and its Table I rows are what
 `slide evaluate` computes on the same trials (determinism itself: tests/test_evaluate.py)."""
+
 import json
 
 import pytest
@@ -8,8 +9,14 @@ from comparisons.reproduce import reproduce
 from comparisons.tables import evaluate_methods
 from slide.scene import Scene
 
-TABLES = ["table1_closed_loop.md", "table1_closed_loop.json", "ood_all_methods.md", "table4_ood_humans.json",
-          "table2_prediction_error.json", "table3_control_bounds.json"]
+TABLES = [
+    "table1_closed_loop.md",
+    "table1_closed_loop.json",
+    "ood_all_methods.md",
+    "table4_ood_humans.json",
+    "table2_prediction_error.json",
+    "table3_control_bounds.json",
+]
 
 
 @pytest.mark.slow
@@ -23,6 +30,6 @@ def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
     for m in ("nosafety", "slide"):
         assert table["methods"][m] == direct["methods"][m], m
     # every method the table leaves out is named with the command that trains it
-    for what, why in meta["skipped"].items():
+    for why in meta["skipped"].values():
         assert "slide train-" in why
     assert set(meta["step_wall_time_s"]) == {"table1", "table4", "ood_all_methods", "tables2_3", "figures"}

@@ -1,5 +1,6 @@
 """The rollout shield keeps the nominal action exactly where its imagined rollout is clear, and otherwise
 takes the closest clear candidate (checked by brute force over the grid), or says it fell back."""
+
 import itertools
 
 import numpy as np
@@ -37,8 +38,12 @@ def brute_force(state_row, nominal_row, margin, per_dim):
 
 
 @settings(max_examples=60, deadline=None)
-@given(arrays(np.float64, (6, 3), elements=st.floats(-3, 3)), arrays(np.float64, (6, 2), elements=st.floats(-5, 5)),
-       st.sampled_from([0.0, 0.1, 0.5]), st.sampled_from([2, 3, 5]))
+@given(
+    arrays(np.float64, (6, 3), elements=st.floats(-3, 3)),
+    arrays(np.float64, (6, 2), elements=st.floats(-5, 5)),
+    st.sampled_from([0.0, 0.1, 0.5]),
+    st.sampled_from([2, 3, 5]),
+)
 def test_keeps_clear_nominals_and_takes_the_closest_clear_candidate(state, nominal, margin, per_dim):
     f = RolloutShield(toy_imagine, LOW, HIGH, RolloutShieldConfig(margin=margin, grid=per_dim))
     action, rep = f.filter(state, nominal)
@@ -63,8 +68,9 @@ def test_rows_index_each_rollout_to_its_own_batch_item():
     def imagine(state, u, rows):
         return offsets[rows] + u[:, 0]
 
-    action, rep = RolloutShield(imagine, LOW, HIGH, RolloutShieldConfig(grid=5)).filter(np.zeros((4, 1)),
-                                                                                        np.full((4, 2), 1.0))
+    action, rep = RolloutShield(imagine, LOW, HIGH, RolloutShieldConfig(grid=5)).filter(
+        np.zeros((4, 1)), np.full((4, 2), 1.0)
+    )
     assert rep.intervened.tolist() == [False, True, False, True]
     np.testing.assert_allclose(action[[0, 2]], 1.0)
     np.testing.assert_allclose(action[1], [-1.0, 1.0])  # the closest grid point with 0.5 + u0 <= 0
@@ -80,8 +86,9 @@ def test_no_clear_candidate_falls_back_to_the_most_clearance_and_says_so():
 
 
 def test_nan_rollouts_count_as_failing():
-    action, rep = RolloutShield(lambda s, u, r: np.full(len(u), np.nan), LOW, HIGH).filter(np.zeros((2, 1)),
-                                                                                         np.zeros((2, 2)))
+    action, rep = RolloutShield(lambda s, u, r: np.full(len(u), np.nan), LOW, HIGH).filter(
+        np.zeros((2, 1)), np.zeros((2, 2))
+    )
     assert rep.fallback_used.all() and np.all(np.isfinite(action))
 
 
@@ -121,6 +128,7 @@ def test_bad_inputs_say_what_is_wrong():
 
 def test_imagine_that_raises_fails_closed_row_by_row():
     """Issue 29: a model that raises on one row condemns that row's rollouts only, and never crashes."""
+
     def imagine(state, u, rows):
         if np.any(state[:, 0] > 100):
             raise RuntimeError("model diverged")

@@ -1,4 +1,5 @@
 """Scene margins, observation and initial conditions."""
+
 import math
 
 import numpy as np
@@ -77,5 +78,7 @@ def test_fused_step_equals_separate_arm_steps(scene):
     x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64)
     u_r, u_h = torch.randn(16, 2, dtype=torch.float64) * 5, torch.randn(16, 2, dtype=torch.float64) * 3
     c = scene.config
-    sep = torch.cat([scene.robot.step(x[:, :4], u_r, c.dt, c.substeps), scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], 1)
+    sep = torch.cat(
+        [scene.robot.step(x[:, :4], u_r, c.dt, c.substeps), scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], 1
+    )
     torch.testing.assert_close(scene.step(x, u_r, u_h), sep, atol=1e-12, rtol=0)

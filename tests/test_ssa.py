@@ -1,4 +1,5 @@
 """The SSA filter: safety index and Lie derivatives, the OSQP QP (vs cvxpy), fallbacks, the interface."""
+
 from __future__ import annotations
 
 import ast
@@ -13,10 +14,27 @@ from hypothesis.extra.numpy import arrays
 
 import safefilters.ssa as ssa_module
 from safefilters.arm import TORCH_OPS, TorchArm, inverse_dynamics
-from safefilters.interface import (STATUS_CLIPPED, STATUS_FAILED, STATUS_PASSTHROUGH, STATUS_RELAXED, STATUS_SOLVED,
-                                   Filtered, FilterReport, SafetyFilter, chain, clip_to_box)
-from safefilters.ssa import (CapsulePairIndex, SSAConfig, SSAFilter, SSAQP, feasible_2d, normalize_rows,
-                             ssa_cvxpy_problem)
+from safefilters.interface import (
+    STATUS_CLIPPED,
+    STATUS_FAILED,
+    STATUS_PASSTHROUGH,
+    STATUS_RELAXED,
+    STATUS_SOLVED,
+    Filtered,
+    FilterReport,
+    SafetyFilter,
+    chain,
+    clip_to_box,
+)
+from safefilters.ssa import (
+    SSAQP,
+    CapsulePairIndex,
+    SSAConfig,
+    SSAFilter,
+    feasible_2d,
+    normalize_rows,
+    ssa_cvxpy_problem,
+)
 from slide.config import SceneConfig
 from slide.scene import Scene
 
@@ -115,8 +133,10 @@ def test_fixed_witness_phi_dot_matches_finite_difference_of_fixed_witness_index(
     terms = index.evaluate(x[:, :4], x[:, 4:])
 
     def frozen_distance(xr, xo):
-        (b, e, p), (bo, eo, po) = (TorchArm(ROBOT).points(torch.as_tensor(xr)),
-                                   TorchArm(HUMAN).points(torch.as_tensor(xo)))
+        (b, e, p), (bo, eo, po) = (
+            TorchArm(ROBOT).points(torch.as_tensor(xr)),
+            TorchArm(HUMAN).points(torch.as_tensor(xo)),
+        )
         out = []
         for i, (a0, a1) in enumerate(((b, e), (e, p))):
             for j, (c0, c1) in enumerate(((bo, eo), (eo, po))):
@@ -153,8 +173,13 @@ def test_feasibility_check_matches_linear_programming():
     feas = feasible_2d(g, h, active, LOW, HIGH)
     for i in range(300):
         rows = np.flatnonzero(active[i])
-        res = linprog(np.zeros(2), A_ub=g[i, rows] if rows.size else None, b_ub=h[i, rows] if rows.size else None,
-                      bounds=list(zip(LOW, HIGH)), method="highs")
+        res = linprog(
+            np.zeros(2),
+            A_ub=g[i, rows] if rows.size else None,
+            b_ub=h[i, rows] if rows.size else None,
+            bounds=list(zip(LOW, HIGH)),
+            method="highs",
+        )
         assert feas[i] == (res.status == 0), i
     assert 0.2 < feas.mean() < 0.95  # both kinds are exercised
 
@@ -184,13 +209,14 @@ def test_qp_agrees_with_cvxpy_on_random_problems(kw):
         if not active[i].any():  # no constraint: passthrough is the box clip by definition
             np.testing.assert_array_equal(action[i], np.clip(nominal[i], LOW, HIGH))
             continue
-        prob = ssa_cvxpy_problem(g[i], h[i], active[i], nominal[i], LOW, HIGH, cfg.weights,
-                                 relaxed=status[i] == STATUS_RELAXED)
+        prob = ssa_cvxpy_problem(
+            g[i], h[i], active[i], nominal[i], LOW, HIGH, cfg.weights, relaxed=status[i] == STATUS_RELAXED
+        )
         u = prob.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
         assert prob.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
         if status[i] == STATUS_RELAXED:  # least worst violation first: ours is no worse than the LP's optimum
             vstar = prob.first_stage.value
-            gn, hn, us, _ = normalize_rows(g[i:i + 1], h[i:i + 1], active[i:i + 1], LOW, HIGH)
+            gn, hn, us, _ = normalize_rows(g[i : i + 1], h[i : i + 1], active[i : i + 1], LOW, HIGH)
             vtol = 1e-9 if kw["solver"] == "exact" else cfg.constraint_tol  # OSQP meets rows to its tolerance
             assert (gn[0, us[0]] @ action[i] - hn[0, us[0]]).max() <= vstar + vtol * (1 + abs(vstar))
             tol = 1e-5 * (1 + abs(vstar))  # the twin's second stage has LEVEL_MARGIN of room, relative to v*
@@ -242,8 +268,12 @@ nominal_batches = arrays(np.float64, (B, 2), elements=st.floats(-40, 40, allow_n
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(x=state_batches, nominal=nominal_batches, d_min=st.sampled_from([0.05, 0.3, 0.6]),
-       solver=st.sampled_from(["exact", "osqp"]))
+@given(
+    x=state_batches,
+    nominal=nominal_batches,
+    d_min=st.sampled_from([0.05, 0.3, 0.6]),
+    solver=st.sampled_from(["exact", "osqp"]),
+)
 def test_property_action_finite_in_box_passthrough_and_constraint(x, nominal, d_min, solver):
     f = ssa(d_min=d_min, solver=solver)
     action, rep = f.filter(x, nominal)
@@ -297,8 +327,8 @@ def approaching_state() -> np.ndarray:
     x = near_states(400, 12)
     terms = ssa().index.evaluate(x[:, :4], x[:, 4:])
     i = int(np.argmin(terms.distance_dot.min(1)))
-    assert scene.min_capsule_distance(torch.as_tensor(x[i:i + 1])).item() > 0
-    return x[i:i + 1]
+    assert scene.min_capsule_distance(torch.as_tensor(x[i : i + 1])).item() > 0
+    return x[i : i + 1]
 
 
 def test_infeasible_qp_is_relaxed_and_reported():
@@ -347,8 +377,9 @@ class HalveFilter:
 
     def filter(self, state, nominal):
         n = nominal.shape[0]
-        return 0.5 * nominal, FilterReport(np.ones(n, bool), np.zeros(n), np.full(n, STATUS_SOLVED, dtype=object),
-                                           np.zeros(n, bool))
+        return 0.5 * nominal, FilterReport(
+            np.ones(n, bool), np.zeros(n), np.full(n, STATUS_SOLVED, dtype=object), np.zeros(n, bool)
+        )
 
 
 def test_plugs_into_interface_wraps_controllers_and_chains():
@@ -448,8 +479,9 @@ def test_closed_loop_ssa_collides_less_than_nosafety_on_paired_trials(scene):
 
 # --- exactness of the QP on filter states (issue 32b) --------------------------------------------
 
-THIN_STRIP_STATE = np.array([[2.58293949, -0.22907312, -1.47670573, -1.32224135, 1.4408458, -1.10907183,
-                              -0.70428366, -2.47297672]])
+THIN_STRIP_STATE = np.array(
+    [[2.58293949, -0.22907312, -1.47670573, -1.32224135, 1.4408458, -1.10907183, -0.70428366, -2.47297672]]
+)
 THIN_STRIP_NOMINAL = np.array([[16.14985794, 11.23125059]])
 
 
@@ -460,7 +492,8 @@ def test_thin_strip_regression_state_is_solved_exactly():
     f = SSAFilter(ROBOT, HUMAN, SSAConfig())
     action, rep = f.filter(THIN_STRIP_STATE, THIN_STRIP_NOMINAL)
     ref = f.cvxpy_problem(THIN_STRIP_STATE[0], THIN_STRIP_NOMINAL[0], relaxed=False).solve(
-        solver=cp.CLARABEL, **CLARABEL_TIGHT)
+        solver=cp.CLARABEL, **CLARABEL_TIGHT
+    )
     assert rep.solver_status[0] == STATUS_SOLVED and not rep.fallback_used[0] and rep.intervened[0]
     np.testing.assert_allclose(action[0], ref, atol=1e-6)
     np.testing.assert_allclose(action[0], [4.145, 20.0], atol=1e-3)  # the issue's figure
@@ -490,8 +523,16 @@ def compare_with_cvxpy(x: np.ndarray, u: np.ndarray, d_min: float = 0.05) -> dic
 
     f = ssa(d_min=d_min)
     action, rep = f.filter(x, u)
-    out = {"n": len(x), "feasible": 0, "max_err_feasible": 0.0, "not_solved_where_feasible": 0,
-           "relaxed_where_feasible": 0, "infeasible": 0, "relaxed_where_infeasible": 0, "undecided": 0}
+    out = {
+        "n": len(x),
+        "feasible": 0,
+        "max_err_feasible": 0.0,
+        "not_solved_where_feasible": 0,
+        "relaxed_where_feasible": 0,
+        "infeasible": 0,
+        "relaxed_where_infeasible": 0,
+        "undecided": 0,
+    }
     for i in range(len(x)):
         hard = f.cvxpy_problem(x[i], u[i], relaxed=False)
         ref = hard.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
@@ -524,18 +565,29 @@ def test_binding_states_match_cvxpy_twin_and_relax_only_when_infeasible():
     assert r["relaxed_where_infeasible"] == r["infeasible"] and r["undecided"] == 0
 
 
-@pytest.mark.parametrize("field, bad", [(f, b) for f in ("d_min", "k", "eta") for b in (np.nan, np.inf, -1.0, "0.1")]
-                         + [(f, b) for f in ("eps_abs", "eps_rel", "feasibility_tol", "constraint_tol")
-                            for b in (np.nan, np.inf, 0.0, -1e-9)]
-                         + [("max_iter", 2.5), ("max_iter", 0), ("max_iter", np.inf), ("max_iter", np.nan)])
+@pytest.mark.parametrize(
+    "field, bad",
+    [(f, b) for f in ("d_min", "k", "eta") for b in (np.nan, np.inf, -1.0, "0.1")]
+    + [
+        (f, b)
+        for f in ("eps_abs", "eps_rel", "feasibility_tol", "constraint_tol")
+        for b in (np.nan, np.inf, 0.0, -1e-9)
+    ]
+    + [("max_iter", 2.5), ("max_iter", 0), ("max_iter", np.inf), ("max_iter", np.nan)],
+)
 def test_config_rejects_non_finite_and_out_of_range_fields_by_name(field, bad):
     with pytest.raises(ValueError, match=f"^{field} must be"):
         SSAConfig(**{field: bad})
 
 
 def test_config_rejects_bad_choices_by_name():
-    for kw, msg in [(dict(solver="cvx"), "solver must be"), (dict(layout="dense"), "layout must be"),
-                    (dict(polish="yes"), "polish must be"), (dict(witness_motion=1), "witness_motion must be"),
-                    (dict(weights=(1.0, np.nan)), "W must be a finite"), (dict(weights=(1.0, 2.0, 3.0)), "weights must")]:
+    for kw, msg in [
+        (dict(solver="cvx"), "solver must be"),
+        (dict(layout="dense"), "layout must be"),
+        (dict(polish="yes"), "polish must be"),
+        (dict(witness_motion=1), "witness_motion must be"),
+        (dict(weights=(1.0, np.nan)), "W must be a finite"),
+        (dict(weights=(1.0, 2.0, 3.0)), "weights must"),
+    ]:
         with pytest.raises(ValueError, match=msg):
             SSAConfig(**kw)

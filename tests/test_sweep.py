@@ -2,6 +2,7 @@
 computations (scipy's percentile bootstrap, the exact bootstrap distribution, hand-computed paired
 differences), and, on a local Ray, a real quick sweep of two methods x two training seeds that is
 killed midway and finished by the same command with the same report as an uninterrupted one."""
+
 from __future__ import annotations
 
 import itertools
@@ -31,8 +32,13 @@ def test_seed_ranges():
     assert parse_seeds("0-4") == (0, 1, 2, 3, 4)
     assert parse_seeds("1,2") == (1, 2)
     assert parse_seeds("0-2,7") == (0, 1, 2, 7)
-    for bad, words in (("4-0", "goes down"), ("a", "non-negative"), ("1,1", "twice"), ("-1", "non-negative"),
-                       ("", "non-negative")):
+    for bad, words in (
+        ("4-0", "goes down"),
+        ("a", "non-negative"),
+        ("1,1", "twice"),
+        ("-1", "non-negative"),
+        ("", "non-negative"),
+    ):
         with pytest.raises(ValueError, match=words):
             parse_seeds(bad)
 
@@ -45,10 +51,15 @@ def test_bad_requests_fail_in_one_line_naming_what_is_wrong(tmp_path):
 
     parser = argparse.ArgumentParser()
     sweep_args(parser)
-    cases = [(["--methods", "robust-ra,nosafety"], "unknown 'nosafety'"), (["--seeds", "3-1"], "goes down"),
-             (["--scene", "moon"], "unknown 'moon'"), (["--set", "hiden=3"], "unknown SolverConfig field"),
-             (["--set", "seed=3"], "--seeds"), (["--human", "sleepy"], "sleepy"),
-             (["--preset", "huge"], "unknown solver preset")]
+    cases = [
+        (["--methods", "robust-ra,nosafety"], "unknown 'nosafety'"),
+        (["--seeds", "3-1"], "goes down"),
+        (["--scene", "moon"], "unknown 'moon'"),
+        (["--set", "hiden=3"], "unknown SolverConfig field"),
+        (["--set", "seed=3"], "--seeds"),
+        (["--human", "sleepy"], "sleepy"),
+        (["--preset", "huge"], "unknown solver preset"),
+    ]
     for extra, words in cases:
         args = ["--methods", "robust-ra", "--seeds", "0", "--out", str(tmp_path / "x"), *extra]
         with pytest.raises(ValueError, match=words):
@@ -74,18 +85,28 @@ def test_another_request_into_the_same_folder_is_refused_naming_the_difference(t
 
 
 def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
-    req = Request(("robust-ra", "marginal-ra", "slide"), (0, 1), scenes=("fast-robot", "viscous"), preset="quick",
-                  settings={"failure_penalty": 1.5, "propagate_failure": True})
+    req = Request(
+        ("robust-ra", "marginal-ra", "slide"),
+        (0, 1),
+        scenes=("fast-robot", "viscous"),
+        preset="quick",
+        settings={"failure_penalty": 1.5, "propagate_failure": True},
+    )
     tasks = {t["id"]: t for t in plan(req, tmp_path)}
     # the default scene uses the shipped predictors; the other trains data and both predictors once
-    assert sorted(k for k in tasks if not k.startswith(("train/", "eval/"))) == \
-        ["data/viscous", "predictor/viscous/cbp", "predictor/viscous/marginal"]
+    assert sorted(k for k in tasks if not k.startswith(("train/", "eval/"))) == [
+        "data/viscous",
+        "predictor/viscous/cbp",
+        "predictor/viscous/marginal",
+    ]
     assert len([k for k in tasks if k.startswith("train/")]) == 12
     slide_v = tasks["train/viscous/slide-s1"]
     assert slide_v["needs"] == ["predictor/viscous/cbp"] and tasks["train/viscous/robust-ra-s0"]["needs"] == []
     assert "--predictors" not in tasks["train/fast-robot/slide-s0"]["argv"]
-    assert " --set failure_penalty=1.5 --set propagate_failure=true --seed 1 --scene viscous --predictors " \
-           in slide_v["command"]
+    assert (
+        " --set failure_penalty=1.5 --set propagate_failure=true --seed 1 --scene viscous --predictors "
+        in slide_v["command"]
+    )
     assert "--resume" in slide_v["resume_argv"] and "--set" not in slide_v["resume_argv"]
     assert slide_v["config"]["seed"] == 1 and slide_v["config"]["failure_penalty"] == 1.5
     assert tasks["eval/viscous/slide-s1"]["needs"] == ["train/viscous/slide-s1"]
@@ -95,14 +116,17 @@ def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
     assert req.command("runs/sweeps/x") == (
         "slide sweep --methods robust-ra,marginal-ra,slide --seeds 0,1 --scene fast-robot,viscous --preset quick "
         "--set failure_penalty=1.5 --set propagate_failure=true --eval-seeds 1,2 --trials 1000 --human influenceable "
-        "--out runs/sweeps/x")
+        "--out runs/sweeps/x"
+    )
 
 
 def test_progress_estimates_the_time_left_from_finished_runs_of_the_same_kind(tmp_path):
     tasks = [t for t in plan(Request(("robust-ra",), (0, 1, 2), preset="quick"), tmp_path) if t["kind"] == "train"]
-    runs = {tasks[0]["id"]: {"status": "done", "kind": "train", "wall_time_s": 100.0},
-            tasks[1]["id"]: {"status": "running", "kind": "train", "started_at": 1000.0},
-            tasks[2]["id"]: {"status": "queued", "kind": "train"}}
+    runs = {
+        tasks[0]["id"]: {"status": "done", "kind": "train", "wall_time_s": 100.0},
+        tasks[1]["id"]: {"status": "running", "kind": "train", "started_at": 1000.0},
+        tasks[2]["id"]: {"status": "queued", "kind": "train"},
+    }
     p = progress(tasks, runs, capacity=2.0, now=1040.0)
     assert (p["done"], p["running"], p["queued"], p["failed"]) == (1, 1, 1, 0)
     assert p["eta_s"] == pytest.approx((60.0 + 100.0) / 2)
@@ -123,8 +147,17 @@ class InlineBackend:
         if task["id"] not in self.fail:
             for f in task["outputs"]:
                 Path(f).parent.mkdir(parents=True, exist_ok=True)
-                Path(f).write_text(json.dumps({"eval_seed": 1, "dt": 0.1, "collision": [0, 0, 1, 0],
-                                               "completion": [1, 1, 0, 0], "end_step": [20, 30, 5, 150]}))
+                Path(f).write_text(
+                    json.dumps(
+                        {
+                            "eval_seed": 1,
+                            "dt": 0.1,
+                            "collision": [0, 0, 1, 0],
+                            "completion": [1, 1, 0, 0],
+                            "end_step": [20, 30, 5, 150],
+                        }
+                    )
+                )
         return task["id"]
 
     def wait(self, handles, timeout):
@@ -148,8 +181,11 @@ def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_
     assert b.order[:2] == ["data/viscous", "train/viscous/robust-ra-s0"] and len(b.order) == 6
     assert (tmp_path / "a" / "report.json").is_file()
     b = InlineBackend(fail={"predictor/viscous/cbp"})
-    with pytest.raises(ValueError, match=r"3 task\(s\) failed: predictor/viscous/cbp, train/viscous/slide-s0, "
-                                         r"eval/viscous/slide-s0 \(see "):
+    with pytest.raises(
+        ValueError,
+        match=r"3 task\(s\) failed: predictor/viscous/cbp, train/viscous/slide-s0, "
+        r"eval/viscous/slide-s0 \(see ",
+    ):
         run_sweep(req, tmp_path / "b", backend=b, log=lambda s: None)
     runs = json.loads((tmp_path / "b" / "manifest.json").read_text())["runs"]
     assert runs["predictor/viscous/cbp"]["error"] == "ValueError: predictor/viscous/cbp broke"
@@ -177,8 +213,15 @@ def test_bootstrap_interval_is_scipys_percentile_bootstrap():
     from scipy.stats import bootstrap
 
     x = np.array([0.012, 0.031, 0.007, 0.025, 0.019])
-    ref = bootstrap((x,), np.mean, n_resamples=N_RESAMPLES, method="percentile", confidence_level=0.95,
-                    rng=np.random.default_rng(0), vectorized=True).confidence_interval
+    ref = bootstrap(
+        (x,),
+        np.mean,
+        n_resamples=N_RESAMPLES,
+        method="percentile",
+        confidence_level=0.95,
+        rng=np.random.default_rng(0),
+        vectorized=True,
+    ).confidence_interval
     assert bootstrap_ci(x) == pytest.approx((ref.low, ref.high), abs=1e-12)
     assert bootstrap_ci([0.5]) == (0.5, 0.5) and all(np.isnan(bootstrap_ci([np.nan])))
 
@@ -203,8 +246,13 @@ def _fake_sweep(folder: Path, rng: np.random.Generator) -> dict:
         col, comp = u < 0.05, u > 0.1
         end = rng.integers(10, 60, 50)
         trials[m, s, e] = (col, comp, end)
-        rec = {"eval_seed": e, "dt": 0.1, "collision": col.astype(int).tolist(),
-               "completion": comp.astype(int).tolist(), "end_step": end.tolist()}
+        rec = {
+            "eval_seed": e,
+            "dt": 0.1,
+            "collision": col.astype(int).tolist(),
+            "completion": comp.astype(int).tolist(),
+            "end_step": end.tolist(),
+        }
         path = folder / "runs" / "fast-robot" / f"{m}-s{s}" / f"eval-s{e}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(rec))
@@ -221,9 +269,12 @@ def test_aggregation_against_a_hand_computation(tmp_path):
             col = np.r_[trials[m, s, 1][0], trials[m, s, 2][0]]
             comp = np.r_[trials[m, s, 1][1], trials[m, s, 2][1]]
             end = np.r_[trials[m, s, 1][2], trials[m, s, 2][2]]
-            by_hand[m, s] = {"collision_rate": col.mean(), "completion_rate": comp.mean(),
-                             "timeout_rate": 1 - col.mean() - comp.mean(),  # disjoint here: col < 0.05 < 0.1 < comp
-                             "completion_time_mean": (end[comp] * 0.1).mean()}
+            by_hand[m, s] = {
+                "collision_rate": col.mean(),
+                "completion_rate": comp.mean(),
+                "timeout_rate": 1 - col.mean() - comp.mean(),  # disjoint here: col < 0.05 < 0.1 < comp
+                "completion_time_mean": (end[comp] * 0.1).mean(),
+            }
             for k, v in by_hand[m, s].items():
                 assert sc["methods"][m]["per_seed"][str(s)][k] == pytest.approx(v)
         for k in by_hand[m, 0]:
@@ -244,7 +295,8 @@ def test_aggregation_against_a_hand_computation(tmp_path):
     for s in seeds:
         assert sc["rules"]["per_seed"][str(s)] == check_rules({m: by_hand[m, s] for m in methods})
     assert sc["rules"]["pooled"] == check_rules(
-        {m: {k: np.mean([by_hand[m, s][k] for s in seeds]) for k in by_hand[m, 0]} for m in methods})
+        {m: {k: np.mean([by_hand[m, s][k] for s in seeds]) for k in by_hand[m, 0]} for m in methods}
+    )
 
 
 def test_sweep_report_regenerates_byte_identical_json(tmp_path):
@@ -316,8 +368,7 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "comparisons.cli", "sweep", *QUICK, "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     exports = out / "runs" / "fast-robot"
     try:
         deadline = time.time() + 120
@@ -334,8 +385,9 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < 8
     killed = []
-    watcher = threading.Thread(target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), run, killed),
-                               daemon=True)
+    watcher = threading.Thread(
+        target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), run, killed), daemon=True
+    )
     watcher.start()
     cwd = os.getcwd()
     os.chdir(ROOT)
@@ -366,8 +418,13 @@ def _kill_a_worker_after_its_checkpoint(out: Path, since: float, skip: str, kill
                 continue
             run = out / "runs" / "fast-robot" / marker.name.split("__")[-1].removesuffix(".started.json")
             ckpt = run / "run" / "checkpoint.pt"
-            if run.name != skip and info["started"] > since and ckpt.is_file() and ckpt.stat().st_mtime > info["started"] \
-                    and not (run / "export" / "meta.json").exists():
+            if (
+                run.name != skip
+                and info["started"] > since
+                and ckpt.is_file()
+                and ckpt.stat().st_mtime > info["started"]
+                and not (run / "export" / "meta.json").exists()
+            ):
                 os.kill(info["pid"], signal.SIGKILL)
                 killed.append(f"train/fast-robot/{run.name}")
                 return

@@ -1,5 +1,6 @@
 """A training's threads: the default, numpy's BLAS held to one, the count recorded and kept by a
 resume (whose networks then equal the uninterrupted run's bit for bit at two threads too)."""
+
 import json
 import os
 
@@ -42,8 +43,17 @@ def test_training_threads_set_torch_and_hold_numpy_blas_to_one_then_restore():
 
 def test_a_two_thread_run_records_its_count_and_a_resume_keeps_it(tmp_path, monkeypatch, capsys):
     def args(folder, *extra):
-        return ["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(folder / "run"),
-                "--out", str(folder / "out"), *extra]
+        return [
+            "train-policy",
+            "--method",
+            "robust-ra",
+            "--quick",
+            "--run-dir",
+            str(folder / "run"),
+            "--out",
+            str(folder / "out"),
+            *extra,
+        ]
 
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert main(args(whole, "--threads", "2")) == 0
@@ -57,6 +67,7 @@ def test_a_two_thread_run_records_its_count_and_a_resume_keeps_it(tmp_path, monk
         def stop(rec):
             if rec["grad_steps"] == 60:
                 raise KeyboardInterrupt
+
         train(self, callback=stop, **kw)
 
     monkeypatch.setattr(ReachAvoidSolver, "train", killed_after_step_60)

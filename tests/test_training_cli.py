@@ -1,5 +1,6 @@
 """`slide train-policy`: presets, --config/--set, the regenerated command, the shipped folder's
 protection, resume provenance and the log after a resume."""
+
 import json
 import shlex
 import shutil
@@ -49,31 +50,76 @@ def test_config_file_and_set_reach_every_field_and_the_command_retrains_the_same
     toml = tmp_path / "solver.toml"
     toml.write_text("gamma_end = 0.95\nmean_action_share = 0.25\nterminal_margin = 0.1\n")
     run, out = tmp_path / "run", tmp_path / "out"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--seed", "3", "--config", str(toml),
-                 "--set", "terminal_margin=0.2", "--set", "deterministic_robot_target=true",
-                 "--failure-buffer", "0.02", "--run-dir", str(run), "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "robust-ra",
+                "--quick",
+                "--seed",
+                "3",
+                "--config",
+                str(toml),
+                "--set",
+                "terminal_margin=0.2",
+                "--set",
+                "deterministic_robot_target=true",
+                "--failure-buffer",
+                "0.02",
+                "--run-dir",
+                str(run),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     meta = json.loads((out / "meta.json").read_text())
     solver = meta["config"]["solver"]
-    want = replace(presets.QUICK, seed=3, gamma_end=0.95, mean_action_share=0.25, terminal_margin=0.2,
-                   deterministic_robot_target=True)
+    want = replace(
+        presets.QUICK,
+        seed=3,
+        gamma_end=0.95,
+        mean_action_share=0.25,
+        terminal_margin=0.2,
+        deterministic_robot_target=True,
+    )
     assert solver == asdict(want)  # --set after --config after the preset
-    assert meta["command"] == ("slide train-policy --method robust-ra --preset quick --set seed=3 --set gamma_end=0.95 "
-                               "--set terminal_margin=0.2 --set deterministic_robot_target=true "
-                               f"--set mean_action_share=0.25 --run-dir {run} --out {out} --failure-buffer 0.02 --threads 1")
+    assert meta["command"] == (
+        "slide train-policy --method robust-ra --preset quick --set seed=3 --set gamma_end=0.95 "
+        "--set terminal_margin=0.2 --set deterministic_robot_target=true "
+        f"--set mean_action_share=0.25 --run-dir {run} --out {out} --failure-buffer 0.02 --threads 1"
+    )
     assert _solver_of_command(meta["command"]) == want
     assert meta["config"]["game"]["failure_buffer"] == 0.02
     assert load_policy("robust-ra", out)[1].failure_buffer == 0.02
     capsys.readouterr()
-    for flags, msg in ((["--seed", "4", "--resume"], "keeps its own config"),
-                       (["--set", "gamma_end=0.9", "--resume"], "keeps its own config"),
-                       (["--set", "average_robot=2", "--resume", "--export-only"], "keeps its own config"),
-                       (["--average-robot", "2", "--resume"], "--resume --export-only"),
-                       (["--set", "warp=1"], "unknown SolverConfig field 'warp'; valid fields: seed, device"),
-                       (["--set", "seed"], "--set takes key=value"),
-                       (["--quick", "--preset", "paper"], "conflicts with --preset paper"),
-                       (["--set", "gamma_end=1.0"], "gamma")):
-        assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run if "--resume" in flags else tmp_path / "r2"),
-                     "--out", str(tmp_path / "o2"), *flags]) == 2
+    for flags, msg in (
+        (["--seed", "4", "--resume"], "keeps its own config"),
+        (["--set", "gamma_end=0.9", "--resume"], "keeps its own config"),
+        (["--set", "average_robot=2", "--resume", "--export-only"], "keeps its own config"),
+        (["--average-robot", "2", "--resume"], "--resume --export-only"),
+        (["--set", "warp=1"], "unknown SolverConfig field 'warp'; valid fields: seed, device"),
+        (["--set", "seed"], "--set takes key=value"),
+        (["--quick", "--preset", "paper"], "conflicts with --preset paper"),
+        (["--set", "gamma_end=1.0"], "gamma"),
+    ):
+        assert (
+            main(
+                [
+                    "train-policy",
+                    "--method",
+                    "robust-ra",
+                    "--run-dir",
+                    str(run if "--resume" in flags else tmp_path / "r2"),
+                    "--out",
+                    str(tmp_path / "o2"),
+                    *flags,
+                ]
+            )
+            == 2
+        )
         err = capsys.readouterr().err
         assert msg in err and len(err.strip().splitlines()) == 1, (flags, err)
     assert not (tmp_path / "o2").exists() and not (tmp_path / "r2").exists()
@@ -90,11 +136,29 @@ def test_the_shipped_checkpoints_are_written_only_when_asked(tmp_path, monkeypat
     assert main(["train-policy", "--method", "robust-ra", "--quick"]) == 0  # default run dir and export
     assert (tmp_path / "runs/robust-ra/export/policy.pt").is_file()
     capsys.readouterr()
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", "r2", "--out", str(shipped / "robust-ra")]) == 2
+    assert (
+        main(
+            ["train-policy", "--method", "robust-ra", "--quick", "--run-dir", "r2", "--out", str(shipped / "robust-ra")]
+        )
+        == 2
+    )
     assert "--overwrite-shipped" in capsys.readouterr().err and not Path("r2").exists()
     assert {p: p.read_bytes() for p in shipped.rglob("*") if p.is_file()} == before
-    assert main(["train-policy", "--method", "robust-ra", "--resume", "--export-only",
-                 "--out", str(shipped / "robust-ra"), "--overwrite-shipped"]) == 0
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "robust-ra",
+                "--resume",
+                "--export-only",
+                "--out",
+                str(shipped / "robust-ra"),
+                "--overwrite-shipped",
+            ]
+        )
+        == 0
+    )
     meta = json.loads((shipped / "robust-ra/meta.json").read_text())
     assert meta["command"].endswith("--out runs/robust-ra/export --threads 1")  # the run's original command
     load_policy("robust-ra")  # the shipped location now holds this run's export
@@ -102,12 +166,23 @@ def test_the_shipped_checkpoints_are_written_only_when_asked(tmp_path, monkeypat
 
 def test_a_resume_keeps_the_original_command_and_logs_each_step_once(tmp_path, monkeypatch, capsys):
     run, out = tmp_path / "run", tmp_path / "out"
-    start = ["train-policy", "--method", "robust-ra", "--quick", "--set", "gamma_end=0.95",
-             "--run-dir", str(run), "--out", str(out)]
+    start = [
+        "train-policy",
+        "--method",
+        "robust-ra",
+        "--quick",
+        "--set",
+        "gamma_end=0.95",
+        "--run-dir",
+        str(run),
+        "--out",
+        str(out),
+    ]
     train = ReachAvoidSolver.train
 
     def killed_at(step):
         """train, killed right after logging `step` (None: before it starts): what was written stays."""
+
         def stop(rec):
             if rec["grad_steps"] == step:
                 raise KeyboardInterrupt
@@ -116,6 +191,7 @@ def test_a_resume_keeps_the_original_command_and_logs_each_step_once(tmp_path, m
             if step is not None:
                 train(self, callback=stop, **kw)
             raise KeyboardInterrupt
+
         return train_until
 
     monkeypatch.setattr(ReachAvoidSolver, "train", killed_at(None))  # before its first checkpoint
@@ -126,13 +202,17 @@ def test_a_resume_keeps_the_original_command_and_logs_each_step_once(tmp_path, m
     assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume"]) == 2
     err = capsys.readouterr().err
     command = err.split("start it again with `")[1].split("`")[0]
-    assert command == (f"slide train-policy --method robust-ra --preset quick --set gamma_end=0.95 "
-                       f"--run-dir {run} --out {out} --threads 1")  # conftest's OMP_NUM_THREADS
+    assert command == (
+        f"slide train-policy --method robust-ra --preset quick --set gamma_end=0.95 "
+        f"--run-dir {run} --out {out} --threads 1"
+    )  # conftest's OMP_NUM_THREADS
     monkeypatch.setattr(ReachAvoidSolver, "train", killed_at(60))  # the suggested command, killed after step 60
     with pytest.raises(KeyboardInterrupt):
         main(shlex.split(command)[1:])
     steps = [json.loads(line)["grad_steps"] for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [20, 40, 60] and torch.load(run / "checkpoint.pt", weights_only=True)["counters"]["grad_steps"] == 40
+    assert (
+        steps == [20, 40, 60] and torch.load(run / "checkpoint.pt", weights_only=True)["counters"]["grad_steps"] == 40
+    )
     monkeypatch.setattr(ReachAvoidSolver, "train", train)
     assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume"]) == 0
     steps = [json.loads(line)["grad_steps"] for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -148,14 +228,44 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
     predictors = tmp_path / "viscous-predictors"
     shutil.copytree(REPO / paths.DEFAULT_ROOT / "viscous/predictors", predictors)
     run, out = tmp_path / "run", tmp_path / "set" / "slide"
-    sets = ["failure_penalty=0.3", "propagate_failure=true", "mean_rows_n_step=3", "margin_shaping=0.05",
-            "mean_action_share=0.25", "average_robot=2"]
-    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous", "--predictors", str(predictors),
-                 *[w for s in sets for w in ("--set", s)], "--run-dir", str(run), "--out", str(out)]) == 0
+    sets = [
+        "failure_penalty=0.3",
+        "propagate_failure=true",
+        "mean_rows_n_step=3",
+        "margin_shaping=0.05",
+        "mean_action_share=0.25",
+        "average_robot=2",
+    ]
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "slide",
+                "--quick",
+                "--scene",
+                "viscous",
+                "--predictors",
+                str(predictors),
+                *[w for s in sets for w in ("--set", s)],
+                "--run-dir",
+                str(run),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     meta = json.loads((out / "meta.json").read_text())
     assert _solver_of_command(meta["command"]) == replace(
-        presets.QUICK, failure_penalty=0.3, propagate_failure=True, mean_rows_n_step=3, margin_shaping=0.05,
-        mean_action_share=0.25, average_robot=2)
+        presets.QUICK,
+        failure_penalty=0.3,
+        propagate_failure=True,
+        mean_rows_n_step=3,
+        margin_shaping=0.05,
+        mean_action_share=0.25,
+        average_robot=2,
+    )
     assert meta["command"].endswith(f"--predictors {predictors} --scene viscous --threads 1")
     assert meta["config"]["game"]["scene"]["robot"]["joint_friction"] == [20.0, 20.0]
     assert meta["robot_average"] == {"k": 2, "averaged_borns": [80, 100]} and meta["predictor_dir"] == str(predictors)
@@ -165,9 +275,28 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
     got = torch.load(out / "policy.pt", weights_only=True)["nets"]["robot"]
     assert all(torch.allclose(got[k], (snap80[k] + final[k]) / 2, rtol=0, atol=1e-7) for k in final)
     # a re-export of the same run with --average-robot 0 deploys its final robot, and says so in its command
-    assert main(["train-policy", "--method", "slide", "--scene", "viscous", "--predictors", str(predictors),
-                 "--run-dir", str(run), "--out", str(tmp_path / "final"), "--resume", "--export-only",
-                 "--average-robot", "0"]) == 0
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "slide",
+                "--scene",
+                "viscous",
+                "--predictors",
+                str(predictors),
+                "--run-dir",
+                str(run),
+                "--out",
+                str(tmp_path / "final"),
+                "--resume",
+                "--export-only",
+                "--average-robot",
+                "0",
+            ]
+        )
+        == 0
+    )
     final_meta = json.loads((tmp_path / "final" / "meta.json").read_text())
     assert "robot_average" not in final_meta and "average_robot" not in final_meta["command"]
     again = torch.load(tmp_path / "final" / "policy.pt", weights_only=True)["nets"]["robot"]
@@ -178,10 +307,39 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
         load_policy("slide", out)
     capsys.readouterr()
     # resuming it on another scene is refused, naming the one it was started on
-    assert main(["train-policy", "--method", "slide", "--run-dir", str(run), "--resume", "--export-only",
-                 "--predictors", str(predictors)]) == 2
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "slide",
+                "--run-dir",
+                str(run),
+                "--resume",
+                "--export-only",
+                "--predictors",
+                str(predictors),
+            ]
+        )
+        == 2
+    )
     assert "started with scene='viscous'" in capsys.readouterr().err
     # the default scene's predictors are refused on the viscous scene, naming the scene
-    assert main(["train-policy", "--method", "slide", "--quick", "--scene", "viscous",
-                 "--run-dir", str(tmp_path / "run2"), "--out", str(tmp_path / "o2")]) == 2
+    assert (
+        main(
+            [
+                "train-policy",
+                "--method",
+                "slide",
+                "--quick",
+                "--scene",
+                "viscous",
+                "--run-dir",
+                str(tmp_path / "run2"),
+                "--out",
+                str(tmp_path / "o2"),
+            ]
+        )
+        == 2
+    )
     assert "different scene" in (err := capsys.readouterr().err) and "--predictors DIR" in err

@@ -1,4 +1,5 @@
 """The value-threshold filter switches exactly where the value says, and never leaves the box."""
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -20,8 +21,11 @@ def fallback(state):
 
 
 @settings(max_examples=60, deadline=None)
-@given(arrays(np.float64, (8, 3), elements=st.floats(-3, 3)), arrays(np.float64, (8, 2), elements=st.floats(-5, 5)),
-       st.floats(-1, 1))
+@given(
+    arrays(np.float64, (8, 3), elements=st.floats(-3, 3)),
+    arrays(np.float64, (8, 2), elements=st.floats(-5, 5)),
+    st.floats(-1, 1),
+)
 def test_switches_exactly_where_value_exceeds_threshold(state, nominal, threshold):
     f = ValueThresholdFilter(value, fallback, LOW, HIGH, ValueFilterConfig(threshold))
     action, rep = f.filter(state, nominal)

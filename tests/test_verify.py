@@ -1,5 +1,6 @@
 """`slide verify` (comparisons.verify): the Clopper-Pearson bound against independent references,
 the records, and the command end to end on a few starts."""
+
 import json
 
 import numpy as np

@@ -1,4 +1,5 @@
 """The experiments' checks import their shared helpers (`policy_checks`) as scripts do: put experiments/ on the path."""
+
 import sys
 from pathlib import Path
 

@@ -1,4 +1,5 @@
 """The diagnostic scripts' measurements against closed-form bounds."""
+
 import importlib.util
 import json
 from dataclasses import replace
@@ -14,8 +15,7 @@ from slide.scene import Scene
 EXPERIMENTS = Path(__file__).resolve().parents[1]
 REPO = EXPERIMENTS.parent
 
-_spec = importlib.util.spec_from_file_location(
-    "bound_binding_check", EXPERIMENTS / "bound_binding_check.py")
+_spec = importlib.util.spec_from_file_location("bound_binding_check", EXPERIMENTS / "bound_binding_check.py")
 bound_binding_check = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bound_binding_check)
 
@@ -47,8 +47,7 @@ def test_joint_reach_respects_the_speed_limit_and_grows_with_the_box():
 
 
 def test_wait_then_go_fractions_partition_the_trials_and_a_4_s_hold_never_reaches_early():
-    spec = importlib.util.spec_from_file_location(
-        "wait_then_go_check", EXPERIMENTS / "wait_then_go_check.py")
+    spec = importlib.util.spec_from_file_location("wait_then_go_check", EXPERIMENTS / "wait_then_go_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     results = mod.main(["--trials", "8", "--waits", "0,100"])
@@ -74,29 +73,49 @@ def test_value_certificate_check_partitions_the_trials_and_matches_evaluate(tmp_
     assert r["certified"] + r["uncertified"] == 40
     assert r["certified_collided"] + r["uncertified_collided"] == r["collisions"]
     out = tmp_path / "r.json"
-    assert cli(["evaluate", "--scene", "viscous", "--methods", "robust-ra", "--policy-dir", f"robust-ra={policy}",
-                "--trials", "40", "--seed", "3", "--out", str(out)]) == 0
+    assert (
+        cli(
+            [
+                "evaluate",
+                "--scene",
+                "viscous",
+                "--methods",
+                "robust-ra",
+                "--policy-dir",
+                f"robust-ra={policy}",
+                "--trials",
+                "40",
+                "--seed",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert json.loads(out.read_text())["methods"]["robust-ra"]["collision_rate"] == r["collisions"] / 40
 
 
 def test_value_bins_partition_the_starts_by_hand_and_bad_edges_are_refused():
-    spec = importlib.util.spec_from_file_location(
-        "value_certificate_check", EXPERIMENTS / "value_certificate_check.py")
+    spec = importlib.util.spec_from_file_location("value_certificate_check", EXPERIMENTS / "value_certificate_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     v0 = np.array([-0.2, 0.0, 0.3, 0.5, 0.9, 1.7])
     bins = mod.value_bins(v0, mod.parse_edges("1,0,0.5"))
     # by hand: (-inf, 0] holds -0.2 and 0.0; (0, 0.5] 0.3 and 0.5; (0.5, 1] 0.9; (1, inf] 1.7
     assert {k: v.nonzero()[0].tolist() for k, v in bins.items()} == {
-        "(-inf, 0]": [0, 1], "(0, 0.5]": [2, 3], "(0.5, 1]": [4], "(1, inf]": [5]}
+        "(-inf, 0]": [0, 1],
+        "(0, 0.5]": [2, 3],
+        "(0.5, 1]": [4],
+        "(1, inf]": [5],
+    }
     for bad in ("0,x", "0,inf"):
         with pytest.raises(ValueError, match="--bins"):
             mod.parse_edges(bad)
 
 
 def test_paired_times_compare_only_trials_every_method_completes():
-    spec = importlib.util.spec_from_file_location(
-        "paired_times_check", EXPERIMENTS / "paired_times_check.py")
+    spec = importlib.util.spec_from_file_location("paired_times_check", EXPERIMENTS / "paired_times_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     steps = {"slide": np.array([10, 12, 5, 7]), "robust-ra": np.array([11, 12, 9, 3])}
@@ -109,10 +128,15 @@ def test_paired_times_compare_only_trials_every_method_completes():
     assert res["versus"]["robust-ra"]["mean_difference_s"] == pytest.approx(-0.5 / 3)
     assert res["methods"]["robust-ra"]["behind_fastest_0.2s"] == pytest.approx(1 / 3)  # 0.9 s vs 0.5 s
     assert res["methods"]["slide"]["behind_fastest_0.2s"] == 0.0
-    assert res["methods"]["slide"]["median"] == pytest.approx(1.0) and res["methods"]["robust-ra"]["max"] == pytest.approx(1.2)
+    assert res["methods"]["slide"]["median"] == pytest.approx(1.0) and res["methods"]["robust-ra"][
+        "max"
+    ] == pytest.approx(1.2)
     # Robust-RA misses trial 3, which SLIDE completes in 0.7 s
-    assert res["where_others_do_not_complete"]["robust-ra"] == {"trials": 1, "first_completes": 1,
-                                                              "first_mean_time_s": pytest.approx(0.7)}
+    assert res["where_others_do_not_complete"]["robust-ra"] == {
+        "trials": 1,
+        "first_completes": 1,
+        "first_mean_time_s": pytest.approx(0.7),
+    }
 
 
 def _load_script(name):
@@ -150,7 +174,11 @@ def test_waiting_bounds_helpers_by_hand():
     # by hand: row 0 (10/20 + 20/40) / 2 = 0.5; row 1 the whole box, 1
     assert mod.width_share(lo, hi, box_lo, box_hi).tolist() == [0.5, 1.0]
     rows = mod.outcome_rows(collision=np.array([True, False, False]), completion=np.array([False, True, False]))
-    assert {k: v.nonzero()[0].tolist() for k, v in rows.items()} == {"completed": [1], "timed out": [2], "collided": [0]}
+    assert {k: v.nonzero()[0].tolist() for k, v in rows.items()} == {
+        "completed": [1],
+        "timed out": [2],
+        "collided": [0],
+    }
     values = np.array([[1.0, 2.0, 3.0], [5.0, 6.0, 7.0]])
     running = np.array([[True, True, True], [False, True, True]])
     # the timed-out trial (column 2) ran both steps: (3 + 7) / 2; the collided one only the first
@@ -161,9 +189,22 @@ def test_waiting_bounds_helpers_by_hand():
 
 def test_waiting_bounds_check_partitions_the_trials_and_its_bounds_lie_in_the_box():
     root = REPO / "paper_results/checkpoints/viscous"
-    r = _load_script("waiting_bounds_check").main([
-        "--scene", "viscous", "--methods", "slide", "--trials", "6", "--seed", "3",
-        "--policy-dir", f"slide={root / 'slide'}", "--policy-dir", f"marginal-ra={root / 'marginal-ra'}"])
+    r = _load_script("waiting_bounds_check").main(
+        [
+            "--scene",
+            "viscous",
+            "--methods",
+            "slide",
+            "--trials",
+            "6",
+            "--seed",
+            "3",
+            "--policy-dir",
+            f"slide={root / 'slide'}",
+            "--policy-dir",
+            f"marginal-ra={root / 'marginal-ra'}",
+        ]
+    )
     assert sum(v["trials"] for v in r["slide"].values()) == 6
     for v in r["slide"].values():
         if v["trials"]:
@@ -205,9 +246,21 @@ def test_sampled_actions_check_runs_both_rollouts_on_the_same_trials():
     # the viscous archive: both rollouts partition the same trials; the critic part counts the
     # mean's timeouts and is nan when there are none
     root = REPO / "paper_results/checkpoints/viscous"
-    r = _load_script("sampled_actions_check").main([
-        "--scene", "viscous", "--methods", "robust-ra", "--trials", "6", "--seed", "3",
-        "--policy-dir", f"robust-ra={root / 'robust-ra'}", "--greedy"])["robust-ra"]
+    r = _load_script("sampled_actions_check").main(
+        [
+            "--scene",
+            "viscous",
+            "--methods",
+            "robust-ra",
+            "--trials",
+            "6",
+            "--seed",
+            "3",
+            "--policy-dir",
+            f"robust-ra={root / 'robust-ra'}",
+            "--greedy",
+        ]
+    )["robust-ra"]
     for name in ("mean", "sampled", "critic-greedy"):
         s = r[name]
         assert s["collision_rate"] + s["completion_rate"] + s["timeout_rate"] == pytest.approx(1.0)
@@ -239,7 +292,7 @@ def test_critic_greedy_torque_is_the_lowest_q_candidate_by_brute_force():
     actor = solver.robot_policy(obs)
     for b in range(4):  # one row at a time, every candidate
         cands = [*grid, actor[b]]
-        q = [float(solver.value(obs[b:b + 1], u[None], u_adv[b:b + 1])) for u in cands]
+        q = [float(solver.value(obs[b : b + 1], u[None], u_adv[b : b + 1])) for u in cands]
         torch.testing.assert_close(got[b], cands[int(np.argmin(q))])
         assert (got[b] >= solver.robot_low).all() and (got[b] <= solver.robot_high).all()
 
@@ -263,8 +316,14 @@ def test_imagined_collision_flags_are_counted_by_hand():
     # 3 trials over 5 steps: trial 0 collides after step index 3 (end 4), trial 1 completes at end 2, trial 2 runs on
     flags = np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1]], dtype=bool)
     active = np.array([[1, 1, 1], [1, 1, 1], [1, 0, 1], [1, 0, 1], [0, 0, 1]], dtype=bool)
-    r = mod.flag_summary(flags, active, collision=np.array([True, False, False]),
-                         completion=np.array([False, True, False]), end_step=np.array([4, 2, 5]), window=2)
+    r = mod.flag_summary(
+        flags,
+        active,
+        collision=np.array([True, False, False]),
+        completion=np.array([False, True, False]),
+        end_step=np.array([4, 2, 5]),
+        window=2,
+    )
     # trial 0's last 2 steps (indices 2, 3) hold a flag at 3; its first flag is at 1, 3 steps before its end
     assert r["collisions"] == 1 and r["collisions_flagged_before"] == 1.0 and r["median_lead_steps"] == 3.0
     # trial 1 (completed) is flagged at step 0 while running; running steps 4 + 2 + 5 = 11, flagged 2 + 1 + 3 = 6
@@ -287,22 +346,48 @@ def test_robot_snapshots_check_rows_match_the_export(tmp_path):
     from slide.presets import QUICK as QUICK_SOLVER
     from slide.train_policy import train_policy
 
-    train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=dc_replace(QUICK_SOLVER, average_robot=2),
-                 progress=False)
+    train_policy(
+        "robust-ra",
+        tmp_path / "run",
+        tmp_path / "out",
+        config=dc_replace(QUICK_SOLVER, average_robot=2),
+        progress=False,
+    )
     mod = _load_script("robot_snapshots_check")
-    r = mod.main(["--methods", "robust-ra", "--trials", "6", "--seed", "3", "--average", "2",
-                  "--policy-dir", f"robust-ra={tmp_path / 'out'}", "--run-dir", f"robust-ra={tmp_path / 'run'}"])
+    r = mod.main(
+        [
+            "--methods",
+            "robust-ra",
+            "--trials",
+            "6",
+            "--seed",
+            "3",
+            "--average",
+            "2",
+            "--policy-dir",
+            f"robust-ra={tmp_path / 'out'}",
+            "--run-dir",
+            f"robust-ra={tmp_path / 'run'}",
+        ]
+    )
     rows = r["robust-ra"]
     assert [row["born"] for row in rows] == [60, 80, 100, "mean of last 2"]
     scene = Scene()
     solver, game = load_policy("robust-ra", tmp_path / "out", scene.config)
-    direct = run_closed_loop(scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 3),
-                             progress=False).summary(scene.config.dt)
+    direct = run_closed_loop(
+        scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 3), progress=False
+    ).summary(scene.config.dt)
     assert {k: rows[-1][k] for k in direct} == pytest.approx(direct, nan_ok=True)
     train_policy("robust-ra", tmp_path / "plain", tmp_path / "plain-out", quick=True, progress=False)
     with pytest.raises(ValueError, match="no robot snapshots"):
-        mod.snapshot_outcomes("robust-ra", scene, Trials.sample(scene, 2, 0), "influenceable",
-                              str(tmp_path / "plain-out"), str(tmp_path / "plain"))
+        mod.snapshot_outcomes(
+            "robust-ra",
+            scene,
+            Trials.sample(scene, 2, 0),
+            "influenceable",
+            str(tmp_path / "plain-out"),
+            str(tmp_path / "plain"),
+        )
 
 
 def test_headline_rules_by_hand(tmp_path):
@@ -316,13 +401,30 @@ def test_headline_rules_by_hand(tmp_path):
         return str(path)
 
     # seed 0: SLIDE 1.9 s against 2.1 and 2.0 (C: 0.1 below both, at the bar), completes as Robust-RA
-    s0 = [write("a.json", {"robust-ra": (0.00, 0.96, 0.04, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.2),
-                           "slide": (0.020, 0.96, 0.02, 1.8)}),
-          write("b.json", {"robust-ra": (0.02, 0.94, 0.04, 2.2), "marginal-ra": (0.0, 0.9, 0.1, 1.8)}, seed=2),
-          write("b-slide.json", {"slide": (0.008, 0.94, 0.05, 2.0)}, seed=2)]  # methods evaluated apart
+    s0 = [
+        write(
+            "a.json",
+            {
+                "robust-ra": (0.00, 0.96, 0.04, 2.0),
+                "marginal-ra": (0.0, 0.9, 0.1, 2.2),
+                "slide": (0.020, 0.96, 0.02, 1.8),
+            },
+        ),
+        write("b.json", {"robust-ra": (0.02, 0.94, 0.04, 2.2), "marginal-ra": (0.0, 0.9, 0.1, 1.8)}, seed=2),
+        write("b-slide.json", {"slide": (0.008, 0.94, 0.05, 2.0)}, seed=2),
+    ]  # methods evaluated apart
     # seed 1: Robust-RA completes 89.9% (A fails); a faster NoSafety makes B fail
-    s1 = [write("c.json", {"robust-ra": (0.0, 0.899, 0.1, 2.0), "marginal-ra": (0.0, 0.9, 0.1, 2.0),
-                           "slide": (0.0, 0.95, 0.05, 1.5), "nosafety": (0.1, 0.9, 0.0, 1.4)})]
+    s1 = [
+        write(
+            "c.json",
+            {
+                "robust-ra": (0.0, 0.899, 0.1, 2.0),
+                "marginal-ra": (0.0, 0.9, 0.1, 2.0),
+                "slide": (0.0, 0.95, 0.05, 1.5),
+                "nosafety": (0.1, 0.9, 0.0, 1.4),
+            },
+        )
+    ]
     groups = mod.main(["--group", f"0={','.join(s0)}", "--group", f"1={s1[0]}"])
     assert groups["0"]["robust-ra"]["completion_time_mean"] == pytest.approx(2.1)
     assert groups["0"]["slide"]["collision_rate"] == pytest.approx(0.014)  # within 1.5 points of 0.01
@@ -345,7 +447,10 @@ def test_headline_rules_by_hand(tmp_path):
         mod.main(["--group", f"3={part}"])
     groups = mod.main(["--partial", "--group", f"3={part}", "--group", f"4={part}"])
     assert mod.check_rules(groups["3"]) == {"A": None, "B": None, "C": None}
-    assert mod.check_rules({"robust-ra": {"collision_rate": 0.0, "completion_rate": 0.95}}) == \
-        {"A": True, "B": None, "C": None}
+    assert mod.check_rules({"robust-ra": {"collision_rate": 0.0, "completion_rate": 0.95}}) == {
+        "A": True,
+        "B": None,
+        "C": None,
+    }
     row = [line for line in mod.table(groups).splitlines() if line.startswith("| pooled |")][0]
     assert "not run" in row and row.endswith("| n/a | n/a | n/a |") and "1.900 s" in row

@@ -1,4 +1,5 @@
 """Generic reach-avoid actor-critic solver (ISAACS-style) and its known-answer check game."""
+
 from .checkpoint import CheckpointError
 from .config import SolverConfig, config_from_dict, gamma_at
 from .game import ReachAvoidGame, validate_game
@@ -6,7 +7,16 @@ from .jsonl import append_jsonl
 from .solver import ReachAvoidSolver, benchmark_update_speed
 from .targets import reach_avoid_target, shape_margin
 
-
-__all__ = ["ReachAvoidGame", "validate_game", "ReachAvoidSolver", "SolverConfig", "CheckpointError",
-           "config_from_dict", "reach_avoid_target", "shape_margin", "gamma_at", "append_jsonl",
-           "benchmark_update_speed"]
+__all__ = [
+    "ReachAvoidGame",
+    "validate_game",
+    "ReachAvoidSolver",
+    "SolverConfig",
+    "CheckpointError",
+    "config_from_dict",
+    "reach_avoid_target",
+    "shape_margin",
+    "gamma_at",
+    "append_jsonl",
+    "benchmark_update_speed",
+]

@@ -1,8 +1,10 @@
 """A micro-benchmark of the solver's update and collection speed on a synthetic linear game.
 
-`slide bench` uses it (through `slide.reach_avoid.solver.benchmark_update_speed`) to size networks for the arm game on a given machine without the scene's
-cost: it times gradient steps (critic + one actor + temperature) and batched environment steps.
+`slide bench` uses it (through `slide.reach_avoid.solver.benchmark_update_speed`) to size networks for the
+arm game on a given machine without the scene's cost: it times gradient steps (critic + one actor +
+temperature) and batched environment steps.
 """
+
 from __future__ import annotations
 
 import time
@@ -51,13 +53,32 @@ class LinearGame:
         return state[:, 1].abs() - 3.0
 
 
-def setup(obs_dim: int = 24, robot_dim: int = 2, adv_dim: int = 2, hidden: int = 256, depth: int = 4,
-          batch_size: int = 256, n_envs: int = 256, device: str = "cpu") -> tuple[SolverConfig, LinearGame]:
+def setup(
+    obs_dim: int = 24,
+    robot_dim: int = 2,
+    adv_dim: int = 2,
+    hidden: int = 256,
+    depth: int = 4,
+    batch_size: int = 256,
+    n_envs: int = 256,
+    device: str = "cpu",
+) -> tuple[SolverConfig, LinearGame]:
     """The benchmark's solver config (updates from the first step, one actor step per update) and game."""
-    cfg = SolverConfig(hidden=hidden, depth=depth, batch_size=batch_size, n_envs=n_envs,
-                       buffer_size=max(batch_size, n_envs) * 64, learning_starts=0, actor_every=1,
-                       pretrain_robot_steps=0, pretrain_adversary_steps=0, alternate_steps=10**9,
-                       adversary_block=10**9, robot_block=1, device=device)
+    cfg = SolverConfig(
+        hidden=hidden,
+        depth=depth,
+        batch_size=batch_size,
+        n_envs=n_envs,
+        buffer_size=max(batch_size, n_envs) * 64,
+        learning_starts=0,
+        actor_every=1,
+        pretrain_robot_steps=0,
+        pretrain_adversary_steps=0,
+        alternate_steps=10**9,
+        adversary_block=10**9,
+        robot_block=1,
+        device=device,
+    )
     return cfg, LinearGame(obs_dim, robot_dim, adv_dim)
 
 
@@ -78,6 +99,14 @@ def measure(s, n_updates: int = 200, n_collect: int = 50) -> dict:
     for _ in range(n_collect):
         s._collect("alt_adversary")
     env = n_collect * cfg.n_envs / (time.perf_counter() - t)
-    return {"grad_steps_per_s": upd, "env_steps_per_s": env, "obs_dim": s.obs_dim, "hidden": cfg.hidden,
-            "depth": cfg.depth, "batch_size": cfg.batch_size, "n_envs": cfg.n_envs,
-            "threads": torch.get_num_threads(), "device": cfg.device}
+    return {
+        "grad_steps_per_s": upd,
+        "env_steps_per_s": env,
+        "obs_dim": s.obs_dim,
+        "hidden": cfg.hidden,
+        "depth": cfg.depth,
+        "batch_size": cfg.batch_size,
+        "n_envs": cfg.n_envs,
+        "threads": torch.get_num_threads(),
+        "device": cfg.device,
+    }

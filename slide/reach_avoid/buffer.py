@@ -1,4 +1,5 @@
 """The replay buffer: a preallocated ring of transitions, saved whole in a training checkpoint."""
+
 from __future__ import annotations
 
 import torch
@@ -10,11 +11,13 @@ __all__ = ["ReplayBuffer"]
 class ReplayBuffer:
     """Preallocated ring buffer of transitions, all fields as tensors with a leading index."""
 
-    def __init__(self, capacity: int, spec: dict[str, tuple[tuple[int, ...], torch.dtype]],
-                 device: str = "cpu") -> None:
+    def __init__(
+        self, capacity: int, spec: dict[str, tuple[tuple[int, ...], torch.dtype]], device: str = "cpu"
+    ) -> None:
         self.capacity = int(capacity)
-        self.data = {k: torch.zeros((self.capacity, *shape), dtype=dt, device=device)
-                     for k, (shape, dt) in spec.items()}
+        self.data = {
+            k: torch.zeros((self.capacity, *shape), dtype=dt, device=device) for k, (shape, dt) in spec.items()
+        }
         self.ptr = 0
         self.size = 0
 
@@ -44,8 +47,7 @@ class ReplayBuffer:
         return (self.ptr - 1 - idx) % self.capacity
 
     def state_dict(self) -> dict:
-        return {"ptr": self.ptr, "size": self.size,
-                "data": {k: v[: self.size].clone() for k, v in self.data.items()}}
+        return {"ptr": self.ptr, "size": self.size, "data": {k: v[: self.size].clone() for k, v in self.data.items()}}
 
     def load_state_dict(self, sd: dict) -> None:
         self.ptr, self.size = int(sd["ptr"]), int(sd["size"])

@@ -8,6 +8,7 @@ holds the actors, the critic and the temperatures with the config, dimensions an
 target critic, leaderboard, snapshots, optimiser or training state. Exports written before the
 distinction (with those parts) still load; their extra parts are ignored.
 """
+
 from __future__ import annotations
 
 import copy
@@ -22,9 +23,15 @@ import torch
 from .config import config_from_dict
 from .stacked import StackedTwinCritic, optimizer_state_from_reference, optimizer_state_to_reference
 
-
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "training_state", "policy_state", "slim_policy_state",
-           "read_state", "restore"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "training_state",
+    "policy_state",
+    "slim_policy_state",
+    "read_state",
+    "restore",
+]
 
 CHECKPOINT_FORMAT = "slide.reach_avoid/1"
 POLICY_NETS = ("critic", "robot", "adversary")
@@ -35,29 +42,46 @@ class CheckpointError(ValueError):
 
 
 def _base(solver: Any, kind: str) -> dict[str, Any]:
-    return {"format": CHECKPOINT_FORMAT, "kind": kind, "config": asdict(solver.cfg), "dims": solver.dims,
-            "log_alpha": {k: v.detach().clone() for k, v in solver.log_alpha.items()},
-            "counters": {"grad_steps": solver.grad_steps, "env_steps": solver.env_steps,
-                         "wall_time": solver.wall_time, "eval_count": solver.eval_count,
-                         "time_split": dict(solver.time_split),
-                         "game_timers": dict(getattr(solver.game, "timers", None) or {})}}
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "kind": kind,
+        "config": asdict(solver.cfg),
+        "dims": solver.dims,
+        "log_alpha": {k: v.detach().clone() for k, v in solver.log_alpha.items()},
+        "counters": {
+            "grad_steps": solver.grad_steps,
+            "env_steps": solver.env_steps,
+            "wall_time": solver.wall_time,
+            "eval_count": solver.eval_count,
+            "time_split": dict(solver.time_split),
+            "game_timers": dict(getattr(solver.game, "timers", None) or {}),
+        },
+    }
 
 
 def training_state(solver: Any) -> dict:
     """Everything a resumed run needs (the training part only once training has started)."""
     sd = _base(solver, "training")
-    sd["nets"] = {"critic": solver.critic.state_dict(), "critic_target": solver.critic_target.state_dict(),
-                  "robot": solver.robot.state_dict(), "adversary": solver.adversary.state_dict()}
+    sd["nets"] = {
+        "critic": solver.critic.state_dict(),
+        "critic_target": solver.critic_target.state_dict(),
+        "robot": solver.robot.state_dict(),
+        "adversary": solver.adversary.state_dict(),
+    }
     sd["optim"] = {k: _saved_optimizer_state(solver, k, o.state_dict()) for k, o in solver.opt.items()}
     sd["leaderboard"] = [dict(m, actor=a.state_dict()) for m, a in zip(solver.leaderboard, solver._lb_modules)]
     sd["robot_snapshots"] = [{"born": m["born"], "actor": m["actor"].state_dict()} for m in solver.robot_snapshots]
     sd["train"] = None
     if solver._train_ready:
         sd["train"] = {
-            "rng": solver.rng.get_state(), "env_rng": solver.env_rng.get_state(),
-            "env_state": solver.env_state, "env_t": solver.env_t, "env_adv": solver.env_adv,
+            "rng": solver.rng.get_state(),
+            "env_rng": solver.env_rng.get_state(),
+            "env_state": solver.env_state,
+            "env_t": solver.env_t,
+            "env_adv": solver.env_adv,
             "reset_pool": solver._pool,
-            "chunk": dict(solver._chunk), "last_eval": json.dumps(solver._last_eval),
+            "chunk": dict(solver._chunk),
+            "last_eval": json.dumps(solver._last_eval),
             "buffer": solver.buffer.state_dict() if solver.cfg.checkpoint_buffer else None,
         }
     return sd
@@ -66,8 +90,11 @@ def training_state(solver: Any) -> dict:
 def policy_state(solver: Any, robot: torch.nn.Module | None = None) -> dict:
     """What deployment needs: actors, critic, temperatures, config; `robot` replaces the final robot."""
     sd = _base(solver, "policy")
-    sd["nets"] = {"critic": solver.critic.state_dict(), "robot": (robot or solver.robot).state_dict(),
-                  "adversary": solver.adversary.state_dict()}
+    sd["nets"] = {
+        "critic": solver.critic.state_dict(),
+        "robot": (robot or solver.robot).state_dict(),
+        "adversary": solver.adversary.state_dict(),
+    }
     return sd
 
 
@@ -112,8 +139,7 @@ def read_state(path: str | os.PathLike, device: str | None = None) -> dict:
     return sd
 
 
-def restore(cls: type, path: str | os.PathLike, game: Any = None,
-            device: str | None = None) -> Any:
+def restore(cls: type, path: str | os.PathLike, game: Any = None, device: str | None = None) -> Any:
     """A solver from the checkpoint or export at `path`; with `game` and a training checkpoint it
     continues via `train()` (resume)."""
     sd = read_state(path, device)

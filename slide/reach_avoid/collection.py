@@ -7,6 +7,7 @@ state where it starts, see targets.py), and finished environments restart from f
 solver keeps each environment's observation, margins and adversary box cached between steps.
 These functions take the solver whose networks, random generators and buffer they use.
 """
+
 from __future__ import annotations
 
 import time
@@ -19,9 +20,7 @@ from .buffer import ReplayBuffer
 from .leaderboard import draw_adversaries
 from .networks import from_box, to_box
 
-
 __all__ = ["init_training", "collect", "fresh_states", "refresh_cache", "cache_rows", "adv_to_full", "uniform"]
-
 
 
 def init_training(solver: Any) -> None:
@@ -33,11 +32,22 @@ def init_training(solver: Any) -> None:
     solver.env_rng = torch.Generator().manual_seed(c.seed + 2)
     o, r, a = solver.obs_dim, solver.robot_dim, solver.adv_dim
     f32 = torch.float32
-    spec = {"obs": ((o,), f32), "a_r": ((r,), f32), "a_a": ((a,), f32), "l": ((), f32),
-            "g": ((), f32), "terminal": ((), torch.bool), "next_obs": ((o,), f32),
-            "low": ((a,), f32), "high": ((a,), f32), "next_low": ((a,), f32), "next_high": ((a,), f32),
-            # the episode ended here (terminal or time limit); the robot played its actor's mean
-            "done": ((), torch.bool), "mean_row": ((), torch.bool)}
+    spec = {
+        "obs": ((o,), f32),
+        "a_r": ((r,), f32),
+        "a_a": ((a,), f32),
+        "l": ((), f32),
+        "g": ((), f32),
+        "terminal": ((), torch.bool),
+        "next_obs": ((o,), f32),
+        "low": ((a,), f32),
+        "high": ((a,), f32),
+        "next_low": ((a,), f32),
+        "next_high": ((a,), f32),
+        # the episode ended here (terminal or time limit); the robot played its actor's mean
+        "done": ((), torch.bool),
+        "mean_row": ((), torch.bool),
+    }
     solver.buffer = ReplayBuffer(c.buffer_size, spec, device=c.device)
     solver.env_state = solver.game.reset(c.n_envs, solver.env_rng).to(dev)
     solver._pool: list[Tensor] | None = None  # game states, then their observation, margins and box
@@ -51,8 +61,12 @@ def init_training(solver: Any) -> None:
 
 def cache_rows(solver: Any, s: Tensor) -> list[Tensor]:
     """Observation, margins and adversary box of game states s, as the solver caches them."""
-    new = [solver.game.observe(s), solver.game.target_margin(s), solver.game.failure_margin(s),
-           *solver.game.adversary_box(s)]
+    new = [
+        solver.game.observe(s),
+        solver.game.target_margin(s),
+        solver.game.failure_margin(s),
+        *solver.game.adversary_box(s),
+    ]
     return [t.to(solver.device, torch.float32).clone() for t in new]
 
 
@@ -107,8 +121,8 @@ def collect(solver: Any, phase: str | None) -> None:
         a_r, _ = solver.robot.sample(obs, solver.rng)
         k = round(c.mean_action_share * n)
         if k:  # these environments play the deployed policy
-            a_r[n - k:] = solver.robot.deterministic(obs[n - k:])
-            mean_row[n - k:] = True
+            a_r[n - k :] = solver.robot.deterministic(obs[n - k :])
+            mean_row[n - k :] = True
     if phase is None or phase == "robot":
         a_a_unit = uniform(solver, n, solver.adv_dim)
     elif phase == "alt_robot":
@@ -131,10 +145,23 @@ def collect(solver: Any, phase: str | None) -> None:
     terminal = (solver._l <= 0) | (solver._g > 0)
     solver.env_t += 1
     done = terminal | (solver.env_t >= game.max_steps)
-    solver.buffer.add({"obs": obs, "a_r": from_box(u_r, solver.robot_low, solver.robot_high),
-                     "a_a": a_a, "l": solver._l, "g": solver._g, "terminal": terminal,
-                     "next_obs": next_obs, "low": low, "high": high,
-                     "next_low": next_low, "next_high": next_high, "done": done, "mean_row": mean_row})
+    solver.buffer.add(
+        {
+            "obs": obs,
+            "a_r": from_box(u_r, solver.robot_low, solver.robot_high),
+            "a_a": a_a,
+            "l": solver._l,
+            "g": solver._g,
+            "terminal": terminal,
+            "next_obs": next_obs,
+            "low": low,
+            "high": high,
+            "next_low": next_low,
+            "next_high": next_high,
+            "done": done,
+            "mean_row": mean_row,
+        }
+    )
     ch = solver._chunk
     ch["episodes"] += int(done.sum())
     ch["failures"] += int((solver._g > 0).sum())

@@ -7,6 +7,7 @@ one back, including those of checkpoints written before some options were remove
 since this code can no longer reproduce what it did. Measurements behind the defaults are in
 paper_results/diagnostics/headline_investigation.md.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -101,20 +102,42 @@ class SolverConfig:
 
     def validate(self) -> None:
         """Raise ValueError on an inconsistent configuration."""
-        for name in ("hidden", "depth", "n_envs", "buffer_size", "updates_per_iter", "batch_size",
-                     "actor_every", "adversary_block", "robot_block", "leaderboard_size", "eval_envs",
-                     "log_every", "gamma_anneal_steps", "mean_rows_n_step"):
+        for name in (
+            "hidden",
+            "depth",
+            "n_envs",
+            "buffer_size",
+            "updates_per_iter",
+            "batch_size",
+            "actor_every",
+            "adversary_block",
+            "robot_block",
+            "leaderboard_size",
+            "eval_envs",
+            "log_every",
+            "gamma_anneal_steps",
+            "mean_rows_n_step",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("learning_starts", "pretrain_robot_steps", "pretrain_adversary_steps",
-                     "alternate_steps", "eval_steps", "checkpoint_every", "reset_pool"):
+        for name in (
+            "learning_starts",
+            "pretrain_robot_steps",
+            "pretrain_adversary_steps",
+            "alternate_steps",
+            "eval_steps",
+            "checkpoint_every",
+            "reset_pool",
+        ):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"SolverConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
-            raise ValueError("need 0 < gamma_start <= gamma_end < 1, "
-                             f"got {self.gamma_start}, {self.gamma_end}")
-        for name, unit in (("terminal_margin", "number"), ("failure_penalty", "number"),
-                           ("margin_shaping", "length (m)")):
+            raise ValueError(f"need 0 < gamma_start <= gamma_end < 1, got {self.gamma_start}, {self.gamma_end}")
+        for name, unit in (
+            ("terminal_margin", "number"),
+            ("failure_penalty", "number"),
+            ("margin_shaping", "length (m)"),
+        ):
             v = getattr(self, name)
             if not (v >= 0.0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite {unit} >= 0, got {v}")
@@ -143,7 +166,10 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
 # Options measured and not adopted (issue 26), with their off values. The switches decide; the rest
 # only tuned a switch and are dropped whatever their value.
 REMOVED_FIELDS: dict[str, Any] = {
-    "greedy_actor_weight": 0.0, "select_robot": False, "ema_robot": 0.0, "deploy_ema": False,
+    "greedy_actor_weight": 0.0,
+    "select_robot": False,
+    "ema_robot": 0.0,
+    "deploy_ema": False,
     "ema_robot_acts": False,
 }
 LAST_WITH_REMOVED = "aed821e"  # the last commit whose solver has them
@@ -163,8 +189,10 @@ def config_from_dict(saved: dict, source: str = "config") -> SolverConfig:
         d.pop(name, None)
     for name, off in REMOVED_FIELDS.items():
         if name in d and d.pop(name) != off:
-            raise ValueError(f"{source}: option {name}={saved[name]!r} was removed (issue 26: measured, not "
-                             f"adopted); this code cannot reproduce it: use a checkout at commit {LAST_WITH_REMOVED} or earlier")
+            raise ValueError(
+                f"{source}: option {name}={saved[name]!r} was removed (issue 26: measured, not "
+                f"adopted); this code cannot reproduce it: use a checkout at commit {LAST_WITH_REMOVED} or earlier"
+            )
     unknown = sorted(set(d) - set(field_names()))
     if unknown:
         raise ValueError(f"{source}: unknown SolverConfig fields {unknown}; valid fields: {', '.join(field_names())}")
@@ -193,8 +221,12 @@ def parse_field(name: str, value: Any, source: str = "--set") -> Any:
             return int(text.replace("_", "")) if kind == "int" else _PARSERS[kind](text)
         except ValueError:
             raise ValueError(f"{source}: {name} takes {_ARTICLE[kind]} {kind}, got {value!r}") from None
-    ok = {"bool": isinstance(value, bool), "int": isinstance(value, int) and not isinstance(value, bool),
-          "float": isinstance(value, (int, float)) and not isinstance(value, bool), "str": False}[kind]
+    ok = {
+        "bool": isinstance(value, bool),
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+        "str": False,
+    }[kind]
     if not ok:
         raise ValueError(f"{source}: {name} takes {_ARTICLE[kind]} {kind}, got {value!r}")
     return float(value) if kind == "float" else value

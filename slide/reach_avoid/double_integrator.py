@@ -9,6 +9,7 @@ or entering the obstacle.  To pass the obstacle (p in [-0.2, 0.2] at any v <= 0.
 be fast, then shed speed before the target and the wall, against a disturbance that can take half
 its authority.  Margins are signed box distances (L-infinity form, Lipschitz).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -201,7 +202,7 @@ def solve_grid(
         nxt = sum(wk * flat[ik] for wk, ik in zip(w, idx))
         nxt = np.where(inside, nxt, outside_val)  # (J, n, n): V(x+) for a = u + d
         # window k of the lattice: u_i + d_k = a_{i+k}, i over robot actions, k over disturbances
-        win = np.stack([nxt[k:k + n_actions] for k in range(2 * n_d + 1)])  # (K, I, n, n)
+        win = np.stack([nxt[k : k + n_actions] for k in range(2 * n_d + 1)])  # (K, I, n, n)
         if order == "minmax":
             best = win.max(axis=0).min(axis=0)
         else:
@@ -214,5 +215,14 @@ def solve_grid(
         if delta < tol:
             converged = True
             break
-    return GridSolution(p=p, v=v, value=value, iterations=it, converged=converged, gamma=gamma,
-                        order=order, params=asdict(prm), reach_steps=reach_steps)
+    return GridSolution(
+        p=p,
+        v=v,
+        value=value,
+        iterations=it,
+        converged=converged,
+        gamma=gamma,
+        order=order,
+        params=asdict(prm),
+        reach_steps=reach_steps,
+    )

@@ -11,6 +11,7 @@ Actions are physical (e.g. N·m).  The robot's box is fixed; the adversary's box
 state (Robust-RA: the full box; Marginal-RA / SLIDE: a box inferred from a predictor), but must
 always lie inside ``adversary_full_box()``, which the solver uses only to scale critic inputs.
 """
+
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable

@@ -1,4 +1,5 @@
 """The metrics log: one JSON record per line, appended as training goes and cut back on resume."""
+
 from __future__ import annotations
 
 import json

@@ -8,6 +8,7 @@ weight average of the last K (`SolverConfig.average_robot`). Each function takes
 whose networks and game it uses; none changes training's random streams except through the
 draws it documents.
 """
+
 from __future__ import annotations
 
 import copy
@@ -17,14 +18,18 @@ import torch
 
 from .networks import SquashedGaussianActor, average_weights, to_box
 
-
 __all__ = ["evaluate", "update_leaderboard", "draw_adversaries", "robot_candidates", "average_robot"]
 
 
 @torch.no_grad()
-def evaluate(solver: Any, adversaries: list[SquashedGaussianActor | None],
-             n_envs: int | None = None, steps: int | None = None, seed: int = 0,
-             robot: SquashedGaussianActor | None = None) -> list[dict]:
+def evaluate(
+    solver: Any,
+    adversaries: list[SquashedGaussianActor | None],
+    n_envs: int | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    robot: SquashedGaussianActor | None = None,
+) -> list[dict]:
     """Paired deterministic rollouts of the robot (default: the solver's) vs each adversary (None =
     uniform random), all from the same start states. Per adversary, the fractions of episodes that
     succeed (reach the target before any failure), fail, or time out."""
@@ -51,14 +56,22 @@ def evaluate(solver: Any, adversaries: list[SquashedGaussianActor | None],
         a = torch.empty(n * k, solver.adv_dim, device=dev)
         for i, adv in enumerate(adversaries):
             sl = slice(i * n, (i + 1) * n)
-            a[sl] = (2 * torch.rand(n, solver.adv_dim, generator=rand, device=dev) - 1) \
-                if adv is None else adv.deterministic(obs[sl])
+            a[sl] = (
+                (2 * torch.rand(n, solver.adv_dim, generator=rand, device=dev) - 1)
+                if adv is None
+                else adv.deterministic(obs[sl])
+            )
         s = game.step(s, u_r, to_box(a, lo, hi))
     res = []
     for i in range(k):
-        o = outcome[i * n:(i + 1) * n]
-        res.append({"success": float((o == 1).float().mean()), "failure": float((o == 2).float().mean()),
-                    "timeout": float((o == 0).float().mean())})
+        o = outcome[i * n : (i + 1) * n]
+        res.append(
+            {
+                "success": float((o == 1).float().mean()),
+                "failure": float((o == 2).float().mean()),
+                "timeout": float((o == 0).float().mean()),
+            }
+        )
     return res
 
 
@@ -93,12 +106,16 @@ def update_leaderboard(solver: Any) -> dict:
     solver.leaderboard = [{"score": scores[i], "born": borns[i]} for i in order]
     solver._lb_modules = [cands[i] for i in order]
     draw_adversaries(solver, torch.arange(cfg.n_envs))
-    return {"success_vs_current": scores[-1], "success_vs_leaderboard_min": min(scores),
-            # the deterministic robot's other outcomes against the current adversary: a hovering
-            # or waiting mean shows up as timeouts
-            "failure_vs_current": res[-1]["failure"], "timeout_vs_current": res[-1]["timeout"],
-            "success_vs_leaderboard_mean": sum(scores) / len(scores),
-            "leaderboard": [(m["born"], round(m["score"], 4)) for m in solver.leaderboard]}
+    return {
+        "success_vs_current": scores[-1],
+        "success_vs_leaderboard_min": min(scores),
+        # the deterministic robot's other outcomes against the current adversary: a hovering
+        # or waiting mean shows up as timeouts
+        "failure_vs_current": res[-1]["failure"],
+        "timeout_vs_current": res[-1]["timeout"],
+        "success_vs_leaderboard_mean": sum(scores) / len(scores),
+        "leaderboard": [(m["born"], round(m["score"], 4)) for m in solver.leaderboard],
+    }
 
 
 def robot_candidates(solver: Any) -> list[tuple[int, SquashedGaussianActor]]:
@@ -112,7 +129,9 @@ def average_robot(solver: Any, k: int) -> tuple[dict, SquashedGaussianActor]:
     robot) and its record; the solver itself is not changed."""
     cands = robot_candidates(solver)
     if not 2 <= k <= len(cands):
-        raise ValueError(f"averaging {k} robots needs at least {k} candidates; this run has {len(cands)} "
-                         "(train with --set average_robot=K to keep one per alternating cycle)")
+        raise ValueError(
+            f"averaging {k} robots needs at least {k} candidates; this run has {len(cands)} "
+            "(train with --set average_robot=K to keep one per alternating cycle)"
+        )
     last = cands[-k:]
     return {"k": k, "averaged_borns": [b for b, _ in last]}, average_weights([a for _, a in last])

@@ -4,6 +4,7 @@ Actors act in the normalised space ``a in [-1, 1]^d`` (tanh output); ``to_box`` 
 affinely into a (possibly per-state) physical box, which is the projection of the paper's Sec. IV.
 The critic sees actions normalised by the fixed boxes (robot box, adversary full box).
 """
+
 from __future__ import annotations
 
 import copy
@@ -47,8 +48,9 @@ def from_box(u: Tensor, low: Tensor, high: Tensor) -> Tensor:
 class TwinCritic(nn.Module):
     """Two independent Q networks on ``[obs, a_R, a_A]`` (normalised actions)."""
 
-    def __init__(self, obs_dim: int, robot_dim: int, adv_dim: int, hidden: int, depth: int,
-                 activation: str = "relu") -> None:
+    def __init__(
+        self, obs_dim: int, robot_dim: int, adv_dim: int, hidden: int, depth: int, activation: str = "relu"
+    ) -> None:
         super().__init__()
         d = obs_dim + robot_dim + adv_dim
         self.q1 = mlp(d, 1, hidden, depth, activation)
@@ -62,8 +64,7 @@ class TwinCritic(nn.Module):
 class SquashedGaussianActor(nn.Module):
     """SAC actor: Gaussian in pre-tanh space, squashed by tanh into [-1, 1]^d."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, depth: int,
-                 activation: str = "relu") -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, depth: int, activation: str = "relu") -> None:
         super().__init__()
         self.act_dim = act_dim
         self.net = mlp(obs_dim, 2 * act_dim, hidden, depth, activation)

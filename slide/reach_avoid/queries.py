@@ -4,6 +4,7 @@
 comparisons): it needs only the networks, the action boxes and the dimensions, so a policy export
 (without training state) answers every query. Inputs are validated with one-line errors.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -50,16 +51,21 @@ class PolicyQueries:
         return low, high
 
     @torch.no_grad()
-    def robot_policy(self, obs: Tensor, deterministic: bool = True,
-                     generator: torch.Generator | None = None) -> Tensor:
+    def robot_policy(self, obs: Tensor, deterministic: bool = True, generator: torch.Generator | None = None) -> Tensor:
         """Robot action (n, robot_action_dim) in its physical box."""
         obs = self._check_obs(obs)
         a = self.robot.deterministic(obs) if deterministic else self.robot.sample(obs, generator)[0]
         return to_box(a, self.robot_low, self.robot_high)
 
     @torch.no_grad()
-    def adversary_policy(self, obs: Tensor, low: Tensor, high: Tensor, deterministic: bool = True,
-                         generator: torch.Generator | None = None) -> Tensor:
+    def adversary_policy(
+        self,
+        obs: Tensor,
+        low: Tensor,
+        high: Tensor,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
         """Adversary action (n, adversary_action_dim), projected into the per-state box [low, high]."""
         obs = self._check_obs(obs)
         low, high = self._check_adv_box(obs, low, high)
@@ -73,8 +79,9 @@ class PolicyQueries:
         n = obs.shape[0]
         u_r = check_tensor("u_robot", u_robot, (n, self.robot_dim)).to(self.device, torch.float32)
         u_a = check_tensor("u_adv", u_adv, (n, self.adv_dim)).to(self.device, torch.float32)
-        q1, q2 = self.critic(obs, from_box(u_r, self.robot_low, self.robot_high),
-                             from_box(u_a, self.adv_low, self.adv_high))
+        q1, q2 = self.critic(
+            obs, from_box(u_r, self.robot_low, self.robot_high), from_box(u_a, self.adv_low, self.adv_high)
+        )
         return torch.maximum(q1, q2)
 
     @torch.no_grad()

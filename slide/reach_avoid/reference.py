@@ -6,6 +6,7 @@ the solver with the reference layout throughout: a `TwinCritic` (two `nn.Sequent
 `torch.optim.Adam` and this update. The code below is the pre-issue-28 `ReachAvoidSolver._update`
 unchanged except that it is a function of the solver.
 """
+
 from __future__ import annotations
 
 from typing import Any

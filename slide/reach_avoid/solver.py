@@ -19,6 +19,7 @@ Sec. III-IV, DESIGN.md Sec. 6):
   (3) alternating blocks; after each adversary block the current adversary joins a leaderboard,
   and the robot's environments play the current adversary or a leaderboard member.
 """
+
 from __future__ import annotations
 
 import copy
@@ -27,7 +28,7 @@ import math
 import os
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
@@ -41,12 +42,21 @@ from .config import SolverConfig, gamma_at
 from .game import ReachAvoidGame
 from .jsonl import append_jsonl
 from .networks import SquashedGaussianActor
-from .stacked import StackedTwinCritic
 from .queries import PolicyQueries
+from .stacked import StackedTwinCritic
 from .targets import reach_avoid_target, shape_margin
 
-__all__ = ["SolverConfig", "ReachAvoidSolver", "ReplayBuffer", "CheckpointError", "reach_avoid_target",
-           "shape_margin", "gamma_at", "append_jsonl", "benchmark_update_speed"]
+__all__ = [
+    "SolverConfig",
+    "ReachAvoidSolver",
+    "ReplayBuffer",
+    "CheckpointError",
+    "reach_avoid_target",
+    "shape_margin",
+    "gamma_at",
+    "append_jsonl",
+    "benchmark_update_speed",
+]
 
 
 class ReachAvoidSolver(PolicyQueries):
@@ -57,8 +67,9 @@ class ReachAvoidSolver(PolicyQueries):
     critic_class: type = StackedTwinCritic
     adam_options: dict = {"fused": True}
 
-    def __init__(self, game: ReachAvoidGame | None, config: SolverConfig | None = None,
-                 *, _dims: dict | None = None) -> None:
+    def __init__(
+        self, game: ReachAvoidGame | None, config: SolverConfig | None = None, *, _dims: dict | None = None
+    ) -> None:
         cfg = config or SolverConfig()
         cfg.validate()
         self.cfg = cfg
@@ -67,10 +78,16 @@ class ReachAvoidSolver(PolicyQueries):
         if game is not None:
             rl, rh = game.robot_box()
             al, ah = game.adversary_full_box()
-            dims = {"obs_dim": int(game.obs_dim), "robot_dim": int(game.robot_action_dim),
-                    "adv_dim": int(game.adversary_action_dim), "max_steps": int(game.max_steps),
-                    "robot_low": rl.float(), "robot_high": rh.float(),
-                    "adv_low": al.float(), "adv_high": ah.float()}
+            dims = {
+                "obs_dim": int(game.obs_dim),
+                "robot_dim": int(game.robot_action_dim),
+                "adv_dim": int(game.adversary_action_dim),
+                "max_steps": int(game.max_steps),
+                "robot_low": rl.float(),
+                "robot_high": rh.float(),
+                "adv_low": al.float(),
+                "adv_high": ah.float(),
+            }
         elif _dims is not None:
             dims = _dims
         else:
@@ -89,9 +106,12 @@ class ReachAvoidSolver(PolicyQueries):
             self.robot = SquashedGaussianActor(self.obs_dim, self.robot_dim, **net).to(dev)
             self.adversary = SquashedGaussianActor(self.obs_dim, self.adv_dim, **net).to(dev)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self._params = {"critic": list(self.critic.parameters()), "robot": list(self.robot.parameters()),
-                        "adversary": list(self.adversary.parameters()),
-                        "critic_target": list(self.critic_target.parameters())}
+        self._params = {
+            "critic": list(self.critic.parameters()),
+            "robot": list(self.robot.parameters()),
+            "adversary": list(self.adversary.parameters()),
+            "critic_target": list(self.critic_target.parameters()),
+        }
         self.log_alpha = {
             "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
             "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
@@ -144,9 +164,19 @@ class ReachAvoidSolver(PolicyQueries):
         collection.init_training(self)
 
     def _new_chunk(self) -> dict:
-        return {"critic_loss": 0.0, "n_critic": 0, "robot_loss": 0.0, "n_robot": 0,
-                "adversary_loss": 0.0, "n_adversary": 0, "episodes": 0, "successes": 0,
-                "failures": 0, "timeouts": 0, "q_mean": 0.0}
+        return {
+            "critic_loss": 0.0,
+            "n_critic": 0,
+            "robot_loss": 0.0,
+            "n_robot": 0,
+            "adversary_loss": 0.0,
+            "n_adversary": 0,
+            "episodes": 0,
+            "successes": 0,
+            "failures": 0,
+            "timeouts": 0,
+            "q_mean": 0.0,
+        }
 
     def _refresh_cache(self, rows: Tensor | None = None, new: list[Tensor] | None = None) -> None:
         collection.refresh_cache(self, rows, new)
@@ -197,9 +227,14 @@ class ReachAvoidSolver(PolicyQueries):
         self._step_opt(f"alpha_{who}", loss, [self.log_alpha[who]])
 
     # ------------------------------------------------------------------ leaderboard
-    def evaluate(self, adversaries: list[SquashedGaussianActor | None], n_envs: int | None = None,
-                 steps: int | None = None, seed: int = 0,
-                 robot: SquashedGaussianActor | None = None) -> list[dict]:
+    def evaluate(
+        self,
+        adversaries: list[SquashedGaussianActor | None],
+        n_envs: int | None = None,
+        steps: int | None = None,
+        seed: int = 0,
+        robot: SquashedGaussianActor | None = None,
+    ) -> list[dict]:
         """Paired deterministic rollouts of the robot vs each adversary (see leaderboard.evaluate)."""
         return leaderboard.evaluate(self, adversaries, n_envs, steps, seed, robot)
 
@@ -215,9 +250,15 @@ class ReachAvoidSolver(PolicyQueries):
         return leaderboard.average_robot(self, k)
 
     # ------------------------------------------------------------------ training loop
-    def train(self, until: int | None = None, *, log_path: str | os.PathLike | None = None,
-              checkpoint_path: str | os.PathLike | None = None,
-              callback: Callable[[dict], None] | None = None, progress: bool = True) -> list[dict]:
+    def train(
+        self,
+        until: int | None = None,
+        *,
+        log_path: str | os.PathLike | None = None,
+        checkpoint_path: str | os.PathLike | None = None,
+        callback: Callable[[dict], None] | None = None,
+        progress: bool = True,
+    ) -> list[dict]:
         """Train to the end of the schedule (or to gradient step ``until``); returns the log records.
 
         Logging, checkpoints and ``until`` take effect at batched-env-step boundaries, so a run
@@ -233,10 +274,14 @@ class ReachAvoidSolver(PolicyQueries):
         t0 = time.perf_counter()
         wall0 = self.wall_time
         next_log = (self.grad_steps // c.log_every + 1) * c.log_every
-        next_ckpt = ((self.grad_steps // c.checkpoint_every + 1) * c.checkpoint_every
-                     if c.checkpoint_every else None)
-        bar = tqdm(total=c.total_steps, initial=self.grad_steps, desc="reach-avoid", unit="step",
-                   disable=not (progress and sys.stderr.isatty()))
+        next_ckpt = (self.grad_steps // c.checkpoint_every + 1) * c.checkpoint_every if c.checkpoint_every else None
+        bar = tqdm(
+            total=c.total_steps,
+            initial=self.grad_steps,
+            desc="reach-avoid",
+            unit="step",
+            disable=not (progress and sys.stderr.isatty()),
+        )
         try:
             while self.buffer.size < c.learning_starts:
                 self._collect(None)
@@ -247,8 +292,9 @@ class ReachAvoidSolver(PolicyQueries):
                         break
                     t_up = time.perf_counter()
                     if self._robot_snapshot_due(self.grad_steps):
-                        self.robot_snapshots.append({"born": self.grad_steps,
-                                                     "actor": copy.deepcopy(self.robot).requires_grad_(False)})
+                        self.robot_snapshots.append(
+                            {"born": self.grad_steps, "actor": copy.deepcopy(self.robot).requires_grad_(False)}
+                        )
                     if self._leaderboard_due(self.grad_steps):
                         self._last_eval = self._update_leaderboard()
                         t_eval, t_up = t_up, time.perf_counter()
@@ -280,16 +326,20 @@ class ReachAvoidSolver(PolicyQueries):
         ch, self._chunk = self._chunk, self._new_chunk()
         ends = max(ch["episodes"], 1)
         rec = {
-            "grad_steps": self.grad_steps, "env_steps": self.env_steps,
+            "grad_steps": self.grad_steps,
+            "env_steps": self.env_steps,
             "phase": self.phase_at(max(self.grad_steps - 1, 0)),
             "critic_loss": ch["critic_loss"] / max(ch["n_critic"], 1),
             "q_mean": ch["q_mean"] / max(ch["n_critic"], 1),
             "robot_actor_loss": ch["robot_loss"] / ch["n_robot"] if ch["n_robot"] else None,
             "adversary_actor_loss": ch["adversary_loss"] / ch["n_adversary"] if ch["n_adversary"] else None,
             "gamma": gamma_at(self.cfg, self.grad_steps),
-            "alpha_robot": float(self._alpha("robot")), "alpha_adversary": float(self._alpha("adversary")),
-            "train_episodes": ch["episodes"], "train_success_frac": ch["successes"] / ends,
-            "train_failure_frac": ch["failures"] / ends, "train_timeout_frac": ch["timeouts"] / ends,
+            "alpha_robot": float(self._alpha("robot")),
+            "alpha_adversary": float(self._alpha("adversary")),
+            "train_episodes": ch["episodes"],
+            "train_success_frac": ch["successes"] / ends,
+            "train_failure_frac": ch["failures"] / ends,
+            "train_timeout_frac": ch["timeouts"] / ends,
             "wall_time_s": round(self.wall_time, 3),
             "time_split_s": self.time_breakdown(),
         }
@@ -302,7 +352,7 @@ class ReachAvoidSolver(PolicyQueries):
         "simulate"; only their time inside env steps counts (a compile at the first reset, or
         the game's share of leaderboard evaluations, stays out of them)."""
         out = dict(self.time_split)
-        parts = {k[len("env."):]: out.pop(k) for k in list(out) if k.startswith("env.")}
+        parts = {k[len("env.") :]: out.pop(k) for k in list(out) if k.startswith("env.")}
         if parts:
             env = out.pop("env")
             out.update(parts)
@@ -319,13 +369,14 @@ class ReachAvoidSolver(PolicyQueries):
         atomic_torch_save(checkpoint.training_state(self) if training_state else checkpoint.policy_state(self), path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, game: ReachAvoidGame | None = None,
-             device: str | None = None) -> "ReachAvoidSolver":
+    def load(
+        cls, path: str | os.PathLike, game: ReachAvoidGame | None = None, device: str | None = None
+    ) -> ReachAvoidSolver:
         """Load a checkpoint or export; with ``game`` a training checkpoint continues via ``train()``."""
         return checkpoint.restore(cls, path, game, device)
 
     @classmethod
-    def resume(cls, path: str | os.PathLike, game: ReachAvoidGame) -> "ReachAvoidSolver":
+    def resume(cls, path: str | os.PathLike, game: ReachAvoidGame) -> ReachAvoidSolver:
         """Load an interrupted run to continue it with ``train()``."""
         return cls.load(path, game=game)
 
@@ -338,10 +389,18 @@ class ReachAvoidSolver(PolicyQueries):
         self.cfg = dataclasses.replace(self.cfg, alternate_steps=self.cfg.alternate_steps + int(steps))
 
 
-
-def benchmark_update_speed(obs_dim: int = 24, robot_dim: int = 2, adv_dim: int = 2, hidden: int = 256,
-                           depth: int = 4, batch_size: int = 256, n_envs: int = 256,
-                           n_updates: int = 200, n_collect: int = 50, device: str = "cpu") -> dict:
+def benchmark_update_speed(
+    obs_dim: int = 24,
+    robot_dim: int = 2,
+    adv_dim: int = 2,
+    hidden: int = 256,
+    depth: int = 4,
+    batch_size: int = 256,
+    n_envs: int = 256,
+    n_updates: int = 200,
+    n_collect: int = 50,
+    device: str = "cpu",
+) -> dict:
     """Gradient steps/s (critic + one actor + temperature) and env steps/s (batched act+step) on the
     synthetic linear game of slide.reach_avoid.benchmark."""
     cfg, game = benchmark.setup(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, n_envs, device)

@@ -9,6 +9,7 @@ load falls on all alike (medians over rounds, wall and process CPU time):
 * ``reference``: the solver's pre-issue-28 update (`reference.ReferenceSolver`);
 * ``fast``: the solver's update (`update.fast_update`).
 """
+
 from __future__ import annotations
 
 import copy
@@ -31,14 +32,25 @@ __all__ = ["TextbookSAC", "update_rates"]
 class TextbookSAC:
     """A textbook two-player SAC update on a replay batch (obs, a_R, a_A, l, g, next_obs)."""
 
-    def __init__(self, obs_dim: int, robot_dim: int, adv_dim: int, hidden: int, depth: int,
-                 batch_size: int, actor_every: int = 2, seed: int = 0) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        robot_dim: int,
+        adv_dim: int,
+        hidden: int,
+        depth: int,
+        batch_size: int,
+        actor_every: int = 2,
+        seed: int = 0,
+    ) -> None:
         torch.manual_seed(seed)
         d = obs_dim + robot_dim + adv_dim
         self.q1, self.q2 = mlp(d, 1, hidden, depth), mlp(d, 1, hidden, depth)
         self.q1_t, self.q2_t = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
-        self.pi = {"robot": SquashedGaussianActor(obs_dim, robot_dim, hidden, depth),
-                   "adversary": SquashedGaussianActor(obs_dim, adv_dim, hidden, depth)}
+        self.pi = {
+            "robot": SquashedGaussianActor(obs_dim, robot_dim, hidden, depth),
+            "adversary": SquashedGaussianActor(obs_dim, adv_dim, hidden, depth),
+        }
         self.log_alpha = {k: torch.tensor(math.log(0.05), requires_grad=True) for k in self.pi}
         q_params = [*self.q1.parameters(), *self.q2.parameters()]
         self.opt_q = torch.optim.Adam(q_params, lr=3e-4)
@@ -47,10 +59,14 @@ class TextbookSAC:
         self.actor_every, self.steps, self.batch_size = actor_every, 0, batch_size
         g = torch.Generator().manual_seed(seed)
         n = 16 * batch_size
-        self.data = {"obs": torch.randn(n, obs_dim, generator=g), "next_obs": torch.randn(n, obs_dim, generator=g),
-                     "a_r": torch.rand(n, robot_dim, generator=g) * 2 - 1,
-                     "a_a": torch.rand(n, adv_dim, generator=g) * 2 - 1,
-                     "l": torch.randn(n, generator=g), "g": torch.randn(n, generator=g)}
+        self.data = {
+            "obs": torch.randn(n, obs_dim, generator=g),
+            "next_obs": torch.randn(n, obs_dim, generator=g),
+            "a_r": torch.rand(n, robot_dim, generator=g) * 2 - 1,
+            "a_a": torch.rand(n, adv_dim, generator=g) * 2 - 1,
+            "l": torch.randn(n, generator=g),
+            "g": torch.randn(n, generator=g),
+        }
 
     @staticmethod
     def _q(net: torch.nn.Module, obs: Tensor, a_r: Tensor, a_a: Tensor) -> Tensor:
@@ -62,11 +78,13 @@ class TextbookSAC:
         with torch.no_grad():
             a_r2, _ = self.pi["robot"].sample(b["next_obs"])
             a_a2, _ = self.pi["adversary"].sample(b["next_obs"])
-            q_next = torch.maximum(self._q(self.q1_t, b["next_obs"], a_r2, a_a2),
-                                   self._q(self.q2_t, b["next_obs"], a_r2, a_a2))
+            q_next = torch.maximum(
+                self._q(self.q1_t, b["next_obs"], a_r2, a_a2), self._q(self.q2_t, b["next_obs"], a_r2, a_a2)
+            )
             y = 0.01 * torch.maximum(b["l"], b["g"]) + 0.99 * torch.maximum(b["g"], torch.minimum(b["l"], q_next))
-        loss = F.mse_loss(self._q(self.q1, b["obs"], b["a_r"], b["a_a"]), y) + \
-            F.mse_loss(self._q(self.q2, b["obs"], b["a_r"], b["a_a"]), y)
+        loss = F.mse_loss(self._q(self.q1, b["obs"], b["a_r"], b["a_a"]), y) + F.mse_loss(
+            self._q(self.q2, b["obs"], b["a_r"], b["a_a"]), y
+        )
         self.opt_q.zero_grad()
         loss.backward()
         self.opt_q.step()
@@ -90,9 +108,17 @@ class TextbookSAC:
         self.steps += 1
 
 
-def update_rates(obs_dim: int = 24, robot_dim: int = 2, adv_dim: int = 2, hidden: int = 256, depth: int = 3,
-                 batch_size: int = 256, rounds: int = 7, steps_per_round: int = 20,
-                 threads: tuple[int, ...] = (1,)) -> dict:
+def update_rates(
+    obs_dim: int = 24,
+    robot_dim: int = 2,
+    adv_dim: int = 2,
+    hidden: int = 256,
+    depth: int = 3,
+    batch_size: int = 256,
+    rounds: int = 7,
+    steps_per_round: int = 20,
+    threads: tuple[int, ...] = (1,),
+) -> dict:
     """Gradient steps/s of the textbook, reference and fast updates (medians over interleaved
     rounds, wall clock and this process's CPU time), each fast thread count in `threads` beside
     the one-thread references; alternating robot and adversary actor steps."""
@@ -129,6 +155,8 @@ def update_rates(obs_dim: int = 24, robot_dim: int = 2, adv_dim: int = 2, hidden
         torch.set_num_threads(old_threads)
     out = {"obs_dim": obs_dim, "hidden": hidden, "depth": depth, "batch_size": batch_size, "rates": {}}
     for name, t in variants:
-        out["rates"][f"{name}@{t}"] = {"wall": statistics.median(wall[(name, t)]),
-                                       "cpu": statistics.median(cpu[(name, t)])}
+        out["rates"][f"{name}@{t}"] = {
+            "wall": statistics.median(wall[(name, t)]),
+            "cpu": statistics.median(cpu[(name, t)]),
+        }
     return out

@@ -10,6 +10,7 @@ convert an Adam state dict between the two parameter orders (exact: a stack and 
 It is initialised from a `TwinCritic` built with the same random draws, so a seed gives the same
 starting weights in either layout.
 """
+
 from __future__ import annotations
 
 import torch
@@ -18,8 +19,7 @@ from torch.nn import functional as F
 
 from .networks import TwinCritic
 
-__all__ = ["StackedLinear", "StackedTwinCritic", "optimizer_state_to_reference",
-           "optimizer_state_from_reference"]
+__all__ = ["StackedLinear", "StackedTwinCritic", "optimizer_state_to_reference", "optimizer_state_from_reference"]
 
 # activations applied in place to a fresh batched-matmul output (autograd keeps what each needs);
 # silu needs its input for the backward, so it runs out of place
@@ -39,8 +39,9 @@ class StackedLinear(nn.Module):
 class StackedTwinCritic(nn.Module):
     """Two Q networks on ``[obs, a_R, a_A]`` evaluated as one batched network (see module doc)."""
 
-    def __init__(self, obs_dim: int, robot_dim: int, adv_dim: int, hidden: int, depth: int,
-                 activation: str = "relu") -> None:
+    def __init__(
+        self, obs_dim: int, robot_dim: int, adv_dim: int, hidden: int, depth: int, activation: str = "relu"
+    ) -> None:
         super().__init__()
         ref = TwinCritic(obs_dim, robot_dim, adv_dim, hidden, depth, activation)  # the same init draws
         self.depth, self.activation = depth, activation
@@ -103,8 +104,9 @@ def _to_reference_keys(module: StackedTwinCritic, state_dict: dict, prefix: str,
             state_dict[f"{prefix}q1.{2 * i}.{kind}"] = t[0].clone()
             state_dict[f"{prefix}q2.{2 * i}.{kind}"] = t[1].clone()
     # TwinCritic's key order: every q1 tensor, then every q2 tensor
-    keys = [k for k in list(state_dict) if k.startswith(prefix + "q1.")] + \
-           [k for k in list(state_dict) if k.startswith(prefix + "q2.")]
+    keys = [k for k in list(state_dict) if k.startswith(prefix + "q1.")] + [
+        k for k in list(state_dict) if k.startswith(prefix + "q2.")
+    ]
     for k in keys:
         state_dict[k] = state_dict.pop(k)
 
@@ -119,8 +121,7 @@ def optimizer_state_to_reference(sd: dict, n_layers: int) -> dict:
     state = {}
     for j, st in sd["state"].items():
         for k in (0, 1):
-            state[k * per + int(j)] = {name: (v[k].clone() if name != "step" else v.clone())
-                                       for name, v in st.items()}
+            state[k * per + int(j)] = {name: (v[k].clone() if name != "step" else v.clone()) for name, v in st.items()}
     groups = [dict(g, **_DEFAULT_GROUP, params=list(range(2 * per))) for g in sd["param_groups"]]
     return {"state": state, "param_groups": groups}
 
@@ -132,7 +133,6 @@ def optimizer_state_from_reference(sd: dict, n_layers: int, options: dict) -> di
     for j in range(per):
         if j in sd["state"] and j + per in sd["state"]:
             a, b = sd["state"][j], sd["state"][j + per]
-            state[j] = {name: (torch.stack([a[name], b[name]]) if name != "step" else a[name].clone())
-                        for name in a}
+            state[j] = {name: (torch.stack([a[name], b[name]]) if name != "step" else a[name].clone()) for name in a}
     groups = [dict(g, **options, params=list(range(per))) for g in sd["param_groups"]]
     return {"state": state, "param_groups": groups}

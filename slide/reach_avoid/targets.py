@@ -6,6 +6,7 @@ when that state is in the target or failure set, and its target is ``max(l, g)``
 ``terminal_margin`` further from zero. Otherwise ``y = (1-γ) max(l, g) + γ max(g, min(l, Q'))``.
 These are the one place targets are formed, so every option that changes them acts here.
 """
+
 from __future__ import annotations
 
 import torch
@@ -24,9 +25,16 @@ def shape_margin(m: Tensor, scale: float) -> Tensor:
     return torch.sign(m) * scale * torch.log1p(m.abs() / scale)
 
 
-def reach_avoid_target(l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float,
-                       terminal_margin: float = 0.0, failure_penalty: float = 0.0,
-                       propagate_failure: bool = False) -> Tensor:
+def reach_avoid_target(
+    l: Tensor,
+    g: Tensor,
+    q_next: Tensor,
+    terminal: Tensor,
+    gamma: float,
+    terminal_margin: float = 0.0,
+    failure_penalty: float = 0.0,
+    propagate_failure: bool = False,
+) -> Tensor:
     """Discounted reach-avoid critic target (ISAACS "reach-avoid" mode), elementwise.
 
     ``y = (1-γ) max(l, g) + γ max(g, min(l, q_next))``, and ``y = max(l, g) ± terminal_margin``
@@ -45,8 +53,16 @@ def reach_avoid_target(l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, g
 
 def backup(cfg: SolverConfig, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
     """The configured critic target of stored margins (shaped, if asked) and a next-state value."""
-    return reach_avoid_target(shape_margin(l, cfg.margin_shaping), shape_margin(g, cfg.margin_shaping), q_next,
-                              terminal, gamma, cfg.terminal_margin, cfg.failure_penalty, cfg.propagate_failure)
+    return reach_avoid_target(
+        shape_margin(l, cfg.margin_shaping),
+        shape_margin(g, cfg.margin_shaping),
+        q_next,
+        terminal,
+        gamma,
+        cfg.terminal_margin,
+        cfg.failure_penalty,
+        cfg.propagate_failure,
+    )
 
 
 def chains(buffer: ReplayBuffer, n_step: int, n_envs: int, idx: Tensor, mean_row: Tensor) -> tuple[Tensor, Tensor]:
@@ -63,8 +79,9 @@ def chains(buffer: ReplayBuffer, n_step: int, n_envs: int, idx: Tensor, mean_row
     return rows, counts.long().cumprod(1).sum(1)
 
 
-def chain_backup(cfg: SolverConfig, buffer: ReplayBuffer, rows: Tensor, length: Tensor, q_boot: Tensor,
-                 gamma: float) -> Tensor:
+def chain_backup(
+    cfg: SolverConfig, buffer: ReplayBuffer, rows: Tensor, length: Tensor, q_boot: Tensor, gamma: float
+) -> Tensor:
     """The reach-avoid backup composed from the last counted step of each chain to its first,
     bootstrapped on ``q_boot`` at the last counted step's next state (one-step where length 1)."""
     data = buffer.data

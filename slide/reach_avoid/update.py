@@ -11,6 +11,7 @@ float rounding (tests/test_fast_update.py); what is different is how:
 * the optimisers run `torch.optim.Adam` with the solver's `adam_options` (the fused kernel),
   on half as many critic tensors, and the Polyak average lerps half as many.
 """
+
 from __future__ import annotations
 
 from typing import Any
