@@ -77,7 +77,7 @@ def bench_ssa(quick: bool) -> list[tuple[str, str]]:
 
     batch = 100 if quick else 1000
     both = benchmark_ssa(batch=batch, steps=20 if quick else 150)
-    r, osqp = both["exact"], both["per_item"]  # the default exact 2-D solver, beside OSQP (the solver before issue 32)
+    r, osqp = both["exact"], both["per_item"]  # the default exact 2-D solver, beside OSQP (the alternative back end)
     t = time.perf_counter()
     from .tables import evaluate_methods
 
@@ -178,8 +178,8 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     """One training env step of each game (step, observation, adversary box, margins) at the
     solver's batch, each beside the two arms' dynamics alone (the compiled scene step, same batch
     and substeps) in the same rounds: as deployed (torch scene, SLIDE's plan in CasADi's virtual
-    machine), as trained before issue 28 (compiled scene step and plan, torch queries) and as
-    trained now (step and queries in one compiled call). Belief games use an untrained predictor
+    machine), with a compiled scene step and plan but torch queries (the older training path) and as trained
+    now (step and queries in one compiled call). Belief games use an untrained predictor
     of the right shape (the cost does not depend on the weights). CPU time of this process, one
     torch thread."""
     from slide.belief_games import BeliefGame
@@ -189,7 +189,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     from slide.presets import PAPER as ARM_SOLVER
     from slide.scene import STATE_DIM, CompiledSceneStep
 
-    def pre_issue_28(game):
+    def compiled_step_torch_queries(game):
         game.scene.step = CompiledSceneStep(game.scene.config)  # what ArmGame(jit=True) stepped with
         if isinstance(game, BeliefGame) and game.conditional:
             game._plan = NominalPlan(game.scene, game.plan_steps, game.plan_substeps, jit=True)
@@ -211,7 +211,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
     for what, make in makers:
         games = {
             "as deployed": make(False),
-            "trained before issue 28": pre_issue_28(make(False)),
+            "compiled step, torch queries": compiled_step_torch_queries(make(False)),
             "trained now (compiled)": make(True),
         }
         state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))

@@ -165,7 +165,7 @@ COMMANDS: list[Command] = [
     ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
     ("calibrate-filter", "choose the SLIDE value filter's threshold on calibration seeds", _calibrate_args, _calibrate),
 ]
-from . import cmd_predictors as _cp  # noqa: E402  (issue 4: data and behaviour predictors)
+from . import cmd_predictors as _cp  # noqa: E402  (data and behaviour predictors)
 
 COMMANDS += [
     ("data", "generate interaction rollouts for the behaviour predictors", _cp.data_args, _cp.data_run),
@@ -175,7 +175,7 @@ COMMANDS += [
 from . import cmd_policies as _pol  # noqa: E402  (issues 5-6: reach-avoid policies)
 
 COMMANDS += [("train-policy", "train a reach-avoid policy (robust-ra, marginal-ra, slide)", _pol.add_args, _pol.run)]
-from . import cmd_sweep as _sw  # noqa: E402  (issue 30: sweeps on Ray)
+from . import cmd_sweep as _sw  # noqa: E402  (sweeps on Ray)
 
 COMMANDS += [
     (
@@ -187,7 +187,7 @@ COMMANDS += [
     ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args, _sw.report_run),
 ]
 
-from . import cmd_verify as _vf  # noqa: E402  (issue 31: calibrated bounds, verified safe sets)
+from . import cmd_verify as _vf  # noqa: E402  (calibrated bounds, verified safe sets)
 
 COMMANDS += [
     (

@@ -1,4 +1,4 @@
-"""CLI commands for interaction data and the behaviour predictors (issue 4).
+"""CLI commands for interaction data and the behaviour predictors.
 
     slide data --trajectories 3000 --seed 0 --out runs/data/train.pt
     slide data --trajectories 100 --seed 1000 --out runs/data/test.pt

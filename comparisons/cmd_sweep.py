@@ -1,4 +1,4 @@
-"""`slide sweep` and `slide sweep-report`: methods x training seeds x scenes as one command (issue 30).
+"""`slide sweep` and `slide sweep-report`: methods x training seeds x scenes as one command.
 
     slide sweep --methods robust-ra,marginal-ra,slide --seeds 0-4 --out runs/sweeps/NAME
     slide sweep ... --address auto          # join a running Ray cluster instead of starting a local one

@@ -1,4 +1,4 @@
-"""The `slide verify` and `slide calibrate-bound` commands (issue 31).
+"""The `slide verify` and `slide calibrate-bound` commands.
 
 slide verify --method slide --starts 500 --seed 0
 slide verify --method all --out paper_results/verify

@@ -1,4 +1,4 @@
-"""The registered adoption rules (plan file, issue 6), one definition for the investigation's checks,
+"""The registered adoption rules (the registered plan file), one definition for the investigation's checks,
 the sweep reports and the README's summary.
 
 * Rule A: Robust-RA collides in at most 5.0% of the trials and completes at least 90%.

@@ -102,7 +102,7 @@ def _slide_filter(scene: Scene, policy_dir=None):
 def _slide_hybrid(scene: Scene, policy_dir=None):
     """SLIDE's policy, handing control to Robust-RA's shipped policy while the person's torque
     (inferred from consecutive joint states) leaves SLIDE's inferred bound, and back after clean
-    steps (slide.hybrid_deploy; issue 31). `policy_dir` swaps the SLIDE checkpoint only."""
+    steps (slide.hybrid_deploy). `policy_dir` swaps the SLIDE checkpoint only."""
     from slide.hybrid_deploy import hybrid_controller
     from slide.policy_io import load_policy
 

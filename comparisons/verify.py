@@ -1,4 +1,4 @@
-"""`slide verify`: post-verification of a learned safe set (issue 31).
+"""`slide verify`: post-verification of a learned safe set.
 
 A reach-avoid value claims V(x0) <= 0 => the robot reaches an object without a collision whatever
 the admissible human does. This module checks the claim empirically on sampled start states:

@@ -18,7 +18,7 @@ CLASS_NAMES = ("mug", "bottle")
 
 @dataclass(frozen=True)
 class HumanConfig:
-    """The simulated human (DESIGN.md Sec. 4)."""
+    """The simulated human (paper Sec. V; docs/architecture.md names where humans live)."""
 
     gains: PDGains = PDGains(kp=6.0, kd=4.9)  # a little quicker than the robot's nominal law
     torque_noise_std: float = 1.0  # N·m, Gaussian, per joint and step
@@ -140,7 +140,7 @@ def capable_human_scene(human_box: float = 18.0) -> SceneConfig:
 
 
 def contested_scene(human_box: float = 14.0, lead: tuple[float, float] = (0.5, 2.0)) -> SceneConfig:
-    """A contest for the robot to win (issue 27): the capable human (arm box ±`human_box` N·m, a
+    """A contest for the robot to win: the capable human (arm box ±`human_box` N·m, a
     chosen effort of 10 N·m) is already reaching toward its goal when the trial starts, for a head
     start drawn from `lead` seconds, and it reads the robot's goal from its motion (any controller,
     `HumanConfig.inference = "motion"`). The robot's direct reach then meets a moving human, the

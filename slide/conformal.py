@@ -1,4 +1,4 @@
-"""Split-conformal calibration of the inferred human control bound (issue 31; paper Eq. 3-4).
+"""Split-conformal calibration of the inferred human control bound (paper Eq. 3-4).
 
 The paper's bound takes z = 2 standard deviations per mode and step and unites the modes of weight
 >= ε. Nothing says how often the human's next-second torques then lie inside it. Here a user asks

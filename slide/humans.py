@@ -1,4 +1,4 @@
-"""Simulated humans (paper Sec. V; DESIGN.md Sec. 4), batched over trials.
+"""Simulated humans (paper Sec. V), batched over trials.
 
 Each human drives its arm to its current goal object with its own computed-torque law plus noise
 and keeps a Bayesian belief over the robot's goal, b_H(g) ∝ P(u_R | q_R, g) b_H(g). The likelihood

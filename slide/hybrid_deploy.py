@@ -1,5 +1,5 @@
 """SLIDE with a fallback: SLIDE's policy while the person's torque stays inside SLIDE's inferred
-bound, Robust-RA's policy when it leaves it (issue 31), through `safefilters.hybrid.HybridSwitch`.
+bound, Robust-RA's policy when it leaves it, through `safefilters.hybrid.HybridSwitch`.
 
 SLIDE's guarantee rests on the inference hypothesis: the person acts inside the CBP's predicted
 control bound. The closed loop hands controllers only the joint states, so the person's applied

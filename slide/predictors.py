@@ -1,4 +1,4 @@
-"""Marginal and conditional behaviour predictors (paper Sec. IV-V; DESIGN.md Sec. 5).
+"""Marginal and conditional behaviour predictors (paper Sec. IV-V).
 
 Both are 3-layer MLPs (three linear layers: input -> 256 -> 256 -> output, ReLU) that output a
 Gaussian mixture with M = 5 modes and diagonal covariances over the human's next 1 s:

@@ -191,7 +191,7 @@ def restore(cls: type, path: str | os.PathLike, game: Any = None, device: str | 
         self.env_state, self.env_t, self.env_adv = tr["env_state"], tr["env_t"], tr["env_adv"]
         self._pool = tr.get("reset_pool")  # absent in checkpoints from before the pool
         self._chunk = dict(tr["chunk"])
-        self._chunk.pop("greedy_share", None)  # a removed option's log field (issue 26)
+        self._chunk.pop("greedy_share", None)  # a removed option's log field
         self._last_eval = json.loads(tr["last_eval"])
         self.buffer.load_state_dict(tr["buffer"])
         self._refresh_cache()

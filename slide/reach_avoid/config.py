@@ -163,7 +163,7 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
     return 1.0 - (1.0 - cfg.gamma_start) * ((1.0 - cfg.gamma_end) / (1.0 - cfg.gamma_start)) ** frac
 
 
-# Options measured and not adopted (issue 26), with their off values. The switches decide; the rest
+# Options measured and not adopted (see the research log), with their off values. The switches decide; the rest
 # only tuned a switch and are dropped whatever their value.
 REMOVED_FIELDS: dict[str, Any] = {
     "greedy_actor_weight": 0.0,
@@ -190,7 +190,7 @@ def config_from_dict(saved: dict, source: str = "config") -> SolverConfig:
     for name, off in REMOVED_FIELDS.items():
         if name in d and d.pop(name) != off:
             raise ValueError(
-                f"{source}: option {name}={saved[name]!r} was removed (issue 26: measured, not "
+                f"{source}: option {name}={saved[name]!r} was removed (measured, not "
                 f"adopted); this code cannot reproduce it: use a checkout at commit {LAST_WITH_REMOVED} or earlier"
             )
     unknown = sorted(set(d) - set(field_names()))
@@ -207,7 +207,7 @@ def parse_field(name: str, value: Any, source: str = "--set") -> Any:
     """`value` (text from the command line, or a TOML value) as the type of SolverConfig.`name`."""
     types = {f.name: f.type for f in dataclasses.fields(SolverConfig)}
     if name not in types:
-        hint = " (removed in issue 26)" if name in REMOVED_FIELDS or name in _REMOVED_TUNING else ""
+        hint = " (removed: measured, not adopted)" if name in REMOVED_FIELDS or name in _REMOVED_TUNING else ""
         raise ValueError(f"{source}: unknown SolverConfig field {name!r}{hint}; valid fields: {', '.join(types)}")
     kind = types[name]
     if isinstance(value, str):

@@ -1,4 +1,4 @@
-"""The reference reach-avoid SAC update: the solver's gradient step as it was before issue 28.
+"""The reference reach-avoid SAC update: the solver's gradient step as the textbook writes it (the fast update is checked against it).
 
 `fast_update` (update.py) computes the same losses and gradients faster; tests compare the two on
 random batches (same seeds, float tolerance), and `slide bench` times both. `ReferenceSolver` is
@@ -38,7 +38,7 @@ class _Frozen:
 
 
 def reference_update(self: Any, phase: str) -> None:
-    """One gradient step as the solver took it before issue 28 (each twin its own MLP, default Adam):
+    """One gradient step as the textbook writes it (each twin its own MLP, default Adam):
     critic always; the phase's actor (and temperature) every actor_every."""
     c = self.cfg
     idx = self.buffer.sample_index(c.batch_size, self.rng)

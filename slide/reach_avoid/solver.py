@@ -6,7 +6,7 @@ backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's 
 `checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls) and
 `update` (the gradient step on the batched twin critic of `stacked`; `reference` keeps the
 pre-issue-28 step it matches). Here: construction, the schedule and the training loop. Conventions (paper
-Sec. III-IV, DESIGN.md Sec. 6):
+Sec. III-IV):
 
 * critic targets are formed in `targets.py` (terminal handling, shaping, n-step chains), with
   ``Q'`` the twin reduction (default: the larger, conservative for the minimising robot) of the

@@ -1,6 +1,6 @@
 """Critic targets: the reach-avoid backup, margin shaping and n-step chains along stored episodes.
 
-Conventions (paper Sec. III-IV, DESIGN.md Sec. 6): margins ``l`` (target: l <= 0) and ``g``
+Conventions (paper Sec. III-IV): margins ``l`` (target: l <= 0) and ``g``
 (failure: g > 0) are taken at the state where a transition *starts*; a transition is *terminal*
 when that state is in the target or failure set, and its target is ``max(l, g)`` moved
 ``terminal_margin`` further from zero. Otherwise ``y = (1-γ) max(l, g) + γ max(g, min(l, Q'))``.
