@@ -18,22 +18,66 @@ STATUS_PASSTHROUGH = "passthrough"  # no constraint active; nominal action kept
 STATUS_SOLVED = "solved"  # optimisation solved to tolerance
 STATUS_CLIPPED = "clipped"  # the nominal action was outside the actuator box and was clipped into it
 STATUS_RELAXED = "relaxed"  # infeasible; slack-relaxed problem solved, constraint violated
-STATUS_FALLBACK = "fallback"  # filter switched to its fallback policy
+STATUS_FALLBACK = "fallback"  # filter switched to its fallback policy (or a documented emergency action)
 STATUS_FAILED = "failed"  # solver failed; a documented emergency action was used
+
+# The codes from least to most severe: a chain reports, per item, its most severe stage. A clip only
+# moves the action to the box edge; a solved optimisation changes it by a constraint; a relaxed one
+# could not meet its constraint; a fallback abandons the filter's own action; a failure abandons the solver.
+STATUS_SEVERITY = (STATUS_PASSTHROUGH, STATUS_CLIPPED, STATUS_SOLVED, STATUS_RELAXED, STATUS_FALLBACK, STATUS_FAILED)
+
+
+def status_severity(status: np.ndarray) -> np.ndarray:
+    """(B,) int rank of each STATUS_* code in STATUS_SEVERITY (0 = passthrough); an unknown code raises."""
+    status = np.asarray(status, dtype=object).reshape(-1)
+    hit = status[:, None] == np.array(STATUS_SEVERITY, dtype=object)[None, :]
+    known = hit.any(axis=1)
+    if not known.all():
+        unknown = sorted({str(s) for s in status[~known]})
+        raise ValueError(f"unknown solver status {unknown}; the codes are {', '.join(STATUS_SEVERITY)}")
+    return hit.argmax(axis=1)
 
 
 @runtime_checkable
 class Controller(Protocol):
-    """Maps a state batch (B, n) to an action batch (B, m)."""
+    """Maps a state batch (B, n) to an action batch (B, m).
+
+    Optional: a stateful controller also has `reset(batch)` (see `Resettable`), called before a new
+    batch of episodes; one that filters its action keeps its last report in `last_report` (see
+    `ReportingController`)."""
 
     def __call__(self, state: np.ndarray) -> np.ndarray: ...
 
 
 @runtime_checkable
 class SafetyFilter(Protocol):
-    """Maps (state (B, n), nominal action (B, m)) to (safe action (B, m), report)."""
+    """Maps (state (B, n), nominal action (B, m)) to (safe action (B, m), report).
+
+    Optional: a stateful filter (one holding a history, a warm start or a monitor) also has
+    `reset(batch)` (see `Resettable`); wrappers and chains forward it to every part that has one."""
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]: ...
+
+
+@runtime_checkable
+class Resettable(Protocol):
+    """A controller or filter with per-episode state: `reset(batch)` forgets it before `batch` new episodes."""
+
+    def reset(self, batch: int) -> None: ...
+
+
+@runtime_checkable
+class ReportingController(Controller, Protocol):
+    """A controller that says what its filter did at its last call (None before the first)."""
+
+    last_report: FilterReport | None
+
+
+def reset_parts(batch: int, *parts: object) -> None:
+    """Reset every part that is `Resettable`, in order (parts without state are skipped)."""
+    for part in parts:
+        if isinstance(part, Resettable):
+            part.reset(batch)
 
 
 @dataclass
@@ -88,7 +132,8 @@ def clip_to_box(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nda
 
 
 class Filtered:
-    """A controller wrapped in a safety filter; the last report is kept in `last_report`."""
+    """A controller wrapped in a safety filter (a `ReportingController`); the last report is kept in
+    `last_report`, and `reset(batch)` resets the nominal controller and the filter where they have state."""
 
     def __init__(self, nominal: Controller, safety_filter: SafetyFilter):
         self.nominal, self.safety_filter = nominal, safety_filter
@@ -99,13 +144,35 @@ class Filtered:
         return action
 
     def reset(self, batch: int) -> None:
-        for part in (self.nominal, self.safety_filter):
-            if hasattr(part, "reset"):
-                part.reset(batch)
+        reset_parts(batch, self.nominal, self.safety_filter)
+
+
+def merge_reports(reports: Sequence[FilterReport]) -> FilterReport:
+    """One report for filters applied in sequence, per item: the status of the most severe stage
+    (STATUS_SEVERITY; ties go to the first such stage) with that stage's safety value (stages use
+    different sign conventions, so values are never compared across stages, only carried), and
+    `intervened` and `fallback_used` if any stage says so. `extras["stage"]` is the index of the
+    stage whose status and value are reported; `stages` holds every stage's own report."""
+    if not reports:
+        raise ValueError("merge_reports needs at least one report")
+    severity = np.stack([status_severity(r.solver_status) for r in reports])  # (S, B)
+    worst = severity.argmax(axis=0)  # argmax: the first stage among equally severe ones
+    items = np.arange(severity.shape[1])
+    status = np.stack([np.asarray(r.solver_status, dtype=object) for r in reports])
+    value = np.stack([np.asarray(r.safety_value, dtype=float).reshape(-1) for r in reports])
+    return FilterReport(
+        intervened=np.any([r.intervened for r in reports], axis=0),
+        safety_value=value[worst, items],
+        solver_status=status[worst, items],
+        fallback_used=np.any([r.fallback_used for r in reports], axis=0),
+        extras={"stage": worst},
+        stages=list(reports),
+    )
 
 
 class ChainedFilter:
-    """Filters applied in order: each one's output is the next one's nominal action."""
+    """Filters applied in order: each one's output is the next one's nominal action. The report is
+    `merge_reports` of the stages'; `reset(batch)` resets every stage that has state."""
 
     def __init__(self, filters: Sequence[SafetyFilter]):
         if not filters:
@@ -117,20 +184,10 @@ class ChainedFilter:
         for f in self.filters:
             action, report = f.filter(state, action)
             reports.append(report)
-        last = reports[-1]
-        merged = FilterReport(
-            intervened=np.any([r.intervened for r in reports], axis=0),
-            safety_value=last.safety_value,
-            solver_status=last.solver_status,
-            fallback_used=np.any([r.fallback_used for r in reports], axis=0),
-            stages=reports,
-        )
-        return action, merged
+        return action, merge_reports(reports)
 
     def reset(self, batch: int) -> None:
-        for f in self.filters:
-            if hasattr(f, "reset"):
-                f.reset(batch)
+        reset_parts(batch, *self.filters)
 
 
 def chain(*filters: SafetyFilter) -> ChainedFilter:
@@ -139,23 +196,38 @@ def chain(*filters: SafetyFilter) -> ChainedFilter:
 
 
 class ActuatorBoxFilter:
-    """The simplest filter: clip into the actuator box (and replace non-finite entries).
+    """The simplest filter: clip into a finite actuator box.
 
-    Its safety value is the largest box violation of the nominal action (0 when inside).
+    Its safety value is the largest box violation of the nominal action (0 when inside, +inf for a
+    non-finite one). A nominal row with a NaN or infinite entry has no meaningful clip: it gets the
+    box centre there (clipped elsewhere), reported as a fallback (intervened, status "fallback").
     """
 
     def __init__(self, low: np.ndarray, high: np.ndarray):
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        if self.low.shape != self.high.shape or np.any(self.low > self.high):
-            raise ValueError(f"box needs low <= high of one shape, got {self.low} and {self.high}")
+        if self.low.ndim != 1 or self.low.shape != self.high.shape:
+            raise ValueError(f"box needs low and high vectors of one shape, got {self.low} and {self.high}")
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
+            raise ValueError(
+                f"box bounds must be finite (an infinite bound clips nothing and leaves no box centre "
+                f"for a non-finite action), got low {self.low} and high {self.high}"
+            )
+        if np.any(self.low > self.high):
+            raise ValueError(f"box needs low <= high, got {self.low} and {self.high}")
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         nominal = np.asarray(nominal, dtype=float)
         if nominal.ndim != 2 or nominal.shape[1] != self.low.size:
             raise ValueError(f"nominal action must have shape (B, {self.low.size}), got {nominal.shape}")
+        rows = np.shape(state)[0] if np.ndim(state) >= 1 else None
+        if rows != nominal.shape[0]:
+            raise ValueError(f"state has {rows} rows but the nominal action {nominal.shape[0]}")
         action = clip_to_box(nominal, self.low, self.high)
+        nonfinite = ~np.isfinite(nominal).all(axis=1)
         with np.errstate(invalid="ignore"):
-            violation = np.nan_to_num(np.maximum(nominal - self.high, self.low - nominal), nan=np.inf).max(axis=1)
+            violation = np.maximum(nominal - self.high, self.low - nominal).max(axis=1, initial=0.0)
+        violation = np.where(nonfinite, np.inf, violation)
         changed = ~np.all(action == nominal, axis=1)
         status = np.where(changed, STATUS_CLIPPED, STATUS_PASSTHROUGH).astype(object)
-        return action, FilterReport(changed, np.maximum(violation, 0.0), status, np.zeros(len(action), bool))
+        status[nonfinite] = STATUS_FALLBACK
+        return action, FilterReport(changed, violation, status, nonfinite)

@@ -71,7 +71,7 @@ def test_box_filter_passthrough_and_nonfinite():
     act, rep = box.filter(np.zeros((2, 4)), np.array([[0.5, -1.0], [np.nan, 9.0]]))
     np.testing.assert_array_equal(act, [[0.5, -1.0], [0.0, 2.0]])
     assert rep.solver_status[0] == STATUS_PASSTHROUGH and not rep.intervened[0] and rep.intervened[1]
-    assert rep.solver_status[1] == "clipped"
+    assert rep.solver_status[1] == "fallback" and rep.fallback_used[1]  # a NaN has no clip: the box centre
     assert np.all(np.isfinite(act))
 
 
