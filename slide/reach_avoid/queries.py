@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .networks import from_box, to_box
+from .networks import SquashedGaussianActor, from_box, to_box
 
 __all__ = ["PolicyQueries", "check_tensor"]
 
@@ -34,6 +34,18 @@ def check_tensor(name: str, t: Any, shape: tuple[int | None, ...]) -> Tensor:
 class PolicyQueries:
     """Queries of a solver's robot, adversary and critic (mixed into ReachAvoidSolver, which sets
     robot, adversary, critic, device, the dimensions and the boxes)."""
+
+    robot: SquashedGaussianActor
+    adversary: SquashedGaussianActor
+    critic: torch.nn.Module  # (obs, u_R, u_A) -> (Q1, Q2), in the actions' unit boxes
+    device: torch.device
+    obs_dim: int
+    robot_dim: int
+    adv_dim: int
+    robot_low: Tensor
+    robot_high: Tensor
+    adv_low: Tensor
+    adv_high: Tensor
 
     def _check_obs(self, obs: Tensor) -> Tensor:
         return check_tensor("obs", obs, (None, self.obs_dim)).to(self.device, torch.float32)
