@@ -27,7 +27,7 @@ import torch
 
 from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
-from safefilters.arm import TorchArm
+from safefilters.arm_torch import TorchArm
 from slide.belief_games import BeliefGame
 from slide.config import DEFAULT_SCENE, SCENES, scene_config
 from slide.paths import predictors_dir

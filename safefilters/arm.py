@@ -1,8 +1,9 @@
 """The two-link planar arm without gravity: `M(q) q̈ + C(q, q̇) q̇ = B u`, |q̇_i| <= ω_i.
 
 One definition of the arm, written once over a math backend (`sin`, `cos` and elementwise
-arithmetic), and evaluated both symbolically with CasADi (controllers, Jacobians) and batched with
-torch (simulation, training). Angles are in the arm's base frame; positions in the world frame.
+arithmetic), and evaluated symbolically with CasADi (controllers, Jacobians, `CasadiArm`), batched
+with numpy (`NUMPY_OPS`) and batched with torch (simulation, training: `safefilters.arm_torch`, the
+only part that needs torch). Angles are in the arm's base frame; positions in the world frame.
 """
 
 from __future__ import annotations
@@ -13,9 +14,24 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-import torch
 
-Tensor = torch.Tensor
+from .interface import check_number
+
+__all__ = [
+    "ArmParams",
+    "CASADI_OPS",
+    "NUMPY_OPS",
+    "CasadiArm",
+    "limit_speed",
+    "mass_matrix_entries",
+    "coriolis_terms",
+    "forward_dynamics",
+    "inverse_dynamics",
+    "kinematics",
+    "ee_jacobian",
+    "ee_jacobian_dot_qd",
+    "kinetic_energy",
+]
 
 
 @dataclass(frozen=True)
@@ -37,6 +53,18 @@ class ArmParams:
     # a held torque τ settles near speed τ/b, so a torque box bounds speed, not only acceleration.
     # RK4 stays stable while h·b·λ_max(M⁻¹) < 2.78 (h the substep): keep b modest on light links.
     joint_friction: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        """Every field finite; lengths, masses, radius, torque and speed limits > 0, friction >= 0."""
+        _check_pair("base", self.base)
+        check_number("ArmParams.base_angle", self.base_angle)
+        _check_pair("link_lengths", self.link_lengths, positive=True)
+        _check_pair("link_masses", self.link_masses, positive=True)
+        check_number("ArmParams.link_radius", self.link_radius, 0.0, strict_low=True)
+        _check_pair("torque_limit", self.torque_limit, positive=True)
+        if self.max_joint_speed is not None:
+            _check_pair("max_joint_speed", self.max_joint_speed, positive=True)
+        _check_pair("joint_friction", self.joint_friction, low=0.0)
 
     @property
     def torque_low(self) -> np.ndarray:
@@ -61,9 +89,18 @@ class ArmParams:
         return a, b, d
 
 
+def _check_pair(name: str, value: Any, low: float = -np.inf, positive: bool = False) -> None:
+    """A ValueError naming the field unless value is two finite numbers, each > 0 (positive) or >= low."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"ArmParams.{name} must be a pair of numbers (one per joint or axis), got {value!r}")
+    for i, v in enumerate(value):
+        check_number(f"ArmParams.{name}[{i}]", v, 0.0 if positive else low, strict_low=positive)
+
+
 # --- backend-generic formulas (the one definition) ---------------------------------------------
 
-TORCH_OPS = SimpleNamespace(sin=torch.sin, cos=torch.cos, clip=lambda z, lo, hi: torch.clamp(z, min=lo, max=hi))
+# batched float64 arrays; `safefilters.arm_torch.TORCH_OPS` is the torch backend
+NUMPY_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, clip=np.clip)
 CASADI_OPS = SimpleNamespace(sin=ca.sin, cos=ca.cos, clip=lambda z, lo, hi: ca.fmin(ca.fmax(z, lo), hi))
 
 
@@ -136,93 +173,6 @@ def kinetic_energy(p: ArmParams, q2, qd1, qd2, ops: Any):
     """½ q̇ᵀ M q̇ (no gravity, so this is the total energy)."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
     return 0.5 * (m11 * qd1 * qd1 + 2 * m12 * qd1 * qd2 + m22 * qd2 * qd2)
-
-
-# --- batched torch evaluation ------------------------------------------------------------------
-
-
-class TorchArm:
-    """Batched torch evaluation of the arm. Joint state x = (q1, q2, q̇1, q̇2), shape (B, 4)."""
-
-    def __init__(self, params: ArmParams):
-        self.params = params
-        w = params.max_joint_speed
-        self.speed_limit = None if w is None else torch.tensor(w, dtype=torch.float64)
-
-    def acceleration(self, x: Tensor, u: Tensor, friction: Tensor | None = None) -> Tensor:
-        b = None if friction is None else (friction[..., 0], friction[..., 1])
-        qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS, b)
-        return torch.stack(qdd, dim=-1)
-
-    def derivative(
-        self, x: Tensor, u: Tensor, speed_limit: Tensor | None = None, friction: Tensor | None = None
-    ) -> Tensor:
-        """ẋ = (q̇ within the speed limit, q̈): inside an RK4 step the joints never move faster
-        than the drives allow, which keeps coarse substeps accurate when a joint is at its limit."""
-        w = self.speed_limit if speed_limit is None else speed_limit
-        return torch.cat([limit_speed(x[:, 2:4], w, TORCH_OPS), self.acceleration(x, u, friction)], dim=-1)
-
-    def step(
-        self,
-        x: Tensor,
-        u: Tensor,
-        dt: float,
-        substeps: int = 1,
-        speed_limit: Tensor | None = None,
-        friction: Tensor | None = None,
-    ) -> Tensor:
-        """Advance by dt with `substeps` RK4 steps, torque held constant (zero-order hold), joint
-        speeds limited after each. `speed_limit` and `friction` ((2,) or (B, 2)) override the arm's
-        drives, so two arms with the same links but different drives can share one integration."""
-        w = self.speed_limit if speed_limit is None else speed_limit
-        h = dt / substeps
-        for _ in range(substeps):
-            k1 = self.derivative(x, u, w, friction)
-            k2 = self.derivative(x + 0.5 * h * k1, u, w, friction)
-            k3 = self.derivative(x + 0.5 * h * k2, u, w, friction)
-            k4 = self.derivative(x + h * k3, u, w, friction)
-            x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-            if w is not None:
-                x = torch.cat([x[:, :2], limit_speed(x[:, 2:4], w, TORCH_OPS)], dim=-1)
-        return x
-
-    def points(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """World positions of base, elbow and end effector, each (B, 2)."""
-        ex, ey, px, py = kinematics(self.params, x[:, 0], x[:, 1], TORCH_OPS)
-        base = torch.tensor(self.params.base, dtype=x.dtype).expand(x.shape[0], 2)
-        return base, torch.stack([ex, ey], -1), torch.stack([px, py], -1)
-
-    def point_velocities(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """World velocities of the elbow and end effector, each (B, 2)."""
-        (l1, l2), th = self.params.link_lengths, self.params.base_angle
-        q1, q2, qd1, qd2 = x.unbind(-1)
-        t1, t12 = q1 + th, q1 + q2 + th
-        ve = torch.stack([-l1 * torch.sin(t1) * qd1, l1 * torch.cos(t1) * qd1], -1)
-        w12 = qd1 + qd2
-        vp = ve + torch.stack([-l2 * torch.sin(t12) * w12, l2 * torch.cos(t12) * w12], -1)
-        return ve, vp
-
-    def energy(self, x: Tensor) -> Tensor:
-        return kinetic_energy(self.params, x[:, 1], x[:, 2], x[:, 3], TORCH_OPS)
-
-    def observation(self, x: Tensor) -> Tensor:
-        """The arm's 12-number observation: cos/sin q, q̇, elbow, end effector, end-effector velocity."""
-        _, elbow, ee = self.points(x)
-        _, v_ee = self.point_velocities(x)
-        q = x[:, :2]
-        return torch.cat(
-            [
-                torch.cos(q[:, :1]),
-                torch.sin(q[:, :1]),
-                torch.cos(q[:, 1:2]),
-                torch.sin(q[:, 1:2]),
-                x[:, 2:4],
-                elbow,
-                ee,
-                v_ee,
-            ],
-            dim=-1,
-        )
 
 
 # --- symbolic CasADi evaluation ----------------------------------------------------------------

@@ -6,20 +6,24 @@ arm's inverse dynamics `u = M q̈ + C q̇`, clipped to the box. Task space (not 
 near-straight end-effector paths, so a goal's direction is legible to an observer and the elbow
 never flips branch. It is written once over a backend (see `arm.py`): `CasadiComputedTorque`
 evaluates it through one CasADi Function mapped over the batch (no Python call per item),
-`torch_computed_torque` with torch for simulated humans and batched plans.
+`torch_computed_torque` with torch for simulated humans and batched plans (torch imported only there).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
-import torch
 
-from .arm import CASADI_OPS, TORCH_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, inverse_dynamics, kinematics
+from .arm import CASADI_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, inverse_dynamics, kinematics
 from .casadi_map import MappedFunction
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["PDGains", "computed_torque_law", "torch_computed_torque", "CasadiComputedTorque"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,12 @@ def computed_torque_law(p: ArmParams, g: PDGains, q1, q2, qd1, qd2, tx, ty, ops:
 
 
 def torch_computed_torque(p: ArmParams, g: PDGains, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Batched torch evaluation: x (B, 4), target (B, 2) -> torques (B, 2) clipped to the box."""
+    """Batched torch evaluation: x (B, 4), target (B, 2) -> torques (B, 2) clipped to the box
+    (torch is imported here, so that the CasADi law imports without it)."""
+    import torch
+
+    from .arm_torch import TORCH_OPS
+
     u = computed_torque_law(p, g, x[:, 0], x[:, 1], x[:, 2], x[:, 3], target[:, 0], target[:, 1], TORCH_OPS)
     high = torch.as_tensor(p.torque_high, dtype=x.dtype)
     return torch.stack(u, -1).clamp(-high, high)

@@ -15,7 +15,8 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import torch
 
-from safefilters.arm import CASADI_OPS, TORCH_OPS, ArmParams, kinematics, limit_speed
+from safefilters.arm import CASADI_OPS, ArmParams, kinematics, limit_speed
+from safefilters.arm_torch import TORCH_OPS
 from safefilters.geometry import PARALLEL_SIN2, POINT_LENGTH2
 
 from .casadi_batch import BatchedFunction, build_function

@@ -24,7 +24,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from safefilters.arm import TORCH_OPS, inverse_dynamics
+from safefilters.arm import inverse_dynamics
+from safefilters.arm_torch import TORCH_OPS
 from safefilters.hybrid import HybridSwitch, SwitchConfig
 
 from .deploy import GameTracker, PolicyController, Tracking

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from safefilters.arm import TORCH_OPS, ArmParams, ee_jacobian, inverse_dynamics, kinematics
+from safefilters.arm import ArmParams, ee_jacobian, inverse_dynamics, kinematics
+from safefilters.arm_torch import TORCH_OPS
 
 from .scene import Scene, check_state
 

@@ -13,7 +13,8 @@ import casadi as ca
 import numpy as np
 import torch
 
-from safefilters.arm import CasadiArm, TorchArm
+from safefilters.arm import CasadiArm
+from safefilters.arm_torch import TorchArm
 from safefilters.geometry import segment_distance
 
 from .casadi_batch import BatchedFunction, build_function

@@ -5,16 +5,15 @@ import pytest
 import torch
 
 from safefilters.arm import (
-    TORCH_OPS,
     ArmParams,
     CasadiArm,
-    TorchArm,
     ee_jacobian,
     ee_jacobian_dot_qd,
     forward_dynamics,
     inverse_dynamics,
     kinematics,
 )
+from safefilters.arm_torch import TORCH_OPS, TorchArm
 from slide.config import SceneConfig
 
 PARAMS = [

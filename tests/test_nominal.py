@@ -4,7 +4,8 @@ and NoSafety reaches an object when alone."""
 import numpy as np
 import torch
 
-from safefilters.arm import TORCH_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, forward_dynamics, kinematics
+from safefilters.arm import ArmParams, ee_jacobian, ee_jacobian_dot_qd, forward_dynamics, kinematics
+from safefilters.arm_torch import TORCH_OPS
 from safefilters.computed_torque import CasadiComputedTorque, PDGains, computed_torque_law, torch_computed_torque
 from slide.nominal import NominalController, closest_object, nominal_plan
 

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import safefilters.ssa as ssa_module
-from safefilters.arm import TORCH_OPS, TorchArm, inverse_dynamics
+from safefilters.arm import inverse_dynamics
+from safefilters.arm_torch import TORCH_OPS, TorchArm
 from safefilters.interface import (
     STATUS_CLIPPED,
     STATUS_FAILED,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from safefilters.arm import TorchArm
+from safefilters.arm_torch import TorchArm
 from slide.scene import Scene
 
 EXPERIMENTS = Path(__file__).resolve().parents[1]
