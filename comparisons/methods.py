@@ -55,6 +55,40 @@ def _ssa_paper(scene: Scene, policy_dir=None):
     return Filtered(NominalController(scene), chain(ssa, box))
 
 
+# CBF-QP and HOCBF on the capsule pairs (safefilters.systems.arm_pair), in the robot's torque box,
+# nominal as for `ssa`. CBF: h = -phi of the tuned SSA's index (its d_min and k), phi_dot <= -alpha phi.
+# HOCBF: h = d - (d_min + both radii) per pair, d_ddot + (a1 + a2) d_dot + a1 a2 h >= 0. The gains were
+# chosen on evaluation seeds 1 and 2 (200 trials each, influenceable human; never seed 0, Table I's) among
+# alpha in {0.5, 1, 2, 5} and (a1, a2) in {(1, 1), (2, 2), (4, 4), (2, 8)}: no collision on either seed
+# first, then the highest completion rate. Larger gains finish sooner but time out more and collide.
+CBF_ARM = dict(d_min=0.05, k=0.05, alpha=0.5)
+HOCBF_ARM = dict(d_min=0.05, alpha1=1.0, alpha2=1.0)
+
+
+def _cbf(scene: Scene, policy_dir=None):
+    from safefilters.cbf import CBFConfig, CBFFilter
+    from safefilters.interface import Filtered
+    from safefilters.systems import ArmIndexBarrier
+
+    c, g = scene.config, CBF_ARM
+    barrier = ArmIndexBarrier(c.robot, c.human, g["d_min"], g["k"])
+    return Filtered(
+        NominalController(scene),
+        CBFFilter(barrier, c.robot.torque_low, c.robot.torque_high, CBFConfig(alpha=g["alpha"])),
+    )
+
+
+def _hocbf(scene: Scene, policy_dir=None):
+    from safefilters.cbf import HOCBFConfig, HOCBFFilter
+    from safefilters.interface import Filtered
+    from safefilters.systems import ArmDistanceBarrier
+
+    c, g = scene.config, HOCBF_ARM
+    barrier = ArmDistanceBarrier(c.robot, c.human, g["d_min"])
+    config = HOCBFConfig(alpha1=g["alpha1"], alpha2=g["alpha2"])
+    return Filtered(NominalController(scene), HOCBFFilter(barrier, c.robot.torque_low, c.robot.torque_high, config))
+
+
 def _learned(method: str) -> MethodFactory:
     """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
 
@@ -116,6 +150,8 @@ METHODS: dict[str, MethodFactory] = {
     "nosafety": _nosafety,
     "ssa": _ssa,
     "ssa-paper": _ssa_paper,
+    "cbf": _cbf,
+    "hocbf": _hocbf,
     "robust-ra": _learned("robust-ra"),
     "marginal-ra": _learned("marginal-ra"),
     "slide": _learned("slide"),
@@ -141,6 +177,8 @@ DISPLAY = {
     "nosafety": "NoSafety",
     "ssa": "SSA (tuned)",
     "ssa-paper": "SSA (paper's)",
+    "cbf": "CBF-QP",
+    "hocbf": "HOCBF",
     "robust-ra": "Robust-RA",
     "marginal-ra": "Marginal-RA",
     "slide": "SLIDE",

@@ -31,14 +31,13 @@ This module (and those it uses) imports neither `slide` nor `comparisons`.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .arm import ArmParams
-from .interface import FilterReport, check_batch, check_number
+from .interface import check_batch, check_number
 from .qp import (
     HalfPlaneQP,
     QPSettings,
@@ -48,8 +47,11 @@ from .qp import (
     weight_matrix,
 )
 from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE  # noqa: F401 (re-exported)
+from .row_filter import RowQPFilter
+from .safety_index import SSARows
 from .ssa_cvxpy import SSACvxpyQP, ssa_cvxpy_problem
 from .ssa_index import N_PAIRS, CapsulePairIndex, IndexTerms  # noqa: F401 (re-exported)
+from .systems.arm_pair import ArmPairIndex
 
 __all__ = [
     "SSAConfig",
@@ -122,8 +124,11 @@ class SSAQP(HalfPlaneQP):
 # --- the filter ----------------------------------------------------------------------------------
 
 
-class SSAFilter:
+class SSAFilter(RowQPFilter):
     """SSA QP filter for a controlled arm among the capsules of an obstacle arm (`SafetyFilter`).
+
+    The arm instance of the generic row filter: `SSARows` (`safefilters.safety_index`) over the
+    capsule-pair index (`safefilters.systems.ArmPairIndex`), solved by `SSAQP`.
 
     state (B, n) holds the robot's joint state (q1, q2, q̇1, q̇2) in `robot_columns` and the measured
     obstacle joint state in `obstacle_columns`; nominal (B, 2) are robot torques. Returns the
@@ -148,48 +153,17 @@ class SSAFilter:
         obstacle_columns: Sequence[int] = (4, 5, 6, 7),
     ):
         self.robot, self.obstacle, self.config = robot, obstacle, config
-        self.robot_columns, self.obstacle_columns = [int(c) for c in robot_columns], [int(c) for c in obstacle_columns]
-        if len(self.robot_columns) != 4 or len(self.obstacle_columns) != 4:
-            raise ValueError("robot_columns and obstacle_columns must each name 4 state columns (q1, q2, q̇1, q̇2)")
-        if min(self.robot_columns + self.obstacle_columns) < 0:
-            raise ValueError("state columns must be non-negative")
-        self.index = CapsulePairIndex(robot, obstacle, config.d_min, config.k, config.witness_motion)
-        self.qp = SSAQP(robot.torque_low, robot.torque_high, config)
-        self.low, self.high = self.qp.low, self.qp.high
-        self.timings: list[float] = []  # seconds per filter call
-
-    def reset(self, batch: int) -> None:
-        """Forget warm starts (a new batch of episodes)."""
-        self.qp.reset()
+        pairs = ArmPairIndex(
+            robot, obstacle, config.d_min, config.k, config.witness_motion, robot_columns, obstacle_columns
+        )
+        self.robot_columns, self.obstacle_columns = pairs.robot_columns, pairs.obstacle_columns
+        self.index = pairs.index
+        super().__init__(SSARows(pairs, config.eta), SSAQP(robot.torque_low, robot.torque_high, config))
 
     def constraints(self, state: np.ndarray) -> tuple[IndexTerms, np.ndarray, np.ndarray, np.ndarray]:
         """Index terms and the QP rows: g (B, 4, 2), h (B, 4), active (B, 4) with g·u <= h where active."""
-        x = check_batch("state", state)
-        need = max(self.robot_columns + self.obstacle_columns) + 1
-        if x.shape[1] < need:
-            raise ValueError(f"state must have at least {need} columns, got shape {x.shape}")
-        with np.errstate(over="ignore", invalid="ignore"):  # huge speeds overflow: rows with inf/NaN fail over
-            terms = self.index.evaluate(x[:, self.robot_columns], x[:, self.obstacle_columns])
-            h = -self.config.eta - terms.lf
-        return terms, terms.lg, h, ~(terms.phi < 0)  # a NaN φ counts as active (fail closed)
-
-    def filter(self, state: np.ndarray, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
-        t_start = time.perf_counter()
-        x = check_batch("state", state)
-        u_nom = check_batch("nominal", nominal, 2)
-        if u_nom.shape[0] != x.shape[0]:
-            raise ValueError(f"state and nominal batch sizes differ: {x.shape[0]} vs {u_nom.shape[0]}")
-        terms, g, h, active = self.constraints(x)
-        action, info = self.qp.solve(g, h, active, u_nom, priority=terms.phi)
-        report = FilterReport(
-            intervened=np.any(action != u_nom, axis=1) | info["fallback"],
-            safety_value=terms.phi.max(axis=1),
-            solver_status=info.pop("status"),
-            fallback_used=info.pop("fallback"),
-            extras={"phi": terms.phi, "active": active, **info},
-        )
-        self.timings.append(time.perf_counter() - t_start)
-        return action, report
+        terms, rows = self.source.terms_and_rows(check_batch("state", state))
+        return terms, rows.g, rows.h, rows.active
 
     # -- the same QP in cvxpy --
     def cvxpy_problem(

@@ -101,8 +101,9 @@ class SymbolicSystem:
         self.name = name
         self.state_dim, self.action_dim = int(x.shape[0]), self.dynamics.action_dim
         self.action_low, self.action_high = check_box(low, high, self.action_dim)
-        self._f = MappedFunction(ca.Function(f"{name}_f", [x], [self.dynamics.f]))
-        self._g = MappedFunction(ca.Function(f"{name}_g", [x], [self.dynamics.g]))
+        # dense outputs: the mapped call writes only an output's structural nonzeros (e.g. of ca.SX.eye)
+        self._f = MappedFunction(ca.Function(f"{name}_f", [x], [ca.densify(self.dynamics.f)]))
+        self._g = MappedFunction(ca.Function(f"{name}_g", [x], [ca.densify(self.dynamics.g)]))
 
     def _states(self, x: np.ndarray) -> np.ndarray:
         a = np.asarray(x, dtype=float)
