@@ -45,6 +45,8 @@ def draw_scene(ax, scene: Scene) -> None:
     ax.set_aspect("equal")
     ax.set_xlim(-0.75, 0.75)
     ax.set_ylim(-0.1, 1.0)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
 
 
 def draw_arms(ax, scene: Scene, states: np.ndarray, every: int = 5) -> None:

@@ -308,6 +308,8 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
     ax.set_aspect("equal")
     ax.set_xlim(-0.6, 0.6)
     ax.set_ylim(-0.05, 0.95)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
     ax.set_title(
         f"CBP predictions under four robot plans\n(held-out trajectory {tr}, t = {st * scene.config.dt:.1f} s)",
         fontsize=10,

@@ -207,11 +207,9 @@ class TabletopEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: pass render_mode='rgb_array' or 'human'")
             return None
-        from .render import rgb_array
-
         self._draw()
         if self.render_mode == "rgb_array":
-            return rgb_array(self._fig)
+            return self._artist.frame()
         import matplotlib
         import matplotlib.pyplot as plt
 

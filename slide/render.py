@@ -69,18 +69,19 @@ class SceneArtist:
             marker = "o" if CLASS_NAMES[cls] == "mug" else "s"
             ax.scatter([x], [y], s=90, marker=marker, color=OBJECT_COLOURS[k % 4], edgecolor="k", zorder=5)
             ax.annotate(f"{k}", (x, y), xytext=(0, -14), textcoords="offset points", ha="center", fontsize=7)
-        self.robot = [ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, zorder=3)) for _ in range(2)]
-        self.human = [ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, zorder=3)) for _ in range(2)]
+        self.robot = [ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, zorder=6)) for _ in range(2)]
+        self.human = [ax.add_patch(Polygon(np.zeros((3, 2)), closed=True, zorder=6)) for _ in range(2)]
         for patch in self.human:
             patch.set_facecolor(HUMAN_COLOUR)
         for patch in self.robot + self.human:
             patch.set_alpha(0.85)
             patch.set_edgecolor("k")
         self.goal_ring = ax.add_patch(
-            Circle((0, 0), 0.06, fill=False, edgecolor=HUMAN_COLOUR, lw=2, ls="--", zorder=6, visible=False)
+            Circle((0, 0), 0.06, fill=False, edgecolor=HUMAN_COLOUR, lw=2, ls="--", zorder=6.5, visible=False)
         )
         self.belief = ax.scatter(np.zeros(0), np.zeros(0), s=[], color=BELIEF_COLOUR, alpha=0.7, zorder=7)
         self.title = ax.set_title("", fontsize=8)
+        self._background = None  # the static pixels, once `frame` has drawn them
         ax.set_aspect("equal")
         ax.set_xlim(-0.8, 0.8)  # the table and both arms at full reach
         ax.set_ylim(-0.3, 1.2)
@@ -118,4 +119,24 @@ class SceneArtist:
         self.belief.set_sizes(10 + 120 * np.clip(b[:, 2], 0.0, 1.0))
         if self.show_title:
             self.title.set_text(title)
+        return self.dynamic
+
+    @property
+    def dynamic(self) -> list:
+        """The artists `update` changes."""
         return [*self.robot, *self.human, self.goal_ring, self.belief, self.title]
+
+    def frame(self) -> np.ndarray:
+        """The figure's pixels (H, W, 3) uint8 after `update`, drawing only what changes: the static
+        parts (axes, ticks, objects) are drawn once and kept (matplotlib blitting). The figure must be
+        this artist's alone and not be resized; the picture is the one a full draw gives."""
+        canvas = self.ax.figure.canvas
+        if self._background is None:
+            for a in self.dynamic:
+                a.set_animated(True)  # left out of full draws from now on: `frame` draws them
+            canvas.draw()
+            self._background = canvas.copy_from_bbox(self.ax.figure.bbox)
+        canvas.restore_region(self._background)
+        for a in self.dynamic:
+            self.ax.draw_artist(a)
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
