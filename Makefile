@@ -1,38 +1,53 @@
 # Quick start: `make reproduce` and `make test`. Both create .venv on first use.
+# `make reproduce` (and bench) installs the core package only; `make test` and `make lint` add the
+# test, lint and docs extras (the docs build is one of the tests); `make docs` builds the site.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+CORE := $(VENV)/.installed-core
+DEV := $(VENV)/.installed-dev
+DOCS := $(VENV)/.installed-docs
 
-.PHONY: install test lint format reproduce bench clean
+.PHONY: install test lint format reproduce bench docs clean
 
-$(STAMP): pyproject.toml
+$(CORE): pyproject.toml
 	@echo "make: installing into $(VENV) (1-3 minutes on first use; pip prints what it installs)"
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --progress-bar off --upgrade pip
 	# torch first and pinned: the CPU wheel; a looser pin would pull a multi-GB CUDA build.
 	$(BIN)/pip install --progress-bar off torch==2.13.0
-	$(BIN)/pip install --progress-bar off -e '.[test,lint]'
-	touch $(STAMP)
+	$(BIN)/pip install --progress-bar off -e .
+	touch $(CORE)
 
-install: $(STAMP)
+$(DEV): $(CORE)
+	$(BIN)/pip install --progress-bar off -e '.[test,lint,docs]'
+	touch $(DEV) $(DOCS)
 
-test: $(STAMP)
+$(DOCS): $(CORE)
+	$(BIN)/pip install --progress-bar off -e '.[docs]'
+	touch $(DOCS)
+
+install: $(CORE)
+
+test: $(DEV)
 	$(BIN)/python -m pytest -n 2  # both cores: the suite takes about 3 min this way, over 4 one after another
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-format: $(STAMP)
+format: $(DEV)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-reproduce: $(STAMP)
+reproduce: $(CORE)
 	$(BIN)/slide reproduce
 
-bench: $(STAMP)
+bench: $(CORE)
 	$(BIN)/slide bench
 
+docs: $(DOCS)
+	$(BIN)/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build dist *.egg-info
