@@ -71,9 +71,12 @@ def g1_g2(name: str, trials: int, seed: int) -> dict:
 
 
 @torch.no_grad()
-def intercept_collisions(scene: Scene, batch: Trials, box=None) -> dict:
+def intercept_collisions(scene: Scene, batch: Trials, box=None, restrict=None) -> dict:
     """The straight-line reacher against a human driving its end effector at the robot's, its torque
-    clipped to its full box or (box = a BeliefGame) to the game's inferred bound at each step."""
+    clipped to its full box or (box = a BeliefGame) to the game's inferred bound at each step.
+
+    `restrict(x, u_robot, u_human, active) -> u_human`, if given, replaces the clipped torque by one
+    of another admissible set (a bound that is not a box, e.g. a position tube), after `box`."""
     from slide.deploy import GameTracker
 
     c = scene.config
@@ -95,6 +98,8 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None) -> dict:
             tracker.update(x)
             lo, hi = tracker.adversary_box()
             u_h = torch.minimum(torch.maximum(u_h, lo.double()), hi.double())
+        if restrict is not None:
+            u_h = restrict(x, u_r, u_h, active)
         x_next = scene.step(x, u_r, u_h)
         x = torch.where(active[:, None], x_next, x)
         h, r = episode_events(scene, x, active)
@@ -121,9 +126,14 @@ def g3(name: str, trials: int, seed: int, predictors: str, bound_steps: int | No
         q.load_state_dict(p.state_dict())
         game = BeliefGame(q.eval(), scene.config)
     res = {"full_box": intercept_collisions(scene, batch), "cbp_bound": intercept_collisions(scene, batch, game)}
-    f, b = res["full_box"]["collision_rate"], res["cbp_bound"]["collision_rate"]
-    res["G3"] = bool(f >= 2 * b and f - b >= 0.10)
+    res["G3"] = g3_passes(res["full_box"]["collision_rate"], res["cbp_bound"]["collision_rate"])
     return res
+
+
+def g3_passes(full_box_rate: float, bounded_rate: float) -> bool:
+    """G3's registered rule: the whole box collides in at least twice as many trials as the bound, and
+    in at least 10 points more."""
+    return bool(full_box_rate >= 2 * bounded_rate and full_box_rate - bounded_rate >= 0.10)
 
 
 def main(argv: list[str] | None = None) -> dict:
