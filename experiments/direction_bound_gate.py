@@ -265,9 +265,12 @@ def run(predictors: str, scene_name: str, trials: int, seed: int, config: TubeCo
     z = conformal_quantile(tube_scores(logits, mean, std, real, config.epsilon), config.alpha, config.delta)
     if not math.isfinite(z):
         raise ValueError("the conformal z is infinite: too few calibration points for this alpha")
-    rec = {"z_calibrated": z, "coverage": {}, "coverage_z2": {}}
+    rec = {"z_calibrated": z, "coverage": {}, "coverage_at_prediction_times": {}, "coverage_z2": {}}
+    horizon = model.config.pred_steps
     for h, ex in tests.items():
+        at = {k: v[ex["step"] % horizon == 0] for k, v in ex.items()}  # the held tube's prediction times
         rec["coverage"][h] = coverage(model, ex, z, config.epsilon)
+        rec["coverage_at_prediction_times"][h] = coverage(model, at, z, config.epsilon)
         rec["coverage_z2"][h] = coverage(model, ex, 2.0, config.epsilon)
     rec["coverage_wall_s"] = round(time.perf_counter() - t0, 1)
     t1 = time.perf_counter()
@@ -280,7 +283,10 @@ def run(predictors: str, scene_name: str, trials: int, seed: int, config: TubeCo
     rec["g3_wall_s"] = round(time.perf_counter() - t1, 1)
     f = rec["full_box"]["collision_rate"]
     rec["G3_tube"] = g3_passes(f, rec["tube"]["collision_rate"])
-    rec["coverage_rule"] = bool(rec["coverage"]["influenceable"]["coverage"] >= 1 - config.alpha)
+    rec["coverage_rule"] = bool(
+        min(rec[k]["influenceable"]["coverage"] for k in ("coverage", "coverage_at_prediction_times"))
+        >= 1 - config.alpha
+    )
     rec["passes"] = bool(rec["G3_tube"] and rec["coverage_rule"])
     return rec
 
