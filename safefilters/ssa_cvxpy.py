@@ -1,5 +1,8 @@
 """The half-plane QP of `safefilters.qp` as a cvxpy problem: a twin to check the exact and OSQP
-answers against with an independent solver, and a starting point for users who add constraints."""
+answers against with an independent solver, and a starting point for users who add constraints.
+
+cvxpy is an optional dependency (`pip install 'slide-safefilters[cvxpy]'`), imported when a problem
+is built: the filters themselves never need it."""
 
 from __future__ import annotations
 
@@ -10,7 +13,20 @@ import numpy as np
 
 from .qp import normalize_rows, weight_matrix
 
+__all__ = ["SSACvxpyQP", "ssa_cvxpy_problem", "import_cvxpy", "LEVEL_MARGIN"]
+
 LEVEL_MARGIN = 1e-10  # relative: the second stage's rows move out by v* plus this, so its set keeps an interior
+
+
+def import_cvxpy():
+    """The cvxpy module, or an ImportError that says how to install it."""
+    try:
+        import cvxpy
+    except ImportError as err:
+        raise ImportError(
+            "the cvxpy twin of the SSA QP needs cvxpy, an optional dependency: pip install 'slide-safefilters[cvxpy]'"
+        ) from err
+    return cvxpy
 
 
 @dataclass
@@ -57,7 +73,7 @@ def ssa_cvxpy_problem(
     problem infeasible and are left out of the relaxed one (no action changes them).
     `extra_constraints(u)` may return more cvxpy constraints (both stages).
     """
-    import cvxpy as cp
+    cp = import_cvxpy()
 
     m = nominal.size
     w = weight_matrix(weights, m)
