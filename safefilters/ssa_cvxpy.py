@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -34,12 +35,12 @@ class SSACvxpyQP:
     """The QP of one item in cvxpy: `problem` (the QP), variable `u`; relaxed, also `first_stage` (the
     least-worst-violation LP) and the parameter `level` its optimum moves every row out by."""
 
-    problem: object
-    u: object
-    objective: object
+    problem: Any  # cvxpy.Problem (cvxpy objects are typed Any: cvxpy is optional)
+    u: Any  # cvxpy.Variable
+    objective: Any
     constraints: list = field(default_factory=list)
-    first_stage: object | None = None
-    level: object | None = None
+    first_stage: Any = None  # None unless relaxed
+    level: Any = None  # None unless relaxed
 
     def solve(self, **kwargs) -> np.ndarray:
         """Solve (kwargs go to cvxpy's `solve`, both stages); the optimal u, NaN if the solver found none."""
