@@ -18,6 +18,22 @@ from tqdm import tqdm
 from slide.humans import SimulatedHuman, check_human_kind
 from slide.scene import Scene
 
+# Working memory of one closed-loop trial, in copies of its state (8 float64 joint angles and speeds):
+# the state, the human's belief and goal, the controller's and the game's per-trial tensors and the
+# outcome arrays. Peak resident memory measured per added trial: NoSafety 3.4 KiB (100 -> 4,000
+# trials), SLIDE 7.0 KiB (100 -> 2,000), so 128 copies (8 KiB) bound both; a count that cannot fit
+# is refused up front instead of failing in an allocation.
+TRIAL_STATE_COPIES = 128
+TRIAL_BYTES = TRIAL_STATE_COPIES * 8 * 8
+
+
+def check_trial_count(flag: str, trials: int, batches: int = 1) -> None:
+    """Refuse, before any work, a trial count whose closed loop would not fit in memory (more than a
+    quarter of the machine's; `batches` of them held at once)."""
+    from .cli_args import check_fits_memory
+
+    check_fits_memory(flag, trials, batches * TRIAL_BYTES)
+
 
 @dataclass
 class Trials:
