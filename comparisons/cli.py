@@ -31,6 +31,19 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
         help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
         "instead of paper_results/checkpoints/; repeatable",
     )
+    p.add_argument(
+        "--trials-out",
+        default=None,
+        metavar="FILE",
+        help="one row per trial and method: .csv, or .parquet (needs pandas and pyarrow)",
+    )
+    p.add_argument(
+        "--paired",
+        action="append",
+        default=None,
+        metavar="A,B",
+        help="A minus B on the same trials (collision, completion, time) with paired 95%% intervals; repeatable",
+    )
     from .cmd_predictors import scene_arg
 
     scene_arg(p)
@@ -41,9 +54,11 @@ def _evaluate(a: argparse.Namespace) -> None:
     from slide.humans import check_human_kind
     from slide.scene import Scene
 
-    from .evaluate import check_trial_count
+    from .evaluate import Trials, check_trial_count
+    from .intervals import intervals_record, paired_difference, paired_lines, parse_pairs
     from .methods import parse_methods, parse_policy_dirs
     from .tables import evaluate_methods, print_table, save_histogram, write_results
+    from .trials_out import check_trials_out, trial_columns, write_trials
 
     methods = parse_methods(a.methods)  # everything is checked before any work
     check_human_kind(a.human)
@@ -54,10 +69,20 @@ def _evaluate(a: argparse.Namespace) -> None:
     if a.histogram and not a.histogram.lower().endswith((".png", ".pdf", ".svg")):
         raise ValueError(f"--histogram {a.histogram}: give a .png, .pdf or .svg path")
     check_trial_count("--trials", a.trials)
-    with check_outputs([Output("--out", a.out), Output("--histogram", a.histogram)]):
+    pairs = parse_pairs(a.paired, methods)
+    check_trials_out(a.trials_out)
+    outputs = [Output("--out", a.out), Output("--histogram", a.histogram), Output("--trials-out", a.trials_out)]
+    with check_outputs(outputs):
         scene = Scene(scene_config(a.scene))
         results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
-        print_table(results)
+        dt = scene.config.dt
+        results["intervals"] = intervals_record(outcomes, dt, results)
+        results["paired"] = {f"{x} minus {y}": paired_difference(outcomes[x], outcomes[y], dt) for x, y in pairs}
+        print_table(results, results["intervals"]["methods"])
+        print("\n".join(paired_lines(results["paired"])))
+        if a.trials_out:
+            write_trials(a.trials_out, trial_columns(Trials.sample(scene, a.trials, a.seed), outcomes, a.human, dt))
+            print(f"wrote {a.trials_out}")
         if a.out:
             write_results(results, a.out)
             print(f"wrote {a.out}")

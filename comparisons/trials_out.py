@@ -80,7 +80,7 @@ def trial_columns(batch: Trials, outcomes: dict[str, Outcomes], human: str, dt: 
         "completion_time_s": np.where(completion, end, np.nan),
         "end_time_s": end,
         "interventions": np.concatenate([_counts(o.interventions, n) for o in outs]),
-        "fallbacks": np.concatenate([_counts(getattr(o, "fallbacks", None), n) for o in outs]),
+        "fallbacks": np.concatenate([_counts(o.fallbacks, n) for o in outs]),
         "human_switches": cat("human_switches").astype(np.int64),
     }
     return cols
