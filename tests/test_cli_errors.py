@@ -349,25 +349,33 @@ def test_the_memory_limit_is_a_quarter_of_the_machine(monkeypatch):
 
 
 @pytest.mark.parametrize(
-    "make, match",
+    "config, field, value",
     [
-        (
-            lambda: __import__("slide.reach_avoid.config").reach_avoid.config.SolverConfig(lr_critic=float("inf")),
-            "lr_critic",
-        ),
-        (lambda: __import__("slide.reach_avoid.config").reach_avoid.config.SolverConfig(seed=2**63), "seed"),
-        (lambda: __import__("slide.reach_avoid.config").reach_avoid.config.SolverConfig(device="bogus"), "device"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(epochs=0), "TrainConfig.epochs"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(lr=float("nan")), "TrainConfig.lr"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(patience=-1), "TrainConfig.patience"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(max_minutes=-1.0), "max_minutes"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(seed=-1), "TrainConfig.seed"),
-        (lambda: __import__("slide.train_predictor").train_predictor.TrainConfig(val_fraction=1.0), "val_fraction"),
+        ("SolverConfig", "lr_critic", float("inf")),
+        ("SolverConfig", "lr_actor", float("nan")),
+        ("SolverConfig", "seed", 2**63),
+        ("SolverConfig", "seed", -1),
+        ("SolverConfig", "device", "bogus"),
+        ("SolverConfig", "hidden", 2.5),
+        ("SolverConfig", "alternate_steps", -1),
+        ("SolverConfig", "grad_clip", float("inf")),
+        ("TrainConfig", "epochs", 0),
+        ("TrainConfig", "epochs", 2.0),
+        ("TrainConfig", "lr", float("nan")),
+        ("TrainConfig", "patience", -1),
+        ("TrainConfig", "max_minutes", -1.0),
+        ("TrainConfig", "seed", -1),
+        ("TrainConfig", "val_fraction", 1.0),
     ],
 )
-def test_library_configs_refuse_the_same_values_at_construction(make, match):
-    with pytest.raises(ValueError, match=match):
-        make()
+def test_library_configs_refuse_the_same_values_at_construction(config, field, value):
+    """A library user gets the command line's checks: the config itself refuses the value, by name."""
+    from slide.reach_avoid.config import SolverConfig
+    from slide.train_predictor import TrainConfig
+
+    cls = {"SolverConfig": SolverConfig, "TrainConfig": TrainConfig}[config]
+    with pytest.raises(ValueError, match=f"{config}.{field}"):
+        cls(**{field: value})
 
 
 def test_a_folder_made_for_an_output_stays_when_something_else_wrote_into_it(shipped, tmp_path, capsys, monkeypatch):

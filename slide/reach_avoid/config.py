@@ -107,7 +107,7 @@ class SolverConfig:
         """Raise ValueError on an inconsistent configuration (a non-finite or out-of-range value included)."""
         from safefilters.interface import check_number
 
-        from ..checks import check_seed
+        from ..checks import check_count, check_seed
 
         check_seed("SolverConfig.seed", self.seed)
         for name in ("lr_critic", "lr_actor", "lr_alpha", "alpha_robot", "alpha_adversary"):
@@ -132,8 +132,7 @@ class SolverConfig:
             "gamma_anneal_steps",
             "mean_rows_n_step",
         ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
+            check_count(f"SolverConfig.{name}", getattr(self, name), 1)
         for name in (
             "learning_starts",
             "pretrain_robot_steps",
@@ -143,8 +142,7 @@ class SolverConfig:
             "checkpoint_every",
             "reset_pool",
         ):
-            if int(getattr(self, name)) < 0:
-                raise ValueError(f"SolverConfig.{name} must be >= 0, got {getattr(self, name)}")
+            check_count(f"SolverConfig.{name}", getattr(self, name), 0)
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
             raise ValueError(f"need 0 < gamma_start <= gamma_end < 1, got {self.gamma_start}, {self.gamma_end}")
         for name, unit in (
@@ -163,7 +161,7 @@ class SolverConfig:
             raise ValueError(f"p_current_adversary must be in [0, 1], got {self.p_current_adversary}")
         if not -1.0 <= self.target_twin_weight <= 1.0:
             raise ValueError(f"target_twin_weight must be in [-1, 1], got {self.target_twin_weight}")
-        if self.average_robot < 0 or self.average_robot == 1:
+        if check_count("SolverConfig.average_robot", self.average_robot, 0) == 1:
             raise ValueError(f"SolverConfig.average_robot averages K >= 2 robots (0 = off), got {self.average_robot}")
         if self.batch_size > self.buffer_size or self.learning_starts > self.buffer_size:
             raise ValueError("batch_size and learning_starts must not exceed buffer_size")
