@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slide.io import atomic_write_text
+from slide.io import atomic_write_bytes, atomic_write_text
 
 from .evaluate import Outcomes, Trials
 
@@ -101,14 +101,12 @@ def write_trials(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> Non
     if path.suffix.lower() == ".parquet":
         import pandas as pd
 
-        from slide.io import atomic_write_bytes
-
-        buf = io.BytesIO()
-        pd.DataFrame(columns).to_parquet(buf, index=False)
-        atomic_write_bytes(path, buf.getvalue())
+        data = io.BytesIO()
+        pd.DataFrame(columns).to_parquet(data, index=False)
+        atomic_write_bytes(path, data.getvalue())
         return
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
     writer.writerow(list(columns))
     writer.writerows(zip(*(_text(c).tolist() for c in columns.values())))
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, text.getvalue())
