@@ -11,7 +11,6 @@ sweep and the command are written beside the SLIDE checkpoint (`filter.json`), w
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import numpy as np
 from safefilters.interface import Filtered
 from safefilters.value_filter import ValueFilterConfig
 from slide.deploy import GameTracker, LearnedValueFilter, Tracking, policy_controller
-from slide.io import atomic_write_text, git_commit
+from slide.io import ArtifactError, atomic_write_json, git_commit, read_json, require_keys, undefined_as_null
 from slide.nominal import NominalController
 from slide.paths import policy_dir
 from slide.policy_io import load_policy
@@ -40,12 +39,21 @@ DEFAULT_THRESHOLDS = (-0.1, -0.05, -0.02, 0.0, 0.02, 0.05, 0.1, 0.2)
 
 
 def load_filter_config(path: Path | None = None) -> tuple[ValueFilterConfig, str]:
-    """The calibrated config and where it came from (a missing file gives threshold 0)."""
+    """The calibrated config and where it came from (a missing file gives threshold 0); unusable
+    content (empty, not JSON, no finite number as `threshold`) is an ArtifactError naming the file."""
     path = filter_file() if path is None else path
     if not path.is_file():
         return ValueFilterConfig(), f"threshold 0 (uncalibrated: run `slide calibrate-filter` to write {path})"
-    rec = json.loads(path.read_text())
-    return ValueFilterConfig(threshold=float(rec["threshold"])), f"threshold {rec['threshold']} from {path}"
+    how = "run `slide calibrate-filter` to rewrite it"
+    try:
+        rec = read_json(path, "filter calibration")
+        require_keys(rec, path, ["threshold"], "filter calibration", (int, float))
+        config = ValueFilterConfig(threshold=rec["threshold"])
+    except ArtifactError as e:
+        raise ArtifactError(f"{e}; {how}") from None
+    except ValueError as e:  # ValueFilterConfig's own check (a bool, NaN or inf threshold)
+        raise ArtifactError(f"filter calibration {path}: {e}; {how}") from None
+    return config, f"threshold {rec['threshold']} from {path}"
 
 
 def choose_threshold(sweep: dict[float, dict], reference_collision: float, tolerance: float) -> tuple[float, bool]:
@@ -106,7 +114,7 @@ def calibrate(
         "commit": git_commit(),
         "wall_time_s": round(time.perf_counter() - t0, 1),
     }
-    atomic_write_text(filter_file() if out is None else out, json.dumps(rec, indent=2) + "\n")
+    atomic_write_json(filter_file() if out is None else out, undefined_as_null(rec))  # a rate's undefined time: null
     return rec
 
 

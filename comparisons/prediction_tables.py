@@ -13,7 +13,6 @@ ADE/FDE: metres, most likely mode; bound_size: mean width per joint (N·m) of th
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ import torch
 
 from slide.bounds import bound_size
 from slide.data import DataConfig, generate_interactions, load_dataset
-from slide.io import atomic_write_text, git_commit, save_figure
+from slide.io import atomic_write_text, git_commit, save_figure, to_json, undefined_as_null
 from slide.nominal import nominal_plan
 from slide.paths import predictor_path
 from slide.predictor_io import load_predictor
@@ -371,7 +370,7 @@ def write_prediction_tables(
     )
     out = Path(out_dir)
     files = []
-    text = json.dumps(res, indent=2) + "\n"
+    text = to_json(undefined_as_null(res), out, indent=2) + "\n"  # an empty bin's error: null
     for name, md in (
         ("table2_prediction_error", table2_markdown(res, provenance, diffs)),
         ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs, scene.config.human.torque_limit)),

@@ -8,18 +8,16 @@ report says which command trains them. Run twice, it writes identical tables (ti
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import torch
 
-from slide.io import atomic_write_text, git_commit
+from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .headline import headline_summary
-from .intervals import intervals_record
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
 from .tables import markdown_table, save_histogram, write_results
@@ -76,17 +74,13 @@ class Reproduction:
         methods = self.available(TABLE1_METHODS)
         res = self.results(methods, "influenceable")
         write_results(res, self.out / "table1_closed_loop.json")
-        outs = {m: self.run(m, "influenceable") for m in methods}
-        iv = intervals_record(outs, self.scene.config.dt, res)
-        atomic_write_text(self.out / "table1_intervals.json", json.dumps(iv, indent=2, sort_keys=True) + "\n")
         md = [
             "# Table I: closed-loop results, influenceable human",
             "",
             f"{self.trials} paired trials (the same initial conditions and human noise for every method), "
-            f"seed {self.seed}. Ours beside the paper's. In brackets: 95% intervals (rates: Wilson score; "
-            "mean completion time: percentile bootstrap over the completed trials), also in `table1_intervals.json`.",
+            f"seed {self.seed}. Ours beside the paper's.",
             "",
-            markdown_table(res, TABLE1, iv["methods"]),
+            markdown_table(res, TABLE1),
             self.provenance(),
             "",
         ]
@@ -98,7 +92,7 @@ class Reproduction:
             embed_in_readme(readme, headline_summary(res) + "\n" + self.provenance(), "headline")
             embed_in_readme(readme, scene_summary(self.scene.config), "scene")
         save_histogram(
-            outs,
+            {m: self.run(m, "influenceable") for m in methods},
             self.scene.config.dt,
             self.out / "fig3_completion_times.png",
             f"Completion times, influenceable human, {self.trials} trials",
@@ -112,7 +106,7 @@ class Reproduction:
         for human in HUMANS:
             rows[human] = self.results(["slide"], human)["methods"]["slide"]
         res = {"method": "slide", "trials": self.trials, "seed": self.seed, "humans": rows}
-        atomic_write_text(self.out / "table4_ood_humans.json", json.dumps(res, indent=2, sort_keys=True) + "\n")
+        atomic_write_json(self.out / "table4_ood_humans.json", undefined_as_null(res), sort_keys=True)
         table = {"human": "-", "trials": self.trials, "seed": self.seed, "methods": rows}
         md = [
             "# Table IV: SLIDE against in- and out-of-distribution humans",
@@ -139,7 +133,7 @@ class Reproduction:
             res = self.results(methods, human)
             out[human] = res
             md += [f"## {human.capitalize()} human", "", markdown_table(res, None), ""]
-        atomic_write_text(self.out / "ood_all_methods.json", json.dumps(out, indent=2, sort_keys=True) + "\n")
+        atomic_write_json(self.out / "ood_all_methods.json", undefined_as_null(out), sort_keys=True)
         atomic_write_text(self.out / "ood_all_methods.md", "\n".join(md + [self.provenance(), ""]))
 
     def _skipped_lines(self, names: list[str]) -> list[str]:
@@ -242,7 +236,7 @@ def reproduce(
     }
     if retrain_wall_time_s is not None:
         meta["retrain_wall_time_s"] = retrain_wall_time_s
-    atomic_write_text(out / "reproduce_meta.json", json.dumps(meta, indent=2) + "\n")
+    atomic_write_json(out / "reproduce_meta.json", meta)
     print((out / "table1_closed_loop.md").read_text())
     for what, why in r.skipped.items():
         print(f"skipped {what}: {why}")

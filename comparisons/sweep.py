@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import shlex
 import socket
@@ -31,7 +30,7 @@ from pathlib import Path
 
 from slide import presets
 from slide.config import DEFAULT_SCENE, SCENES
-from slide.io import atomic_write_text, git_commit
+from slide.io import ArtifactError, atomic_write_json, git_commit, read_json, require_keys, undefined_as_null
 from slide.policy_io import POLICY_METHODS
 
 __all__ = [
@@ -44,6 +43,7 @@ __all__ = [
     "open_manifest",
     "write_manifest",
     "MANIFEST",
+    "read_manifest",
     "task_file",
 ]
 
@@ -52,14 +52,8 @@ SCHEMA = 1
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}  # robust-ra needs none
 
 
-MAX_SEEDS = 10_000  # seeds one list may hold (a typo such as 0-10000000000 is refused, not expanded)
-
-
 def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
-    """'0-4' -> (0, 1, 2, 3, 4); '1,2' -> (1, 2); '0-2,7' -> (0, 1, 2, 7). Seeds lie in [0, 2**63 - 1],
-    listed once, at most MAX_SEEDS of them."""
-    from slide.checks import SEED_MAX
-
+    """'0-4' -> (0, 1, 2, 3, 4); '1,2' -> (1, 2); '0-2,7' -> (0, 1, 2, 7). Seeds are >= 0, listed once."""
     seeds: list[int] = []
     for part in (p.strip() for p in str(text).split(",")):
         lo, dash, hi = part.partition("-")
@@ -69,10 +63,6 @@ def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
             raise ValueError(f"{flag} {text!r}: expected seeds like 0-4 or 1,2 (non-negative integers)") from None
         if a > b:
             raise ValueError(f"{flag} {text!r}: the range {part} goes down; write it as {b}-{a}")
-        if b > SEED_MAX:
-            raise ValueError(f"{flag} {text!r}: a seed must lie in [0, 2**63 - 1], got {b}")
-        if len(seeds) + b - a + 1 > MAX_SEEDS:
-            raise ValueError(f"{flag} {text!r} lists more than {MAX_SEEDS} seeds")
         seeds += range(a, b + 1)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"{flag} {text!r} lists a seed twice")
@@ -368,10 +358,7 @@ def open_manifest(out: Path, req: Request) -> dict:
             "runs": {},
             "progress": {},
         }
-    try:
-        man = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is not valid JSON ({e}); move it away to start the sweep again") from None
+    man = read_manifest(path)
     old, new = man.get("request", {}), req.to_dict()
     diff = [f"{k}: {old.get(k)!r} there, {new[k]!r} now" for k in new if old.get(k) != new[k]]
     if diff:
@@ -382,9 +369,22 @@ def open_manifest(out: Path, req: Request) -> dict:
     return man
 
 
+def read_manifest(path: Path) -> dict:
+    """A sweep's manifest; unusable content (empty, not JSON, a part missing or of the wrong type) is
+    an ArtifactError naming the file."""
+    how = "move it away to start the sweep again"
+    try:
+        man = read_json(path, "sweep manifest")
+        require_keys(man, path, ["request", "runs", "progress"], "sweep manifest")
+        require_keys(man, path, ["sessions"], "sweep manifest", list)
+    except ArtifactError as e:
+        raise ArtifactError(f"{e}; {how}") from None
+    return man
+
+
 def write_manifest(out: Path, man: dict) -> None:
     """The manifest, atomically (a reader or a killed sweep never sees half of it)."""
-    atomic_write_text(out / MANIFEST, json.dumps(man, indent=2, sort_keys=True) + "\n")
+    atomic_write_json(out / MANIFEST, man, sort_keys=True)
 
 
 # --- one task, in a worker ---
@@ -431,7 +431,7 @@ def _evaluate(prm: dict) -> None:
             "completion": o.completion.astype(int).tolist(),
             "end_step": o.end_step.astype(int).tolist(),
         }
-        atomic_write_text(path, json.dumps(rec, sort_keys=True) + "\n")
+        atomic_write_json(path, undefined_as_null(rec), indent=None, sort_keys=True)  # no completion: null time
 
 
 def execute(task: dict, session: str = "") -> dict:
@@ -450,7 +450,7 @@ def execute(task: dict, session: str = "") -> dict:
     torch.set_num_threads(threads)
     out = Path(task["out"])
     info = {"session": session, "host": socket.gethostname(), "pid": os.getpid(), "started": t0}
-    atomic_write_text(task_file(out, task["id"], ".started.json"), json.dumps(info) + "\n")
+    atomic_write_json(task_file(out, task["id"], ".started.json"), info, indent=None)
     argv = task["argv"]
     if task["kind"] == "train" and Path(task["checkpoint"]).is_file():
         argv = task["resume_argv"]

@@ -15,7 +15,6 @@ sweep that was interrupted and resumed writes the same bytes as one that ran str
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from itertools import combinations
@@ -23,11 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from slide.io import atomic_write_text, save_figure
+from slide.io import (
+    ArtifactError,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+    require_keys,
+    save_figure,
+    undefined_as_null,
+)
 
 from .headline import check_rules
 from .methods import DISPLAY
-from .sweep import MANIFEST, run_folder
+from .sweep import MANIFEST, read_manifest, run_folder
 
 __all__ = ["bootstrap_ci", "aggregate", "write_report", "N_RESAMPLES", "BOOT_SEED", "LEVEL"]
 
@@ -63,6 +70,21 @@ def _pooled(values: list[float]) -> dict:
     return {"mean": float(fin.mean()) if fin.size else math.nan, "lo": lo, "hi": hi, "n_seeds": int(fin.size)}
 
 
+def read_eval_record(path: Path) -> dict:
+    """One task's per-trial evaluation record; unusable content (empty, not JSON, a part missing, of
+    the wrong type or length) is an ArtifactError naming the file."""
+    rec = read_json(path, "evaluation record")
+    require_keys(rec, path, ["collision", "completion", "end_step"], "evaluation record", list)
+    require_keys(rec, path, ["dt"], "evaluation record", (int, float))
+    require_keys(rec, path, ["eval_seed"], "evaluation record", int)
+    lengths = {k: len(rec[k]) for k in ("collision", "completion", "end_step")}
+    if len(set(lengths.values())) != 1:
+        raise ArtifactError(f"evaluation record {path}: per-trial lists of different lengths {lengths}")
+    if not (math.isfinite(rec["dt"]) and rec["dt"] > 0):
+        raise ArtifactError(f"evaluation record {path}: dt must be a positive number, got {rec['dt']}")
+    return rec
+
+
 def _seed_row(records: list[dict]) -> tuple[dict, dict]:
     """One training seed's metrics over all its evaluation trials, and its per-trial arrays by eval seed."""
     col = np.concatenate([r["collision"] for r in records]).astype(bool)
@@ -95,7 +117,7 @@ def _paired(a: dict, b: dict) -> dict:
 def aggregate(out: str | os.PathLike) -> dict:
     """The report's content from the sweep folder's manifest request and its per-trial eval records."""
     out = Path(out)
-    req = json.loads((out / MANIFEST).read_text())["request"]
+    req = read_manifest(out / MANIFEST)["request"]
     report = {
         "request": req,
         "missing": [],
@@ -117,7 +139,7 @@ def aggregate(out: str | os.PathLike) -> dict:
                 if not all(f.is_file() for f in files):
                     report["missing"].append(f"{scene}/{m}-s{s}")
                     continue
-                per_seed[str(s)], trials[m][str(s)] = _seed_row([json.loads(f.read_text()) for f in files])
+                per_seed[str(s)], trials[m][str(s)] = _seed_row([read_eval_record(f) for f in files])
             methods[m] = {
                 "per_seed": per_seed,
                 "pooled": {k: _pooled([r[k] for r in per_seed.values()]) for k in METRICS},
@@ -130,16 +152,6 @@ def aggregate(out: str | os.PathLike) -> dict:
         }
         report["scenes"][scene] = {"methods": methods, "paired_time_differences": pairs, "rules": rules}
     return report
-
-
-def _json_safe(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 def _pct(v) -> str:
@@ -256,10 +268,10 @@ def write_report(out: str | os.PathLike) -> list[str]:
     out = Path(out)
     if not (out / MANIFEST).is_file():
         raise FileNotFoundError(f"no sweep in {out}: it has no {MANIFEST} (run `slide sweep ... --out {out}` first)")
-    manifest = json.loads((out / MANIFEST).read_text())
-    report = _json_safe(aggregate(out))
+    manifest = read_manifest(out / MANIFEST)
+    report = undefined_as_null(aggregate(out))
     files = [out / "report.json", out / "report.md", out / "report.png"]
-    atomic_write_text(files[0], json.dumps(report, indent=2, sort_keys=True) + "\n")
+    atomic_write_json(files[0], report, sort_keys=True)
     atomic_write_text(files[1], markdown(report, manifest))
     figure(report, files[2])
     return [str(f) for f in files]

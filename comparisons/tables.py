@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
 
-from slide.io import atomic_write_text, save_figure
+from slide.io import atomic_write_json, save_figure, undefined_as_null
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
@@ -53,30 +52,18 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f}%"
 
 
-def _bracket(iv: dict | None, key: str, scale: float, digits: int) -> str:
-    """ " [lo, hi]" of one interval cell (`comparisons.intervals`), or nothing without intervals."""
-    if iv is None:
-        return ""
-    lo, hi = iv[key]["lo"], iv[key]["hi"]
-    return f" [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
-
-
-def markdown_table(results: dict, paper: dict | None = TABLE1, intervals: dict | None = None) -> str:
-    """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method;
-    with `intervals` (method -> `comparisons.intervals.outcome_intervals`), each rate and mean time
-    is followed by its 95% interval in brackets."""
+def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
+    """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method."""
     head = "| Method | Collision | Completion | Timeout | Completion time (s) |"
     if paper:
         head += " Paper: collision / completion / time |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in results["methods"].items():
-        iv = None if intervals is None else intervals[name]
-        rates = [
-            f"{_pct(r[k])}{_bracket(iv, k, 100, 1)}" for k in ("collision_rate", "completion_rate", "timeout_rate")
-        ]
         t = f"{r['completion_time_mean']:.2f} ± {r['completion_time_std']:.2f}"
-        t += _bracket(iv, "completion_time_mean", 1, 2)
-        row = f"| {DISPLAY.get(name, name)} | {' | '.join(rates)} | {t} |"
+        row = (
+            f"| {DISPLAY.get(name, name)} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | "
+            f"{_pct(r['timeout_rate'])} | {t} |"
+        )
         if paper:
             p = paper.get(name)
             row += f" {p[0]}% / {p[1]}% / {p[2]} ± {p[3]} |" if p else " — |"
@@ -84,12 +71,10 @@ def markdown_table(results: dict, paper: dict | None = TABLE1, intervals: dict |
     return "\n".join(lines) + "\n"
 
 
-def print_table(results: dict, intervals: dict | None = None) -> None:
+def print_table(results: dict) -> None:
     print(f"human: {results['human']}, trials: {results['trials']}, seed: {results['seed']}")
-    if intervals is not None:
-        print("[lo, hi]: 95% intervals (rates: Wilson score; mean time: percentile bootstrap)")
     # the paper's Table I is for the influenceable human only
-    print(markdown_table(results, TABLE1 if results["human"] == "influenceable" else None, intervals))
+    print(markdown_table(results, TABLE1 if results["human"] == "influenceable" else None))
 
 
 def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.PathLike, title: str = "") -> None:
@@ -114,4 +99,5 @@ def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.Path
 
 
 def write_results(results: dict, path: str | os.PathLike) -> None:
-    atomic_write_text(path, json.dumps(results, indent=2, sort_keys=True) + "\n")
+    """The results as strict JSON, an undefined statistic (NaN: e.g. no completed trial) as null."""
+    atomic_write_json(path, undefined_as_null(results), sort_keys=True)

@@ -18,7 +18,6 @@ The rate speaks for the start distribution sampled here; it is not a proof for e
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from scipy.stats import beta
 
 from slide.deploy import policy_controller
 from slide.humans import HUMAN_KINDS
-from slide.io import atomic_write_text, git_commit
+from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
 from slide.policy_io import check_method, load_policy, make_game
 from slide.scene import Scene
 
@@ -298,7 +297,7 @@ def run_verify(
         plot_failures(v, scene, out_dir / f"certified_starts_{m}.png")
         print(f"verify {m}: certified {rec['certified']}/{starts} in {rec['wall_time_s']:.0f} s", flush=True)
     meta = {"command": command, "commit": commit, "records": records}
-    atomic_write_text(out_dir / "verify.json", json.dumps(meta, indent=2) + "\n")
+    atomic_write_json(out_dir / "verify.json", undefined_as_null(meta))  # an undefined statistic: null
     md = markdown(records, command, commit)
     atomic_write_text(out_dir / "verify.md", md)
     print(md)

@@ -277,7 +277,7 @@ def ee_speed_percentiles(data: dict, qs=(1, 50, 99)) -> list[float]:
 
 # --- files --------------------------------------------------------------------------------------
 
-from .io import atomic_torch_save  # noqa: E402
+from .io import ArtifactError, atomic_torch_save  # noqa: E402
 
 
 def save_dataset(data: dict, path: str | os.PathLike) -> None:
@@ -307,29 +307,32 @@ def config_differences(saved: dict, current: dict, prefix: str = "", added: dict
 
 
 def safe_torch_load(path: str | os.PathLike, what: str, how: str) -> dict:
-    """torch.load a dict; a missing or unreadable file raises an error naming it and `how` to make it."""
+    """torch.load a dict; a missing file raises FileNotFoundError, an empty or unreadable one (or one
+    not holding a dict) an ArtifactError, each naming it and `how` to make it."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what} {path} not found; produce it with `{how}`")
+    if path.stat().st_size == 0:
+        raise ArtifactError(f"{what} {path} is empty (0 bytes: an interrupted write?); regenerate it with `{how}`")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, bad pickle, ...: torch raises many kinds
-        raise ValueError(
+        raise ArtifactError(
             f"{what} {path} is unreadable (truncated or not a torch file: "
             f"{type(e).__name__}); regenerate it with `{how}`"
         ) from None
     if not isinstance(obj, dict):
-        raise ValueError(f"{what} {path} does not hold a dict; regenerate it with `{how}`")
+        raise ArtifactError(f"{what} {path} does not hold a dict; regenerate it with `{how}`")
     return obj
 
 
 def check_scene_config(obj: dict, scene: Scene, path, what: str, how: str) -> None:
     saved = obj.get("scene_config")
-    if saved is None:
-        raise ValueError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
+    if not isinstance(saved, dict):
+        raise ArtifactError(f"{what} {path} has no scene_config; regenerate it with `{how}`")
     diff = config_differences(saved, scene.config.to_dict(), added=ADDED_OPTIONS)
     if diff:
-        raise ValueError(
+        raise ArtifactError(
             f"{what} {path} was made for a different scene ({'; '.join(diff[:4])}"
             f"{'; ...' if len(diff) > 4 else ''}); use one made for this scene (commands that load "
             f"it take --scene NAME, and train-policy --predictors DIR) or regenerate it with `{how}`"

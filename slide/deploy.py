@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from safefilters.interface import FilterReport
+from safefilters.interface import STATUS_FAILED, FilterReport, reset_parts
 from safefilters.rollout_shield import RolloutShield, RolloutShieldConfig
 from safefilters.value_filter import ValueFilterConfig, ValueThresholdFilter
 
@@ -31,7 +31,25 @@ from .scene import OBS_DIM, check_state
 # Observations are float32: a finite joint state far outside anything trained (e.g. 1e200 rad/s)
 # would overflow to inf. The networks' outputs are squashed into the torque box, so clamping the
 # observation keeps the action finite and in the box; no trained state comes near this bound.
+# A NaN (e.g. a predictor whose belief went NaN) is not a large number and stays NaN: the policy
+# refuses to act on it, and the filters report those rows as failed (see `GameTracker.nonfinite`).
 OBS_CLAMP = 1e6
+
+
+def clamp_observation(obs: torch.Tensor) -> torch.Tensor:
+    """±inf (and anything beyond ±OBS_CLAMP) to ±OBS_CLAMP; NaN stays NaN (torch.clamp keeps it)."""
+    return obs.clamp(-OBS_CLAMP, OBS_CLAMP)
+
+
+def _report_nonfinite(report: FilterReport, bad: np.ndarray) -> FilterReport:
+    """Mark the rows whose observation held NaN: status failed, fallback used, intervened (their
+    action is the filter's emergency one), and `extras["nonfinite_observation"]`."""
+    report.extras["nonfinite_observation"] = bad.copy()
+    if bad.any():
+        report.solver_status = np.where(bad, STATUS_FAILED, report.solver_status).astype(object)
+        report.fallback_used = report.fallback_used | bad
+        report.intervened = report.intervened | bad
+    return report
 
 
 class GameTracker:
@@ -84,13 +102,27 @@ class GameTracker:
         return self._state
 
     def observation(self) -> torch.Tensor:
-        """x_e's observation (B, obs_dim), float32, finite (see OBS_CLAMP)."""
+        """x_e's observation (B, obs_dim), float32, clamped to ±OBS_CLAMP; NaN where the game's
+        observation is NaN (rows in `nonfinite()`), never replaced by a number."""
         if self._obs is None and self._require_updated().shape[0] == 0:
             self._obs = torch.zeros(0, int(self.game.obs_dim))
         if self._obs is None:
-            obs = self.game.observe(self._require_updated())
-            self._obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
+            self._obs = clamp_observation(self.game.observe(self._require_updated()))
         return self._obs
+
+    def nonfinite(self) -> np.ndarray:
+        """(B,) bool: the rows whose observation holds a NaN (e.g. a NaN belief from the predictor)."""
+        return torch.isnan(self.observation()).any(dim=1).numpy()
+
+    def require_finite(self, who: str) -> torch.Tensor:
+        """The observation, or a ValueError naming the rows that hold NaN (`who` refuses to act on them)."""
+        bad = np.flatnonzero(self.nonfinite())
+        if bad.size:
+            raise ValueError(
+                f"{who}: the observation of rows {bad[:5].tolist()}{'...' if bad.size > 5 else ''} holds NaN "
+                "(the belief game's predictor or plan returned NaN); refusing to act on it"
+            )
+        return self.observation()
 
     def adversary_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The adversary's admissible box at x_e (the inferred bound for the belief games)."""
@@ -124,8 +156,7 @@ class Tracking:
     def reset(self, batch: int) -> None:
         for t in self.trackers:
             t.reset(batch)
-        if hasattr(self.controller, "reset"):
-            self.controller.reset(batch)
+        reset_parts(batch, self.controller)
 
     @property
     def last_report(self) -> FilterReport | None:
@@ -146,7 +177,7 @@ class PolicyController:
 
     def __call__(self, state) -> np.ndarray:
         self.tracker.require(state)
-        return self.solver.robot_policy(self.tracker.observation()).double().numpy()
+        return self.solver.robot_policy(self.tracker.require_finite("the learned policy")).double().numpy()
 
 
 class LearnedValueFilter:
@@ -160,18 +191,29 @@ class LearnedValueFilter:
         self.high = solver.robot_high.double().numpy()
 
     def filter(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
+        """Rows whose observation holds NaN have no value and no fallback torque (the networks run on
+        the other rows only): NaN for both, so the inner filter takes its emergency torque (the box
+        centre), reported as failed."""
         self.tracker.require(state)
-        obs = self.tracker.observation()
-        u_adv = self.solver.adversary_policy(obs, *self.tracker.adversary_box())
+        good = torch.as_tensor(~self.tracker.nonfinite())
+        obs = self.tracker.observation()[good]
+        low, high = self.tracker.adversary_box()
+        u_adv = self.solver.adversary_policy(obs, low[good], high[good])
 
         def value(_, u):
-            return self.solver.value(obs, torch.as_tensor(u, dtype=torch.float32), u_adv).double().numpy()
+            q = np.full(good.shape[0], np.nan)
+            u = torch.as_tensor(u, dtype=torch.float32)[good]
+            q[good.numpy()] = self.solver.value(obs, u, u_adv).double().numpy()
+            return q
 
         def fallback(_):
-            return self.solver.robot_policy(obs).double().numpy()
+            a = np.full((good.shape[0], self.low.size), np.nan)
+            a[good.numpy()] = self.solver.robot_policy(obs).double().numpy()
+            return a
 
         inner = ValueThresholdFilter(value, fallback, self.low, self.high, self.config)
-        return inner.filter(np.asarray(state, dtype=float), nominal)
+        action, report = inner.filter(np.asarray(state, dtype=float), nominal)
+        return action, _report_nonfinite(report, ~good.numpy())
 
 
 class RolloutShieldFilter:
@@ -204,7 +246,7 @@ class RolloutShieldFilter:
         self.shield = RolloutShield(
             self._imagine, solver.robot_low.double().numpy(), solver.robot_high.double().numpy(), config
         )
-        self._context: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        self._context: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
     @torch.no_grad()
     def imagined_margin(
@@ -217,8 +259,7 @@ class RolloutShieldFilter:
         x = torch.where(diverged[:, None], torch.zeros_like(x), x)  # a placeholder the policy can read
         worst = physics.failure_margin(x).double()
         for k in range(self.horizon):
-            obs = torch.cat([physics.observe(x), belief], dim=1)
-            obs = torch.nan_to_num(obs, nan=0.0, posinf=OBS_CLAMP, neginf=-OBS_CLAMP).clamp(-OBS_CLAMP, OBS_CLAMP)
+            obs = clamp_observation(torch.cat([physics.observe(x), belief], dim=1))  # a NaN belief diverges
             u_r = u_first if k == 0 else self.solver.robot_policy(obs).double()
             x = physics.step(x, u_r, self.solver.adversary_policy(obs, low, high).double())
             diverged |= ~torch.isfinite(x).all(dim=1)
@@ -227,19 +268,26 @@ class RolloutShieldFilter:
         return torch.where(diverged | ~torch.isfinite(worst), torch.full_like(worst, float("inf")), worst)
 
     def _imagine(self, state: np.ndarray, u_first: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        belief, low, high = (t[torch.as_tensor(rows)] for t in self._context)
-        return self.imagined_margin(
-            torch.as_tensor(state, dtype=torch.float64), torch.as_tensor(u_first), belief, low, high
-        ).numpy()
+        """Margins of the rollouts of batch items `rows`; +inf (failing) for items whose belief is NaN,
+        which are not imagined (the policy cannot act on them)."""
+        belief, low, high, bad = (t[torch.as_tensor(rows)] for t in self._context)
+        out = torch.full((len(rows),), float("inf"), dtype=torch.float64)
+        good = ~bad
+        if good.any():
+            x = torch.as_tensor(state, dtype=torch.float64)[good]
+            out[good] = self.imagined_margin(x, torch.as_tensor(u_first)[good], belief[good], low[good], high[good])
+        return out.numpy()
 
     def _shield(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         obs = self.tracker.observation()
         low, high = self.tracker.adversary_box()
-        self._context = (obs[:, OBS_DIM:], low, high)
+        bad = self.tracker.nonfinite()
+        self._context = (obs[:, OBS_DIM:], low, high, torch.as_tensor(bad))
         try:
-            return self.shield.filter(np.asarray(state, dtype=float), nominal)
+            action, report = self.shield.filter(np.asarray(state, dtype=float), nominal)
         finally:
             self._context = None
+        return action, _report_nonfinite(report, bad)
 
     def filter(self, state, nominal: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         self.tracker.require(state)
@@ -253,7 +301,7 @@ class ShieldedPolicyController(RolloutShieldFilter):
 
     def __call__(self, state) -> np.ndarray:
         self.tracker.require(state)
-        nominal = self.solver.robot_policy(self.tracker.observation()).double().numpy()
+        nominal = self.solver.robot_policy(self.tracker.require_finite("the shielded policy")).double().numpy()
         action, self.last_report = self._shield(state, nominal)
         return action
 

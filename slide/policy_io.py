@@ -3,19 +3,21 @@
 Deployment and evaluation import this, not the trainer (`slide.train_policy` imports it). A
 policy folder holds `policy.pt` (a policy export, see slide.reach_avoid.checkpoint) and
 `meta.json` (how it was trained, including the SHA-256 of policy.pt, which `load_policy`
-verifies). Errors are one line naming the file and the command that regenerates it.
+verifies). Errors are one line naming the file and the command that regenerates it: a missing
+policy.pt is a FileNotFoundError, unusable content (empty, truncated, altered, the wrong JSON, a
+missing part, non-finite weights, another method's policy) a `slide.io.ArtifactError`.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 
 from .config import ADDED_OPTIONS, SceneConfig
 from .data import config_differences
 from .games import ArmGame
+from .io import ArtifactError, read_json
 from .paths import policy_dir, where
 from .reach_avoid.checkpoint import CheckpointError
 from .reach_avoid.solver import ReachAvoidSolver
@@ -28,6 +30,7 @@ __all__ = [
     "load_policy",
     "policy_meta",
     "check_policy_scene",
+    "check_policy_method",
     "file_sha256",
     "verify_checksum",
 ]
@@ -87,23 +90,41 @@ def verify_checksum(folder: Path, method: str, meta: dict) -> None:
         return
     got = file_sha256(path)
     if got != want:
-        raise FileNotFoundError(
+        raise ArtifactError(
             f"{path} does not match its meta.json (sha256 {got[:12]}..., recorded "
             f"{want[:12]}...; changed or cut short): {_regenerate(method, meta)}"
         )
 
 
 def policy_meta(folder: Path) -> dict:
-    """The policy's meta.json ({} for a bare export without one)."""
+    """The policy's meta.json ({} for a bare export without one); an ArtifactError naming the file
+    where it is empty, not JSON, not an object, or holds a `config`, `config.game`, `method` or
+    `policy_sha256` of the wrong type."""
     meta = Path(folder) / "meta.json"
     if not meta.is_file():
         return {}
+    how = "restore it from the repository or re-export the policy"
     try:
-        return json.loads(meta.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(
-            f"{meta} is not valid JSON ({e}); restore it from the repository or re-export the policy"
-        ) from None
+        rec = read_json(meta, "policy meta")
+    except ArtifactError as e:
+        raise ArtifactError(f"{e}; {how}") from None
+    want = {"config": dict, "method": str, "policy_sha256": str, "command": str}
+    wrong = [k for k, kind in want.items() if k in rec and not isinstance(rec[k], kind)]
+    if "game" in (rec.get("config") or {}) and not isinstance(rec["config"]["game"], dict):
+        wrong.append("config.game")
+    if wrong:
+        raise ArtifactError(f"policy meta {meta}: {', '.join(wrong)} of the wrong type; {how}")
+    return rec
+
+
+def check_policy_method(meta: dict, folder: Path, method: str) -> None:
+    """Refuse a policy whose meta.json records another method than the one it is loaded for."""
+    saved = meta.get("method")
+    if saved is not None and saved != method:
+        raise ArtifactError(
+            f"{Path(folder) / 'meta.json'} records a {saved} policy, but it was loaded as {method}; "
+            f"pass it as {saved}=DIR (e.g. --policy-dir {saved}={folder}) or give the {method} export"
+        )
 
 
 def check_policy_scene(recorded: dict, folder: Path, method: str, scene_config: SceneConfig) -> None:
@@ -152,13 +173,14 @@ def load_policy(
         raise FileNotFoundError(f"no {method} checkpoint at {path}; train it with `{train_command(method)}`")
     scene_config = scene_config or SceneConfig()
     meta = policy_meta(folder)
+    check_policy_method(meta, folder, method)
     verify_checksum(folder, method, meta)
     recorded = meta.get("config", {}).get("game", {})
     check_policy_scene(recorded, folder, method, scene_config)
     try:
         solver = ReachAvoidSolver.load(path)
     except CheckpointError as e:
-        raise FileNotFoundError(f"{e}; {_regenerate(method, meta)}") from None
+        raise ArtifactError(f"{e}; {_regenerate(method, meta)}") from None
     # the failure buffer it was trained with (0 where none is recorded), so its value keeps its meaning
     game = make_game(
         method,
@@ -167,7 +189,7 @@ def load_policy(
         failure_buffer=float(recorded.get("failure_buffer", 0.0)),
     )
     if solver.obs_dim != game.obs_dim:
-        raise ValueError(
+        raise ArtifactError(
             f"{path} expects {solver.obs_dim}-D observations but the {method} game has "
             f"{game.obs_dim}; retrain with `{train_command(method)}`"
         )

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 from .data import check_scene_config, safe_torch_load
-from .io import atomic_torch_save, git_commit
+from .io import ArtifactError, atomic_torch_save, git_commit, refuse_nonfinite
 from .predictors import BehaviorPredictor, PredictorConfig
 from .scene import Scene
 
@@ -40,26 +40,40 @@ def save_predictor(
     return meta
 
 
+def _checked_contents(path, ck: dict, how: str) -> None:
+    """Refuse a checkpoint without its parts (format, kind, config, weights) or with non-finite weights."""
+    parts = {"predictor_config": dict, "state_dict": dict, "kind": str}
+    if ck.get("format") != CHECKPOINT_FORMAT or any(not isinstance(ck.get(k), t) for k, t in parts.items()):
+        raise ArtifactError(f"predictor checkpoint {path} is not a {CHECKPOINT_FORMAT} file; produce it with `{how}`")
+    groups: dict = {}
+    for name, tensor in ck["state_dict"].items():
+        groups.setdefault(str(name).split(".")[0], {})[name] = tensor
+    try:
+        refuse_nonfinite(path, groups)
+    except ArtifactError as e:
+        raise ArtifactError(f"predictor checkpoint {e}; produce it with `{how}`") from None
+
+
 def load_predictor(path, scene: Scene | None = None, kind: str | None = None) -> BehaviorPredictor:
-    """Load a checkpoint; errors (missing, truncated, other scene, other kind) name the file and
-    the command that produces it."""
+    """Load a checkpoint; errors name the file and the command that produces it: missing
+    (FileNotFoundError), or empty, truncated, damaged, non-finite, another scene's or another kind's
+    (ArtifactError)."""
     how = train_command(kind or "marginal|cbp", path)
     ck = safe_torch_load(path, "predictor checkpoint", how)
-    if ck.get("format") != CHECKPOINT_FORMAT or "state_dict" not in ck or "predictor_config" not in ck:
-        raise ValueError(f"predictor checkpoint {path} is not a {CHECKPOINT_FORMAT} file; produce it with `{how}`")
+    _checked_contents(path, ck, how)
     how = train_command(ck["kind"], path)
     if kind is not None and ck["kind"] != kind:
-        raise ValueError(
+        raise ArtifactError(
             f"predictor checkpoint {path} holds a {ck['kind']} predictor, not {kind}; "
             f"produce one with `{train_command(kind, path)}`"
         )
     if scene is not None:
         check_scene_config(ck, scene, path, "predictor checkpoint", how)
-    model = BehaviorPredictor(PredictorConfig.from_dict(ck["predictor_config"]))
     try:
+        model = BehaviorPredictor(PredictorConfig.from_dict(ck["predictor_config"]))
         model.load_state_dict(ck["state_dict"])
-    except RuntimeError as e:
-        raise ValueError(
+    except (KeyError, RuntimeError, TypeError, ValueError) as e:
+        raise ArtifactError(
             f"predictor checkpoint {path} does not match the predictor architecture "
             f"({str(e).splitlines()[0]}); produce it with `{how}`"
         ) from None

@@ -12,8 +12,8 @@ checkpoints (slide.paths.checkpoints_root) unless `overwrite_shipped` says so.
 from __future__ import annotations
 
 import io
-import json
 import os
+import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -21,7 +21,7 @@ import torch
 
 from . import presets
 from .config import DEFAULT_SCENE, SCENES, SceneConfig
-from .io import atomic_write_bytes, atomic_write_text, git_commit
+from .io import ArtifactError, atomic_write_bytes, atomic_write_json, git_commit, read_json
 from .learning_curve import plot_learning_curve
 from .paths import checkpoints_root, inside_shipped
 from .policy_io import check_method, make_game, policy_meta
@@ -47,27 +47,35 @@ def scene_name(scene_config: SceneConfig | None) -> str | None:
 
 
 def remove_stale_temporaries(*folders: Path) -> list[Path]:
-    """Delete the atomic writer's temporary files (`.checkpoint.*.tmp.pt`, ...) a killed run left behind."""
+    """Delete the atomic writer's temporary files and folders (`.checkpoint.*.tmp.pt`, ...) a killed
+    run left behind."""
     gone = []
     for folder in folders:
         for name in _STAGED:
             stem, suffix = os.path.splitext(name)
             for p in folder.glob(f".{stem}.*.tmp{suffix}") if folder.is_dir() else ():
-                p.unlink(missing_ok=True)
+                if p.is_dir():  # slide.io.atomic_torch_save stages torch files in a folder
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
                 gone.append(p)
     return gone
 
 
-def run_paths(
-    method: str, run_dir: str | os.PathLike | None, out_dir: str | os.PathLike | None, resume: bool
-) -> tuple[Path, Path]:
-    """(run folder, export folder) of a training: `run_dir` (default runs/<method>) and `out_dir`,
-    else, resumed, where the run was started to export, else <run folder>/export."""
-    run = Path(run_dir or f"runs/{method}")
-    recorded = {}
-    if resume and (run / "run.json").is_file():
-        recorded = json.loads((run / "run.json").read_text())
-    return run, Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
+def read_run_record(path: Path) -> dict:
+    """A run folder's run.json (how the run was started); unusable content (empty, not JSON, a
+    command, preset or options of the wrong type) is an ArtifactError naming the file."""
+    rec = read_json(path, "training run record")
+    wrong = [
+        k
+        for k, kind in (("command", str), ("preset", str), ("options", dict))
+        if not isinstance(rec.get(k, kind()), kind)
+    ]
+    if wrong:
+        raise ArtifactError(
+            f"training run record {path}: {', '.join(wrong)} of the wrong type; restore it or start over"
+        )
+    return rec
 
 
 def _refuse_shipped(out: Path, overwrite_shipped: bool) -> None:
@@ -122,9 +130,11 @@ def train_policy(
     training (default `slide.threads.default_threads()`; a resumed run keeps the count it started with,
     which it needs to end bitwise as the uninterrupted run)."""
     check_method(method)
-    run, out = run_paths(method, run_dir, out_dir, resume)  # a resumed run exports where it was started to
+    run = Path(run_dir or f"runs/{method}")
     ckpt, log, run_json = run / "checkpoint.pt", run / "metrics.jsonl", run / "run.json"
-    recorded = json.loads(run_json.read_text()) if resume and run_json.is_file() else {}
+    recorded = read_run_record(run_json) if resume and run_json.is_file() else {}
+    # a resumed run exports where it was started to unless told otherwise
+    out = Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
     _refuse_shipped(out, overwrite_shipped)
     preset_name = "quick" if quick else (preset or presets.method_preset(method))
     options = {
@@ -195,9 +205,7 @@ def train_policy(
         run.mkdir(parents=True, exist_ok=True)
         log.unlink(missing_ok=True)
         command = presets.command_line(method, preset_name, cfg, **options)
-        atomic_write_text(
-            run_json, json.dumps({"command": command, "preset": preset_name, "options": options}, indent=2) + "\n"
-        )
+        atomic_write_json(run_json, {"command": command, "preset": preset_name, "options": options})
     if not export_only:
         with training_threads(threads):
             solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
@@ -247,7 +255,7 @@ def write_export(out: Path, payload: bytes, meta: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     meta["policy_sha256"] = hashlib.sha256(payload).hexdigest()
     atomic_write_bytes(out / "policy.pt", payload)
-    atomic_write_text(out / "meta.json", json.dumps(meta, indent=2, default=str) + "\n")
+    atomic_write_json(out / "meta.json", meta, default=str)
 
 
 def slim_shipped_export(folder: Path) -> tuple[int, int]:

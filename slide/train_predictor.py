@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from .data import load_dataset
-from .io import atomic_write_bytes
+from .io import atomic_write_json
 from .predictor_io import save_predictor, train_command
 from .predictors import (
     BehaviorPredictor,
@@ -30,6 +30,7 @@ from .predictors import (
     predictor_loss,
 )
 from .scene import Scene
+from .training_checks import check_finite_parameters, finite_scalar
 
 
 @dataclass(frozen=True)
@@ -44,21 +45,6 @@ class TrainConfig:
     lr_patience: int = 2  # epochs without improvement before halving the learning rate
     max_minutes: float | None = None  # optional wall-time cap (the result then depends on the machine)
     seed: int = 0
-
-    def __post_init__(self):
-        from safefilters.interface import check_number
-
-        from .checks import check_count, check_seed
-
-        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
-            check_count(f"TrainConfig.{name}", getattr(self, name), low)
-        check_number("TrainConfig.lr", self.lr, 0.0, strict_low=True)
-        check_number("TrainConfig.val_fraction", self.val_fraction, 0.0, high=1.0)
-        if self.val_fraction == 1.0:
-            raise ValueError("TrainConfig.val_fraction must be < 1 (some trajectories must train), got 1.0")
-        if self.max_minutes is not None:
-            check_number("TrainConfig.max_minutes", self.max_minutes, 0.0)
-        check_seed("TrainConfig.seed", self.seed)
 
 
 @torch.no_grad()
@@ -126,12 +112,15 @@ def train_predictor(
             idx = order[i : i + cfg.batch_size]
             logits, mean, std = model(x_train[idx])
             loss, _, _ = predictor_loss(logits, mean, std, model.normalise_targets(y_train[idx]))
+            value = finite_scalar(loss, "training loss", f"epoch {epoch + 1}, batch {i // cfg.batch_size + 1}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            run += loss.item() * idx.numel()
+            run += value * idx.numel()
         model.eval()
         val = _evaluate(model, va["features"], va["targets"])
+        finite_scalar(val["loss"], "validation loss", f"epoch {epoch + 1}")
+        check_finite_parameters({"predictor": model}, f"epoch {epoch + 1}")
         sched.step(val["loss"])
         row = {
             "epoch": epoch + 1,
@@ -186,8 +175,6 @@ def train_from_file(
     command: str | None = None,
 ) -> dict:
     """The `slide train-predictor` body: load, train, save checkpoint and `<out>.meta.json`."""
-    import json
-
     scene = scene or Scene()
     data = load_dataset(data_path, scene)
     model, metrics = train_predictor(data, kind, cfg, progress=progress)
@@ -204,7 +191,5 @@ def train_from_file(
     short = {k: v for k, v in meta.items() if k != "metrics"}
     short["metrics"] = {k: v for k, v in metrics.items() if k != "history"}
     out = Path(out)
-    atomic_write_bytes(
-        out.with_name(out.stem + ".meta.json"), (json.dumps(short, indent=2, sort_keys=True) + "\n").encode()
-    )
+    atomic_write_json(out.with_name(out.stem + ".meta.json"), short, sort_keys=True)
     return short

@@ -16,6 +16,7 @@ from slide.deploy import (
     policy_controller,
     shielded_policy_controller,
 )
+from slide.io import ArtifactError
 from slide.nominal import nominal_plan
 from slide.policy_io import load_policy
 from slide.predictors import BehaviorPredictor, PredictorConfig
@@ -120,7 +121,7 @@ def test_missing_checkpoint_names_the_training_command(tmp_path):
     with pytest.raises(FileNotFoundError, match="slide train-policy --method robust-ra"):
         load_policy("robust-ra", tmp_path)
     (tmp_path / "policy.pt").write_bytes(b"truncated")
-    with pytest.raises(FileNotFoundError, match="slide train-policy --method robust-ra"):
+    with pytest.raises(ArtifactError, match="slide train-policy --method robust-ra"):  # there, but unusable
         load_policy("robust-ra", tmp_path)
     with pytest.raises(ValueError, match="unknown policy method"):
         load_policy("warp-ra", tmp_path)
@@ -135,7 +136,7 @@ def test_an_altered_export_is_refused_naming_the_file_and_the_command(quick_poli
     (out / "policy.pt").write_bytes(
         {"flip": data[:-9] + bytes([data[-9] ^ 1]) + data[-8:], "empty": b"", "cut": data[: len(data) // 2]}[damage]
     )
-    with pytest.raises(FileNotFoundError) as e:
+    with pytest.raises(ArtifactError) as e:
         load_policy("robust-ra", out)
     msg = str(e.value)
     assert "\n" not in msg and str(out / "policy.pt") in msg and "does not match its meta.json" in msg

@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 
+from ..io import ArtifactError, refuse_nonfinite, to_json
 from .config import config_from_dict
 from .stacked import StackedTwinCritic, optimizer_state_from_reference, optimizer_state_to_reference
 
@@ -37,8 +38,9 @@ CHECKPOINT_FORMAT = "slide.reach_avoid/1"
 POLICY_NETS = ("critic", "robot", "adversary")
 
 
-class CheckpointError(ValueError):
-    """A checkpoint file is missing, truncated or not a solver checkpoint."""
+class CheckpointError(ArtifactError):
+    """A checkpoint file is missing, truncated, not a solver checkpoint, or holds unusable content
+    (a missing part, weights of the wrong shape, non-finite weights)."""
 
 
 def _base(solver: Any, kind: str) -> dict[str, Any]:
@@ -81,7 +83,7 @@ def training_state(solver: Any) -> dict:
             "env_adv": solver.env_adv,
             "reset_pool": solver._pool,
             "chunk": dict(solver._chunk),
-            "last_eval": json.dumps(solver._last_eval),
+            "last_eval": to_json(solver._last_eval, "the training state's last evaluation"),
             "buffer": solver.buffer.state_dict() if solver.cfg.checkpoint_buffer else None,
         }
     return sd
@@ -136,7 +138,37 @@ def read_state(path: str | os.PathLike, device: str | None = None) -> dict:
         raise CheckpointError(f"cannot read reach-avoid checkpoint {path} (truncated or corrupt?): {first}") from None
     if not isinstance(sd, dict) or sd.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    _check_contents(sd, path)
     return sd
+
+
+def _check_contents(sd: dict, path: Path) -> None:
+    """Refuse a checkpoint that lacks a part every loader reads, or whose weights are not finite."""
+    for key in ("config", "dims", "nets", "log_alpha", "counters"):
+        if not isinstance(sd.get(key), dict):
+            raise CheckpointError(f"{path}: its {key!r} entry is missing or not a dict (a damaged checkpoint)")
+    missing = [k for k in POLICY_NETS if not isinstance(sd["nets"].get(k), dict)]
+    if missing:
+        raise CheckpointError(f"{path}: the network{'s' if len(missing) > 1 else ''} {', '.join(missing)} missing")
+    try:
+        refuse_nonfinite(path, {**sd["nets"], "log_alpha": sd["log_alpha"]})
+    except ArtifactError as e:
+        raise CheckpointError(str(e)) from None
+
+
+def _load_nets(solver: Any, nets: dict, path: Path) -> None:
+    """The networks' weights from a checkpoint's `nets`; a mismatch (shape, names) names the network."""
+    parts = [("critic", solver.critic), ("robot", solver.robot), ("adversary", solver.adversary)]
+    parts.append(("critic_target", solver.critic_target))
+    for name, net in parts:
+        state = nets.get(name, nets["critic"]) if name == "critic_target" else nets[name]  # an export has no target
+        try:
+            net.load_state_dict(state)
+        except RuntimeError as e:
+            first = str(e).strip().splitlines()
+            raise CheckpointError(
+                f"{path}: {name} does not fit the network ({first[1].strip() if len(first) > 1 else first[0]})"
+            ) from None
 
 
 def restore(cls: type, path: str | os.PathLike, game: Any = None, device: str | None = None) -> Any:
@@ -150,15 +182,15 @@ def restore(cls: type, path: str | os.PathLike, game: Any = None, device: str | 
         cfg = config_from_dict(cfg_d, source=str(path))
     except ValueError as e:  # a removed option that was on, or a field this code does not know
         raise CheckpointError(str(e)) from None
-    self = cls(game, cfg, _dims=sd["dims"])
+    try:
+        self = cls(game, cfg, _dims=sd["dims"])
+    except (KeyError, TypeError) as e:
+        raise CheckpointError(f"{path}: its dims entry is unusable ({type(e).__name__}: {e})") from None
     if game is not None:
         for k in ("obs_dim", "robot_dim", "adv_dim"):
             if self.dims[k] != sd["dims"][k]:
                 raise ValueError(f"{path}: game {k}={self.dims[k]} but checkpoint has {sd['dims'][k]}")
-    nets = sd["nets"]
-    for name, net in (("critic", self.critic), ("robot", self.robot), ("adversary", self.adversary)):
-        net.load_state_dict(nets[name])
-    self.critic_target.load_state_dict(nets.get("critic_target", nets["critic"]))  # a policy export has none
+    _load_nets(self, sd["nets"], path)
     with torch.no_grad():
         for k, v in sd["log_alpha"].items():
             self.log_alpha[k].copy_(v)

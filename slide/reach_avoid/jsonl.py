@@ -6,7 +6,7 @@ import json
 import os
 from pathlib import Path
 
-from ..io import atomic_write_text
+from ..io import atomic_write_text, to_json
 
 __all__ = ["append_jsonl", "read_jsonl", "truncate_jsonl"]
 
@@ -16,7 +16,7 @@ def append_jsonl(path: str | os.PathLike, record: dict) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("a") as f:
-        f.write(json.dumps(record, sort_keys=True) + "\n")
+        f.write(to_json(record, p, sort_keys=True) + "\n")
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict]:

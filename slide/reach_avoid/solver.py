@@ -35,6 +35,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from ..io import atomic_torch_save
+from ..training_checks import check_finite_parameters, finite_scalar
 from . import benchmark, checkpoint, collection, leaderboard, targets, update
 from .buffer import ReplayBuffer
 from .checkpoint import CheckpointError
@@ -334,8 +335,10 @@ class ReachAvoidSolver(PolicyQueries):
             "robot_actor_loss": ch["robot_loss"] / ch["n_robot"] if ch["n_robot"] else None,
             "adversary_actor_loss": ch["adversary_loss"] / ch["n_adversary"] if ch["n_adversary"] else None,
             "gamma": gamma_at(self.cfg, self.grad_steps),
-            "alpha_robot": float(self._alpha("robot")),
-            "alpha_adversary": float(self._alpha("adversary")),
+            "alpha_robot": finite_scalar(self._alpha("robot"), "robot temperature", f"gradient step {self.grad_steps}"),
+            "alpha_adversary": finite_scalar(
+                self._alpha("adversary"), "adversary temperature", f"gradient step {self.grad_steps}"
+            ),
             "train_episodes": ch["episodes"],
             "train_success_frac": ch["successes"] / ends,
             "train_failure_frac": ch["failures"] / ends,
@@ -365,7 +368,14 @@ class ReachAvoidSolver(PolicyQueries):
         return checkpoint.training_state(self)
 
     def save(self, path: str | os.PathLike, training_state: bool = True) -> None:
-        """Write a checkpoint atomically; ``training_state=False`` writes the policy export instead."""
+        """Write a checkpoint atomically; ``training_state=False`` writes the policy export instead.
+        Non-finite weights or temperatures are refused (TrainingDiverged), so a good checkpoint is never
+        replaced by a diverged one."""
+        check_finite_parameters(
+            {"critic": self.critic, "critic_target": self.critic_target, "robot": self.robot}
+            | {"adversary": self.adversary, "temperatures": list(self.log_alpha.values())},
+            f"gradient step {self.grad_steps} (writing {path})",
+        )
         atomic_torch_save(checkpoint.training_state(self) if training_state else checkpoint.policy_state(self), path)
 
     @classmethod

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ..training_checks import finite_scalar
 from .config import gamma_at
 
 __all__ = ["fast_update", "critic_loss"]
@@ -64,9 +65,11 @@ def fast_update(s: Any, phase: str) -> None:
             y = s._chain_backup(*chains, q_next, gamma)
     q = s.critic.twins(_critic_input(b["obs"], b["a_r"], b["a_a"]))
     loss_c = critic_loss(q, y)
+    step = f"gradient step {s.grad_steps}"
+    value_c = finite_scalar(loss_c, "critic loss", step)  # the log's read-back, checked before the step
     s._step_opt("critic", loss_c, s._params["critic"])
     ch = s._chunk
-    ch["critic_loss"] += float(loss_c.detach())
+    ch["critic_loss"] += value_c
     ch["q_mean"] += float(q[0].detach().mean())
     ch["n_critic"] += 1
 
@@ -76,18 +79,20 @@ def fast_update(s: Any, phase: str) -> None:
             a_r, logp = s.robot.sample(b["obs"], s.rng)
             qa = s.critic.twins(_critic_input(b["obs"], a_r, b["a_a"]), detached=True)
             loss = (torch.maximum(qa[0], qa[1]) + s._alpha("robot") * logp).mean()
+            value = finite_scalar(loss, "robot actor loss", step)
             s._step_opt("robot", loss, s._params["robot"])
             s._update_alpha("robot", logp.detach(), target_h * s.robot_dim)
-            ch["robot_loss"] += float(loss.detach())
+            ch["robot_loss"] += value
             ch["n_robot"] += 1
         else:
             a_unit, logp = s.adversary.sample(b["obs"], s.rng)
             _, a_a = s._adv_to_full(a_unit, b["low"], b["high"])
             qa = s.critic.twins(_critic_input(b["obs"], b["a_r"], a_a), detached=True)
             loss = (-torch.minimum(qa[0], qa[1]) + s._alpha("adversary") * logp).mean()
+            value = finite_scalar(loss, "adversary actor loss", step)
             s._step_opt("adversary", loss, s._params["adversary"])
             s._update_alpha("adversary", logp.detach(), target_h * s.adv_dim)
-            ch["adversary_loss"] += float(loss.detach())
+            ch["adversary_loss"] += value
             ch["n_adversary"] += 1
 
     with torch.no_grad():
