@@ -26,9 +26,8 @@ except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
 ROOT = Path(__file__).resolve().parents[1]
 FIELDS = ("phi", "lf", "lg", "distance", "distance_dot", "s", "t")
 
-# Run in a fresh interpreter. BLOCK (a module list) is made unimportable first; the script then imports safefilters,
-# builds and runs the SSA, the box filter and the value filter, and prints what it saw as one JSON line.
-SCRIPT = r"""
+# Run in a fresh interpreter: BLOCK (a set of top-level module names) is made unimportable first.
+BLOCKER = r"""
 import json, sys, time
 BLOCK = {block!r}
 
@@ -41,11 +40,17 @@ class Blocker:
 
 
 sys.meta_path.insert(0, Blocker())
+"""
+# then import safefilters, build and run the SSA, the box filter and the value filter, print what was seen as JSON
+SCRIPT = (
+    BLOCKER
+    + r"""
 t0 = time.perf_counter()
 import safefilters
 import_s = time.perf_counter() - t0
 import numpy as np
 from safefilters import ActuatorBoxFilter, ArmParams, SSAConfig, SSAFilter, ValueThresholdFilter
+from safefilters import *  # every exported name resolves (and none loads torch: checked below)
 
 states = np.array({states!r})
 robot, obstacle = ArmParams(), ArmParams(base=(0.6, 0.0), base_angle=3.141592653589793, torque_limit=(10.0, 10.0))
@@ -70,6 +75,23 @@ print(json.dumps(dict(
     val_fallback=rep_val.fallback_used.tolist(), cvxpy_error=cvxpy_error,
 )))
 """
+)
+# import every module named in MODULES and print {module: error or None}
+IMPORT_ALL = (
+    BLOCKER
+    + r"""
+import importlib
+errors = {{}}
+for name in {modules!r}:
+    try:
+        importlib.import_module(name)
+        errors[name] = None
+    except ImportError as err:
+        errors[name] = str(err)
+print(json.dumps(dict(errors=errors, torch="torch" in sys.modules, cvxpy="cvxpy" in sys.modules)))
+"""
+)
+TORCH_MODULES = {"safefilters.arm_torch"}  # the only modules of the package that need torch
 
 ROBOT = ArmParams()
 OBSTACLE = ArmParams(base=(0.6, 0.0), base_angle=math.pi, torque_limit=(10.0, 10.0))
@@ -83,11 +105,14 @@ STATES = [
 BOX_NOMINAL = [[0.5, 0.5], [3.0, -5.0], [float("nan"), 1.0], [-1.0, 2.0]]
 
 
-def run_light(block: tuple[str, ...]) -> dict:
-    code = SCRIPT.format(block=set(block), states=STATES, box_nominal=json.dumps(BOX_NOMINAL))
+def run_python(code: str) -> dict:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run_light(block: tuple[str, ...]) -> dict:
+    return run_python(SCRIPT.format(block=set(block), states=STATES, box_nominal=json.dumps(BOX_NOMINAL)))
 
 
 @pytest.fixture(scope="module")
@@ -130,6 +155,17 @@ def test_import_does_not_load_torch_or_cvxpy_even_when_installed():
     seen = run_light(())
     assert not seen["torch"] and not seen["cvxpy"] and seen["backend"] == "numpy"
     assert seen["cvxpy_error"] is None  # the twin imports cvxpy when asked for
+
+
+def test_every_module_but_the_torch_ones_imports_without_torch_and_cvxpy():
+    files = sorted((ROOT / "safefilters").rglob("*.py"))
+    modules = [".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__") for f in files]
+    assert TORCH_MODULES <= set(modules) and "safefilters.ssa" in modules and "safefilters.systems" in modules
+    seen = run_python(IMPORT_ALL.format(block={"torch", "cvxpy"}, modules=modules))
+    failed = {m: e for m, e in seen["errors"].items() if e is not None}
+    assert set(failed) == TORCH_MODULES, failed
+    assert all("torch" in e for e in failed.values())  # the control: they fail for want of torch
+    assert not seen["cvxpy"]
 
 
 def test_import_is_fast(blocked):
