@@ -299,21 +299,21 @@ PILOTS = (
         "0",
         "# capable-human-14 + propagate result",
         r"Means: (.*?)\.\s",
-        "Rules B and C fail",
+        "Rule B fails (SLIDE the slowest), C fails",
     ),
     (
         "capable-human-14 + deterministic robot target",
         "0",
         "# deterministic-target result",
         r"Means: (.*?)\.\s",
-        "registered rules fail (see the plan line)",
+        "Rule B fails on completion only (SLIDE 97.90% < Robust-RA 99.00%); C holds",
     ),
     (
         "capable-human-14 + mean-action share 0.25",
         "0 (1: next plan line)",
         "# mean-action result",
         r"Means: (.*?)\.\s",
-        "does not replicate at training seed 1 (SLIDE 25.9% timeouts)",
+        "Rule B fails on time (Robust-RA faster); at training seed 1 SLIDE times out 25.9%",
     ),
     (
         "capable-human-14 + n-step 10, training seeds 0-1",
@@ -471,27 +471,31 @@ def summary_lines() -> list[str]:
     t1 = load("paper_results/table1_closed_loop.json")["methods"]
     sw, rp = sweep_summary(), replication_means()
     t = {m: sw["methods"][m]["completion_time_mean"]["mean"] for m in METHODS}
+    p = rp["pooled"]
     lines = [
-        "The paper's headline (SLIDE faster than Robust-RA and Marginal-RA at equal safety) does not reproduce:",
-        f"on fast-robot SLIDE / Robust-RA / Marginal-RA take {t1['slide']['completion_time_mean']:.2f} / "
-        f"{t1['robust-ra']['completion_time_mean']:.2f} / {t1['marginal-ra']['completion_time_mean']:.2f} s (Table I; "
-        f"paper 1.9 / 2.6 / 2.5 s), pooled over {len(sw['seeds'])} training seeds {t['slide']:.3f} / {t['robust-ra']:.3f} / "
-        f"{t['marginal-ra']:.3f} s;",
-        "on the capable-human-14 candidate at 3 fresh training seeds the rules hold at none pooled "
-        f"(SLIDE {rp['pooled']['slide']['completion_time_mean']:.2f} s, Marginal-RA "
-        f"{rp['pooled']['marginal-ra']['completion_time_mean']:.2f} s).",
+        "Not reproduced: the headline (SLIDE faster than Robust-RA and Marginal-RA at equal safety). On fast-robot",
+        f"SLIDE / Robust-RA / Marginal-RA take {t1['slide']['completion_time_mean']:.2f} / "
+        f"{t1['robust-ra']['completion_time_mean']:.2f} / {t1['marginal-ra']['completion_time_mean']:.2f} s "
+        f"(Table I; the paper 1.9 / 2.6 / 2.5 s), {t['slide']:.3f} / {t['robust-ra']:.3f} / {t['marginal-ra']:.3f} s "
+        f"over {len(sw['seeds'])} training seeds;",
+        f"on the capable-human-14 candidate, over 3 fresh training seeds, {p['slide']['completion_time_mean']:.2f} / "
+        f"{p['robust-ra']['completion_time_mean']:.2f} / {p['marginal-ra']['completion_time_mean']:.2f} s, "
+        "rules A, B and C holding together at no seed.",
         "Reproduced: the CBP's lower interactive FDE (Table II) and smaller bound (Table III) on three scenes, and",
-        "SLIDE's safety against stubborn and adversarial humans (Table IV). A contested scene passed G1-G2 but no",
-        "torque bound passed G3 (the bound limits effort, not direction); a position tube was gated next.",
-        "Per claim, scene and seed, with sources: docs/reproduction.md; the measurements: docs/research-log.md.",
+        "SLIDE's low collision rates against stubborn and adversarial humans (Table IV).",
+        "A contested scene (contested-wide-near) passed gates G1-G2, but no torque bound passed G3: it limits how",
+        "hard the person pushes, not where it goes.",
     ]
     if (REPO / TUBE).is_file():
         tb = load(TUBE)
-        lines[-2] = (
-            "torque bound passed G3 (the bound limits effort, not direction); a position tube on the predicted "
-            f"hand: {pct(tb['tube']['collision_rate'])} vs {pct(tb['full_box']['collision_rate'])}, "
-            f"G3 {'passes' if tb['G3_tube'] else 'fails'}."
+        lines.append(
+            f"A position tube on the predicted hand (beyond the paper) cut interceptions to "
+            f"{pct(tb['tube']['collision_rate'])} from {pct(tb['full_box']['collision_rate'])}, short of G3's half, "
+            f"and held {pct(tb['coverage']['influenceable']['coverage'])} of held-out motion (rule 90%): not adopted."
         )
+    lines.append(
+        "Per claim, scene and seed, with sources: docs/reproduction.md; the measurements: docs/research-log.md."
+    )
     return lines
 
 
