@@ -121,3 +121,36 @@ def test_a_torque_already_inside_the_tube_is_kept():
 def test_config_refuses_bad_values_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         TubeConfig(**{field: value})
+
+
+def test_a_mode_is_dropped_once_the_hand_leaves_its_tube_and_one_is_always_kept():
+    scene = Scene(scene_config("contested-wide-near"))
+    x = _states(scene, 3, 8)
+    u_r = torch.zeros(3, 2, dtype=torch.float64)
+    tube = _tube_at(scene, x, u_r, torch.zeros(3, 2, dtype=torch.float64), half_width=1e-2)
+    centre = tube.mean[:, 0, 0].clone()
+    # row 0 inside mode 0's box, row 1 inside mode 1's (5 m away), row 2 in neither (nearer mode 0's)
+    ee = torch.stack([centre[0] + 0.005, centre[1] + 5.0, centre[2] + 0.5])
+    tube._drop_left_modes(ee, 0)
+    assert tube.alive.tolist() == [[True, False], [False, True], [True, False]]
+
+
+def test_coverage_counts_the_paths_inside_a_kept_modes_tube():
+    from direction_bound_gate import coverage
+
+    class Fixed:  # a predictor whose mixture is known: mode 0 (weight ~1) at the origin, std 0.01 m
+        def predict(self, features):
+            p = features.shape[0]
+            mean = torch.zeros(p, 2, 10, 4)
+            std = torch.full((p, 2, 10, 4), 0.01)
+            return SimpleNamespace(logits=torch.tensor([[9.0, 0.0]]).expand(p, 2), positions=mean[..., :2], std=std)
+
+        def current_human_ee(self, features):
+            return torch.zeros(features.shape[0], 2)
+
+    off = torch.tensor([0.0, 0.015, 0.019, 0.03])  # the path's offset from the tube's centre line (m)
+    targets = torch.zeros(4, 10, 4)
+    targets[:, 5, 0] = off  # one step off by `off` in x
+    cov = coverage(Fixed(), {"features": torch.zeros(4, 3), "targets": targets}, z=2.0, epsilon=0.05)
+    assert cov["points"] == 4 and cov["coverage"] == 0.75  # inside at z = 2 iff |off| <= 0.02
+    assert cov["half_width_m"] == pytest.approx([0.02, 0.02])
