@@ -7,21 +7,20 @@ Each command is a pair (add its arguments, run it) registered in `COMMANDS`; a `
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Callable
 
 import torch
 
-from .cli_args import check_output_dir, check_output_file, positive_int, seed_int
+from .cli_args import DefaultsHelpFormatter, Output, check_outputs, number, positive_int, seed_int
 
 
 # --- evaluate ---
 def _evaluate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default="nosafety", help="comma-separated method names")
     p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
-    p.add_argument("--trials", type=positive_int, default=1000)
-    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--trials", type=positive_int, default=1000, help="trials, the same for every method")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the starts and the humans' noise")
     p.add_argument("--out", default=None, help="results JSON path")
     p.add_argument("--histogram", default=None, help="completion-time histogram PNG path")
     p.add_argument(
@@ -31,6 +30,19 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
         metavar="METHOD=DIR",
         help="load a learned method from DIR (e.g. robust-ra=runs/robust-ra/export) "
         "instead of paper_results/checkpoints/; repeatable",
+    )
+    p.add_argument(
+        "--trials-out",
+        default=None,
+        metavar="FILE",
+        help="one row per trial and method: .csv, or .parquet (needs pandas and pyarrow)",
+    )
+    p.add_argument(
+        "--paired",
+        action="append",
+        default=None,
+        metavar="A,B",
+        help="A minus B on the same trials (collision, completion, time) with paired 95%% intervals; repeatable",
     )
     from .cmd_predictors import scene_arg
 
@@ -42,8 +54,11 @@ def _evaluate(a: argparse.Namespace) -> None:
     from slide.humans import check_human_kind
     from slide.scene import Scene
 
+    from .evaluate import Trials, check_trial_count
+    from .intervals import intervals_record, paired_difference, paired_lines, parse_pairs
     from .methods import parse_methods, parse_policy_dirs
     from .tables import evaluate_methods, print_table, save_histogram, write_results
+    from .trials_out import check_trials_out, trial_columns, write_trials
 
     methods = parse_methods(a.methods)  # everything is checked before any work
     check_human_kind(a.human)
@@ -51,39 +66,49 @@ def _evaluate(a: argparse.Namespace) -> None:
     unused = sorted(set(dirs) - set(methods))
     if unused:
         raise ValueError(f"--policy-dir names {', '.join(unused)}, which --methods does not request")
-    check_output_file(a.out, "--out")
-    check_output_file(a.histogram, "--histogram")
     if a.histogram and not a.histogram.lower().endswith((".png", ".pdf", ".svg")):
         raise ValueError(f"--histogram {a.histogram}: give a .png, .pdf or .svg path")
-    scene = Scene(scene_config(a.scene))
-    results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
-    print_table(results)
-    if a.out:
-        write_results(results, a.out)
-        print(f"wrote {a.out}")
-    if a.histogram:
-        save_histogram(outcomes, scene.config.dt, a.histogram, f"{a.human} human, {a.trials} trials")
-        print(f"wrote {a.histogram}")
+    check_trial_count("--trials", a.trials)
+    pairs = parse_pairs(a.paired, methods)
+    check_trials_out(a.trials_out)
+    outputs = [Output("--out", a.out), Output("--histogram", a.histogram), Output("--trials-out", a.trials_out)]
+    with check_outputs(outputs):
+        scene = Scene(scene_config(a.scene))
+        results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
+        dt = scene.config.dt
+        results["intervals"] = intervals_record(outcomes, dt, results)
+        results["paired"] = {f"{x} minus {y}": paired_difference(outcomes[x], outcomes[y], dt) for x, y in pairs}
+        print_table(results, results["intervals"]["methods"])
+        print("\n".join(paired_lines(results["paired"])))
+        if a.trials_out:
+            write_trials(a.trials_out, trial_columns(Trials.sample(scene, a.trials, a.seed), outcomes, a.human, dt))
+            print(f"wrote {a.trials_out}")
+        if a.out:
+            write_results(results, a.out)
+            print(f"wrote {a.out}")
+        if a.histogram:
+            save_histogram(outcomes, scene.config.dt, a.histogram, f"{a.human} human, {a.trials} trials")
+            print(f"wrote {a.histogram}")
 
 
 # --- bench ---
 def _bench_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="paper_results/benchmarks.md")
+    p.add_argument("--out", default="paper_results/benchmarks.md", help="the Markdown report")
     p.add_argument("--quick", action="store_true", help="small sizes (for a smoke test)")
 
 
 def _bench(a: argparse.Namespace) -> None:
     from .bench import run_benchmarks
 
-    check_output_file(a.out, "--out")
-    print(run_benchmarks(a.out, quick=a.quick))
+    with check_outputs([Output("--out", a.out)]):
+        print(run_benchmarks(a.out, quick=a.quick))
 
 
 # --- reproduce ---
 def _reproduce_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="paper_results")
-    p.add_argument("--trials", type=positive_int, default=1000)
-    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--out", default="paper_results", help="folder for the tables, figures and their record")
+    p.add_argument("--trials", type=positive_int, default=1000, help="closed-loop trials per table row")
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the tables' trials")
     p.add_argument(
         "--retrain",
         action="store_true",
@@ -95,59 +120,108 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
 
 
 def _reproduce(a: argparse.Namespace) -> None:
+    from .evaluate import check_trial_count
     from .reproduce import reproduce
 
     stage_times = None
-    check_output_dir(a.out, "--out")
     if a.dry_run and not a.retrain:
         raise ValueError("--dry-run only applies to --retrain")
-    if a.retrain:
-        from .retrain import retrain
+    check_trial_count("--trials", a.trials)
+    # a new --out folder is removed if the command fails; an existing one keeps what was written
+    with check_outputs([Output("--out", a.out, kind="dir")]):
+        if a.retrain:
+            from .retrain import retrain
 
-        stage_times = retrain(a.jobs, dry_run=a.dry_run)
-        if a.dry_run:
-            return
-    reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times)
+            stage_times = retrain(a.jobs, dry_run=a.dry_run)
+            if a.dry_run:
+                return
+        reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times)
 
 
 # --- calibrate-filter ---
 def _calibrate_args(p: argparse.ArgumentParser) -> None:
     from .calibrate_filter import DEFAULT_THRESHOLDS
 
-    p.add_argument("--seeds", default="1,2", help="calibration seeds (never 0, the tables' seed)")
+    p.add_argument("--seeds", default="1,2", help="calibration seeds, e.g. 1,2 or 1-4 (never 0, the tables' seed)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per seed")
-    p.add_argument("--thresholds", default=",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS))
     p.add_argument(
-        "--tolerance", type=float, default=0.005, help="allowed collision rate above SLIDE's own (0.005 = half a point)"
+        "--thresholds", default=",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS), help="comma-separated candidates"
     )
-    p.add_argument("--out", default="paper_results/slide_filter_calibration.md")
+    p.add_argument(
+        "--tolerance",
+        type=number(float, 0.0, high=1.0),
+        default=0.005,
+        help="allowed collision rate above SLIDE's own, in [0, 1] (0.005 = half a point)",
+    )
+    p.add_argument("--out", default="paper_results/slide_filter_calibration.md", help="the Markdown report")
+    p.add_argument(
+        "--filter-out",
+        default=None,
+        metavar="FILE.json",
+        help="where the chosen threshold is written (default: the shipped SLIDE checkpoint's filter.json, "
+        "which the slide-filter method reads; that one needs --overwrite-shipped)",
+    )
+    p.add_argument(
+        "--overwrite-shipped",
+        action="store_true",
+        help="allow --filter-out (and --out) inside the shipped checkpoints (paper_results/checkpoints or "
+        "$SLIDE_CHECKPOINTS)",
+    )
 
 
 def _calibrate(a: argparse.Namespace) -> None:
-    from slide.io import atomic_write_text
+    from pathlib import Path
 
-    from .calibrate_filter import calibrate, filter_file, sweep_table
+    from .calibrate_filter import calibrate, filter_file
+    from .evaluate import check_trial_count
+    from .sweep import parse_seeds
 
-    try:
-        seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
-        thresholds = [float(t) for t in a.thresholds.split(",") if t.strip()]
-    except ValueError:
-        raise ValueError(
-            f"--seeds and --thresholds must be comma-separated numbers, got {a.seeds!r}, {a.thresholds!r}"
-        ) from None
-    check_output_file(a.out, "--out")
+    seeds = list(parse_seeds(a.seeds, "--seeds"))
+    if 0 in seeds:
+        raise ValueError("--seeds: seed 0 is the evaluation seed of the tables; calibrate on other seeds")
+    thresholds = parse_thresholds(a.thresholds)
+    check_trial_count("--trials", a.trials)
+    filter_out = Path(a.filter_out) if a.filter_out else filter_file()
+    outputs = [Output("--out", a.out), Output("--filter-out", filter_out)]
     command = (
         f"slide calibrate-filter --seeds {a.seeds} --trials {a.trials} --thresholds {a.thresholds} "
         f"--tolerance {a.tolerance:g}"
+        + (f" --filter-out {a.filter_out}" if a.filter_out else "")
+        + (" --overwrite-shipped" if a.overwrite_shipped else "")
     )
-    rec = calibrate(seeds, a.trials, thresholds, a.tolerance, command=command)
+    with check_outputs(outputs, overwrite_shipped=a.overwrite_shipped):
+        rec = calibrate(seeds, a.trials, thresholds, a.tolerance, out=filter_out, command=command)
+        _write_calibration(a, rec, filter_out, command)
+
+
+def parse_thresholds(text: str) -> list[float]:
+    """--thresholds: comma-separated finite numbers, at least one."""
+    from safefilters.interface import check_number
+
+    try:
+        values = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ValueError(f"--thresholds must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise ValueError("--thresholds is empty; give at least one threshold")
+    for v in values:
+        check_number("--thresholds: each threshold", v)
+    return values
+
+
+def _write_calibration(a: argparse.Namespace, rec: dict, filter_out, command: str) -> None:
+    """The calibration's Markdown report into --out (and to stdout)."""
+    from slide.io import atomic_write_text
+
+    from .calibrate_filter import sweep_table
+
     md = [
         "# SLIDE filter: threshold calibration",
         "",
         f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
         f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.",
         "",
-        f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_file()}`.",
+        f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_out}`.",
         "",
         sweep_table(rec),
         "",
@@ -203,13 +277,18 @@ COMMANDS += [
         _vf.calibrate_run,
     ),
 ]
+from . import animate as _an  # noqa: E402  (one closed-loop trial as a GIF or MP4)
+
+COMMANDS += [
+    ("animate", "one trial of slide evaluate's closed loop as a GIF or MP4", _an.animate_args, _an.animate_run)
+]
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slide", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name, help_text, add_args, run in COMMANDS:
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter)
         add_args(p)
         p.set_defaults(run=run)
     return parser
@@ -219,10 +298,13 @@ def main(argv: list[str] | None = None) -> int:
     # one thread unless told otherwise: the closed loop is many small tensor ops, and a second
     # thread that must be woken for each costs far more than it gains (25x slower measured
     # on 2 shared cores); set OMP_NUM_THREADS to override. `train-policy` sets its own for the
-    # training (--threads, default every core: its gradient steps gain from a second)
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    # training (--threads, default every core: its gradient steps gain from a second). Read after
+    # the arguments, so that --help works whatever it holds.
+    from slide.threads import env_threads
+
     args = build_parser().parse_args(argv)
     try:
+        torch.set_num_threads(env_threads() or 1)
         args.run(args)
     except (ValueError, FileNotFoundError) as e:
         print(f"slide {args.command}: error: {e}", file=sys.stderr)

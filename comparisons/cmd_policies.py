@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from .cli_args import Output, check_device, check_outputs, number, positive_int, seed_int
 from .cmd_predictors import scene_arg
 
 
@@ -48,10 +49,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
         dest="settings",
         help="set one SolverConfig field (after --config; repeatable), e.g. --set gamma_end=0.95",
     )
-    p.add_argument("--seed", type=int, default=None, help="solver seed (= --set seed=N)")
+    p.add_argument("--seed", type=seed_int, default=None, help="solver seed (= --set seed=N)")
     p.add_argument(
         "--failure-buffer",
-        type=float,
+        type=number(float, 0.0),
         default=0.0,
         metavar="M",
         help="train with arms closer than M metres counted as a collision (evaluation unchanged)",
@@ -65,7 +66,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     scene_arg(p)
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
@@ -78,14 +79,14 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--extend",
-        type=int,
+        type=number(int, 0),
         default=0,
         metavar="STEPS",
         help="with --resume: lengthen the alternating phase by STEPS gradient steps",
     )
     p.add_argument(
         "--average-robot",
-        type=int,
+        type=number(int, 0),
         default=None,
         metavar="K",
         help="with --resume --export-only: export the weight average of the last K robots of a run "
@@ -97,7 +98,7 @@ def run(a: argparse.Namespace) -> None:
     from slide import presets
     from slide.config import scene_config
     from slide.policy_io import check_method
-    from slide.train_policy import train_policy
+    from slide.train_policy import run_paths, train_policy
 
     check_method(a.method)
     if a.quick and a.preset not in (None, "quick"):
@@ -126,6 +127,14 @@ def run(a: argparse.Namespace) -> None:
                 "to train with it use --set average_robot=K"
             )
         config = presets.solver_config(preset_name or presets.method_preset(a.method), a.config, settings)
+        check_device("--set device", config.device)
+    run_dir, out = run_paths(a.method, a.run_dir, a.out, a.resume)
+    # what a failed or killed training leaves is kept: --resume continues it
+    outputs = [
+        Output("--run-dir", run_dir, kind="dir", keep_partial=True),
+        Output("--out", out, kind="dir", keep_partial=True),
+    ]
+    check_outputs(outputs, overwrite_shipped=a.overwrite_shipped)
     meta = train_policy(
         a.method,
         a.run_dir,

@@ -13,10 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
-from slide.paths import checkpoints_root, inside_shipped, predictor_path
+from slide.paths import predictor_path
 
-from .cli_args import check_output_dir, check_output_file, seed_int
+from .cli_args import Output, check_outputs, number, positive_int, seed_int
 from .cli_args import command_line as _command_line
 
 
@@ -25,12 +26,12 @@ def data_args(p: argparse.ArgumentParser) -> None:
     from slide.data import DataConfig
 
     d = DataConfig()
-    p.add_argument("--trajectories", type=int, default=d.trajectories)
-    p.add_argument("--seed", type=seed_int, default=d.seed)
+    p.add_argument("--trajectories", type=positive_int, default=d.trajectories, help="trajectories generated")
+    p.add_argument("--seed", type=seed_int, default=d.seed, help="generator seed of the rollouts")
     p.add_argument("--out", required=True, help="dataset path (.pt), e.g. runs/data/train.pt")
     p.add_argument(
         "--hazard",
-        type=float,
+        type=number(float, 0.0, high=1.0),
         default=d.robot_goal_hazard,
         help="per-step probability that the robot re-draws its goal",
     )
@@ -75,20 +76,15 @@ def data_run(a: argparse.Namespace) -> None:
     from slide.data import DataConfig, generate_interactions, save_dataset, summary
     from slide.scene import Scene
 
-    if a.trajectories <= 0:
-        raise ValueError(f"--trajectories must be positive, got {a.trajectories}")
-    check_output_file(a.out, "--out")
-    scene = Scene(scene_config(a.scene))
-    t0 = time.time()
-    data = generate_interactions(
-        scene,
-        DataConfig(
-            trajectories=a.trajectories, seed=a.seed, robot_goal_hazard=a.hazard, robot_mix=parse_mix(a.robot_mix)
-        ),
-        progress=sys.stderr.isatty(),
+    cfg = DataConfig(
+        trajectories=a.trajectories, seed=a.seed, robot_goal_hazard=a.hazard, robot_mix=parse_mix(a.robot_mix)
     )
-    data["command"] = _command_line("data", a, data_args)
-    save_dataset(data, a.out)
+    with check_outputs([Output("--out", a.out)]):
+        scene = Scene(scene_config(a.scene))
+        t0 = time.time()
+        data = generate_interactions(scene, cfg, progress=sys.stderr.isatty())
+        data["command"] = _command_line("data", a, data_args)
+        save_dataset(data, a.out)
     s = summary(data)
     print(
         f"wrote {a.out} in {time.time() - t0:.1f} s: {s['trajectories']} trajectories, {s['points']} points, "
@@ -106,28 +102,33 @@ def train_args(p: argparse.ArgumentParser) -> None:
     from slide.train_predictor import TrainConfig
 
     t = TrainConfig()
-    p.add_argument("--kind", required=True, choices=("marginal", "cbp"))
-    p.add_argument("--data", default=DEFAULT_DATA)
+    p.add_argument("--kind", required=True, choices=("marginal", "cbp"), help="which predictor")
+    p.add_argument("--data", default=DEFAULT_DATA, help="training dataset (from `slide data`)")
     p.add_argument("--out", default=None, help="checkpoint path (default runs/predictors/KIND.pt)")
     p.add_argument(
         "--overwrite-shipped",
         action="store_true",
         help=f"allow --out inside the shipped checkpoints ({predictor_path('KIND').parent})",
     )
-    p.add_argument("--epochs", type=int, default=t.epochs)
-    p.add_argument("--batch-size", type=int, default=t.batch_size)
-    p.add_argument("--lr", type=float, default=t.lr)
-    p.add_argument("--patience", type=int, default=t.patience)
+    p.add_argument("--epochs", type=positive_int, default=t.epochs, help="training epochs at most")
+    p.add_argument("--batch-size", type=positive_int, default=t.batch_size, help="examples per Adam step")
+    p.add_argument("--lr", type=number(float, 0.0, strict_low=True), default=t.lr, help="Adam's learning rate")
+    p.add_argument(
+        "--patience",
+        type=positive_int,
+        default=t.patience,
+        help="epochs without a better validation loss before stopping",
+    )
     p.add_argument(
         "--max-minutes",
-        type=float,
+        type=number(float, 0.0),
         default=t.max_minutes,
         help="optional wall-time cap (default none: training stops by epochs or patience, the same on every machine)",
     )
-    p.add_argument("--seed", type=seed_int, default=t.seed)
+    p.add_argument("--seed", type=seed_int, default=t.seed, help="split, initialisation and batch order")
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=1,
         help="torch threads (1: small matrices gain little from more, and cores are shared)",
     )
@@ -141,23 +142,23 @@ def train_run(a: argparse.Namespace) -> None:
     from slide.scene import Scene
     from slide.train_predictor import TrainConfig, train_from_file
 
-    torch.set_num_threads(max(1, a.threads))
-    scene = Scene(scene_config(a.scene))
-
-    out = a.out or f"runs/predictors/{a.kind}.pt"
-    a.out = out
-    check_output_file(out, "--out")
-    if inside_shipped(out) and not a.overwrite_shipped:
-        raise ValueError(
-            f"--out {out} is inside the shipped checkpoints ({checkpoints_root()}); pass "
-            "--overwrite-shipped to replace them, or choose another --out"
-        )
     cfg = TrainConfig(
         epochs=a.epochs, batch_size=a.batch_size, lr=a.lr, patience=a.patience, max_minutes=a.max_minutes, seed=a.seed
     )
-    meta = train_from_file(
-        a.data, a.kind, out, cfg, scene=scene, command=_command_line("train-predictor", a, train_args)
+    out = a.out or f"runs/predictors/{a.kind}.pt"
+    a.out = out
+    meta_out = Path(out).with_name(Path(out).stem + ".meta.json")  # written beside it (train_from_file)
+    guard = check_outputs(
+        [Output("--out", out), Output("--out (its meta file)", meta_out)], overwrite_shipped=a.overwrite_shipped
     )
+    if not Path(a.data).is_file():
+        raise FileNotFoundError(f"--data {a.data}: no such dataset (make one with `slide data --out {a.data}`)")
+    torch.set_num_threads(a.threads)
+    with guard:
+        scene = Scene(scene_config(a.scene))
+        meta = train_from_file(
+            a.data, a.kind, out, cfg, scene=scene, command=_command_line("train-predictor", a, train_args)
+        )
     m = meta["metrics"]
     print(
         f"wrote {out} ({m['epochs_run']} epochs, {m['stop_reason']}, {meta['wall_time_s']:.0f} s); "
@@ -176,7 +177,9 @@ def eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--marginal", default=None, help=f"default {predictor_path('marginal')}")
     p.add_argument("--cbp", default=None, help=f"default {predictor_path('cbp')}")
     p.add_argument("--out", default="paper_results", help="output folder")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (the bound benchmark runs with these)")
+    p.add_argument(
+        "--threads", type=positive_int, default=1, help="torch threads (the bound benchmark runs with these)"
+    )
 
 
 def eval_run(a: argparse.Namespace) -> None:
@@ -184,11 +187,10 @@ def eval_run(a: argparse.Namespace) -> None:
 
     from .prediction_tables import write_prediction_tables
 
-    torch.set_num_threads(max(1, a.threads))
-
-    check_output_dir(a.out, "--out")
-    res = write_prediction_tables(
-        a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args)
-    )
+    with check_outputs([Output("--out", a.out, kind="dir")]):
+        torch.set_num_threads(a.threads)
+        res = write_prediction_tables(
+            a.out, a.data, a.marginal, a.cbp, command=_command_line("eval-predictors", a, eval_args)
+        )
     for f in res["files"]:
         print(f"wrote {f}")

@@ -22,7 +22,7 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .cli_args import check_output_dir, positive_int
+from .cli_args import Output, check_device, check_outputs, number, positive_int
 
 if TYPE_CHECKING:
     from .sweep import Request
@@ -71,7 +71,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
         "--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)"
     )
     p.add_argument("--cpus-per-run", type=positive_int, default=1, help="num_cpus of each task, its thread count")
-    p.add_argument("--max-retries", type=int, default=3, help="Ray retries of a task whose worker died")
+    p.add_argument("--max-retries", type=number(int, 0), default=3, help="Ray retries of a task whose worker died")
 
 
 def request_from_args(a: argparse.Namespace) -> Request:
@@ -100,10 +100,13 @@ def request_from_args(a: argparse.Namespace) -> Request:
 
 
 def sweep_run(a: argparse.Namespace) -> None:
+    from .evaluate import check_trial_count
+
     req = request_from_args(a)
-    check_output_dir(a.out, "--out")
-    if a.max_retries < 0:
-        raise ValueError(f"--max-retries must be >= 0, got {a.max_retries}")
+    check_device("--device", req.device)
+    check_trial_count("--trials", req.trials)
+    # a failed sweep keeps its folder: the same command again resumes it
+    check_outputs([Output("--out", a.out, kind="dir", keep_partial=True)])
     run_sweep(req, a.out, address=a.address, cpus=a.cpus_per_run, max_retries=a.max_retries)
 
 
@@ -114,6 +117,7 @@ def report_args(p: argparse.ArgumentParser) -> None:
 def report_run(a: argparse.Namespace) -> None:
     from .sweep_report import write_report
 
+    check_outputs([Output("dir", a.dir, kind="dir", exists=True)])
     for f in write_report(a.dir):
         print(f"wrote {f}")
 

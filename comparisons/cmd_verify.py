@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_args import command_line, positive_int, seed_int
+from .cli_args import SEED_MAX, Output, check_outputs, command_line, number, positive_int, seed_int
 from .cmd_predictors import scene_arg
 
 
@@ -51,6 +51,7 @@ def verify_run(a: argparse.Namespace) -> None:
     from slide.policy_io import POLICY_METHODS, check_method
     from slide.scene import Scene
 
+    from .evaluate import check_trial_count
     from .verify import run_verify
 
     methods = list(POLICY_METHODS) if a.method == "all" else [check_method(a.method)]
@@ -58,19 +59,21 @@ def verify_run(a: argparse.Namespace) -> None:
         methods = [m for m in methods if m != "robust-ra"] if a.method == "all" else methods
     if a.policy_dir is not None and len(methods) > 1:
         raise ValueError("--policy-dir needs one --method (it names one checkpoint folder)")
-    torch.set_num_threads(1)
-    scene = Scene(scene_config(a.scene))
-    run_verify(
-        methods,
-        scene,
-        a.scene,
-        Path(a.out),
-        _command("verify", a, verify_args),
-        a.policy_dir,
-        a.starts,
-        a.seed,
-        predictor_dir=a.predictors,
-    )
+    check_trial_count("--starts", a.starts)
+    with check_outputs([Output("--out", a.out, kind="dir")]):  # a new folder goes again if the command fails
+        torch.set_num_threads(1)
+        scene = Scene(scene_config(a.scene))
+        run_verify(
+            methods,
+            scene,
+            a.scene,
+            Path(a.out),
+            _command("verify", a, verify_args),
+            a.policy_dir,
+            a.starts,
+            a.seed,
+            predictor_dir=a.predictors,
+        )
 
 
 # --- slide calibrate-bound -------------------------------------------------------------------------
@@ -100,7 +103,7 @@ def calibrate_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--delta",
-        type=float,
+        type=number(float, 0.0, strict_low=True, high=1.0),
         default=0.05,
         help="training-conditional level: with probability >= 1 - delta over the calibration set the "
         "coverage is >= 1 - alpha (the written checkpoints use this z); the plain split-conformal "
@@ -128,17 +131,14 @@ def calibrate_args(p: argparse.ArgumentParser) -> None:
 
 
 def calibrate_run(a: argparse.Namespace) -> None:
-    import torch
+    alphas, write_alpha = _check_calibration_args(a)
+    with check_outputs([Output("--out", a.out, kind="dir")]):  # a new folder goes again if the command fails
+        _calibrate_bound(a, alphas, write_alpha)
 
-    from slide.config import scene_config
-    from slide.conformal import bound_stats, calibrate_z, check_alpha, one_point_per_trajectory, save_calibrated
-    from slide.data import DataConfig, generate_interactions
-    from slide.humans import HUMAN_KINDS
-    from slide.io import atomic_write_text, git_commit
-    from slide.paths import predictors_dir
-    from slide.predictor_io import load_predictor
-    from slide.predictors import dataset_examples
-    from slide.scene import Scene
+
+def _check_calibration_args(a: argparse.Namespace) -> tuple[list[float], float | None]:
+    """The alphas and the alpha to write, every option checked before any work."""
+    from slide.conformal import check_alpha
 
     alphas = _alphas(a.alphas)
     if not 0.0 < a.delta < 1.0:
@@ -148,6 +148,24 @@ def calibrate_run(a: argparse.Namespace) -> None:
         raise ValueError(f"--write-alpha {write_alpha:g} is not among --alphas {a.alphas}")
     if a.seed in (0, 1, 2) or any(a.seed + k in (0, 1, 2) for k in (10, 20, 30)):
         raise ValueError(f"--seed {a.seed} overlaps the training data's generator seeds (0, 1, 2); use e.g. 101")
+    if a.seed + 30 > SEED_MAX:
+        raise ValueError(f"--seed {a.seed}: the test sets use seed + 30, which must stay <= 2**63 - 1")
+    return alphas, write_alpha
+
+
+def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: float | None) -> None:
+    import torch
+
+    from slide.config import scene_config
+    from slide.conformal import bound_stats, calibrate_z, one_point_per_trajectory, save_calibrated
+    from slide.data import DataConfig, generate_interactions
+    from slide.humans import HUMAN_KINDS
+    from slide.io import atomic_write_text, git_commit
+    from slide.paths import predictors_dir
+    from slide.predictor_io import load_predictor
+    from slide.predictors import dataset_examples
+    from slide.scene import Scene
+
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     scene = Scene(scene_config(a.scene))

@@ -8,15 +8,31 @@ noise stream for a given seed, so the rows of a table are paired comparisons.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from slide.humans import SimulatedHuman, check_human_kind
 from slide.scene import Scene
+
+from .progress import progress_steps
+
+# Working memory of one closed-loop trial, in copies of its state (8 float64 joint angles and speeds):
+# the state, the human's belief and goal, the controller's and the game's per-trial tensors and the
+# outcome arrays. Peak resident memory measured per added trial: NoSafety 3.4 KiB (100 -> 4,000
+# trials), SLIDE 7.0 KiB (100 -> 2,000), so 128 copies (8 KiB) bound both; a count that cannot fit
+# is refused up front instead of failing in an allocation.
+TRIAL_STATE_COPIES = 128
+TRIAL_BYTES = TRIAL_STATE_COPIES * 8 * 8
+
+
+def check_trial_count(flag: str, trials: int, batches: int = 1) -> None:
+    """Refuse, before any work, a trial count whose closed loop would not fit in memory (more than a
+    quarter of the machine's; `batches` of them held at once)."""
+    from .cli_args import check_fits_memory
+
+    check_fits_memory(flag, trials, batches * TRIAL_BYTES)
 
 
 @dataclass
@@ -46,6 +62,7 @@ class Outcomes:
     human_switches: np.ndarray  # (B,) int: goal changes of the human
     interventions: np.ndarray | None = None  # (B,) int: steps where a filter intervened
     trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+    fallbacks: np.ndarray | None = None  # (B,) int: steps where a filter's fallback produced the action
 
     def summary(self, dt: float) -> dict[str, float]:
         """Rates as fractions, completion times in seconds over completed trials."""
@@ -93,17 +110,18 @@ def run_closed_loop(
     completion = torch.zeros(n, dtype=torch.bool)
     end_step = torch.full((n,), c.steps, dtype=torch.long)
     interventions = torch.zeros(n, dtype=torch.long)
+    fallbacks = torch.zeros(n, dtype=torch.long)
     traj: dict[str, list] = {
         "state": [x.numpy().copy()],
         "human_goal": [human.goal.numpy().copy()],
         "human_belief": [human.belief.numpy().copy()],
     }
-    show = sys.stderr.isatty() if progress is None else progress
-    for k in tqdm(range(c.steps), desc=desc or "closed loop", disable=not show, leave=False):
+    for k in progress_steps(c.steps, desc or "closed loop", progress):  # a bar, or lines where not a terminal
         u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
         report = getattr(controller, "last_report", None)
         if report is not None:
             interventions += torch.as_tensor(report.intervened).long() & active.long()
+            fallbacks += torch.as_tensor(report.fallback_used).long() & active.long()
         u_h = human.act(x)
         if on_step is not None:
             on_step(k, x, u_r, u_h, active.clone())
@@ -128,6 +146,7 @@ def run_closed_loop(
         human.switches.numpy(),
         interventions.numpy(),
         {k: np.stack(v, 1) for k, v in traj.items()} if record else {},
+        fallbacks.numpy(),
     )
 
 

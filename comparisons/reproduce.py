@@ -18,6 +18,7 @@ from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .headline import headline_summary
+from .intervals import intervals_record
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
 from .tables import markdown_table, save_histogram, write_results
@@ -74,13 +75,17 @@ class Reproduction:
         methods = self.available(TABLE1_METHODS)
         res = self.results(methods, "influenceable")
         write_results(res, self.out / "table1_closed_loop.json")
+        outs = {m: self.run(m, "influenceable") for m in methods}
+        iv = intervals_record(outs, self.scene.config.dt, res)
+        atomic_write_json(self.out / "table1_intervals.json", undefined_as_null(iv), sort_keys=True)
         md = [
             "# Table I: closed-loop results, influenceable human",
             "",
             f"{self.trials} paired trials (the same initial conditions and human noise for every method), "
-            f"seed {self.seed}. Ours beside the paper's.",
+            f"seed {self.seed}. Ours beside the paper's. In brackets: 95% intervals (rates: Wilson score; "
+            "mean completion time: percentile bootstrap over the completed trials), also in `table1_intervals.json`.",
             "",
-            markdown_table(res, TABLE1),
+            markdown_table(res, TABLE1, iv["methods"]),
             self.provenance(),
             "",
         ]
@@ -92,7 +97,7 @@ class Reproduction:
             embed_in_readme(readme, headline_summary(res) + "\n" + self.provenance(), "headline")
             embed_in_readme(readme, scene_summary(self.scene.config), "scene")
         save_histogram(
-            {m: self.run(m, "influenceable") for m in methods},
+            outs,
             self.scene.config.dt,
             self.out / "fig3_completion_times.png",
             f"Completion times, influenceable human, {self.trials} trials",

@@ -86,7 +86,8 @@ def plan_stages(run_root: Path, data: Path) -> list[Stage]:
         if (run_dir / "checkpoint.pt").is_file():
             argv.append("--resume")
         stages.append(Stage(method, argv, needs, presets.preset(method).total_steps / policy_rate(method)))
-    stages.append(Stage("slide-filter", slide + ["calibrate-filter"], ["slide"], 120))
+    # it writes the chosen threshold beside the shipped SLIDE policy it calibrates: asked for explicitly
+    stages.append(Stage("slide-filter", slide + ["calibrate-filter", "--overwrite-shipped"], ["slide"], 120))
     return stages
 
 

@@ -52,8 +52,14 @@ SCHEMA = 1
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}  # robust-ra needs none
 
 
+MAX_SEEDS = 10_000  # seeds one list may hold (a typo such as 0-10000000000 is refused, not expanded)
+
+
 def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
-    """'0-4' -> (0, 1, 2, 3, 4); '1,2' -> (1, 2); '0-2,7' -> (0, 1, 2, 7). Seeds are >= 0, listed once."""
+    """'0-4' -> (0, 1, 2, 3, 4); '1,2' -> (1, 2); '0-2,7' -> (0, 1, 2, 7). Seeds lie in [0, 2**63 - 1],
+    listed once, at most MAX_SEEDS of them."""
+    from slide.checks import SEED_MAX
+
     seeds: list[int] = []
     for part in (p.strip() for p in str(text).split(",")):
         lo, dash, hi = part.partition("-")
@@ -63,6 +69,10 @@ def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
             raise ValueError(f"{flag} {text!r}: expected seeds like 0-4 or 1,2 (non-negative integers)") from None
         if a > b:
             raise ValueError(f"{flag} {text!r}: the range {part} goes down; write it as {b}-{a}")
+        if b > SEED_MAX:
+            raise ValueError(f"{flag} {text!r}: a seed must lie in [0, 2**63 - 1], got {b}")
+        if len(seeds) + b - a + 1 > MAX_SEEDS:
+            raise ValueError(f"{flag} {text!r} lists more than {MAX_SEEDS} seeds")
         seeds += range(a, b + 1)
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"{flag} {text!r} lists a seed twice")

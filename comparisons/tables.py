@@ -52,18 +52,30 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f}%"
 
 
-def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
-    """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method."""
+def _bracket(iv: dict | None, key: str, scale: float, digits: int) -> str:
+    """ " [lo, hi]" of one interval cell (`comparisons.intervals`), or nothing without intervals."""
+    if iv is None:
+        return ""
+    lo, hi = iv[key]["lo"], iv[key]["hi"]
+    return f" [{scale * lo:.{digits}f}, {scale * hi:.{digits}f}]"
+
+
+def markdown_table(results: dict, paper: dict | None = TABLE1, intervals: dict | None = None) -> str:
+    """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method;
+    with `intervals` (method -> `comparisons.intervals.outcome_intervals`), each rate and mean time
+    is followed by its 95% interval in brackets."""
     head = "| Method | Collision | Completion | Timeout | Completion time (s) |"
     if paper:
         head += " Paper: collision / completion / time |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in results["methods"].items():
+        iv = None if intervals is None else intervals[name]
+        rates = [
+            f"{_pct(r[k])}{_bracket(iv, k, 100, 1)}" for k in ("collision_rate", "completion_rate", "timeout_rate")
+        ]
         t = f"{r['completion_time_mean']:.2f} ± {r['completion_time_std']:.2f}"
-        row = (
-            f"| {DISPLAY.get(name, name)} | {_pct(r['collision_rate'])} | {_pct(r['completion_rate'])} | "
-            f"{_pct(r['timeout_rate'])} | {t} |"
-        )
+        t += _bracket(iv, "completion_time_mean", 1, 2)
+        row = f"| {DISPLAY.get(name, name)} | {' | '.join(rates)} | {t} |"
         if paper:
             p = paper.get(name)
             row += f" {p[0]}% / {p[1]}% / {p[2]} ± {p[3]} |" if p else " — |"
@@ -71,10 +83,12 @@ def markdown_table(results: dict, paper: dict | None = TABLE1) -> str:
     return "\n".join(lines) + "\n"
 
 
-def print_table(results: dict) -> None:
+def print_table(results: dict, intervals: dict | None = None) -> None:
     print(f"human: {results['human']}, trials: {results['trials']}, seed: {results['seed']}")
+    if intervals is not None:
+        print("[lo, hi]: 95% intervals (rates: Wilson score; mean time: percentile bootstrap)")
     # the paper's Table I is for the influenceable human only
-    print(markdown_table(results, TABLE1 if results["human"] == "influenceable" else None))
+    print(markdown_table(results, TABLE1 if results["human"] == "influenceable" else None, intervals))
 
 
 def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.PathLike, title: str = "") -> None:

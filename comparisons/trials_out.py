@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slide.io import atomic_write_text
+from slide.io import atomic_write_bytes, atomic_write_text
 
 from .evaluate import Outcomes, Trials
 
@@ -80,7 +80,7 @@ def trial_columns(batch: Trials, outcomes: dict[str, Outcomes], human: str, dt: 
         "completion_time_s": np.where(completion, end, np.nan),
         "end_time_s": end,
         "interventions": np.concatenate([_counts(o.interventions, n) for o in outs]),
-        "fallbacks": np.concatenate([_counts(getattr(o, "fallbacks", None), n) for o in outs]),
+        "fallbacks": np.concatenate([_counts(o.fallbacks, n) for o in outs]),
         "human_switches": cat("human_switches").astype(np.int64),
     }
     return cols
@@ -101,14 +101,12 @@ def write_trials(path: str | os.PathLike, columns: dict[str, np.ndarray]) -> Non
     if path.suffix.lower() == ".parquet":
         import pandas as pd
 
-        from slide.io import atomic_write_bytes
-
-        buf = io.BytesIO()
-        pd.DataFrame(columns).to_parquet(buf, index=False)
-        atomic_write_bytes(path, buf.getvalue())
+        data = io.BytesIO()
+        pd.DataFrame(columns).to_parquet(data, index=False)
+        atomic_write_bytes(path, data.getvalue())
         return
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
     writer.writerow(list(columns))
     writer.writerows(zip(*(_text(c).tolist() for c in columns.values())))
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, text.getvalue())

@@ -61,7 +61,13 @@ _LAZY = {
     "ArmIndexBarrier": "systems",
     "ArmDistanceBarrier": "systems",
     "DISTANCE_INDEX_K": "systems",
-    # model-based filters on those systems: barriers, CBF-QP and HOCBF
+    # model-based filters on those systems: one row-based QP filter, a safety index's SSA, barriers, CBF-QP, HOCBF
+    "ConstraintRows": "row_filter",
+    "QPFilterConfig": "row_filter",
+    "RowQPFilter": "row_filter",
+    "SafetyIndexConfig": "safety_index",
+    "SymbolicSafetyIndex": "safety_index",
+    "index_ssa_filter": "safety_index",
     "BarrierTerms": "barriers",
     "FunctionBarrier": "barriers",
     "SymbolicBarrier": "barriers",

@@ -55,10 +55,8 @@ class HOCBFConfig(QPFilterConfig):
 
 def _rows(value, coeff, rest) -> ConstraintRows:
     """`rest + coeff·u >= 0` per row as `g·u <= c` (g = −coeff, c = rest), all rows active."""
-    active = np.ones(value.shape, bool)
-    with np.errstate(invalid="ignore"):
-        safety = value.min(axis=1) if value.shape[1] else np.full(value.shape[0], np.inf)
-    return ConstraintRows(-coeff, rest, active, safety, priority=-value, extras={"barrier": value})
+    active = np.ones(value.shape, bool)  # NaN in a row propagates to the safety value and fails that item over
+    return ConstraintRows(-coeff, rest, active, value.min(axis=1), priority=-value, extras={"barrier": value})
 
 
 def _check_degree(barrier, degree: int, who: str) -> None:

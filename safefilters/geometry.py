@@ -18,6 +18,7 @@ __all__ = [
     "segment_distance",
     "capsule_distance",
     "array_ops",
+    "torch_array_ops",
     "NUMPY_ARRAY_OPS",
     "POINT_LENGTH2",
     "PARALLEL_SIN2",
@@ -54,7 +55,7 @@ NUMPY_ARRAY_OPS = SimpleNamespace(
 _TORCH_ARRAY_OPS: SimpleNamespace | None = None
 
 
-def _torch_array_ops() -> SimpleNamespace:
+def torch_array_ops() -> SimpleNamespace:
     """The same operations for torch tensors (built on first use, so that numpy users never import torch)."""
     global _TORCH_ARRAY_OPS
     if _TORCH_ARRAY_OPS is None:
@@ -85,7 +86,7 @@ def _torch_array_ops() -> SimpleNamespace:
 
 def array_ops(like: Any) -> SimpleNamespace:
     """The backend of `like`: torch's operations for a torch tensor, numpy's for anything else."""
-    return _torch_array_ops() if type(like).__module__.split(".")[0] == "torch" else NUMPY_ARRAY_OPS
+    return torch_array_ops() if type(like).__module__.split(".")[0] == "torch" else NUMPY_ARRAY_OPS
 
 
 @dataclass

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .arm import NUMPY_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, forward_dynamics, kinematics
-from .geometry import NUMPY_ARRAY_OPS, array_ops, segment_distance
+from .geometry import NUMPY_ARRAY_OPS, segment_distance, torch_array_ops
 
 __all__ = ["CapsulePairIndex", "IndexTerms", "N_PAIRS", "INDEX_BACKENDS", "resolve_backend"]
 
@@ -71,7 +71,7 @@ def _backend(name: str) -> tuple[SimpleNamespace, SimpleNamespace, Any]:
 
     from .arm_torch import TORCH_OPS
 
-    return array_ops(torch.zeros(0)), TORCH_OPS, torch.as_tensor
+    return torch_array_ops(), TORCH_OPS, torch.as_tensor
 
 
 def _arm_point_terms(p: ArmParams, x: Any, xp: SimpleNamespace, ops: SimpleNamespace):

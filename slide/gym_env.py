@@ -39,13 +39,13 @@ import torch
 
 from safefilters.interface import check_number
 
+from . import ENV_ID
 from .config import SceneConfig
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
 
 __all__ = ["TabletopEnv", "ENV_ID", "observation_bounds"]
 
-ENV_ID = "slide/Tabletop-v0"
 # matplotlib backends that cannot show a window: "human" rendering draws but never pauses on them
 _HEADLESS_BACKENDS = ("agg", "pdf", "ps", "svg", "pgf", "cairo", "template")
 

@@ -17,14 +17,24 @@ from contextlib import contextmanager
 import torch
 from threadpoolctl import threadpool_limits
 
-__all__ = ["default_threads", "check_threads", "training_threads"]
+__all__ = ["default_threads", "env_threads", "check_threads", "training_threads"]
+
+
+def env_threads() -> int | None:
+    """OMP_NUM_THREADS as a thread count, None where it is unset. Set, it must be a positive integer
+    (an empty, fractional, list or zero value is a ValueError naming it, not a silent default)."""
+    env = os.environ.get("OMP_NUM_THREADS")
+    if env is None:
+        return None
+    text = env.strip()
+    return check_threads(int(text) if text.isdigit() else env, "OMP_NUM_THREADS")
 
 
 def default_threads() -> int:
     """OMP_NUM_THREADS if set, else the cores this process may run on."""
-    env = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if env:
-        return check_threads(int(env) if env.isdigit() else env, "OMP_NUM_THREADS")
+    env = env_threads()
+    if env is not None:
+        return env
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -34,7 +44,7 @@ def default_threads() -> int:
 def check_threads(n, source: str = "threads") -> int:
     """`n` as a positive thread count, or a ValueError naming `source`."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"{source} must be a positive integer (torch threads for the training), got {n!r}")
+        raise ValueError(f"{source} must be a positive integer (a torch thread count), got {n!r}")
     return n
 
 

@@ -12,6 +12,7 @@ checkpoints (slide.paths.checkpoints_root) unless `overwrite_shipped` says so.
 from __future__ import annotations
 
 import io
+import json
 import os
 import shutil
 from dataclasses import asdict, replace
@@ -60,6 +61,18 @@ def remove_stale_temporaries(*folders: Path) -> list[Path]:
                     p.unlink(missing_ok=True)
                 gone.append(p)
     return gone
+
+
+def run_paths(
+    method: str, run_dir: str | os.PathLike | None, out_dir: str | os.PathLike | None, resume: bool
+) -> tuple[Path, Path]:
+    """(run folder, export folder) of a training: `run_dir` (default runs/<method>) and `out_dir`,
+    else, resumed, where the run was started to export, else <run folder>/export."""
+    run = Path(run_dir or f"runs/{method}")
+    recorded = {}
+    if resume and (run / "run.json").is_file():
+        recorded = json.loads((run / "run.json").read_text())
+    return run, Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
 
 
 def read_run_record(path: Path) -> dict:
@@ -130,11 +143,9 @@ def train_policy(
     training (default `slide.threads.default_threads()`; a resumed run keeps the count it started with,
     which it needs to end bitwise as the uninterrupted run)."""
     check_method(method)
-    run = Path(run_dir or f"runs/{method}")
+    run, out = run_paths(method, run_dir, out_dir, resume)  # a resumed run exports where it was started to
     ckpt, log, run_json = run / "checkpoint.pt", run / "metrics.jsonl", run / "run.json"
     recorded = read_run_record(run_json) if resume and run_json.is_file() else {}
-    # a resumed run exports where it was started to unless told otherwise
-    out = Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
     _refuse_shipped(out, overwrite_shipped)
     preset_name = "quick" if quick else (preset or presets.method_preset(method))
     options = {

@@ -46,6 +46,21 @@ class TrainConfig:
     max_minutes: float | None = None  # optional wall-time cap (the result then depends on the machine)
     seed: int = 0
 
+    def __post_init__(self):
+        from safefilters.interface import check_number
+
+        from .checks import check_count, check_seed
+
+        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
+            check_count(f"TrainConfig.{name}", getattr(self, name), low)
+        check_number("TrainConfig.lr", self.lr, 0.0, strict_low=True)
+        check_number("TrainConfig.val_fraction", self.val_fraction, 0.0, high=1.0)
+        if self.val_fraction == 1.0:
+            raise ValueError("TrainConfig.val_fraction must be < 1 (some trajectories must train), got 1.0")
+        if self.max_minutes is not None:
+            check_number("TrainConfig.max_minutes", self.max_minutes, 0.0)
+        check_seed("TrainConfig.seed", self.seed)
+
 
 @torch.no_grad()
 def _evaluate(model: BehaviorPredictor, feats, targets, batch: int = 8192) -> dict:
@@ -175,6 +190,7 @@ def train_from_file(
     command: str | None = None,
 ) -> dict:
     """The `slide train-predictor` body: load, train, save checkpoint and `<out>.meta.json`."""
+
     scene = scene or Scene()
     data = load_dataset(data_path, scene)
     model, metrics = train_predictor(data, kind, cfg, progress=progress)

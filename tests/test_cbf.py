@@ -96,7 +96,9 @@ def test_cbf_and_hocbf_with_the_box_equal_the_separable_closed_form():
 
 class CvxpyQP:
     """min ||u − u_nom||²_W (W diagonal) s.t. A u <= c, box, in cvxpy/Clarabel; infeasible: the lexicographic
-    relaxation (least worst violation of the unit-normalised rows, then nearest), two cvxpy solves."""
+    relaxation (least worst violation t* of the unit-normalised rows, then nearest with every row moved out
+    by t* + 1e-10: a margin that keeps the second stage's set non-empty for the interior-point solver, and
+    that moves its answer by 1e-10 / sin(angle) where a row meets a box edge at a small angle)."""
 
     def __init__(self, rows: int, low, high, w):
         self.u, self.t = cp.Variable(2), cp.Variable()
@@ -119,6 +121,14 @@ class CvxpyQP:
         self.level.value = self.t.value + 1e-10
         self.soft.solve(**self.opts)
         return self.u.value, True
+
+
+def smallest_sine(a: np.ndarray) -> float:
+    """The smallest |sin| of the angle between two of the lines a_k·u = c_k and the box edges (not parallel)."""
+    n = np.concatenate([a / np.linalg.norm(a, axis=1)[:, None], np.eye(2)])
+    i, j = np.triu_indices(len(n), 1)
+    sines = np.abs(n[i, 0] * n[j, 1] - n[i, 1] * n[j, 0])
+    return float(sines[sines > 0].min())
 
 
 def random_obstacle_states(system, n: int, rng) -> np.ndarray:
@@ -151,11 +161,16 @@ def test_cbf_and_hocbf_agree_with_cvxpy_on_random_states(kind):
     else:  # L_f² h + L_g L_f h u + (α₁ + α₂) L_f h + α₁ α₂ h >= 0
         a, c = -t.lglf, t.lf2 + (a1 + a2) * t.lf + a1 * a2 * t.value
     ref = CvxpyQP(barrier.rows, system.action_low, system.action_high, w)
+    worst = lambda i, v: np.max((a[i] @ v - c[i]) / np.linalg.norm(a[i], axis=1))  # noqa: E731
     for i in range(CVXPY_EXAMPLES):  # one cvxpy problem per item: the reference is a per-item solver
         want, relaxed = ref.solve(a[i], c[i], u_nom[i])
         assert relaxed == (rep.solver_status[i] == STATUS_RELAXED), i
-        np.testing.assert_allclose(u[i], want, rtol=0, atol=1e-6, err_msg=f"item {i}")
-    assert {STATUS_SOLVED, STATUS_PASSTHROUGH} <= set(rep.solver_status)
+        tol = 1e-6
+        if relaxed:  # the least worst violation, then the nearest; cvxpy's margin moves a vertex by 1e-10 / sin
+            assert worst(i, u[i]) <= ref.t.value + 1e-9, i
+            tol += 2e-10 / smallest_sine(a[i])
+        np.testing.assert_allclose(u[i], want, rtol=0, atol=tol, err_msg=f"item {i}")
+    assert {STATUS_SOLVED, STATUS_PASSTHROUGH, STATUS_RELAXED} <= set(rep.solver_status)
 
 
 def test_configs_refuse_bad_gains_and_the_wrong_relative_degree():

@@ -55,8 +55,9 @@ def test_wheel_holds_every_module_the_default_checkpoints_and_the_typing_markers
     for pkg in PACKAGES:  # every module of every package, subpackages included (none forgotten)
         missing = source_files(ROOT / pkg, ".py") - names
         assert not missing, f"the wheel lacks {sorted(missing)}"
-        if (ROOT / pkg / "py.typed").is_file():
+        if (ROOT / pkg / "py.typed").is_file():  # each package that declares its type hints ships the marker
             assert f"{pkg}/py.typed" in names
+    assert "safefilters/py.typed" in names  # the toolkit's (PEP 561)
     shipped = ROOT / "paper_results/checkpoints"
     for folder in SHIPPED:
         files = {f"slide_checkpoints/{folder}/{p.name}" for p in (shipped / folder).iterdir() if p.is_file()}

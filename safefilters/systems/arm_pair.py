@@ -28,6 +28,7 @@ import numpy as np
 from ..arm import CASADI_OPS, ArmParams, forward_dynamics
 from ..barriers import BarrierTerms
 from ..interface import check_number
+from ..ssa_index import N_PAIRS, CapsulePairIndex
 from .base import SymbolicSystem
 
 __all__ = ["DISTANCE_INDEX_K", "ArmDistanceBarrier", "ArmIndexBarrier", "ArmPairIndex", "ArmPairSystem"]
@@ -71,8 +72,6 @@ class ArmPairIndex:
         robot_columns: Sequence[int] = (0, 1, 2, 3),
         obstacle_columns: Sequence[int] = (4, 5, 6, 7),
     ):
-        from ..ssa_index import N_PAIRS, CapsulePairIndex  # the arm index's backend is loaded only when used
-
         self.robot_columns, self.obstacle_columns = _columns(robot_columns, obstacle_columns)
         self.index = CapsulePairIndex(robot, obstacle, d_min, k, witness_motion)
         self.rows, self.action_dim = N_PAIRS, 2

@@ -96,12 +96,26 @@ class SolverConfig:
     checkpoint_every: int = 0  # gradient steps between checkpoints; 0 = only at the end of train()
     checkpoint_buffer: bool = True  # include the replay buffer (needed for an exact resume)
 
+    def __post_init__(self) -> None:
+        self.validate()  # a preset, a TOML file, --set or a library caller: each value is checked by name
+
     @property
     def total_steps(self) -> int:
         return self.pretrain_robot_steps + self.pretrain_adversary_steps + self.alternate_steps
 
     def validate(self) -> None:
-        """Raise ValueError on an inconsistent configuration."""
+        """Raise ValueError on an inconsistent configuration (a non-finite or out-of-range value included)."""
+        from safefilters.interface import check_number
+
+        from ..checks import check_count, check_seed
+
+        check_seed("SolverConfig.seed", self.seed)
+        for name in ("lr_critic", "lr_actor", "lr_alpha", "alpha_robot", "alpha_adversary"):
+            check_number(f"SolverConfig.{name}", getattr(self, name), 0.0, strict_low=True)
+        for name in ("grad_clip", "leaderboard_temperature"):
+            check_number(f"SolverConfig.{name}", getattr(self, name), 0.0)
+        check_number("SolverConfig.target_entropy_per_dim", self.target_entropy_per_dim)
+        _check_device(self.device)
         for name in (
             "hidden",
             "depth",
@@ -118,8 +132,7 @@ class SolverConfig:
             "gamma_anneal_steps",
             "mean_rows_n_step",
         ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"SolverConfig.{name} must be >= 1, got {getattr(self, name)}")
+            check_count(f"SolverConfig.{name}", getattr(self, name), 1)
         for name in (
             "learning_starts",
             "pretrain_robot_steps",
@@ -129,8 +142,7 @@ class SolverConfig:
             "checkpoint_every",
             "reset_pool",
         ):
-            if int(getattr(self, name)) < 0:
-                raise ValueError(f"SolverConfig.{name} must be >= 0, got {getattr(self, name)}")
+            check_count(f"SolverConfig.{name}", getattr(self, name), 0)
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
             raise ValueError(f"need 0 < gamma_start <= gamma_end < 1, got {self.gamma_start}, {self.gamma_end}")
         for name, unit in (
@@ -147,14 +159,22 @@ class SolverConfig:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not 0.0 <= self.p_current_adversary <= 1.0:
             raise ValueError(f"p_current_adversary must be in [0, 1], got {self.p_current_adversary}")
-        if self.alpha_robot <= 0 or self.alpha_adversary <= 0:
-            raise ValueError("initial temperatures must be > 0")
         if not -1.0 <= self.target_twin_weight <= 1.0:
             raise ValueError(f"target_twin_weight must be in [-1, 1], got {self.target_twin_weight}")
-        if self.average_robot < 0 or self.average_robot == 1:
+        if check_count("SolverConfig.average_robot", self.average_robot, 0) == 1:
             raise ValueError(f"SolverConfig.average_robot averages K >= 2 robots (0 = off), got {self.average_robot}")
         if self.batch_size > self.buffer_size or self.learning_starts > self.buffer_size:
             raise ValueError("batch_size and learning_starts must not exceed buffer_size")
+
+
+def _check_device(name: str) -> None:
+    """A device name torch can parse (whether this machine has it is the command's check)."""
+    import torch
+
+    try:
+        torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"SolverConfig.device {name!r} is not a torch device; use cpu or cuda (cuda:0, ...)") from None
 
 
 def gamma_at(cfg: SolverConfig, step: int) -> float:
