@@ -119,7 +119,7 @@ def headline_claim() -> dict:
         + f"; collisions {', '.join(pct(t1[m]['collision_rate']) for m in METHODS)}; rule B "
         f"{'holds' if rules_t1['B'] else 'fails'} [`paper_results/table1_closed_loop.json`; "
         f"`{load('paper_results/reproduce_meta.json')['command']}`]",
-        f"fast-robot, {len(sw['seeds'])} training seeds x eval seeds 0-2 (3000 trials each): pooled time "
+        f"fast-robot, {len(sw['seeds'])} training seeds x eval seeds 0-2 (3000 trials each): pooled time [range over seeds] "
         + ", ".join(f"{NAMES[m]} {t['mean']:.3f} s [{t['lo']:.3f}, {t['hi']:.3f}]" for m, t in sw_t.items())
         + f"; paired Robust-RA - SLIDE {paired['mean']:+.3f} s [{paired['lo']:+.3f}, {paired['hi']:+.3f}]; rule B "
         + ", ".join(f"seed {s}: {'holds' if r['B'] else 'fails'}" for s, r in sw["rules"]["per_seed"].items())
@@ -186,7 +186,7 @@ def robustness_claim() -> dict:
     t4 = load("paper_results/table4_ood_humans.json")["humans"]
     ood = ood_replication()
     return {
-        "claim": "Table IV: SLIDE stays safe against humans unlike its predictor's (stubborn, adversarial)",
+        "claim": "Table IV: SLIDE stays safe against humans its predictor does not model (stubborn, adversarial)",
         "paper": "collisions "
         + " / ".join(f"{TABLE4[h][0]}%" for h in ("influenceable", "stubborn", "adversarial"))
         + ", completion "
@@ -201,8 +201,8 @@ def robustness_claim() -> dict:
             + ", ".join(f"{h} {pct(v['collision_rate'])} / {pct(v['completion_rate'])}" for h, v in ood.items())
             + f" [`{REPL}/eval/ood_*.json`; commands in `{REPL}/README.md`]",
         ],
-        "verdict": "reproduced for safety (collisions at or below the paper's on both scenes); completion holds "
-        "on fast-robot but not on capable-human-14, where SLIDE times out against the adversarial human",
+        "verdict": "reproduced for safety (collisions 0.1-2.0% on both scenes, the paper's 1.8-3.8%); completion holds "
+        "on fast-robot but not on capable-human-14, where SLIDE times out against both humans",
     }
 
 
