@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import torch
 import safefilters
 from safefilters.arm import ArmParams
 from safefilters.geometry import segment_distance
+from safefilters.ssa import SSAConfig, SSAFilter
 from safefilters.ssa_index import CapsulePairIndex, resolve_backend
 
 try:
@@ -211,6 +213,29 @@ def test_numpy_index_agrees_with_torch_to_1e_12(witness_motion, obstacle):
         assert u.shape == v.shape and u.dtype == np.float64
         np.testing.assert_allclose(u[apart], v[apart], rtol=1e-12, atol=1e-12, err_msg=name)
         np.testing.assert_allclose(u[~apart], v[~apart], rtol=1e-12, atol=1e-8 if name == "lf" else 1e-12, err_msg=name)
+
+
+def test_numpy_ssa_on_extreme_states_acts_as_the_torch_one_finite_and_in_the_box():
+    """Speeds of 1e150-1e200 (the index overflows: the emergency action), coincident and folded links: the SSA on
+    the numpy index gives the torch index's statuses and actions, finite and in the box, with no stray warning."""
+    rng = np.random.default_rng(11)
+    x = np.concatenate([random_states(300, rng), degenerate_states()])
+    x[::3, 2:4] *= 1e150
+    x[1::3, 6:8] *= 1e200
+    x[2::5] *= 1e5
+    nominal = rng.uniform(-40, 40, (len(x), 2))
+    runs = {}
+    for backend in ("numpy", "torch"):
+        f = SSAFilter(ROBOT, OBSTACLE, SSAConfig())
+        f.index.backend = backend
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            runs[backend] = f.filter(x, nominal)
+    (u, rep), (u_ref, rep_ref) = runs["numpy"], runs["torch"]
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= np.array(ROBOT.torque_limit))
+    np.testing.assert_array_equal(rep.solver_status, rep_ref.solver_status)
+    assert {"failed", "relaxed", "solved", "passthrough", "clipped"} <= set(rep.solver_status)  # every branch met
+    np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9)
 
 
 def test_index_backend_choice():
