@@ -106,6 +106,23 @@ def produced_by(path: str) -> str:
     return m.group(1)
 
 
+def table1_intervals() -> list[str]:
+    """Table I's 95% intervals over its 1000 trials, where the committed intervals file exists."""
+    path = "paper_results/table1_intervals.json"
+    if not (REPO / path).is_file():
+        return []
+    d = load(path)
+    iv = d["methods"]
+    parts = [
+        f"{NAMES[m]} {iv[m]['completion_time_mean']['value']:.2f} s [{iv[m]['completion_time_mean']['lo']:.2f}, "
+        f"{iv[m]['completion_time_mean']['hi']:.2f}], collisions {pct(iv[m]['collision_rate']['value'])} "
+        f"[{pct(iv[m]['collision_rate']['lo'])}, {pct(iv[m]['collision_rate']['hi'])}]"
+        for m in METHODS
+    ]
+    how = f"{d['settings']['rates']} rates, {d['settings']['completion_time']['method']} times"
+    return [f"the same trials' 95% intervals ({how}): " + "; ".join(parts) + f" [`{path}`]"]
+
+
 def headline_claim() -> dict:
     t1 = load("paper_results/table1_closed_loop.json")["methods"]
     sw, rp = sweep_summary(), replication_means()
@@ -119,6 +136,7 @@ def headline_claim() -> dict:
         + f"; collisions {', '.join(pct(t1[m]['collision_rate']) for m in METHODS)}; rule B "
         f"{'holds' if rules_t1['B'] else 'fails'} [`paper_results/table1_closed_loop.json`; "
         f"`{load('paper_results/reproduce_meta.json')['command']}`]",
+        *table1_intervals(),
         f"fast-robot, {len(sw['seeds'])} training seeds x eval seeds 0-2 (3000 trials each): pooled time [range over seeds] "
         + ", ".join(f"{NAMES[m]} {t['mean']:.3f} s [{t['lo']:.3f}, {t['hi']:.3f}]" for m, t in sw_t.items())
         + f"; paired Robust-RA - SLIDE {paired['mean']:+.3f} s [{paired['lo']:+.3f}, {paired['hi']:+.3f}]; rule B "

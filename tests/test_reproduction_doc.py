@@ -26,6 +26,11 @@ def test_table1_times_of_the_shipped_policies_are_stated(doc):
         assert f"{name} {t1[key]['completion_time_mean']:.2f} s" in doc
 
 
+def test_table1_intervals_are_stated(doc):
+    iv = _json("paper_results/table1_intervals.json")["methods"]["slide"]["completion_time_mean"]
+    assert f"SLIDE {iv['value']:.2f} s [{iv['lo']:.2f}, {iv['hi']:.2f}]" in doc
+
+
 def test_sweep_pooled_times_are_the_mean_over_training_seeds(doc):
     methods = _json("experiments/results/sweep_paper/report.json")["scenes"]["fast-robot"]["methods"]
     for name, key in (("Robust-RA", "robust-ra"), ("Marginal-RA", "marginal-ra"), ("SLIDE", "slide")):
