@@ -18,7 +18,7 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.snippets:
       base_path: ["."]  # the repository root: pages include the examples' source
-      check_paths: false
+      check_paths: true
 plugins:
   - search
   - mkdocstrings:
