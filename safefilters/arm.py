@@ -201,7 +201,7 @@ class CasadiArm:
         self.ee_jacobian = ca.Function("arm_ee_jac", [self.x], [ca.jacobian(self.ee_expr, q)])
 
     def rk4_step(self, dt: float, substeps: int = 1) -> ca.Function:
-        """A CasADi Function (x, u) -> x⁺ with the same integrator as `TorchArm.step`."""
+        """A CasADi Function (x, u) -> x⁺ with the same integrator as `safefilters.arm_torch.TorchArm.step`."""
         h = dt / substeps
         x = self.x
         for _ in range(substeps):
