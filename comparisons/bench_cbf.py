@@ -5,11 +5,12 @@
 
 - arm scene: the methods `ssa`, `cbf` and `hocbf` (nominal controller behind each filter) in the
   closed loop against influenceable humans, the same trials for all three, the episode cut to a
-  number of control periods; the median filter call per item and the share of steps it intervened;
+  number of control periods; the share of steps each intervened, and its filter's CPU time per
+  call on states its loop visited;
 - point mass: ṗ = v, v̇ = u, |u_i| <= 1, one disc, HOCBF h = ‖p − o‖ − r with α₁ = α₂ = 1, on the same
   random states for both; ours at batch 1000 (per item) and 1, cbfpy's exact (hard-constrained
   qpax) QP jitted and vmapped at batch 1000 (per item) and jitted for one state, with the largest
-  difference between the two answers.
+  difference between the two answers. Times are CPU times (medians), robust to a shared machine.
 """
 
 from __future__ import annotations
@@ -33,17 +34,21 @@ OBSTACLE, RADIUS, GAINS = (1.0, 0.1), 0.4, (1.0, 1.0)  # the point-mass problem:
 
 
 def _median(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up: CasADi maps and jax traces are built on the first call
+    """Median CPU seconds of one call (CPU time: the machine may be shared), after a warm-up call
+    (CasADi maps and jax traces are built on the first)."""
+    fn()
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(time.process_time() - t)
     return statistics.median(times)
 
 
-def arm_rows(batch: int, steps: int) -> list[tuple[str, str]]:
-    """The SSA, CBF-QP and HOCBF in the arm's closed loop, measured in one run on the same trials."""
+def arm_rows(batch: int, steps: int, every: int = 10) -> list[tuple[str, str]]:
+    """The SSA, CBF-QP and HOCBF in the arm's closed loop on the same trials: each one's intervention
+    share, and its filter's median CPU time per call on the states its own loop visited (every
+    `every`-th step), the three timed interleaved, call by call."""
     from slide.scene import Scene
 
     from .evaluate import Trials, run_closed_loop
@@ -52,17 +57,31 @@ def arm_rows(batch: int, steps: int) -> list[tuple[str, str]]:
     base = Scene()
     scene = Scene(replace(base.config, episode_time=steps * base.config.dt))
     trials = Trials.sample(scene, batch, 0)
+    names, loops = ("ssa", "cbf", "hocbf"), {}
+    for name in names:
+        controller, visited = build(name, scene), []
+
+        def keep(k, x, *_, visited=visited):
+            if k % every == 0:
+                visited.append(x.numpy().copy())
+
+        result = run_closed_loop(scene, controller, "influenceable", trials, progress=False, on_step=keep)
+        loops[name] = (controller, visited, result.interventions.sum() / result.end_step.sum())
+    times: dict[str, list[float]] = {name: [] for name in names}
+    for j in range(min(len(v) for _, v, _ in loops.values())):
+        for name in names:
+            controller, visited, _ = loops[name]
+            x = visited[j]
+            u = controller.nominal(x)
+            times[name].append(_median(lambda c=controller, x=x, u=u: c.safety_filter.filter(x, u), 3))
     rows = []
-    for name in ("ssa", "cbf", "hocbf"):
-        controller = build(name, scene)
-        result = run_closed_loop(scene, controller, "influenceable", trials, progress=False)
-        t = np.asarray(controller.safety_filter.timings)
-        share = result.interventions.sum() / result.end_step.sum()
+    for name in names:
+        t = statistics.median(times[name])
         rows.append(
             (
-                f"{DISPLAY[name]} filter per step, arm scene, batch {batch}, {steps} steps (exact 2-D QP)",
-                f"median {np.median(t) * 1e3:.1f} ms ({np.median(t) / batch * 1e6:.1f} µs/item); "
-                f"intervenes on {100 * share:.1f}% of steps",
+                f"{DISPLAY[name]} filter, arm scene, batch {batch}, states of its {steps}-step loop (exact 2-D QP)",
+                f"median {t * 1e3:.1f} ms CPU/call ({t / batch * 1e6:.1f} µs/item); "
+                f"intervenes on {100 * loops[name][2]:.1f}% of steps",
             )
         )
     return rows
