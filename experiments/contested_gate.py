@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -152,7 +153,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None, help="folder for the JSON record")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    record = {"command": "python experiments/contested_gate.py " + " ".join(argv or []), "results": {}}
+    args = sys.argv[1:] if argv is None else argv  # the command line as run, from a shell or from a caller
+    record = {"command": "python experiments/contested_gate.py " + " ".join(args), "results": {}}
     t0 = time.perf_counter()
     for name in a.scenes.split(","):
         if a.g3:
