@@ -78,7 +78,7 @@ print(json.dumps(dict(
 )))
 """
 )
-# import every module named in MODULES and print {module: error or None}
+# import each of `modules` and print {module: its ImportError or None}
 IMPORT_ALL = (
     BLOCKER
     + r"""
