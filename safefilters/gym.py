@@ -88,9 +88,11 @@ class SafetyFilterWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     def action(self, action) -> np.ndarray:
         """The filtered action for the environment's current state (the report kept in `last_report`)."""
         space = self.env.action_space
+        assert isinstance(space, gym.spaces.Box)  # checked at construction
+        width = len(space.low)
         nominal = np.asarray(action, dtype=float).reshape(1, -1)
-        if nominal.shape[1] != space.shape[0]:
-            raise ValueError(f"action must have {space.shape[0]} entries, got shape {np.shape(action)}")
+        if nominal.shape[1] != width:
+            raise ValueError(f"action must have {width} entries, got shape {np.shape(action)}")
         state = np.asarray(self.state_fn(self.env), dtype=float)
         safe, report = self.safety_filter.filter(state, nominal)
         safe = np.asarray(safe, dtype=float)

@@ -31,7 +31,7 @@ non-interactive backend (a headless machine: Agg) it draws into the figure and s
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -43,6 +43,9 @@ from . import ENV_ID
 from .config import SceneConfig
 from .humans import SimulatedHuman, check_human_kind
 from .scene import Scene
+
+if TYPE_CHECKING:
+    from .render import SceneArtist
 
 __all__ = ["TabletopEnv", "ENV_ID", "observation_bounds"]
 
@@ -101,14 +104,22 @@ class TabletopEnv(gym.Env):
         self.observation_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self._x: torch.Tensor | None = None
         self._human: SimulatedHuman | None = None
-        self._t, self._done, self._belief = 0, False, None
-        self._fig = self._artist = None
+        self._t, self._done = 0, False
+        self._belief: np.ndarray | None = None
+        self._fig: Any = None  # the matplotlib Figure, made at the first render
+        self._artist: SceneArtist | None = None
+
+    def _state(self, what: str) -> torch.Tensor:
+        if self._x is None:
+            raise RuntimeError(f"call reset() before {what}()")
+        return self._x
 
     def _obs(self, x: torch.Tensor | None = None) -> np.ndarray:
-        return self.scene.observe(self._x if x is None else x)[0].numpy().astype(np.float32)
+        return self.scene.observe(self._state("step") if x is None else x)[0].numpy().astype(np.float32)
 
     def _info(self) -> dict[str, Any]:
-        g, l = float(self.scene.failure_margin(self._x)[0]), float(self.scene.target_margin(self._x)[0])
+        x = self._state("step")
+        g, l = float(self.scene.failure_margin(x)[0]), float(self.scene.target_margin(x)[0])
         info = {"l": l, "g": g, "collision": g > 0, "reached": l <= 0 and g <= 0}
         if self._human is not None:
             info["human_goal"] = int(self._human.goal[0])
@@ -117,9 +128,7 @@ class TabletopEnv(gym.Env):
     def filter_state(self) -> np.ndarray:
         """The current joint state (1, 8) = (q_R, q̇_R, q_H, q̇_H), float64 (a copy): what the arm
         safety filters (SSA, the learned filters) take as their state."""
-        if self._x is None:
-            raise RuntimeError("call reset() before filter_state()")
-        return self._x.numpy().copy()
+        return self._state("filter_state").numpy().copy()
 
     def set_belief(self, belief: np.ndarray | None) -> None:
         """The robot's belief to draw in the next frames: (K, 3) rows (x, y, weight), e.g. a belief
@@ -137,10 +146,11 @@ class TabletopEnv(gym.Env):
             self.render()
         return self._obs(), self._info()
 
-    def _human_torque(self) -> torch.Tensor:
+    def _human_torque(self, x: torch.Tensor) -> torch.Tensor:
         if self._human is not None:
-            return self._human.act(self._x)
-        u = torch.as_tensor(self.human_model(self._x.clone()), dtype=torch.float64)
+            return self._human.act(x)
+        assert not isinstance(self.human_model, str)  # a simulated kind always has its SimulatedHuman
+        u = torch.as_tensor(self.human_model(x.clone()), dtype=torch.float64)
         if u.shape != (1, 2):
             raise ValueError(f"the human callable must return torques of shape (1, 2), got {tuple(u.shape)}")
         return u
@@ -156,15 +166,14 @@ class TabletopEnv(gym.Env):
         return None
 
     def step(self, action):
-        if self._x is None:
-            raise RuntimeError("call reset() before step()")
+        x = self._state("step")
         if self._done:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(1, -1)
         if a.shape != (1, 2) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be 2 finite torques, got {action!r}")
-        u_r, u_h = torch.from_numpy(a), self._human_torque()
-        x_next = self.scene.step(self._x, u_r, u_h)
+        u_r, u_h = torch.from_numpy(a), self._human_torque(x)
+        x_next = self.scene.step(x, u_r, u_h)
         self._t += 1
         reason = self._invalid(x_next, u_h)
         if reason is not None:  # held at the last valid state; a failure, never collision-free
@@ -172,7 +181,7 @@ class TabletopEnv(gym.Env):
             info = {"l": float("nan"), "g": float("nan"), "collision": True, "reached": False, "invalid": reason}
             return self._obs(), -1.0, True, False, info
         if self._human is not None:
-            self._human.observe(self._x, u_r, x_next=x_next)
+            self._human.observe(x, u_r, x_next=x_next)
         self._x = x_next
         info = self._info()
         terminated = info["collision"] or info["reached"]
@@ -183,12 +192,11 @@ class TabletopEnv(gym.Env):
             self.render()
         return self._obs(), reward, bool(terminated), bool(truncated), info
 
-    def _draw(self) -> None:
+    def _draw(self) -> SceneArtist:
         from .render import SceneArtist, offscreen_figure
 
-        if self._x is None:
-            raise RuntimeError("call reset() before render()")
-        if self._fig is None:
+        x = self._state("render")
+        if self._artist is None:
             w, h = self.frame_size
             if self.render_mode == "human":
                 import matplotlib.pyplot as plt
@@ -200,16 +208,17 @@ class TabletopEnv(gym.Env):
             self._fig.tight_layout()
         goal = None if self._human is None else int(self._human.goal[0])
         title = f"t = {self._t * self.scene.config.dt:.1f} s" + ("" if goal is None else f", human goal {goal}")
-        self._artist.update(self._x[0].numpy(), goal, self._belief, title=title)
+        self._artist.update(x[0].numpy(), goal, self._belief, title=title)
+        return self._artist
 
     def render(self):
         """rgb_array: the frame (H, W, 3) uint8; human: draws the window (None); no render_mode: None."""
         if self.render_mode is None:
             gym.logger.warn("render() without a render_mode: pass render_mode='rgb_array' or 'human'")
             return None
-        self._draw()
+        artist = self._draw()
         if self.render_mode == "rgb_array":
-            return self._artist.frame()
+            return artist.frame()
         import matplotlib
         import matplotlib.pyplot as plt
 
