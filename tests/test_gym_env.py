@@ -210,3 +210,24 @@ def test_wrapper_refuses_an_env_without_filter_state():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="no filter_state"):
         env.step(np.zeros(1, np.float32))
+
+
+def test_wrapper_reports_each_stage_of_a_chain():
+    """A chain's per-filter reports go into info["stages"], each equal to that stage called directly."""
+    from safefilters.interface import ActuatorBoxFilter, chain
+
+    base = TabletopEnv(lambda x: torch.tensor([[6.0, -3.0]], dtype=torch.float64))
+    c = base.scene.config
+    box = ActuatorBoxFilter(-np.array([5.0, 5.0]), np.array([5.0, 5.0]))  # a tighter box than the robot's
+    env = SafetyFilterWrapper(base, chain(ssa_for(base.scene), box))
+    env.reset(seed=0)
+    x = base.filter_state()
+    u = np.array([18.0, -12.0], np.float32)
+    _, _, _, _, info = env.step(u)
+    first, r1 = ssa_for(base.scene).filter(x, u[None].astype(float))
+    second, r2 = box.filter(x, first)
+    assert [s["solver_status"] for s in info["stages"]] == [r1.solver_status[0], r2.solver_status[0]] != []
+    assert [s["intervened"] for s in info["stages"]] == [bool(r1.intervened[0]), True]
+    assert info["intervened"] and c.robot.torque_limit[0] > 5.0
+    np.testing.assert_array_equal(info["action"], second[0].astype(np.float32))
+    assert np.all(np.abs(info["action"]) <= 5.0)
