@@ -89,6 +89,21 @@ def _hocbf(scene: Scene, policy_dir=None):
     return Filtered(NominalController(scene), HOCBFFilter(barrier, c.robot.torque_low, c.robot.torque_high, config))
 
 
+def _mpsf(scene: Scene, policy_dir=None):
+    """The predictive safety filter (safefilters.mpsf) on NoSafety: the human arm a moving obstacle at its
+    measured joint velocity over the horizon, capsule clearances kept with a margin, the robot at rest at the end
+    (safefilters.mpsf_models.arm_model; horizon, margin and solver settings in ARM_MPSF_CONFIG)."""
+    from safefilters.interface import Filtered
+    from safefilters.mpsf import PredictiveSafetyFilter
+    from safefilters.mpsf_models import ARM_MPSF_CONFIG, ARM_MPSF_SUBSTEPS, arm_model
+    from slide.casadi_batch import build_function
+
+    c = scene.config
+    model = arm_model(c.robot, c.human, c.dt, ARM_MPSF_SUBSTEPS)
+    mpsf = PredictiveSafetyFilter(model, ARM_MPSF_CONFIG, lambda *a: build_function(*a, jit=True)[0])
+    return Filtered(NominalController(scene), mpsf)
+
+
 def _learned(method: str) -> MethodFactory:
     """A shipped reach-avoid policy deployed directly, as in the paper (pi_R*(x_e))."""
 
@@ -152,6 +167,7 @@ METHODS: dict[str, MethodFactory] = {
     "ssa-paper": _ssa_paper,
     "cbf": _cbf,
     "hocbf": _hocbf,
+    "mpsf": _mpsf,
     "robust-ra": _learned("robust-ra"),
     "marginal-ra": _learned("marginal-ra"),
     "slide": _learned("slide"),
@@ -179,6 +195,7 @@ DISPLAY = {
     "ssa-paper": "SSA (paper's)",
     "cbf": "CBF-QP",
     "hocbf": "HOCBF",
+    "mpsf": "Predictive SF",
     "robust-ra": "Robust-RA",
     "marginal-ra": "Marginal-RA",
     "slide": "SLIDE",
