@@ -12,7 +12,6 @@ checkpoints (slide.paths.checkpoints_root) unless `overwrite_shipped` says so.
 from __future__ import annotations
 
 import io
-import json
 import os
 import shutil
 from dataclasses import asdict, replace
@@ -71,8 +70,9 @@ def run_paths(
     run = Path(run_dir or f"runs/{method}")
     recorded = {}
     if resume and (run / "run.json").is_file():
-        recorded = json.loads((run / "run.json").read_text())
-    return run, Path(out_dir or recorded.get("options", {}).get("out") or run / "export")
+        recorded = read_run_record(run / "run.json")
+    out = recorded.get("options", {}).get("out")
+    return run, Path(out_dir or (out if isinstance(out, str) else None) or run / "export")
 
 
 def read_run_record(path: Path) -> dict:

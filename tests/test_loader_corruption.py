@@ -241,3 +241,13 @@ def test_a_nan_predictor_is_refused_at_load(tmp_path):
     n = next(model.parameters()).numel()
     with pytest.raises(ArtifactError, match=rf"nan\.pt: {n} non-finite values in "):
         load_predictor(path)
+
+
+def test_a_resume_from_a_damaged_run_json_exits_2_naming_it(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text("[]")
+    assert main(["train-policy", "--method", "robust-ra", "--resume", "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert f"training run record {run / 'run.json'} holds list" in err and "\n" not in err.strip()
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"]
