@@ -1,6 +1,6 @@
 # Quick start: `make reproduce` and `make test`. Both create .venv on first use.
 # `make reproduce` (and bench) installs the core package only; `make test` and `make lint` add the
-# test, lint and docs extras (the docs build is one of the tests); `make docs` builds the site.
+# test, lint, docs and rl extras (the docs build and the SB3 example are tests); `make docs` builds the site.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -20,7 +20,7 @@ $(CORE): pyproject.toml
 	touch $(CORE)
 
 $(DEV): $(CORE)
-	$(BIN)/pip install --progress-bar off -e '.[test,lint,docs]'
+	$(BIN)/pip install --progress-bar off -e '.[test,lint,docs,rl]'
 	touch $(DEV) $(DOCS)
 
 $(DOCS): $(CORE)
