@@ -7,16 +7,20 @@ and its terminal set c(x_N) >= 0; it applies u_0 and keeps the plan.
 
 The QP is condensed (single shooting): the plan is the only variable and the predicted rows are functions of it,
 `H(x_0, ũ, p)`, with ũ the box-normalised plan and p the model's parameters (e.g. a measured obstacle's state).
-CasADi gives H and its exact Jacobian in one mapped call for the whole batch, so each step is:
+CasADi gives, stage by stage, x_{k+1}, its exact Jacobians and the rows, each stage one mapped call for the whole
+batch (the Jacobian of H is condensed from them in numpy), so each step is:
 
 - a real-time iteration (one SQP step): linearise H around the reference plan, the previous plan shifted by one
-  period (its last action held), and solve that QP with OSQP, one block-diagonal problem for the batch
-  (`safefilters.mpsf_qp`). For a model whose rows are affine in the plan (a linear system with affine
-  constraints, e.g. the double integrator) the Jacobian is constant, the QP is exact and its matrix is set up
-  once, only the bounds and the cost move.
-- per item, the plan is accepted when OSQP converged and the item's slack and row violations are below
-  `feasibility_tol` (a shared slack variable keeps each item's QP feasible, so an infeasible item shows as a
-  non-zero slack without spoiling the batch's ADMM run).
+  period (its last action held), and solve that QP for the whole batch at once with a dense interior-point method
+  (`safefilters.mpsf_ipm`, the default) or OSQP (one block-diagonal problem, `solver="osqp"`,
+  `safefilters.mpsf_qp`). For a model whose rows are affine in the plan (a linear system with affine constraints,
+  e.g. the double integrator) the Jacobian is constant and the QP exact: one solve is the filter's exact answer.
+  The interior point meets the rows to about 1e-10; OSQP's ADMM, measured on the double integrator's braking rows,
+  needed hundreds to thousands of iterations for 1e-6 and then left tolerance-sized violations and fallbacks, so
+  it is kept only as the alternative back end.
+- per item, the plan is accepted when the solver converged for it and its slack and row violations are below
+  `feasibility_tol` (a shared slack variable, an exact penalty, keeps each item's QP feasible, so an infeasible
+  item shows as a non-zero slack and cannot spoil the batch's solve).
 - otherwise the next action of the last accepted plan is applied (`STATUS_FALLBACK`, `fallback_used`), and once
   that plan is used up, or when there never was one, the model's documented emergency action
   (`STATUS_FAILED`). The nominal is never applied silently.

@@ -28,6 +28,23 @@ def _mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (a @ v[..., None])[..., 0]
 
 
+def _solve(m: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x with m x = rhs per item (B, n), and which items could be solved (a singular one gets x = 0)."""
+    ok = np.isfinite(m).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
+    m = np.where(ok[:, None, None], m, np.eye(m.shape[1]))
+    rhs = np.where(ok[:, None], rhs, 0.0)
+    try:
+        return np.linalg.solve(m, rhs[..., None])[..., 0], ok
+    except np.linalg.LinAlgError:
+        x = np.zeros_like(rhs)
+        for i in range(len(m)):  # only when some item is singular: find which
+            try:
+                x[i] = np.linalg.solve(m[i], rhs[i])
+            except np.linalg.LinAlgError:
+                ok[i] = False
+        return x, ok
+
+
 def solve_qps(p_diag, q, g, b, low, high, iterations: int = 40, tol: float = 1e-9):
     """z (B, n), converged (B,) bool, iterations run.
 
@@ -73,23 +90,28 @@ def solve_qps(p_diag, q, g, b, low, high, iterations: int = 40, tol: float = 1e-
                 break
         d = np.minimum(np.where(live, lam / s, 0.0), 1e20)
         m = gt @ (d[:, :rows, None] * g)
-        m[:, np.arange(n), np.arange(n)] += p_diag + d[:, rows : rows + n] + d[:, rows + n :] + 1e-12
-        m = np.where(np.isfinite(m).all(axis=(1, 2))[:, None, None], m, np.eye(n))
-        m_inv = np.linalg.inv(m)
+        diag = p_diag + d[:, rows : rows + n] + d[:, rows + n :]
+        m[:, np.arange(n), np.arange(n)] += diag + 1e-12
+        with np.errstate(all="ignore"):
+            jacobi = 1.0 / np.sqrt(m[:, np.arange(n), np.arange(n)])  # unit diagonal: the solve keeps its accuracy
+        m = jacobi[:, :, None] * m * jacobi[:, None, :]
 
-        def direction(rc, m_inv=m_inv, r_d=r_d, r_p=r_p, live=live, lam=lam, s=s):
-            """The Newton step (dz, ds, dλ) for the complementarity right-hand side rc."""
-            dz = _mv(m_inv, -r_d + transposed(np.where(live, (rc - lam * r_p) / s, 0.0)))
-            ds = rows_of(dz) + r_p
-            return dz, ds, np.where(live, (rc - lam * ds) / s, 0.0)
+        def direction(rc, m=m, jacobi=jacobi, r_d=r_d, r_p=r_p, live=live, lam=lam, s=s):
+            """The Newton step (dz, ds, dλ) for the complementarity right-hand side rc, and which items had one."""
+            rhs = -r_d + transposed(np.where(live, (rc - lam * r_p) / s, 0.0))
+            dz, solved = _solve(m, jacobi * rhs)
+            dz = jacobi * dz
+            ds = np.where(live, rows_of(dz) + r_p, 0.0)  # a dropped row's slack stays put (never blocks a step)
+            return dz, ds, np.where(live, (rc - lam * ds) / s, 0.0), solved
 
-        dz, ds, dl = direction(-s * lam)  # affine (predictor) step
+        dz, ds, dl, invertible = direction(-s * lam)  # affine (predictor) step
         a = np.minimum(_step_length(s, ds), _step_length(lam, dl))[:, None]
         mu_aff = ((s + a * ds) * (lam + a * dl) * live).sum(axis=1) / count
         sigma = (mu_aff / np.maximum(mu, 1e-300)) ** 3
-        dz, ds, dl = direction(-s * lam - ds * dl + (sigma * mu)[:, None])  # corrector
+        dz, ds, dl, solved = direction(-s * lam - ds * dl + (sigma * mu)[:, None])  # corrector
+        invertible &= solved
         a = 0.99 * np.minimum(_step_length(s, ds), _step_length(lam, dl))
-        a = np.where(np.isfinite(a), a, 0.0)[:, None]
+        a = np.where(np.isfinite(a) & invertible, a, 0.0)[:, None]
         with np.errstate(invalid="ignore"):
             z = z + a * np.nan_to_num(dz)
             s = np.maximum(s + a * np.nan_to_num(ds), 1e-300)

@@ -270,3 +270,35 @@ def test_arm_filter_actions_are_finite_and_in_the_box():
         a, r = f.filter(x, nominal)
         assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= np.asarray(c.robot.torque_limit))
         x = scene.step(torch.as_tensor(x), torch.as_tensor(a), torch.zeros(16, 2)).numpy()
+
+
+def test_interior_point_matches_cvxpy_on_random_qps():
+    cp = pytest.importorskip("cvxpy")
+    from safefilters.mpsf_ipm import solve_qps
+
+    rng = np.random.default_rng(9)
+    batch, n, rows = 20, 6, 9
+    p_diag = rng.uniform(0.1, 2.0, n)
+    q = rng.normal(size=(batch, n))
+    g = rng.normal(size=(batch, rows, n))
+    z0 = rng.uniform(-0.5, 0.5, (batch, n))  # strictly inside every row and the box: every QP is feasible
+    b = np.einsum("brn,bn->br", g, z0) - rng.exponential(0.3, (batch, rows))
+    b[:, -1] = -np.inf  # an inactive row
+    low, high = -np.ones(n), np.ones(n)
+    z, converged, _ = solve_qps(p_diag, q, g, b, low, high)
+    assert converged.all()
+    for i in range(batch):
+        v = cp.Variable(n)
+        cost = 0.5 * cp.sum(cp.multiply(p_diag, cp.square(v))) + q[i] @ v
+        cp.Problem(cp.Minimize(cost), [g[i, :-1] @ v >= b[i, :-1], v >= low, v <= high]).solve()
+        np.testing.assert_allclose(z[i], v.value, atol=1e-5)
+        assert np.all(g[i, :-1] @ z[i] - b[i, :-1] >= -1e-9)
+
+
+def test_a_singular_normal_matrix_fails_only_its_item():
+    from safefilters.mpsf_ipm import _solve
+
+    m = np.stack([np.eye(3) * 2.0, np.zeros((3, 3)), np.diag([1.0, 2.0, 4.0]), np.full((3, 3), np.nan)])
+    x, ok = _solve(m, np.ones((4, 3)))
+    assert ok.tolist() == [True, False, True, False]
+    np.testing.assert_allclose(x, [[0.5] * 3, [0.0] * 3, [1.0, 0.5, 0.25], [0.0] * 3])
