@@ -102,7 +102,7 @@ class CBFFilter(RowQPFilter):
 
     def __init__(self, barrier, low, high, config: CBFConfig = CBFConfig()):
         self.config = config
-        super().__init__(CBFRows(barrier, config.alpha), make_qp(low, high, config.qp_settings(), barrier.rows))
+        super().__init__(CBFRows(barrier, config.alpha), make_qp(low, high, config, barrier.rows))
 
 
 class HOCBFFilter(RowQPFilter):
@@ -111,4 +111,4 @@ class HOCBFFilter(RowQPFilter):
     def __init__(self, barrier, low, high, config: HOCBFConfig = HOCBFConfig()):
         self.config = config
         rows = HOCBFRows(barrier, config.alpha1, config.alpha2)
-        super().__init__(rows, make_qp(low, high, config.qp_settings(), barrier.rows))
+        super().__init__(rows, make_qp(low, high, config, barrier.rows))

@@ -4,8 +4,9 @@ The generic solver part of a QP safety filter: it knows rows, not where they com
 safety index that yields half-planes in the action (SSA, a CBF) can use it. Here: row
 normalisation, an exact 2-D feasibility check, the settings, and `HalfPlaneQP`, which decides per
 item between passthrough, the hard QP, its lexicographic relaxation and a documented emergency
-action. The QPs are solved exactly by active-set enumeration (`safefilters.qp_exact`, the default)
-or by OSQP (`safefilters.qp_osqp`, `solver="osqp"`, whose back end is not tied to m = 2).
+action. The QPs are solved exactly by active-set enumeration (`safefilters.qp_exact`, the default,
+m = 2) or by OSQP (`safefilters.qp_osqp`, `solver="osqp"`, any m: for m != 2 the feasibility check
+and the relaxation's first stage are the least-violation LP, `least_violation`).
 """
 
 from __future__ import annotations
@@ -93,12 +94,31 @@ def feasible_2d(
     return inside.any(-1)
 
 
+def least_violation(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """t* = min over the box of max_k (g_k·u − h_k) over active rows, per item (B,), any m: the LP in
+    (u, t) solved by HiGHS one item at a time (-inf where no row is active; NaN where HiGHS fails).
+    With unit rows t* is the action-space distance the worst row is missed by; t* <= 0: feasible."""
+    from scipy.optimize import linprog  # loaded only for m != 2 (the planar QP has an exact check)
+
+    m = low.size
+    out = np.full(len(h), -np.inf)
+    cost = np.zeros(m + 1)
+    cost[-1] = 1.0
+    bounds = [(lo, hi) for lo, hi in zip(low, high)] + [(None, None)]
+    for i in np.flatnonzero(active.any(1)):  # one LP per item: scipy has no batched LP
+        rows = active[i]
+        a = np.concatenate([g[i, rows], -np.ones((rows.sum(), 1))], 1)
+        res = linprog(cost, A_ub=a, b_ub=h[i, rows], bounds=bounds, method="highs")
+        out[i] = res.x[-1] if res.status == 0 else np.nan
+    return out
+
+
 @dataclass(frozen=True)
 class QPSettings:
     """How `HalfPlaneQP` weighs and solves its QPs (a safety filter's config supplies them)."""
 
     weights: tuple = (1.0, 1.0)  # W: the diagonal (one weight per action) or a full symmetric PD matrix
-    solver: str = "exact"  # "exact": active-set enumeration (m = 2); "osqp": OSQP with `layout`
+    solver: str = "exact"  # "exact": active-set enumeration (m = 2); "osqp": OSQP with `layout` (any m)
     eps_abs: float = 1e-8  # OSQP absolute tolerance (solutions are then polished)
     eps_rel: float = 1e-8  # OSQP relative tolerance
     max_iter: int = 20000  # OSQP iteration cap
@@ -119,11 +139,14 @@ class QPSettings:
             raise ValueError(f"polish must be True or False, got {self.polish!r}")
         if self.layout not in ("block", "per_item"):
             raise ValueError(f"layout must be 'block' or 'per_item', got {self.layout!r}")
-        weight_matrix(self.weights, 2)  # validates
+        w = np.asarray(self.weights, dtype=float)
+        weight_matrix(w, w.shape[0] if w.ndim in (1, 2) and w.size else 2)  # validates (the QP checks its m)
 
 
 class HalfPlaneQP:
-    """A batch of QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`, m = 2.
+    """A batch of QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`; m = 2 with
+    the exact solver, any m with OSQP (m != 2: feasibility and the relaxation's least worst violation
+    from `least_violation`, then OSQP on the rows moved out by it).
 
     Give it the rows (`rows` per item) and it returns the actions, per-item statuses and
     diagnostics. Per item:
@@ -145,16 +168,20 @@ class HalfPlaneQP:
 
     def __init__(self, low: np.ndarray, high: np.ndarray, settings: QPSettings, rows: int):
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        m = self.low.size
         if (
-            self.low.shape != (2,)
-            or self.high.shape != (2,)
+            self.low.shape != (m,)
+            or self.high.shape != (m,)
+            or m < 1
             or not np.all(np.isfinite(self.low))
             or not np.all(np.isfinite(self.high))
             or np.any(self.low > self.high)
         ):
-            raise ValueError(f"the box must be two finite (2,) vectors with low <= high, got {low}, {high}")
-        self.settings, self.rows = settings, int(rows)
-        self.w = weight_matrix(settings.weights, 2)
+            raise ValueError(f"the box must be two finite (m,) vectors with low <= high, got {low}, {high}")
+        if m != 2 and settings.solver != "osqp":
+            raise ValueError(f"the exact solver is for m = 2 actions; with m = {m} use solver='osqp'")
+        self.settings, self.rows, self.m = settings, int(rows), m
+        self.w = weight_matrix(settings.weights, m)
         self._qps: dict[int, object] = {}
 
     def osqp_settings(self) -> dict:
@@ -187,14 +214,15 @@ class HalfPlaneQP:
     def solve(
         self, g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray, priority: np.ndarray | None = None
     ) -> tuple[np.ndarray, dict]:
-        """g (B, P, 2), h (B, P), active (B, P) bool, nominal (B, 2) -> action (B, 2), info.
+        """g (B, P, m), h (B, P), active (B, P) bool, nominal (B, m) -> action (B, m), info.
 
         info: `status` (B,) STATUS_*, `fallback` (B,), `violation` (B,), `residual` (B, P) (NaN where
         inactive), `box_violation` (B,) of the solver's answer before the final clip, `osqp_iter` (B,)
         (0 for the exact solver).
         """
         bsz, npair = h.shape
-        if g.shape != (bsz, npair, 2) or active.shape != (bsz, npair) or nominal.shape != (bsz, 2):
+        m = self.m
+        if g.shape != (bsz, npair, m) or active.shape != (bsz, npair) or nominal.shape != (bsz, m):
             raise ValueError(
                 f"inconsistent QP shapes g {g.shape}, h {h.shape}, active {active.shape}, nominal {nominal.shape}"
             )
@@ -221,7 +249,7 @@ class HalfPlaneQP:
             solve = self._solve_exact if self.settings.solver == "exact" else self._solve_osqp
             with np.errstate(over="ignore", invalid="ignore"):  # rows of ~1e300 (index overflow) may: then not done
                 u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
-            u, it = np.full((bsz, 2), np.nan), np.zeros(bsz, int)
+            u, it = np.full((bsz, m), np.nan), np.zeros(bsz, int)
             done, relaxed = np.zeros(bsz, bool), np.zeros(bsz, bool)
             u[idx], it[idx], done[idx], relaxed[idx] = u_i, it_i, done_i, relaxed_i
             iters[need] = it[need]
@@ -261,7 +289,13 @@ class HalfPlaneQP:
         return self._feasible(gn, hn, usable, blocked)
 
     def _feasible(self, gn, hn, usable, blocked):
+        if self.m != 2:
+            return (least_violation(gn, hn, usable, self.low, self.high) <= self._level_tol(hn)) & ~blocked.any(1)
         return feasible_2d(gn, hn, usable, self.low, self.high, self.settings.feasibility_tol) & ~blocked.any(1)
+
+    def _level_tol(self, hn):
+        """The least-violation LP's t* under which an item counts as feasible (m != 2)."""
+        return self.settings.feasibility_tol * (1.0 + np.abs(hn).max(axis=1, initial=0.0))
 
     def _solve_exact(self, idx, bsz, feasible, gn, hn, usable, u_nom):
         """Items `idx` of a batch of `bsz` (arrays already restricted to them): the hard QP where
@@ -287,11 +321,17 @@ class HalfPlaneQP:
     def _solve_osqp(self, idx, bsz, feasible, gn, hn, usable, u_nom):
         """OSQP on the hard QPs (problem slots by batch position, for warm starts); the relaxation of
         infeasible items is the exact 2-D one (its first stage is an LP OSQP would solve poorly on the
-        single-point sets it leaves). An OSQP answer that is not finite, in the box, solved and
+        single-point sets it leaves); for m != 2, OSQP on the rows moved out by the LP's t* plus a
+        tenth of `constraint_tol`. An OSQP answer that is not finite, in the box, solved and
         meeting its rows to `constraint_tol` is not done (the caller takes the emergency action)."""
         n = idx.size
-        u, it = np.full((n, 2), np.nan), np.zeros(n, int)
+        u, it = np.full((n, self.m), np.nan), np.zeros(n, int)
         done, relaxed = np.zeros(n, bool), ~feasible
+        if self.m != 2:  # the relaxation: least worst violation t* (an LP), then the QP with rows moved out by t*
+            level = np.where(relaxed, np.maximum(least_violation(gn, hn, usable, self.low, self.high), 0.0), 0.0)
+            margin = 0.1 * self.settings.constraint_tol  # an interior for OSQP: the worst row is missed by t* + this
+            hn = hn + np.where(relaxed, level + margin, 0.0)[:, None]
+            feasible, relaxed = np.ones(n, bool), relaxed.copy()
         if feasible.any():
             use = np.zeros(bsz, bool)
             use[idx[feasible]] = True
@@ -305,7 +345,7 @@ class HalfPlaneQP:
             ok &= np.all((uc >= self.low - tol) & (uc <= self.high + tol), axis=1)
             ok &= np.all(np.where(usable, np.einsum("bpm,bm->bp", gn, uc) - hn, -np.inf) <= tol, axis=1)
             u[feasible], it[feasible], done = ub[feasible], itb[feasible], ok
-        soft = np.flatnonzero(relaxed)
+        soft = np.flatnonzero(relaxed) if self.m == 2 else np.zeros(0, int)
         if soft.size:
             u[soft] = solve_relaxed_2d(
                 self.w,

@@ -6,8 +6,8 @@ plus the filter's safety value, the emergency priority of each row and extras to
 row sources; `RowQPFilter` hands their rows to `safefilters.qp.HalfPlaneQP`, which decides per item
 between passthrough, the QP, its relaxation and the emergency action, and reports which.
 
-The QP layer solves m = 2 actions (its exact solver and its exact relaxation are planar); a system
-with m != 2 gets a clear error at construction.
+The QP layer's exact solver is planar (m = 2, the default there); other m use its OSQP back end with
+an LP-based feasibility check and relaxation (`solver="auto"` picks).
 """
 
 from __future__ import annotations
@@ -51,23 +51,28 @@ class RowSource(Protocol):
 class QPFilterConfig:
     """The QP fields shared by the row-based filters (tolerances at `QPSettings`' defaults)."""
 
-    weights: tuple = (1.0, 1.0)  # W: the diagonal (one weight per action) or a full symmetric PD matrix
-    solver: str = "exact"  # "exact": batched active-set enumeration; "osqp": OSQP in `layout`
+    weights: tuple | None = None  # W: None = identity; the diagonal (one weight per action) or a full SPD matrix
+    solver: str = "auto"  # "auto": "exact" for m = 2, else "osqp"; "exact": active-set enumeration (m = 2 only)
     layout: str = "per_item"  # OSQP only: "per_item" or "block"
 
     def __post_init__(self):
-        self.qp_settings()  # validates
+        if self.solver not in ("auto", "exact", "osqp"):
+            raise ValueError(f"solver must be 'auto', 'exact' or 'osqp', got {self.solver!r}")
+        if self.weights is not None and np.ndim(self.weights) not in (1, 2):
+            raise ValueError(f"weights must be a diagonal or a matrix, got {self.weights!r}")
+        self.qp_settings(2 if self.weights is None else len(self.weights))  # validates weights (own size), layout
 
-    def qp_settings(self) -> QPSettings:
-        return QPSettings(weights=self.weights, solver=self.solver, layout=self.layout)
+    def qp_settings(self, m: int = 2) -> QPSettings:
+        """The `QPSettings` for m actions."""
+        weights = (1.0,) * m if self.weights is None else self.weights
+        solver = ("exact" if m == 2 else "osqp") if self.solver == "auto" else self.solver
+        return QPSettings(weights=weights, solver=solver, layout=self.layout)
 
 
-def make_qp(low, high, settings: QPSettings, rows: int) -> HalfPlaneQP:
-    """`HalfPlaneQP` for this box, or a ValueError saying the QP layer is m = 2 only."""
-    m = np.asarray(low, dtype=float).size
-    if m != 2:
-        raise ValueError(f"the QP layer (HalfPlaneQP) solves m = 2 actions only; this action box has m = {m}")
-    return HalfPlaneQP(low, high, settings, rows)
+def make_qp(low, high, config: QPFilterConfig, rows: int) -> HalfPlaneQP:
+    """`HalfPlaneQP` for this box (its size m) with the config's settings; a clear ValueError where
+    they do not fit m (weights of another size, the exact solver with m != 2)."""
+    return HalfPlaneQP(low, high, config.qp_settings(np.asarray(low, dtype=float).size), rows)
 
 
 class RowQPFilter:

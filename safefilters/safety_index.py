@@ -107,4 +107,4 @@ class SymbolicSafetyIndex:
 def index_ssa_filter(index, low, high, config: SafetyIndexConfig = SafetyIndexConfig()) -> RowQPFilter:
     """The SSA filter of any index (`evaluate(state) -> terms` with phi, lf, lg; `rows`) in the
     action box [low, high]: a `RowQPFilter` over `SSARows`."""
-    return RowQPFilter(SSARows(index, config.eta), make_qp(low, high, config.qp_settings(), index.rows))
+    return RowQPFilter(SSARows(index, config.eta), make_qp(low, high, config, index.rows))

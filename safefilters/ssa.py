@@ -97,6 +97,7 @@ class SSAConfig:
         if not isinstance(self.witness_motion, (bool, np.bool_)):
             raise ValueError(f"witness_motion must be True or False, got {self.witness_motion!r}")
         self.qp_settings()  # validates the QP fields (weights, solver, tolerances, layout)
+        weight_matrix(self.weights, 2)  # the arm has two joints
 
     def qp_settings(self) -> QPSettings:
         """The QP part of this config."""

@@ -101,9 +101,10 @@ class CvxpyQP:
     that moves its answer by 1e-10 / sin(angle) where a row meets a box edge at a small angle)."""
 
     def __init__(self, rows: int, low, high, w):
-        self.u, self.t = cp.Variable(2), cp.Variable()
-        self.a, self.c, self.level = cp.Parameter((rows, 2)), cp.Parameter(rows), cp.Parameter()
-        self.nom, self.root_w = cp.Parameter(2), np.sqrt(w)  # nom holds √W u_nom (the cost stays DPP)
+        m = len(low)
+        self.u, self.t = cp.Variable(m), cp.Variable()
+        self.a, self.c, self.level = cp.Parameter((rows, m)), cp.Parameter(rows), cp.Parameter()
+        self.nom, self.root_w = cp.Parameter(m), np.sqrt(w)  # nom holds √W u_nom (the cost stays DPP)
         box = [self.u >= low, self.u <= high]
         cost = cp.sum_squares(cp.multiply(self.root_w, self.u) - self.nom)
         self.hard = cp.Problem(cp.Minimize(cost), [self.a @ self.u <= self.c, *box])
@@ -188,9 +189,68 @@ def test_configs_refuse_bad_gains_and_the_wrong_relative_degree():
         HOCBFFilter(deg1, FREE.action_low, FREE.action_high)
 
 
-def test_a_system_with_three_actions_gets_a_clear_error():
-    x = ca.SX.sym("x", 3)
-    system = SymbolicSystem(x, f=ca.SX.zeros(3), g=ca.SX.eye(3), low=[-1] * 3, high=[1] * 3)
-    barrier = SymbolicBarrier(system, 1 - x[0], relative_degree=1)
-    with pytest.raises(ValueError, match="m = 2 actions only; this action box has m = 3"):
-        CBFFilter(barrier, system.action_low, system.action_high)
+def point_mass_3d(limit: float):
+    """ṗ = v, v̇ = u in 3-D (m = 3), |u_i| <= limit."""
+    x = ca.SX.sym("x", 6)
+    g = ca.vertcat(ca.SX.zeros(3, 3), ca.SX.eye(3))
+    return x, SymbolicSystem(x, f=ca.vertcat(x[3:6], ca.SX.zeros(3)), g=g, low=[-limit] * 3, high=[limit] * 3)
+
+
+def test_three_actions_use_osqp_and_equal_the_closed_forms():
+    """m = 3: the exact solver is refused clearly; "auto" takes OSQP, which meets the projection onto a
+    velocity half-plane and, where the half-plane misses the box, the least violation (u_1 = low_1,
+    up to the relaxation's interior margin of 1e-7) with the other actions clipped."""
+    x, system = point_mass_3d(1e3)
+    a = np.array([0.48, -0.6, 0.64])
+    barrier = SymbolicBarrier(system, 0.3 - ca.dot(ca.DM(a), x[3:6]), relative_degree=1)
+    with pytest.raises(ValueError, match="exact solver is for m = 2 actions; with m = 3 use solver='osqp'"):
+        CBFFilter(barrier, system.action_low, system.action_high, CBFConfig(solver="exact"))
+    with pytest.raises(ValueError, match=r"weights must have 3 entries \(the diagonal of W\), got \(2,\)"):
+        CBFFilter(barrier, system.action_low, system.action_high, CBFConfig(weights=(1.0, 1.0)))
+    rng = np.random.default_rng(5)
+    xs, u_nom = rng.normal(0.0, 1.0, (100, 6)), rng.normal(0.0, 3.0, (100, 3))
+    w = np.array([1.0, 2.0, 0.5])
+    u, rep = CBFFilter(barrier, system.action_low, system.action_high, CBFConfig(alpha=1.3, weights=tuple(w))).filter(
+        xs, u_nom
+    )
+    np.testing.assert_allclose(u, w_projection(u_nom, a, 1.3 * (0.3 - xs[:, 3:6] @ a), w), rtol=0, atol=1e-7)
+    assert set(rep.solver_status) == {STATUS_SOLVED, STATUS_PASSTHROUGH}
+    x, boxed = point_mass_3d(1.0)
+    wall = SymbolicBarrier(boxed, -2.0 - x[3], relative_degree=1)  # u_1 <= α (−2 − v_1)
+    u, rep = CBFFilter(wall, boxed.action_low, boxed.action_high).filter(xs, u_nom)
+    b = -2.0 - xs[:, 3]
+    want = np.column_stack([np.clip(np.minimum(u_nom[:, 0], b), -1, 1), np.clip(u_nom[:, 1:], -1, 1)])
+    infeasible = b < -1.0
+    np.testing.assert_allclose(u, want, rtol=0, atol=2e-7)
+    assert infeasible.any() and np.all((rep.solver_status == STATUS_RELAXED) == infeasible)
+    assert np.all(rep.fallback_used == infeasible)
+
+
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
+def test_three_actions_hocbf_agrees_with_cvxpy_on_random_states():
+    """Two spheres, HOCBF h_i = ‖p − c_i‖ − r_i, OSQP against cvxpy: hard items to 1e-6; relaxed ones
+    miss their worst row by at most the LP's t* plus the margin, and cost no more than cvxpy's (whose
+    relaxed set, moved out by only 1e-10, is inside ours)."""
+    x, system = point_mass_3d(1.0)
+    centres, radii = np.array([[0.8, 0.0, 0.0], [0.0, 0.9, 0.3]]), np.array([0.5, 0.4])
+    h = ca.vertcat(*[ca.norm_2(x[0:3] - ca.DM(c)) - r for c, r in zip(centres, radii)])
+    barrier, w = SymbolicBarrier(system, h, relative_degree=2), np.array([1.0, 2.0, 1.5])
+    f = HOCBFFilter(barrier, system.action_low, system.action_high, HOCBFConfig(alpha1=1.5, weights=tuple(w)))
+    rng = np.random.default_rng(6)
+    n = CVXPY_EXAMPLES // 2
+    xs = np.column_stack([rng.uniform(-0.8, 1.6, (n, 3)), rng.normal(0.0, 1.0, (n, 3))])
+    u_nom = rng.normal(0.0, 1.5, (n, 3))
+    u, rep = f.filter(xs, u_nom)
+    t = barrier.evaluate(xs)
+    a, c = -t.lglf, t.lf2 + 2.5 * t.lf + 1.5 * t.value
+    ref = CvxpyQP(2, system.action_low, system.action_high, w)
+    for i in range(n):
+        want, relaxed = ref.solve(a[i], c[i], u_nom[i])
+        assert relaxed == (rep.solver_status[i] == STATUS_RELAXED), i
+        if not relaxed:
+            np.testing.assert_allclose(u[i], want, rtol=0, atol=1e-6, err_msg=f"item {i}")
+            continue
+        worst = np.max((a[i] @ u[i] - c[i]) / np.linalg.norm(a[i], axis=1))
+        assert worst <= ref.t.value + 2e-7, i
+        assert ((u[i] - u_nom[i]) ** 2 * w).sum() <= ((want - u_nom[i]) ** 2 * w).sum() + 1e-6, i
+    assert {STATUS_SOLVED, STATUS_PASSTHROUGH, STATUS_RELAXED} <= set(rep.solver_status)

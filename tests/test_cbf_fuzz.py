@@ -16,7 +16,7 @@ from safefilters.barriers import SymbolicBarrier
 from safefilters.cbf import CBFConfig, CBFFilter, HOCBFConfig, HOCBFFilter
 from safefilters.interface import STATUS_FAILED
 from safefilters.safety_index import SafetyIndexConfig, index_ssa_filter
-from safefilters.systems import ArmDistanceBarrier, ArmIndexBarrier, DoubleIntegrator
+from safefilters.systems import ArmDistanceBarrier, ArmIndexBarrier, DoubleIntegrator, SymbolicSystem
 from slide.config import SceneConfig
 
 CFG = SceneConfig()
@@ -38,6 +38,12 @@ POINT = {
     "hocbf": HOCBFFilter(DI.distance_barrier(0.1), DI.action_low, DI.action_high, HOCBFConfig(alpha1=2.0)),
     "ssa": index_ssa_filter(_INDEX, DI.action_low, DI.action_high, SafetyIndexConfig(eta=0.2)),
 }
+_X3 = ca.SX.sym("x", 6)  # a 3-D point mass (m = 3: OSQP and the least-violation LP), two spheres
+SPACE = SymbolicSystem(
+    _X3, ca.vertcat(_X3[3:6], ca.SX.zeros(3)), ca.vertcat(ca.SX.zeros(3, 3), ca.SX.eye(3)), [-1] * 3, [1] * 3
+)
+_SPHERES = ca.vertcat(ca.norm_2(_X3[0:3] - ca.DM([0.5, 0, 0])) - 0.4, ca.norm_2(_X3[0:3] - ca.DM([0, 0.5, 0.2])) - 0.3)
+POINT["hocbf-3d"] = HOCBFFilter(SymbolicBarrier(SPACE, _SPHERES), SPACE.action_low, SPACE.action_high)
 ALL = list(ARM.values()) + list(POINT.values())
 
 
@@ -67,6 +73,11 @@ def point_inputs(draw):
 @given(inp=point_inputs(), kind=st.sampled_from(sorted(POINT)))
 def test_fuzz_point_mass_filters(inp, kind):
     x, u = inp
+    if kind == "hocbf-3d":  # the same draws as a 3-D state: position (first 3), velocity (next 3)
+        x, u = x[:, [0, 1, 4, 2, 3, 6]], np.column_stack([u, u[:, :1]])
+        action, rep = POINT[kind].filter(x, u)
+        check(action, rep, u, SPACE.action_low, SPACE.action_high)
+        return
     action, rep = POINT[kind].filter(x, u)
     check(action, rep, u, DI.action_low, DI.action_high)
 
@@ -74,19 +85,20 @@ def test_fuzz_point_mass_filters(inp, kind):
 @pytest.mark.parametrize("index", range(len(ALL)))
 def test_non_finite_input_is_a_clear_value_error_and_batch_zero_works(index):
     f = ALL[index]
-    width = 8 if f in ARM.values() else DI.state_dim
+    width = 8 if f in ARM.values() else 6 if f is POINT["hocbf-3d"] else DI.state_dim
     x = POOL[:2].copy() if width == 8 else np.zeros((2, width)) + 2.0
+    m = 3 if width == 6 else 2
     for bad in (np.nan, np.inf, -np.inf):
         xb = x.copy()
         xb[1, 3] = bad
         with pytest.raises(ValueError, match=r"state contains NaN or inf in rows \[1\]"):
-            f.filter(xb, np.zeros((2, 2)))
-        u = np.zeros((2, 2))
+            f.filter(xb, np.zeros((2, m)))
+        u = np.zeros((2, m))
         u[0, 1] = bad
         with pytest.raises(ValueError, match=r"nominal contains NaN or inf in rows \[0\]"):
             f.filter(x, u)
-    action, rep = f.filter(np.zeros((0, width)), np.zeros((0, 2)))
-    assert action.shape == (0, 2) and rep.intervened.shape == (0,) and rep.solver_status.shape == (0,)
+    action, rep = f.filter(np.zeros((0, width)), np.zeros((0, m)))
+    assert action.shape == (0, m) and rep.intervened.shape == (0,) and rep.solver_status.shape == (0,)
 
 
 def test_overflowing_rows_fail_over_and_say_so():
