@@ -1,10 +1,11 @@
 """safefilters: batch-first safety filters behind one interface (numpy in, numpy out, a report per item).
 
 The filters here need numpy, scipy, osqp and casadi only: the SSA (`SSAFilter`), the CBF-QP and HOCBF
-(`CBFFilter`, `HOCBFFilter`), the value-threshold filter, the actuator box, the hybrid switch, the QP
-layer and the control-affine systems. torch is needed only by `safefilters.arm_torch` (batched arm
-simulation) and `safefilters.computed_torque.torch_computed_torque`; cvxpy only by the SSA's cvxpy
-twin (`safefilters.ssa_cvxpy`, `pip install 'slide-safefilters[cvxpy]'`); gymnasium only by
+(`CBFFilter`, `HOCBFFilter`), the predictive filter (`PredictiveSafetyFilter`), the value-threshold
+filter, the actuator box, the hybrid switch, the QP layer and the control-affine systems. torch is
+needed only by `safefilters.arm_torch` (batched arm simulation) and
+`safefilters.computed_torque.torch_computed_torque`; cvxpy only by the SSA's cvxpy twin
+(`safefilters.ssa_cvxpy`, `pip install 'slide-safefilters[cvxpy]'`); gymnasium only by
 `safefilters.gym`. None of them is imported here.
 
 `import safefilters` loads the interface, the value filter and the hybrid switch (numpy only); the
@@ -75,7 +76,12 @@ _LAZY = {
     "CBFFilter": "cbf",
     "HOCBFConfig": "cbf",
     "HOCBFFilter": "cbf",
-    # MPSF: the predictive safety filter (safefilters.mpsf) goes here once it is in the package
+    # the predictive safety filter (MPSF) and its models
+    "MPSFConfig": "mpsf",
+    "PredictiveSafetyFilter": "mpsf",
+    "PredictiveModel": "mpsf",
+    "IpoptPredictiveFilter": "mpsf",
+    "model_from_system": "mpsf_models",
 }
 
 __all__ = [
