@@ -183,7 +183,9 @@ def test_fuzz_actuator_box(inp):
     x, u = inp
     action, rep = ActuatorBoxFilter(BOX_LOW, BOX_HIGH).filter(x, u)
     check(action, rep, u, BOX_LOW, BOX_HIGH)
-    assert np.all(rep.solver_status[rep.intervened] == STATUS_CLIPPED)
+    finite = np.isfinite(u).all(axis=1)  # a non-finite nominal has no clip: the box centre, a reported fallback
+    assert np.all(rep.solver_status[rep.intervened & finite] == STATUS_CLIPPED)
+    assert np.all(rep.solver_status[~finite] == STATUS_FALLBACK) and np.array_equal(rep.fallback_used, ~finite)
 
 
 @pytest.mark.parametrize(
