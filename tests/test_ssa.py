@@ -398,7 +398,10 @@ def test_plugs_into_interface_wraps_controllers_and_chains():
     assert len(r1.stages) == 2 and r1.intervened.all()
     a2, r2 = chain(HalveFilter(), f).filter(x, user(x))
     np.testing.assert_array_equal(a2, f.filter(x, 0.5 * user(x))[0])
-    np.testing.assert_array_equal(r2.safety_value, r2.stages[1].safety_value)
+    # the merged value is the most severe stage's, ties to the first: SSA's only where it did more than solve
+    ssa_worse = np.isin(r2.stages[1].solver_status, ["relaxed", "fallback", "failed"])
+    want = np.where(ssa_worse, r2.stages[1].safety_value, r2.stages[0].safety_value)
+    np.testing.assert_array_equal(r2.safety_value, want)
     wrapped.reset(2)  # resets the filter's problems too
 
 
