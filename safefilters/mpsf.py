@@ -413,7 +413,7 @@ class PredictiveSafetyFilter:
         status[left], status[gone] = STATUS_FALLBACK, STATUS_FAILED
         safety = np.where(ok | left, self._value, np.nan)
         safety[gone] = np.nan
-        intervened = ~np.all(action == nominal, axis=1)
+        intervened = ~np.all(action == nominal, axis=1) | failed  # every fallback counts as an intervention
         extras = extras | {
             "plan": self.centre + self.half * self._plan,
             "plan_age": self._age.copy(),
