@@ -351,8 +351,11 @@ def load_dataset(path: str | os.PathLike, scene: Scene | None = None) -> dict:
     """Load a dataset written by `save_dataset`, checking its format and (if given) the scene."""
     how = data_command(path)
     data = safe_torch_load(path, "interaction dataset", how)
-    if data.get("format") != DATA_FORMAT or any(k not in data for k in ARRAY_KEYS):
-        raise ValueError(f"interaction dataset {path} is not a {DATA_FORMAT} file; regenerate it with `{how}`")
+    parts_ok = all(isinstance(data.get(k), torch.Tensor) for k in ARRAY_KEYS) and isinstance(
+        data.get("data_config"), dict
+    )
+    if data.get("format") != DATA_FORMAT or not parts_ok:
+        raise ArtifactError(f"interaction dataset {path} is not a {DATA_FORMAT} file; regenerate it with `{how}`")
     dc = data["data_config"]
     how = data_command(path, dc.get("trajectories"), dc.get("seed"))
     if scene is not None:

@@ -251,3 +251,15 @@ def test_a_resume_from_a_damaged_run_json_exits_2_naming_it(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"training run record {run / 'run.json'} holds list" in err and "\n" not in err.strip()
     assert sorted(p.name for p in run.iterdir()) == ["run.json"]
+
+
+@pytest.mark.parametrize("config", [None, [], "x"])
+def test_a_dataset_without_its_data_config_is_refused_naming_it(tmp_path, config):
+    from slide.data import ARRAY_KEYS, DATA_FORMAT, load_dataset
+
+    path = tmp_path / "d.pt"
+    path.write_bytes(
+        _torch_bytes({"format": DATA_FORMAT, "data_config": config} | {k: torch.zeros(1) for k in ARRAY_KEYS})
+    )
+    with pytest.raises(ArtifactError, match=rf"{path} is not a {DATA_FORMAT} file"):
+        load_dataset(path)
