@@ -44,9 +44,19 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
         metavar="A,B",
         help="A minus B on the same trials (collision, completion, time) with paired 95%% intervals; repeatable",
     )
+    workers_arg(p)
     from .cmd_predictors import scene_arg
 
     scene_arg(p)
+
+
+def workers_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="processes that run the closed loops at once (default: every core); results are the same for any count",
+    )
 
 
 def _evaluate(a: argparse.Namespace) -> None:
@@ -74,7 +84,9 @@ def _evaluate(a: argparse.Namespace) -> None:
     outputs = [Output("--out", a.out), Output("--histogram", a.histogram), Output("--trials-out", a.trials_out)]
     with check_outputs(outputs):
         scene = Scene(scene_config(a.scene))
-        results, outcomes = evaluate_methods(a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs)
+        results, outcomes = evaluate_methods(
+            a.methods, a.human, a.trials, a.seed, scene, policy_dirs=dirs, workers=a.workers
+        )
         dt = scene.config.dt
         results["intervals"] = intervals_record(outcomes, dt, results)
         results["paired"] = {f"{x} minus {y}": paired_difference(outcomes[x], outcomes[y], dt) for x, y in pairs}
@@ -117,6 +129,7 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--jobs", type=positive_int, default=2, help="with --retrain: stages run at once")
     p.add_argument("--dry-run", action="store_true", help="with --retrain: print the plan and estimate only")
+    workers_arg(p)
 
 
 def _reproduce(a: argparse.Namespace) -> None:
@@ -135,7 +148,7 @@ def _reproduce(a: argparse.Namespace) -> None:
             stage_times = retrain(a.jobs, dry_run=a.dry_run)
             if a.dry_run:
                 return
-        reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times)
+        reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times, workers=a.workers)
 
 
 # --- calibrate-filter ---

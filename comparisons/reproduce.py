@@ -21,6 +21,7 @@ from .headline import headline_summary
 from .intervals import intervals_record
 from .methods import DISPLAY, build, missing_artifact
 from .paper_numbers import TABLE1, TABLE4
+from .parallel import RunJob, default_workers, run_jobs
 from .tables import markdown_table, save_histogram, write_results
 
 TABLE1_METHODS = ["nosafety", "ssa-paper", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
@@ -30,8 +31,8 @@ HUMANS = ["influenceable", "stubborn", "adversarial"]
 class Reproduction:
     """One reproduction run: shared trials, one output folder, a log of what was left out."""
 
-    def __init__(self, out: Path, trials: int, seed: int, progress: bool | None = None):
-        self.out, self.trials, self.seed, self.progress = out, trials, seed, progress
+    def __init__(self, out: Path, trials: int, seed: int, progress: bool | None = None, workers: int | None = None):
+        self.out, self.trials, self.seed, self.progress, self.workers = out, trials, seed, progress, workers
         self.scene = Scene()
         self.batch = Trials.sample(self.scene, trials, seed)
         self.command = f"slide reproduce --trials {trials} --seed {seed}"
@@ -65,6 +66,22 @@ class Reproduction:
                 desc=f"{method} vs {human}",
             )
         return self.outcomes[key]
+
+    def jobs(self) -> list[RunJob]:
+        """Every closed-loop run the tables and figures read (the record runs serve the tables too)."""
+        figure_methods = self.available(["slide", "marginal-ra", "robust-ra"])
+        jobs = [RunJob(m, "influenceable", self.trials, self.seed, record=True) for m in figure_methods]
+        if self.available(["slide"]):
+            jobs.append(RunJob("slide", "stubborn", self.trials, self.seed, record=True))
+        for human in HUMANS:
+            jobs += [RunJob(m, human, self.trials, self.seed) for m in self.available(TABLE1_METHODS)]
+        recorded = {(j.method, j.human) for j in jobs if j.record}
+        return [j for j in jobs if j.record or (j.method, j.human) not in recorded]
+
+    def prefetch(self) -> None:
+        """Run every job at once on `workers` processes (every core by default); the stages then read them."""
+        for job, outcome in run_jobs(self.jobs(), self.scene.config, self.workers, self.progress).items():
+            self.outcomes[(job.method, job.human)] = outcome
 
     def results(self, methods: list[str], human: str) -> dict:
         rows = {m: summarise_outcomes(self.run(m, human), self.scene.config.dt) for m in methods}
@@ -207,6 +224,7 @@ def reproduce(
     seed: int = 0,
     progress: bool | None = None,
     retrain_wall_time_s: dict[str, float] | None = None,
+    workers: int | None = None,
 ) -> dict:
     """Regenerate every table and figure whose checkpoints are present; return the run's record.
 
@@ -214,9 +232,10 @@ def reproduce(
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    r = Reproduction(out, trials, seed, progress)
+    r = Reproduction(out, trials, seed, progress, workers)
     timings = {}
     for name, step in (
+        ("closed_loop_runs", r.prefetch),
         ("table1", r.table1),
         ("table4", r.table4),
         ("ood_all_methods", r.ood_all_methods),
@@ -237,6 +256,7 @@ def reproduce(
         "step_wall_time_s": timings,
         "skipped": r.skipped,
         "torch_threads": torch.get_num_threads(),
+        "closed_loop_workers": default_workers() if workers is None else workers,
         "scene_config": r.scene.config.to_dict(),
     }
     if retrain_wall_time_s is not None:

@@ -12,6 +12,7 @@ from slide.scene import Scene
 from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
 from .methods import DISPLAY, build, parse_methods
 from .paper_numbers import TABLE1
+from .parallel import RunJob, run_jobs
 
 
 def evaluate_methods(
@@ -22,20 +23,27 @@ def evaluate_methods(
     scene: Scene | None = None,
     progress: bool | None = None,
     policy_dirs: dict[str, str] | None = None,
+    workers: int | None = 1,
 ) -> tuple[dict, dict[str, Outcomes]]:
     """Run each method on the same trials; return the results JSON object and per-trial outcomes.
-    `policy_dirs` maps a learned method to a checkpoint directory other than the shipped one."""
+    `policy_dirs` maps a learned method to a checkpoint directory other than the shipped one;
+    `workers` processes run the methods at once (None: every core), with the same results as one."""
     policy_dirs = policy_dirs or {}
     scene = scene or Scene()
     names = parse_methods(methods)
-    batch = Trials.sample(scene, trials, seed)
-    outcomes, rows = {}, {}
-    # every controller (and checkpoint) is loaded before any runs: a bad checkpoint fails at once
-    controllers = {name: build(name, scene, policy_dirs.get(name)) for name in names}
-    for name in names:
-        out = run_closed_loop(scene, controllers[name], human, batch, progress=progress, desc=name)
-        outcomes[name] = out
-        rows[name] = summarise_outcomes(out, scene.config.dt)
+    if workers == 1 or len(names) == 1:
+        batch = Trials.sample(scene, trials, seed)
+        # every controller (and checkpoint) is loaded before any runs: a bad checkpoint fails at once
+        controllers = {name: build(name, scene, policy_dirs.get(name)) for name in names}
+        outcomes = {
+            name: run_closed_loop(scene, controllers[name], human, batch, progress=progress, desc=name)
+            for name in names
+        }
+    else:
+        jobs = {name: RunJob(name, human, trials, seed, policy_dir=policy_dirs.get(name)) for name in names}
+        done = run_jobs(list(jobs.values()), scene.config, workers, progress)
+        outcomes = {name: done[job] for name, job in jobs.items()}
+    rows = {name: summarise_outcomes(out, scene.config.dt) for name, out in outcomes.items()}
     results = {
         "human": human,
         "trials": int(trials),

@@ -53,7 +53,7 @@ def test_cli_json_is_byte_identical_for_the_same_seed(tmp_path, capsys):
         assert main(["evaluate", "--methods", "nosafety", "--trials", "40", "--seed", "1", "--out", str(p)]) == 0
     assert paths[0].read_bytes() == paths[1].read_bytes()
     r = json.loads(paths[0].read_text())
-    assert set(r) == {"human", "trials", "seed", "methods", "scene_config"}
+    assert set(r) == {"human", "trials", "seed", "methods", "scene_config", "intervals", "paired"}
     assert r["scene_config"]["robot"]["joint_friction"] == [10.0, 10.0]  # the default (fast-robot) scene
     assert {"collision_rate", "completion_rate", "timeout_rate", "completion_time_mean", "completion_time_std"} <= set(
         r["methods"]["nosafety"]

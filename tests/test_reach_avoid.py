@@ -762,7 +762,7 @@ def test_time_breakdown_counts_the_games_timers_only_inside_env_steps():
 
 # ---------------------------------------------------------------------------- removed options, exports, log
 def test_checkpoints_with_removed_options_load_when_off_and_are_refused_when_on(tmp_path):
-    # a checkpoint written before issue 26 saved the removed fields (and an empty robot EMA); at their
+    # an older checkpoint saved the removed fields (and an empty robot EMA); at their
     # off values it loads as the run it is, with one on it is refused by name
     from slide.reach_avoid import config_from_dict
 
@@ -841,5 +841,5 @@ def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
     ):
         with pytest.raises(ValueError, match=msg):
             parse_field(name, value)
-    with pytest.raises(ValueError, match=r"'select_robot' \(removed in issue 26\); valid fields: seed, device"):
+    with pytest.raises(ValueError, match=r"'select_robot' \(removed: measured, not adopted\); valid fields: seed, device"):
         parse_field("select_robot", "true")

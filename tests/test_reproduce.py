@@ -32,4 +32,5 @@ def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
     # every method the table leaves out is named with the command that trains it
     for why in meta["skipped"].values():
         assert "slide train-" in why
-    assert set(meta["step_wall_time_s"]) == {"table1", "table4", "ood_all_methods", "tables2_3", "figures"}
+    stages = {"closed_loop_runs", "table1", "table4", "ood_all_methods", "tables2_3", "figures"}
+    assert set(meta["step_wall_time_s"]) == stages
