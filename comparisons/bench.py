@@ -365,11 +365,52 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
+def _import_seconds(module: str, reps: int) -> tuple[float, bool]:
+    """Median seconds of `import module` in fresh interpreters, and whether it loaded torch."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, time; t = time.perf_counter(); import " + module + "; "
+        "print(time.perf_counter() - t, 'torch' in sys.modules)"
+    )
+    runs = [
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True) for _ in range(reps)
+    ]
+    times = [float(r.stdout.split()[0]) for r in runs]
+    return statistics.median(times), runs[-1].stdout.split()[1] == "True"
+
+
+def bench_import(quick: bool) -> list[tuple[str, str]]:
+    """`import safefilters` in a fresh interpreter beside `import numpy` (the floor) and `import torch`."""
+    reps = 3 if quick else 7
+    rows = []
+    numpy_s, _ = _import_seconds("numpy", reps)
+    for module in ("numpy", "safefilters", "torch"):
+        t, torch_loaded = _import_seconds(module, reps)
+        rows.append(
+            (
+                f"import {module} (fresh interpreter, median of {reps})",
+                f"{1e3 * t:.0f} ms = {t / numpy_s:.1f}x import numpy; torch loaded: {'yes' if torch_loaded else 'no'}",
+            )
+        )
+    return rows
+
+
+def _filter_sections() -> list[tuple[str, Callable[[bool], list[tuple[str, str]]]]]:
+    from .bench_cbf import bench_cbf
+    from .bench_mpsf import bench_mpsf
+
+    return [("Control barrier functions", bench_cbf), ("Predictive safety filter", bench_mpsf)]
+
+
 SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
+    ("Import", bench_import),
     ("Simulator", bench_simulator),
     ("Nominal controller", bench_nominal),
     ("Closed-loop evaluation", bench_evaluation),
     ("Safe Set Algorithm", bench_ssa),
+    *_filter_sections(),
     ("Behaviour predictor", bench_predictor),
     ("Reach-avoid solver", bench_solver),
     ("SLIDE's nominal plan", bench_plan),
