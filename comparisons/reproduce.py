@@ -24,7 +24,18 @@ from .paper_numbers import TABLE1, TABLE4
 from .parallel import RunJob, default_workers, run_jobs
 from .tables import markdown_table, save_histogram, write_results
 
-TABLE1_METHODS = ["nosafety", "ssa-paper", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
+TABLE1_METHODS = [
+    "nosafety",
+    "ssa-paper",
+    "ssa",
+    "cbf",
+    "hocbf",
+    "mpsf",
+    "robust-ra",
+    "marginal-ra",
+    "slide",
+    "slide-filter",
+]
 HUMANS = ["influenceable", "stubborn", "adversarial"]
 
 
