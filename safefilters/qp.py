@@ -94,14 +94,15 @@ def feasible_2d(
     return inside.any(-1)
 
 
-def least_violation(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """t* = min over the box of max_k (g_k·u − h_k) over active rows, per item (B,), any m: the LP in
-    (u, t) solved by HiGHS one item at a time (-inf where no row is active; NaN where HiGHS fails).
-    With unit rows t* is the action-space distance the worst row is missed by; t* <= 0: feasible."""
+def least_violation(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.ndarray, high: np.ndarray):
+    """t* = min over the box of max_k (g_k·u − h_k) over active rows, and an action u* attaining it,
+    per item ((B,), (B, m)), any m: the LP in (u, t) solved by HiGHS one item at a time (t* = -inf and
+    u* the box centre where no row is active; NaN where HiGHS fails). With unit rows t* is the
+    action-space distance the worst row is missed by; t* <= 0: feasible."""
     from scipy.optimize import linprog  # loaded only for m != 2 (the planar QP has an exact check)
 
     m = low.size
-    out = np.full(len(h), -np.inf)
+    t, u = np.full(len(h), -np.inf), np.tile(0.5 * (low + high), (len(h), 1))
     cost = np.zeros(m + 1)
     cost[-1] = 1.0
     bounds = [(lo, hi) for lo, hi in zip(low, high)] + [(None, None)]
@@ -109,7 +110,38 @@ def least_violation(g: np.ndarray, h: np.ndarray, active: np.ndarray, low: np.nd
         rows = active[i]
         a = np.concatenate([g[i, rows], -np.ones((rows.sum(), 1))], 1)
         res = linprog(cost, A_ub=a, b_ub=h[i, rows], bounds=bounds, method="highs")
-        out[i] = res.x[-1] if res.status == 0 else np.nan
+        t[i], u[i] = (res.x[-1], res.x[:m]) if res.status == 0 else (np.nan, np.nan)
+    return t, u
+
+
+def nearest_in_rows(w, u_nom, g, h, active, low, high, start):
+    """min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), box, per item, any m, by SLSQP (an active-set
+    method: robust on the near-single-point sets a relaxation leaves) started from the feasible
+    `start`; where its answer is not finite, misses the rows by more than 1e-9 or is farther than
+    `start`, `start` itself."""
+    from scipy.optimize import minimize
+
+    out = start.copy()
+    for i in range(len(u_nom)):  # one small problem per item (relaxed items only)
+        a, b, n = g[i, active[i]], h[i, active[i]], u_nom[i]
+        res = minimize(
+            lambda u, n=n: (u - n) @ w @ (u - n),
+            start[i],
+            jac=lambda u, n=n: 2.0 * w @ (u - n),
+            bounds=list(zip(low, high)),
+            constraints=[{"type": "ineq", "fun": lambda u, a=a, b=b: b - a @ u, "jac": lambda u, a=a: -a}],
+            method="SLSQP",
+            options={"ftol": 1e-15, "maxiter": 200},
+        )
+        x = np.clip(res.x, low, high)
+        # SLSQP often stops at the optimum saying its line search failed: any finite answer meeting the
+        # rows that is no farther than `start` is taken
+        ok = (
+            np.all(np.isfinite(x))
+            and np.all(a @ x - b <= 1e-9)
+            and (x - n) @ w @ (x - n) <= (start[i] - n) @ w @ (start[i] - n)
+        )
+        out[i] = x if ok else start[i]
     return out
 
 
@@ -146,7 +178,7 @@ class QPSettings:
 class HalfPlaneQP:
     """A batch of QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`; m = 2 with
     the exact solver, any m with OSQP (m != 2: feasibility and the relaxation's least worst violation
-    from `least_violation`, then OSQP on the rows moved out by it).
+    from `least_violation`, then the nearest action at that level by `nearest_in_rows`).
 
     Give it the rows (`rows` per item) and it returns the actions, per-item statuses and
     diagnostics. Per item:
@@ -290,7 +322,7 @@ class HalfPlaneQP:
 
     def _feasible(self, gn, hn, usable, blocked):
         if self.m != 2:
-            return (least_violation(gn, hn, usable, self.low, self.high) <= self._level_tol(hn)) & ~blocked.any(1)
+            return (least_violation(gn, hn, usable, self.low, self.high)[0] <= self._level_tol(hn)) & ~blocked.any(1)
         return feasible_2d(gn, hn, usable, self.low, self.high, self.settings.feasibility_tol) & ~blocked.any(1)
 
     def _level_tol(self, hn):
@@ -321,17 +353,19 @@ class HalfPlaneQP:
     def _solve_osqp(self, idx, bsz, feasible, gn, hn, usable, u_nom):
         """OSQP on the hard QPs (problem slots by batch position, for warm starts); the relaxation of
         infeasible items is the exact 2-D one (its first stage is an LP OSQP would solve poorly on the
-        single-point sets it leaves); for m != 2, OSQP on the rows moved out by the LP's t* plus a
-        tenth of `constraint_tol`. An OSQP answer that is not finite, in the box, solved and
-        meeting its rows to `constraint_tol` is not done (the caller takes the emergency action)."""
+        single-point sets it leaves); for m != 2, the least-violation LP, then SLSQP from its answer
+        on the rows moved out by its t* (`nearest_in_rows`). An OSQP answer that is not finite, in the
+        box, solved and meeting its rows to `constraint_tol` is not done (the caller takes the
+        emergency action)."""
         n = idx.size
         u, it = np.full((n, self.m), np.nan), np.zeros(n, int)
         done, relaxed = np.zeros(n, bool), ~feasible
-        if self.m != 2:  # the relaxation: least worst violation t* (an LP), then the QP with rows moved out by t*
-            level = np.where(relaxed, np.maximum(least_violation(gn, hn, usable, self.low, self.high), 0.0), 0.0)
-            margin = 0.1 * self.settings.constraint_tol  # an interior for OSQP: the worst row is missed by t* + this
-            hn = hn + np.where(relaxed, level + margin, 0.0)[:, None]
-            feasible, relaxed = np.ones(n, bool), relaxed.copy()
+        if self.m != 2 and relaxed.any():  # least worst violation t* (an LP), then the nearest action at t*
+            r = np.flatnonzero(relaxed)
+            level, start = least_violation(gn[r], hn[r], usable[r], self.low, self.high)
+            level = np.maximum(level, 0.0)[:, None]
+            u[r] = nearest_in_rows(self.w, u_nom[r], gn[r], hn[r] + level, usable[r], self.low, self.high, start)
+            done[r] = np.all(np.isfinite(u[r]), axis=1)  # an LP that failed (NaN): the emergency action
         if feasible.any():
             use = np.zeros(bsz, bool)
             use[idx[feasible]] = True
@@ -344,8 +378,8 @@ class HalfPlaneQP:
             ok = feasible & np.all(np.isfinite(ub), axis=1) & ((st == OSQP_SOLVED) | (st == OSQP_SOLVED_INACCURATE))
             ok &= np.all((uc >= self.low - tol) & (uc <= self.high + tol), axis=1)
             ok &= np.all(np.where(usable, np.einsum("bpm,bm->bp", gn, uc) - hn, -np.inf) <= tol, axis=1)
-            u[feasible], it[feasible], done = ub[feasible], itb[feasible], ok
-        soft = np.flatnonzero(relaxed) if self.m == 2 else np.zeros(0, int)
+            u[feasible], it[feasible], done[feasible] = ub[feasible], itb[feasible], ok[feasible]
+        soft = np.flatnonzero(relaxed) if self.m == 2 else np.zeros(0, int)  # m != 2: done above
         if soft.size:
             u[soft] = solve_relaxed_2d(
                 self.w,

@@ -198,8 +198,8 @@ def point_mass_3d(limit: float):
 
 def test_three_actions_use_osqp_and_equal_the_closed_forms():
     """m = 3: the exact solver is refused clearly; "auto" takes OSQP, which meets the projection onto a
-    velocity half-plane and, where the half-plane misses the box, the least violation (u_1 = low_1,
-    up to the relaxation's interior margin of 1e-7) with the other actions clipped."""
+    velocity half-plane and, where the half-plane misses the box, the least violation (u_1 = low_1)
+    with the other actions clipped."""
     x, system = point_mass_3d(1e3)
     a = np.array([0.48, -0.6, 0.64])
     barrier = SymbolicBarrier(system, 0.3 - ca.dot(ca.DM(a), x[3:6]), relative_degree=1)
@@ -221,16 +221,16 @@ def test_three_actions_use_osqp_and_equal_the_closed_forms():
     b = -2.0 - xs[:, 3]
     want = np.column_stack([np.clip(np.minimum(u_nom[:, 0], b), -1, 1), np.clip(u_nom[:, 1:], -1, 1)])
     infeasible = b < -1.0
-    np.testing.assert_allclose(u, want, rtol=0, atol=2e-7)
+    np.testing.assert_allclose(u, want, rtol=0, atol=1e-7)
     assert infeasible.any() and np.all((rep.solver_status == STATUS_RELAXED) == infeasible)
     assert np.all(rep.fallback_used == infeasible)
 
 
 @pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
 def test_three_actions_hocbf_agrees_with_cvxpy_on_random_states():
-    """Two spheres, HOCBF h_i = ‖p − c_i‖ − r_i, OSQP against cvxpy: hard items to 1e-6; relaxed ones
-    miss their worst row by at most the LP's t* plus the margin, and cost no more than cvxpy's (whose
-    relaxed set, moved out by only 1e-10, is inside ours)."""
+    """Two spheres, HOCBF h_i = ‖p − c_i‖ − r_i, against cvxpy: the hard QP (OSQP) and the relaxed
+    one (least-violation LP, then SLSQP) to 1e-6, relaxed items missing their worst row by no more
+    than cvxpy's least violation."""
     x, system = point_mass_3d(1.0)
     centres, radii = np.array([[0.8, 0.0, 0.0], [0.0, 0.9, 0.3]]), np.array([0.5, 0.4])
     h = ca.vertcat(*[ca.norm_2(x[0:3] - ca.DM(c)) - r for c, r in zip(centres, radii)])
@@ -247,10 +247,7 @@ def test_three_actions_hocbf_agrees_with_cvxpy_on_random_states():
     for i in range(n):
         want, relaxed = ref.solve(a[i], c[i], u_nom[i])
         assert relaxed == (rep.solver_status[i] == STATUS_RELAXED), i
-        if not relaxed:
-            np.testing.assert_allclose(u[i], want, rtol=0, atol=1e-6, err_msg=f"item {i}")
-            continue
-        worst = np.max((a[i] @ u[i] - c[i]) / np.linalg.norm(a[i], axis=1))
-        assert worst <= ref.t.value + 2e-7, i
-        assert ((u[i] - u_nom[i]) ** 2 * w).sum() <= ((want - u_nom[i]) ** 2 * w).sum() + 1e-6, i
+        if relaxed:
+            assert np.max((a[i] @ u[i] - c[i]) / np.linalg.norm(a[i], axis=1)) <= ref.t.value + 1e-9, i
+        np.testing.assert_allclose(u[i], want, rtol=0, atol=1e-6, err_msg=f"item {i}")
     assert {STATUS_SOLVED, STATUS_PASSTHROUGH, STATUS_RELAXED} <= set(rep.solver_status)
