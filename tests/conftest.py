@@ -1,9 +1,16 @@
-"""Shared test set-up: one thread (CI has 2 cores, and pytest runs two workers), deterministic torch."""
+"""Shared test set-up: one thread (CI has 2 cores, and pytest runs two workers), deterministic torch,
+and the known-slow tests collected first (so that `pytest -n 2 --dist loadgroup` starts them first)."""
 
 import os
 
 import pytest
-import torch
+
+# idle OpenMP threads sleep instead of spinning: a two-thread training beside the other worker ran 7x
+# slower spinning (14 s against 2 s for a quick run). Only how waiting threads wait changes, never
+# how the work is split, so the floats are the same. libgomp reads it once, when torch loads it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 torch.set_num_threads(1)
 # trainings started by tests (in-process or as CLI subprocesses) take their thread count from here
@@ -51,3 +58,37 @@ def quick_robust_run(tmp_path_factory):
         == 0
     )
     return root
+
+
+# Tests that take several seconds or more (CPU seconds, one process, measured), longest first. Collected
+# first in this order, the two workers of `-n 2 --dist loadgroup` start with them and share the short
+# rest as they free up; a test started last would hold one worker while the other idles. A test not
+# listed keeps its place after these; one renamed only loses its priority.
+SLOW_FIRST = (
+    "tests/test_sweep.py::test_quick_sweep_trains",  # with the next one: xdist_group ray-sweep, ~110 s
+    "tests/test_sweep.py::test_a_killed_sweep",
+    "tests/test_reach_avoid.py::test_learned_value_matches_grid_reach_avoid_set",
+    "tests/test_kill_resume.py::",
+    "tests/test_reproduce.py::",
+    "tests/test_gym_env.py::test_wrapper_reports_what_the_filter_reports",
+    "experiments/tests/test_checks.py::test_robot_snapshots_check_rows_match_the_export",
+    "tests/test_gym_env.py::test_steps_margins_and_episode_end",
+    "tests/test_examples.py::test_gym_sb3_trains_sac",
+    "tests/test_threads.py::test_a_two_thread_run",
+    "tests/test_examples.py::test_train_quick_policy",
+    "tests/test_ssa.py::test_binding_states_match_cvxpy_twin",
+    "tests/test_methods_fuzz.py::test_every_method_is_finite_in_the_box_and_reports_what_it_did[mpsf]",
+    "tests/test_qp_exact.py::test_relaxation_is_least_violation_then_nearest",
+    "tests/test_docs.py::test_quick_start_examples_run",
+    "tests/test_predictors.py::test_cli_end_to_end",
+    "tests/test_geometry.py::test_exact_at_every_scale_and_angle",
+)
+
+
+def _slow_rank(nodeid: str) -> int:
+    return next((i for i, prefix in enumerate(SLOW_FIRST) if nodeid.startswith(prefix)), len(SLOW_FIRST))
+
+
+def pytest_collection_modifyitems(config, items):
+    """The SLOW_FIRST tests first, in its order; every other test keeps its collected order (stable sort)."""
+    items.sort(key=lambda item: _slow_rank(item.nodeid))

@@ -337,6 +337,7 @@ def straight_sweep(local_ray, tmp_path_factory):
     return out
 
 
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the module's Ray and straight sweep once
 @pytest.mark.slow
 def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(straight_sweep):
     man = json.loads((straight_sweep / "manifest.json").read_text())
@@ -357,6 +358,7 @@ def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(st
     assert "wall_time" not in json.dumps(rep)
 
 
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the module's Ray and straight sweep once
 @pytest.mark.slow
 def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
     """`slide sweep` killed (its whole process group, Ray with it) once a training run has finished;
