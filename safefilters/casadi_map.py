@@ -9,8 +9,13 @@ costly as the arithmetic, `slide bench`).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import casadi as ca
 import numpy as np
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
 
 __all__ = ["MappedFunction"]
 
@@ -44,7 +49,7 @@ class MappedFunction:
             return out.reshape(self.rows, n, self.cols).transpose(1, 0, 2)
         out = np.empty((n, self.cols, self.rows))
         for i, a in enumerate(inputs):
-            buf.set_arg(i, memoryview(a))
-        buf.set_res(0, memoryview(out))
+            buf.set_arg(i, memoryview(cast("Buffer", a)))  # numpy's stubs omit the buffer protocol
+        buf.set_res(0, memoryview(cast("Buffer", out)))
         trigger()
         return out.transpose(0, 2, 1)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -435,7 +436,7 @@ class IpoptPredictiveFilter:
         target, z_ref = ca.SX.sym("target", m), ca.SX.sym("z_ref", m * big_n)
         d = ca.vertcat(z[:m] - target, z[m:] - z_ref[m:])
         cost = 0.5 * ca.dot(ca.DM(self.inner.p_diag) * d, d)
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9}
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9}
         nlp = {"x": z, "p": ca.vertcat(x0, p, target, z_ref), "f": cost, "g": h}
         self.solver = ca.nlpsol("mpsf_ipopt", "ipopt", nlp, opts | (options or {}))
         self.lbg = self.inner.row_margin

@@ -113,7 +113,7 @@ def double_integrator_model(
     return model_from_system(system, dt, barrier, terminal, brake)
 
 
-def point_segment_distance(point: ca.SX, a: ca.SX, b: ca.SX) -> ca.SX:
+def point_segment_distance(point: ca.SX | ca.DM, a: ca.SX | ca.DM, b: ca.SX | ca.DM) -> ca.SX:
     """Distance from `point` to the segment a-b (2-D CasADi expressions)."""
     e = b - a
     s = ca.fmin(ca.fmax(ca.dot(point - a, e) / ca.dot(e, e), 0), 1)
@@ -121,7 +121,7 @@ def point_segment_distance(point: ca.SX, a: ca.SX, b: ca.SX) -> ca.SX:
     return ca.sqrt(ca.dot(gap, gap) + 1e-12)
 
 
-def _links(params: ArmParams, q1, q2) -> list[tuple[ca.SX, ca.SX]]:
+def _links(params: ArmParams, q1, q2) -> list[tuple[ca.SX | ca.DM, ca.SX]]:
     ex, ey, px, py = kinematics(params, q1, q2, CASADI_OPS)
     base, elbow, ee = ca.DM(params.base), ca.vertcat(ex, ey), ca.vertcat(px, py)
     return [(base, elbow), (elbow, ee)]

@@ -46,8 +46,12 @@ class BlockQP:
         rows_, cols, vals = [], [], []
         for j in range(m):
             for k in range(p):
-                rows_.append(k), cols.append(j), vals.append(1.0)  # g placeholders
-            rows_.append(p + j), cols.append(j), vals.append(1.0)  # box
+                rows_.append(k)  # g placeholders
+                cols.append(j)
+                vals.append(1.0)
+            rows_.append(p + j)  # box
+            cols.append(j)
+            vals.append(1.0)
         ab = sp.csc_matrix((vals, (rows_, cols)), shape=(nr, m))
         ab.sort_indices()
         # positions of g_{k, j} inside one block's data: column j holds rows 0..p-1 then the box row

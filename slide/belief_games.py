@@ -11,6 +11,7 @@ columns 0-7 the joint state, then 10 robot and 10 human end-effector positions (
 
 from __future__ import annotations
 
+import os
 import time
 import weakref
 from pathlib import Path
@@ -66,7 +67,7 @@ class BeliefGame(ArmGame):
     def for_method(
         cls,
         method: str,
-        directory: str | Path | None = None,
+        directory: str | os.PathLike | None = None,
         jit: bool = False,
         scene_config: SceneConfig = SceneConfig(),
         failure_buffer: float = 0.0,
@@ -151,6 +152,7 @@ class BeliefGame(ArmGame):
             )
             self.timers["predictor"] += time.perf_counter() - t
             self._cache = (weakref.ref(state), state._version, belief, lo, hi)
+        assert self._cache is not None  # a hit is a filled cache
         return self._cache[2:]
 
     def observe(self, state: Tensor) -> Tensor:

@@ -13,6 +13,7 @@ import functools
 import shutil
 import tempfile
 import warnings
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -42,7 +43,7 @@ def build_function(name: str, inputs: list[ca.SX], outputs: list[ca.SX], jit: bo
     if jit:
         try:
             # the folder goes at exit, so CasADi need not clean up (it would warn about a removed folder)
-            opts = {
+            opts: dict[str, Any] = {
                 "jit": True,
                 "jit_cleanup": False,
                 "compiler": "shell",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from typing import cast
 
 from safefilters.arm import ArmParams
 from safefilters.computed_torque import PDGains
@@ -111,7 +112,7 @@ def fast_robot_scene(robot_speed: float = 2.0) -> SceneConfig:
         raise ValueError(f"robot_speed must be a positive number of rad/s, got {robot_speed}")
     base = SceneConfig()
     b = tuple(t / robot_speed for t in base.robot.torque_limit)  # per joint: top speed τ_max / b
-    return replace(base, robot=replace(base.robot, joint_friction=b))
+    return replace(base, robot=replace(base.robot, joint_friction=cast("tuple[float, float]", b)))  # two joints
 
 
 def viscous_drive_scene() -> SceneConfig:

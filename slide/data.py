@@ -115,19 +115,21 @@ def _straight(speed: float):
     return law
 
 
+_SSA_FILTERS: dict = {}  # one SSA filter per scene config, built on first use
+
+
 def _ssa(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
     from safefilters.ssa import SSAConfig, SSAFilter
 
     c = scene.config
-    filt = _ssa.cache.get(c)
+    filt = _SSA_FILTERS.get(c)
     if filt is None:
-        filt = _ssa.cache[c] = SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7))
+        filt = _SSA_FILTERS[c] = SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7))
     nominal = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], target)
     u, _ = filt.filter(x.numpy(), nominal.numpy())
     return torch.as_tensor(u, dtype=x.dtype)
 
 
-_ssa.cache = {}
 ROBOT_CONTROLLERS = {
     "nominal": _nominal(1.0),
     "nominal-x4": _nominal(4.0),

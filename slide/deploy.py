@@ -99,6 +99,7 @@ class GameTracker:
                 "state differs from the one the game tracker was last updated with: call "
                 "tracker.update(x) once per control step, before the filters that read it"
             )
+        assert self._state is not None  # update() sets it together with _x
         return self._state
 
     def observation(self) -> torch.Tensor:
@@ -270,6 +271,7 @@ class RolloutShieldFilter:
     def _imagine(self, state: np.ndarray, u_first: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Margins of the rollouts of batch items `rows`; +inf (failing) for items whose belief is NaN,
         which are not imagined (the policy cannot act on them)."""
+        assert self._context is not None  # set by _shield around the shield's call, which calls this
         belief, low, high, bad = (t[torch.as_tensor(rows)] for t in self._context)
         out = torch.full((len(rows),), float("inf"), dtype=torch.float64)
         good = ~bad

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import asdict, dataclass
+from typing import Any, cast
 
 import casadi as ca
 import torch
@@ -193,9 +194,12 @@ def segment_distance_sx(p0: ca.SX, p1: ca.SX, q0: ca.SX, q1: ca.SX) -> ca.SX:
     m1 = d2[0] * r[1] - d2[1] * r[0]
     s_star = ca.fmin(ca.fmax(ca.if_else(crossing, (n * m1) / ca.if_else(crossing, n2, 1.0), 0.0), 0.0), 1.0)
     t_star = _project(p0 + s_star * d1, q0, d2, e)
-    s_c = [s_star, 0.0, 1.0, _project(q0, p0, d1, a), _project(q1, p0, d1, a)]
-    t_c = [t_star, _project(p0, q0, d2, e), _project(p1, q0, d2, e), 0.0, 1.0]
-    best_s, best_t, best_sq = None, None, None
+    s_c: list[Any] = [s_star, 0.0, 1.0, _project(q0, p0, d1, a), _project(q1, p0, d1, a)]
+    t_c: list[Any] = [t_star, _project(p0, q0, d2, e), _project(p1, q0, d2, e), 0.0, 1.0]
+    # the first candidate's values, then the running best (CasADi expressions or the float candidates)
+    best_s: Any = None
+    best_t: Any = None
+    best_sq: Any = None
     for s_k, t_k in zip(s_c, t_c):
         gap = p0 + s_k * d1 - q0 - t_k * d2
         sq = _dot(gap, gap)
@@ -211,7 +215,8 @@ def segment_distance_sx(p0: ca.SX, p1: ca.SX, q0: ca.SX, q1: ca.SX) -> ca.SX:
 
 def _arm_points(p: ArmParams, xa: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
     ex, ey, px, py = kinematics(p, xa[0], xa[1], CASADI_OPS)
-    return ca.DM(p.base), ca.vertcat(ex, ey), ca.vertcat(px, py)
+    base = cast(ca.SX, ca.DM(p.base))  # a constant: CasADi promotes it where it meets SX
+    return base, ca.vertcat(ex, ey), ca.vertcat(px, py)
 
 
 def _arm_observation(p: ArmParams, xa: ca.SX) -> ca.SX:

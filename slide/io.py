@@ -47,7 +47,7 @@ class ArtifactError(ValueError):
     message names the file and what is wrong with it."""
 
 
-def _atomic(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+def _atomic(path: str | os.PathLike, write: Callable[[str], object]) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
@@ -147,10 +147,12 @@ def read_json(path: str | os.PathLike, what: str = "JSON file", kind: type = dic
     return obj
 
 
-_JSON_NAMES = {dict: "object", list: "array"}
+_JSON_NAMES: dict[type | tuple[type, ...], str] = {dict: "object", list: "array"}
 
 
-def require_keys(obj, path: str | os.PathLike, keys, what: str = "JSON file", kind: type = dict) -> None:
+def require_keys(
+    obj, path: str | os.PathLike, keys, what: str = "JSON file", kind: type | tuple[type, ...] = dict
+) -> None:
     """Refuse (ArtifactError) a JSON object from `path` that lacks one of `keys` or holds a non-`kind` there."""
     for key in keys:
         if key not in obj:

@@ -164,6 +164,12 @@ def predictor_loss(logits: Tensor, mean: Tensor, std: Tensor, y: Tensor) -> tupl
 class BehaviorPredictor(nn.Module):
     """MLP -> GMM. Normalisation statistics are buffers, so they travel with the state dict."""
 
+    x_mean: Tensor  # buffers, registered in __init__
+    x_std: Tensor
+    y_mean: Tensor
+    y_std: Tensor
+    meta: dict  # the checkpoint's other entries, set by predictor_io.load_predictor
+
     def __init__(self, config: PredictorConfig):
         super().__init__()
         check_kind(config.kind)

@@ -16,6 +16,7 @@ import os
 import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -148,7 +149,7 @@ def train_policy(
     recorded = read_run_record(run_json) if resume and run_json.is_file() else {}
     _refuse_shipped(out, overwrite_shipped)
     preset_name = "quick" if quick else (preset or presets.method_preset(method))
-    options = {
+    options: dict[str, Any] = {
         "run_dir": str(run),
         "out": str(out),
         "predictors": None if predictor_dir is None else str(predictor_dir),

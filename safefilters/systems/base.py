@@ -96,7 +96,7 @@ class SymbolicSystem:
                                 low=[-1, -1], high=[1, 1])
     """
 
-    def __init__(self, x: ca.SX, f: ca.SX, g: ca.SX, low, high, name: str = "system"):
+    def __init__(self, x: ca.SX, f: ca.SX | ca.DM, g: ca.SX | ca.DM, low, high, name: str = "system"):
         self.dynamics = SymbolicDynamics(x, ca.SX(f), ca.SX(g))
         self.name = name
         self.state_dim, self.action_dim = int(x.shape[0]), self.dynamics.action_dim

@@ -156,7 +156,7 @@ def _check_contents(sd: dict, path: Path) -> None:
         raise CheckpointError(str(e)) from None
 
 
-def _load_nets(solver: Any, nets: dict, path: Path) -> None:
+def _load_nets(solver: Any, nets: dict, path: str | os.PathLike) -> None:
     """The networks' weights from a checkpoint's `nets`; a mismatch (shape, names) names the network."""
     parts = [("critic", solver.critic), ("robot", solver.robot), ("adversary", solver.adversary)]
     parts.append(("critic_target", solver.critic_target))

@@ -50,11 +50,11 @@ def init_training(solver: Any) -> None:
     }
     solver.buffer = ReplayBuffer(c.buffer_size, spec, device=c.device)
     solver.env_state = solver.game.reset(c.n_envs, solver.env_rng).to(dev)
-    solver._pool: list[Tensor] | None = None  # game states, then their observation, margins and box
+    solver._pool = None  # game states, then their observation, margins and box
     solver.env_t = torch.zeros(c.n_envs, dtype=torch.long, device=dev)
     solver.env_adv = torch.full((c.n_envs,), -1, dtype=torch.long, device=dev)
     solver._chunk = solver._new_chunk()
-    solver._last_eval: dict = {}
+    solver._last_eval = {}
     refresh_cache(solver)
     solver._train_ready = True
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 __all__ = ["SolverConfig", "gamma_at", "config_from_dict", "parse_field", "field_names", "REMOVED_FIELDS"]
 
@@ -229,7 +229,7 @@ def parse_field(name: str, value: Any, source: str = "--set") -> Any:
     if name not in types:
         hint = " (removed: measured, not adopted)" if name in REMOVED_FIELDS or name in _REMOVED_TUNING else ""
         raise ValueError(f"{source}: unknown SolverConfig field {name!r}{hint}; valid fields: {', '.join(types)}")
-    kind = types[name]
+    kind = cast(str, types[name])  # postponed annotations: each field's type is its source text
     if isinstance(value, str):
         text = value.strip()
         if kind == "bool":

@@ -12,7 +12,7 @@ draws it documents.
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, cast
 
 import torch
 
@@ -134,4 +134,5 @@ def average_robot(solver: Any, k: int) -> tuple[dict, SquashedGaussianActor]:
             "(train with --set average_robot=K to keep one per alternating cycle)"
         )
     last = cands[-k:]
-    return {"k": k, "averaged_borns": [b for b, _ in last]}, average_weights([a for _, a in last])
+    average = cast(SquashedGaussianActor, average_weights([a for _, a in last]))  # a copy of the first's class
+    return {"k": k, "averaged_borns": [b for b, _ in last]}, average

@@ -29,6 +29,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -67,6 +68,14 @@ class ReachAvoidSolver(PolicyQueries):
     # options of every optimiser (the fused kernel: the same arithmetic to rounding, fewer launches)
     critic_class: type = StackedTwinCritic
     adam_options: dict = {"fused": True}
+    # the training state, set by collection.init_training (or a resumed checkpoint)
+    buffer: ReplayBuffer
+    env_state: Tensor
+    env_t: Tensor
+    env_adv: Tensor
+    _pool: list[Tensor] | None
+    _chunk: dict
+    _last_eval: dict
 
     def __init__(
         self, game: ReachAvoidGame | None, config: SolverConfig | None = None, *, _dims: dict | None = None
@@ -79,7 +88,7 @@ class ReachAvoidSolver(PolicyQueries):
         if game is not None:
             rl, rh = game.robot_box()
             al, ah = game.adversary_full_box()
-            dims = {
+            dims: dict[str, Any] = {
                 "obs_dim": int(game.obs_dim),
                 "robot_dim": int(game.robot_action_dim),
                 "adv_dim": int(game.adversary_action_dim),
@@ -102,7 +111,7 @@ class ReachAvoidSolver(PolicyQueries):
         # Networks: initialised from the seed without touching the global RNG stream.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
-            net = dict(hidden=cfg.hidden, depth=cfg.depth, activation=cfg.activation)
+            net: dict[str, Any] = dict(hidden=cfg.hidden, depth=cfg.depth, activation=cfg.activation)
             self.critic = self.critic_class(self.obs_dim, self.robot_dim, self.adv_dim, **net).to(dev)
             self.robot = SquashedGaussianActor(self.obs_dim, self.robot_dim, **net).to(dev)
             self.adversary = SquashedGaussianActor(self.obs_dim, self.adv_dim, **net).to(dev)

@@ -16,6 +16,7 @@ import copy
 import math
 import statistics
 import time
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -123,7 +124,9 @@ def update_rates(
     rounds, wall clock and this process's CPU time), each fast thread count in `threads` beside
     the one-thread references; alternating robot and adversary actor steps."""
     cfg, game = benchmark.setup(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, 128)
-    runs = {"textbook": TextbookSAC(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, cfg.actor_every)}
+    runs: dict[str, Any] = {
+        "textbook": TextbookSAC(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, cfg.actor_every)
+    }
     for name, cls in (("reference", ReferenceSolver), ("fast", ReachAvoidSolver)):
         s = cls(game, cfg)
         s._init_training()
@@ -153,7 +156,7 @@ def update_rates(
                     cpu[(name, t)].append(steps_per_round / (time.process_time() - c0))
     finally:
         torch.set_num_threads(old_threads)
-    out = {"obs_dim": obs_dim, "hidden": hidden, "depth": depth, "batch_size": batch_size, "rates": {}}
+    out: dict[str, Any] = {"obs_dim": obs_dim, "hidden": hidden, "depth": depth, "batch_size": batch_size, "rates": {}}
     for name, t in variants:
         out["rates"][f"{name}@{t}"] = {
             "wall": statistics.median(wall[(name, t)]),

@@ -13,6 +13,8 @@ starting weights in either layout.
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
@@ -58,7 +60,7 @@ class StackedTwinCritic(nn.Module):
         n = x.shape[0]
         h = x.unsqueeze(0).expand(2, n, x.shape[1])
         last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
+        for i, layer in enumerate(cast("list[StackedLinear]", self.layers)):
             w, b = (layer.weight.detach(), layer.bias.detach()) if detached else (layer.weight, layer.bias)
             h = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
             if i < last:
@@ -73,7 +75,7 @@ class StackedTwinCritic(nn.Module):
         out = []
         for k in (0, 1):
             h = x
-            for i, layer in enumerate(self.layers):
+            for i, layer in enumerate(cast("list[StackedLinear]", self.layers)):
                 h = F.linear(h, layer.weight[k], layer.bias[k])
                 if i < last:
                     h = _REF_ACT[self.activation](h)
@@ -82,7 +84,7 @@ class StackedTwinCritic(nn.Module):
 
     def to_reference(self) -> TwinCritic:
         """A `TwinCritic` with these weights (the reference layout)."""
-        w = self.layers[0].weight
+        w = cast(StackedLinear, self.layers[0]).weight
         ref = TwinCritic(w.shape[2], 0, 0, w.shape[1], self.depth, self.activation).to(w.device)
         ref.load_state_dict(self.state_dict())
         return ref
