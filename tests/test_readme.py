@@ -64,3 +64,14 @@ def test_rule_b_by_hand():
     means["slide"] = row(0.02, 0.95, 1.9)
     assert check_rules(means)["B"] is False
     assert check_rules({"slide": row(0, 1, 1)}) == {"A": None, "B": None, "C": None}
+
+
+def test_readme_reproduction_summary_is_the_reports():
+    """The README's 'what reproduces' lines are docs/reproduction.md's Summary, which that report's
+    script computes from the committed results (tests/test_reproduction_doc.py checks the report)."""
+    report = (ROOT / "docs" / "reproduction.md").read_text()
+    m = re.search(r"## Summary\n\n(.*?)\n\n## ", report, re.S)
+    assert m, "docs/reproduction.md lacks its Summary section"
+    summary = block("reproduction")
+    assert summary == m.group(1).strip()
+    assert len(summary.splitlines()) <= 10
