@@ -30,7 +30,7 @@ $(DOCS): $(CORE)
 install: $(CORE)
 
 test: $(DEV)
-	$(BIN)/python -m pytest -n 2  # both cores: the suite takes about 3 min this way, over 4 one after another
+	$(BIN)/python -m pytest -n 2 --dist loadgroup  # both cores, a test (or xdist_group) at a time, slow ones first
 
 lint: $(DEV)
 	$(BIN)/ruff check .
