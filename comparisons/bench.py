@@ -217,7 +217,9 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
         state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))
         u = torch.zeros(n, 2)
         dynamics = CompiledSceneStep(games["as deployed"].scene.config)
-        timers = {"dynamics": partial(dynamics, state[:, :STATE_DIM], u.double(), u.double())}
+        timers: dict[str, Callable[[], object]] = {
+            "dynamics": partial(dynamics, state[:, :STATE_DIM], u.double(), u.double())
+        }
         for how, game in games.items():
 
             def one(game=game, state=state, u=u):
@@ -316,6 +318,7 @@ def bench_shield(quick: bool) -> list[tuple[str, str]]:
     for what, margin in (("as deployed, margin 0", 0.0), ("every nominal flagged", 10.0)):
         ctrl = shielded_policy_controller(solver, game, RolloutShieldConfig(margin=margin))
         dt = _median_time(partial(ctrl, x), 2 if quick else 5)
+        assert ctrl.last_report is not None  # the shield reports every call
         flagged = ctrl.last_report.intervened.mean()
         rows.append(
             (

@@ -21,6 +21,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any, cast
 
 import numpy as np
 
@@ -57,15 +58,18 @@ def arm_rows(batch: int, steps: int, every: int = 10) -> list[tuple[str, str]]:
     base = Scene()
     scene = Scene(replace(base.config, episode_time=steps * base.config.dt))
     trials = Trials.sample(scene, batch, 0)
-    names, loops = ("ssa", "cbf", "hocbf"), {}
+    names = ("ssa", "cbf", "hocbf")
+    loops: dict[str, tuple[Any, list[np.ndarray], float]] = {}  # name -> (controller, states visited, share)
     for name in names:
-        controller, visited = build(name, scene), []
+        controller = build(name, scene)
+        visited: list[np.ndarray] = []
 
         def keep(k, x, *_, visited=visited):
             if k % every == 0:
                 visited.append(x.numpy().copy())
 
         result = run_closed_loop(scene, controller, "influenceable", trials, progress=False, on_step=keep)
+        assert result.interventions is not None  # run_closed_loop counts them
         loops[name] = (controller, visited, result.interventions.sum() / result.end_step.sum())
     times: dict[str, list[float]] = {name: [] for name in names}
     for j in range(min(len(v) for _, v, _ in loops.values())):
@@ -73,7 +77,8 @@ def arm_rows(batch: int, steps: int, every: int = 10) -> list[tuple[str, str]]:
             controller, visited, _ = loops[name]
             x = visited[j]
             u = controller.nominal(x)
-            times[name].append(_median(lambda c=controller, x=x, u=u: c.safety_filter.filter(x, u), 3))
+            call = cast("Callable[[], object]", lambda c=controller, x=x, u=u: c.safety_filter.filter(x, u))
+            times[name].append(_median(call, 3))
     rows = []
     for name in names:
         t = statistics.median(times[name])

@@ -89,7 +89,7 @@ def bench_mpsf(quick: bool) -> list[tuple[str, str]]:
     c = scene.config
     arm = arm_model(c.robot, c.human, c.dt, ARM_MPSF_SUBSTEPS)
     x, nominal = _arm_states(scene, n_arm)
-    jit = lambda *a: build_function(*a, jit=True)[0]  # noqa: E731
+    jit = lambda name, inputs, outputs: build_function(name, inputs, outputs, jit=True)[0]  # noqa: E731
     for horizon in (10, 20):
         config = MPSFConfig(**{**ARM_MPSF_CONFIG.__dict__, "horizon": horizon})
         for name, build in (("rows in CasADi's VM", None), ("rows compiled to C", jit)):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +23,7 @@ from slide.scene import Scene
 
 from .evaluate import Trials, run_closed_loop
 
-VARIANTS = {
+VARIANTS: dict[str, dict[str, Any]] = {
     "exact": dict(solver="exact"),
     "per_item": dict(solver="osqp", layout="per_item"),
     "block": dict(solver="osqp", layout="block"),
@@ -65,6 +66,7 @@ def benchmark_ssa(
         controller = _Recording(NominalController(scene), ssa)
         t0 = time.perf_counter()
         result = run_closed_loop(scene, controller, human, trials, progress=False)
+        assert result.interventions is not None  # run_closed_loop counts them
         wall = time.perf_counter() - t0
         t = np.asarray(ssa.timings)
         running = np.concatenate(controller.running)

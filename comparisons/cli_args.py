@@ -15,6 +15,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from safefilters.interface import check_number
 from slide.checks import SEED_MAX
@@ -150,7 +151,7 @@ class OutputGuard:
     def __enter__(self) -> OutputGuard:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if exc_type is not None:
             for p, folders in self.created:
                 if p.is_dir() and not p.is_symlink():
@@ -187,6 +188,7 @@ def _check_one(o: Output, overwrite_shipped: bool | None) -> tuple[Path, list[Pa
     """Check one output; return what a failed command should remove (None: nothing it creates)."""
     from slide.paths import checkpoints_root, inside_shipped
 
+    assert o.path is not None  # check_outputs passes only the outputs given a path
     p, what = Path(o.path), f"{o.flag} {o.path}"
     if o.kind not in ("file", "dir"):
         raise ValueError(f"Output.kind must be 'file' or 'dir', got {o.kind!r}")
@@ -228,6 +230,7 @@ def check_outputs(outputs: list[Output], overwrite_shipped: bool | None = None) 
     given = [o for o in outputs if o.path is not None]
     seen: dict[Path, str] = {}
     for o in given:
+        assert o.path is not None  # as `given` holds only those
         key = Path(o.path).resolve()
         if key in seen:
             raise ValueError(f"{seen[key]} and {o.flag} both name {o.path}; give each output its own path")

@@ -20,7 +20,7 @@ import os
 import time
 import uuid
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .cli_args import Output, check_device, check_outputs, number, positive_int
 
@@ -138,7 +138,7 @@ class RayBackend:
         address = address or os.environ.get("RAY_ADDRESS")  # Ray's own way to name a cluster
         if self.owned:
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a local Ray reports nothing unless asked to
-            kw = {"include_dashboard": False, "log_to_driver": False}
+            kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             ray.init(address=address, **kw) if address else ray.init(num_cpus=os.cpu_count(), **kw)
         self.remote = ray.remote(execute)
 

@@ -14,6 +14,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from .cli_args import SEED_MAX, Output, check_outputs, command_line, number, positive_int, seed_int
 from .cmd_predictors import scene_arg
@@ -175,7 +176,7 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
     # calibration and test data come from the distribution the predictors were trained on: their
     # dataset's robot mix and goal hazard (recorded in the checkpoint), at other generator seeds
     trained = load_predictor(folder / "cbp.pt", scene, "cbp").meta.get("data_config", {})
-    like = dict(
+    like: dict[str, Any] = dict(
         robot_goal_hazard=float(trained.get("robot_goal_hazard", DataConfig.robot_goal_hazard)),
         robot_mix=tuple((str(n), float(w)) for n, w in trained.get("robot_mix", DataConfig.robot_mix)),
     )
@@ -208,7 +209,7 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
         model = load_predictor(folder / f"{kind}.pt", scene, kind)
         cal = one_point_per_trajectory(cal_data, model, a.seed)
         test_ex = {h: dataset_examples(d, model.config) for h, d in tests.items()}
-        res = {
+        res: dict[str, Any] = {
             "epsilon": model.config.bound_epsilon,
             "paper_z": model.config.bound_z,
             "paper": {

@@ -24,6 +24,7 @@ def check_rules(means: dict[str, dict[str, float]]) -> dict[str, bool | None]:
     rule_a = None if r is None else r["collision_rate"] <= 0.05 and r["completion_rate"] >= 0.90
     if not all(k in means for k in NEEDED):
         return {"A": rule_a, "B": None, "C": None}
+    assert r is not None  # robust-ra is one of NEEDED
     m, s = means["marginal-ra"], means["slide"]
     t = s["completion_time_mean"]
     others = [v["completion_time_mean"] for k, v in means.items() if k != "slide"]

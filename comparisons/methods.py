@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ def _ssa(scene: Scene, policy_dir=None):
 # phi is brought back within about a second). Its QP sees no torque limits (an effectively unbounded
 # robot box); the answer is clipped to the real box afterwards by an ActuatorBoxFilter, which reports
 # the clip. The tuned, box-aware `ssa` is the better filter.
-SSA_PAPER = dict(d_min=0.1, k=0.2, eta=0.01)
+SSA_PAPER: dict[str, Any] = dict(d_min=0.1, k=0.2, eta=0.01)
 
 
 def _ssa_paper(scene: Scene, policy_dir=None):
@@ -100,7 +101,7 @@ def _mpsf(scene: Scene, policy_dir=None):
 
     c = scene.config
     model = arm_model(c.robot, c.human, c.dt, ARM_MPSF_SUBSTEPS)
-    mpsf = PredictiveSafetyFilter(model, ARM_MPSF_CONFIG, lambda *a: build_function(*a, jit=True)[0])
+    mpsf = PredictiveSafetyFilter(model, ARM_MPSF_CONFIG, lambda name, i, o: build_function(name, i, o, jit=True)[0])
     return Filtered(NominalController(scene), mpsf)
 
 

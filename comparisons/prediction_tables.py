@@ -47,7 +47,9 @@ def per_point_errors(model: BehaviorPredictor, data: dict, scene: Scene, batch: 
         now = model.current_human_ee(fb)
         a, e = displacement_errors(gmm, y[i : i + batch, :, :2] + now[:, None])
         lo, hi = model.bound(fb, scene.human_low, scene.human_high)
-        ade.append(a), fde.append(e), size.append(bound_size(lo, hi))
+        ade.append(a)
+        fde.append(e)
+        size.append(bound_size(lo, hi))
     return {
         "ade": torch.cat(ade),
         "fde": torch.cat(fde),
@@ -150,7 +152,7 @@ def table3_markdown(
 ) -> str:
     """Table III; `torque_limit` is the scene's human torque box (±, per joint), which the bound is clipped to."""
 
-    def per_joint(v: tuple[float, float]) -> str:  # "20", or "[20, 36]" where the joints differ
+    def per_joint(v: tuple[float, ...]) -> str:  # "20", or "[20, 36]" where the joints differ
         return f"{v[0]:g}" if v[0] == v[1] else "[{:g}, {:g}]".format(*v)
 
     pts = res["marginal"]
@@ -287,7 +289,16 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
         tr_hist = data[key][tr, h0 : st + 1].numpy()
         ax.plot(tr_hist[:, 0], tr_hist[:, 1], ":", color=col, lw=1.5)
     for g, (obj, cls) in enumerate(zip(scene.objects.numpy(), scene.object_classes.tolist())):
-        ax.scatter(*obj, s=260, marker="s" if cls == 0 else "^", facecolor="none", edgecolor=colors[g], lw=2, zorder=3)
+        ax.scatter(
+            obj[0],
+            obj[1],
+            s=260,
+            marker="s" if cls == 0 else "^",
+            facecolor="none",
+            edgecolor=colors[g],
+            lw=2,
+            zorder=3,
+        )
         ax.annotate(
             f"{'mug' if cls == 0 else 'bottle'} {g}",
             obj,
@@ -301,7 +312,7 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
         pl, pa = plans[0, g].numpy(), paths[0, g].numpy()
         ax.plot(pl[:, 0], pl[:, 1], "--", color=colors[g], lw=1.5)
         ax.plot(pa[:, 0], pa[:, 1], "-", color=colors[g], lw=2.5)
-        ax.scatter(*pa[-1], color=colors[g], s=30, zorder=4)
+        ax.scatter(pa[-1, 0], pa[-1, 1], color=colors[g], s=30, zorder=4)
     ax.plot([], [], "k--", lw=1.5, label="robot plan (2 s, nominal to goal)")
     ax.plot([], [], "k-", lw=2.5, label="CBP most likely human path (1 s)")
     ax.set_aspect("equal")

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from io import TextIOWrapper
 from pathlib import Path
 
 from slide import paths, presets
@@ -157,7 +158,8 @@ def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float
     # the cores shared among the stages that run at once (one each on 2 cores at the default 2 jobs)
     per_stage = os.environ.get("OMP_NUM_THREADS") or str(max(1, default_threads() // jobs))
     env = dict(os.environ, OMP_NUM_THREADS=per_stage)
-    pending, running, finished = list(stages), {}, {}
+    running: dict[str, tuple[subprocess.Popen, float, TextIOWrapper]] = {}  # name -> (process, start, log)
+    pending, finished = list(stages), {}
     t0 = time.perf_counter()
     while pending or running:
         for s in [s for s in pending if all(n in finished for n in s.needs)][: max(0, jobs - len(running))]:

@@ -131,7 +131,8 @@ def aggregate(out: str | os.PathLike) -> dict:
         "scenes": {},
     }
     for scene in req["scenes"]:
-        methods, trials = {}, {}
+        methods: dict[str, dict] = {}
+        trials: dict[str, dict] = {}
         for m in req["methods"]:
             per_seed, trials[m] = {}, {}
             for s in req["seeds"]:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 
@@ -111,7 +113,7 @@ def save_histogram(outcomes: dict[str, Outcomes], dt: float, path: str | os.Path
     for name, out in outcomes.items():
         t = np.where(out.completion, out.end_step * dt, 15.25)
         t = t[~out.collision]
-        ax.hist(t, bins=bins, histtype="step", linewidth=1.5, label=DISPLAY.get(name, name))
+        ax.hist(t, bins=cast("Sequence[float]", bins), histtype="step", linewidth=1.5, label=DISPLAY.get(name, name))
     ax.set_xlabel("completion time (s); last bin: timeout")
     ax.set_ylabel("trials")
     ax.set_title(title or "Closed-loop completion times")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -112,7 +113,7 @@ class Verification:
 
     def record(self) -> dict:
         cert = self.values <= 0
-        out = {
+        out: dict[str, Any] = {
             "method": self.method,
             "scene": self.scene,
             "starts": self.starts,

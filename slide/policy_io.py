@@ -55,7 +55,7 @@ def make_game(
     scene_config: SceneConfig | None = None,
     predictor_dir: str | os.PathLike | None = None,
     failure_buffer: float = 0.0,
-):
+) -> ArmGame:
     """The game each method is trained on, on `scene_config` (default: the default scene), its
     predictor from `predictor_dir` (default: the shipped ones); `training` compiles the scene step
     and SLIDE's nominal plan to C (unless SLIDE_NO_COMPILE=1; about 10 s each), which pays off over
@@ -154,7 +154,7 @@ def _predictor_dir(folder: Path, meta: dict) -> Path | None:
 
 def load_policy(
     method: str, directory: str | os.PathLike | None = None, scene_config: SceneConfig | None = None
-) -> tuple[ReachAvoidSolver, object]:
+) -> tuple[ReachAvoidSolver, ArmGame]:
     """The solver in `directory` (default: the shipped one) and its game on `scene_config`
     (default: the default scene), which must be the scene its meta.json records. A belief game
     takes its predictor from a `predictors/` folder beside `directory` when there is one (so an
