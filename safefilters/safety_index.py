@@ -101,6 +101,7 @@ class SymbolicSafetyIndex:
 
     def evaluate(self, state: np.ndarray) -> PhiTerms:
         t = self.barrier.evaluate(state)
+        assert t.lg is not None  # a relative-degree-1 barrier's terms carry L_g
         return PhiTerms(t.value, t.lf, t.lg)
 
 

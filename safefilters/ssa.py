@@ -159,11 +159,12 @@ class SSAFilter(RowQPFilter):
         )
         self.robot_columns, self.obstacle_columns = pairs.robot_columns, pairs.obstacle_columns
         self.index = pairs.index
-        super().__init__(SSARows(pairs, config.eta), SSAQP(robot.torque_low, robot.torque_high, config))
+        self.ssa_rows = SSARows(pairs, config.eta)
+        super().__init__(self.ssa_rows, SSAQP(robot.torque_low, robot.torque_high, config))
 
     def constraints(self, state: np.ndarray) -> tuple[IndexTerms, np.ndarray, np.ndarray, np.ndarray]:
         """Index terms and the QP rows: g (B, 4, 2), h (B, 4), active (B, 4) with g·u <= h where active."""
-        terms, rows = self.source.terms_and_rows(check_batch("state", state))
+        terms, rows = self.ssa_rows.terms_and_rows(check_batch("state", state))
         return terms, rows.g, rows.h, rows.active
 
     # -- the same QP in cvxpy --

@@ -841,5 +841,6 @@ def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
     ):
         with pytest.raises(ValueError, match=msg):
             parse_field(name, value)
-    with pytest.raises(ValueError, match=r"'select_robot' \(removed: measured, not adopted\); valid fields: seed, device"):
+    hint = r"'select_robot' \(removed: measured, not adopted\); valid fields: seed, device"
+    with pytest.raises(ValueError, match=hint):
         parse_field("select_robot", "true")

@@ -47,8 +47,10 @@ class CircularObstacles:
         check_number("margin", margin)
         return self.centre_distances(point, s) - ca.DM(self.radii + margin)
 
-    def pack(self, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    def pack(self, positions: np.ndarray | None, velocities: np.ndarray | None) -> np.ndarray:
         """Obstacle states (B, 4K) from positions and velocities (B, K, 2) each."""
+        if positions is None or velocities is None:
+            raise ValueError(f"{self.count} obstacles need their positions and velocities, (B, {self.count}, 2) each")
         p, v = np.asarray(positions, dtype=float), np.asarray(velocities, dtype=float)
         if p.ndim != 3 or p.shape[1:] != (self.count, 2) or v.shape != p.shape:
             raise ValueError(

@@ -1,4 +1,5 @@
-"""The reference reach-avoid SAC update: the solver's gradient step as the textbook writes it (the fast update is checked against it).
+"""The reference reach-avoid SAC update: the solver's gradient step as the textbook writes it (the fast update
+is checked against it).
 
 `fast_update` (update.py) computes the same losses and gradients faster; tests compare the two on
 random batches (same seeds, float tolerance), and `slide bench` times both. `ReferenceSolver` is
