@@ -8,7 +8,6 @@ slide calibrate-bound --alphas 0.05,0.1,0.2 --write-alpha 0.1 --out paper_result
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
@@ -161,7 +160,7 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
     from slide.conformal import bound_stats, calibrate_z, one_point_per_trajectory, save_calibrated
     from slide.data import DataConfig, generate_interactions
     from slide.humans import HUMAN_KINDS
-    from slide.io import atomic_write_text, git_commit
+    from slide.io import git_commit
     from slide.paths import predictors_dir
     from slide.predictor_io import load_predictor
     from slide.predictors import dataset_examples
@@ -237,12 +236,20 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
         rec["predictors_results"][kind] = res
         print(f"calibrate-bound: {kind} done", flush=True)
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
-    out = Path(a.out)
+    print(write_coverage(Path(a.out), rec, alphas))
+
+
+def write_coverage(out: Path, rec: dict, alphas: list[float]) -> str:
+    """coverage.json (strict: an unattainable coverage's z = inf, the whole torque box, is written as
+    null) and coverage.md into `out`; returns the markdown."""
+    from slide.io import atomic_write_json, atomic_write_text, undefined_as_null
+
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "coverage.json", json.dumps(rec, indent=2) + "\n")
+    rec = {**rec, "z_null_means": "inf: coverage not attainable from these calibration points (the whole torque box)"}
+    atomic_write_json(out / "coverage.json", undefined_as_null(rec))
     md = coverage_markdown(rec, alphas)
     atomic_write_text(out / "coverage.md", md)
-    print(md)
+    return md
 
 
 def coverage_markdown(rec: dict, alphas: list[float]) -> str:

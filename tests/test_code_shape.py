@@ -17,7 +17,7 @@ KNOWN = {
     "slide/train_policy.py::train_policy": (132, 16),
     "slide/train_predictor.py::train_predictor": (99, 8),
     "comparisons/cmd_sweep.py::run_sweep": (92, 9),
-    "comparisons/cmd_verify.py::_calibrate_bound": (89, 8),
+    "comparisons/cmd_verify.py::_calibrate_bound": (84, 8),
     "comparisons/prediction_tables.py::write_prediction_tables": (86, 8),
     "slide/reach_avoid/double_integrator.py::solve_grid": (85, 8),
     "comparisons/cmd_policies.py::add_args": (78, 8),

@@ -70,3 +70,41 @@ def test_commands_refuse_bad_arguments(capsys):
     assert "not among --alphas" in capsys.readouterr().err
     assert main(["calibrate-bound", "--seed", "1"]) == 2
     assert "training data" in capsys.readouterr().err
+
+
+def test_coverage_files_are_strict_json_with_an_unattainable_coverage_as_null(tmp_path):
+    """Five calibration points cannot give 95% coverage (split conformal needs rank ceil(6 * 0.95) = 6 > 5):
+    z is infinite, the bound the whole torque box. coverage.json stays strict JSON, that z as null; the markdown
+    shows it as inf."""
+    from comparisons.cmd_verify import write_coverage
+    from slide.conformal import conformal_quantile
+
+    z = conformal_quantile(np.random.default_rng(0).random(5), 0.05)
+    assert z == float("inf")
+    cell = {"coverage": 1.0, "width": [20.0, 20.0]}
+    humans = {h: cell for h in ("influenceable", "stubborn", "adversarial")}
+    rec = {
+        "calibration": {"trajectories": 5, "seed": 101},
+        "test": {"influenceable": {"trajectories": 1}},
+        "delta": 0.05,
+        "predictors_results": {
+            "cbp": {
+                "paper_z": 1.0,
+                "paper": humans,
+                "calibrated": {"0.05": {"z": z, **humans}, "0.05-marginal": {"z": z, **humans}},
+            }
+        },
+        "command": "slide calibrate-bound",
+        "commit": "x",
+        "wall_time_s": 1.0,
+    }
+    md = write_coverage(tmp_path, rec, [0.05])
+
+    def refuse(name):
+        raise AssertionError(f"non-strict JSON constant {name}")
+
+    back = json.loads((tmp_path / "coverage.json").read_text(), parse_constant=refuse)
+    cal = back["predictors_results"]["cbp"]["calibrated"]
+    assert cal["0.05"]["z"] is None and cal["0.05-marginal"]["z"] is None and "inf" in back["z_null_means"]
+    assert "| cbp | training-conditional (δ = 0.05), 1 − α = 0.95 | inf |" in md
+    assert (tmp_path / "coverage.md").read_text() == md
