@@ -44,6 +44,7 @@ from pathlib import Path
 import torch
 
 from safefilters.computed_torque import torch_computed_torque
+from safefilters.interface import check_number
 
 from .config import ADDED_OPTIONS
 from .humans import SimulatedHuman, check_human_kind
@@ -80,6 +81,11 @@ class DataConfig:
     robot_mix: tuple[tuple[str, float], ...] = (("nominal", 1.0),)
 
     def __post_init__(self):
+        for name in ("trajectories", "history_steps", "pred_steps", "plan_steps"):
+            _check_int(f"DataConfig.{name}", getattr(self, name), 1)
+        _check_int("DataConfig.seed", self.seed, 0, 2**63 - 1)
+        check_number("DataConfig.robot_goal_hazard", self.robot_goal_hazard, 0.0, high=1.0)
+        check_human_kind(self.human_kind)
         if not self.robot_mix:
             raise ValueError("DataConfig.robot_mix needs at least one (controller, weight) pair")
         for name, w in self.robot_mix:
@@ -92,6 +98,15 @@ class DataConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def _check_int(name: str, value, low: int, high: int | None = None) -> None:
+    """A ValueError naming `name` unless value is an int (not a bool) in [low, high]."""
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= low and (high is None or value <= high)
+    if not ok:
+        raise ValueError(
+            f"{name} must be an integer >= {low}{'' if high is None else f' and <= {high}'}, got {value!r}"
+        )
 
 
 # the robots a dataset can hold: name -> (scene, state (B, 8), goal positions (B, 2)) -> torques (B, 2)
