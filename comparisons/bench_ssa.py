@@ -53,7 +53,7 @@ def benchmark_ssa(
     scene = Scene(replace(base.config, episode_time=steps * base.config.dt))
     c = scene.config
     trials = Trials.sample(scene, batch, seed)
-    config = config or SSAConfig()
+    config = config or SSAConfig(index_backend="torch")  # as the scene's `ssa` method runs it
     out: dict = {
         "batch": batch,
         "steps": steps,

@@ -27,7 +27,10 @@ def _ssa(scene: Scene, policy_dir=None):
     from safefilters.ssa import SSAConfig, SSAFilter
 
     c = scene.config  # the human arm is the obstacle, its measured state in columns 4:8
-    return Filtered(NominalController(scene), SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7)))
+    return Filtered(
+        NominalController(scene),
+        SSAFilter(c.robot, c.human, SSAConfig(index_backend="torch"), (0, 1, 2, 3), (4, 5, 6, 7)),
+    )
 
 
 # The paper's SSA (Sec. VI: "a naive version of SSA ... does not always respect the system's control
@@ -49,7 +52,7 @@ def _ssa_paper(scene: Scene, policy_dir=None):
 
     c = scene.config
     unbounded = replace(c.robot, torque_limit=(1e6, 1e6))
-    ssa = SSAFilter(unbounded, c.human, SSAConfig(**SSA_PAPER), (0, 1, 2, 3), (4, 5, 6, 7))
+    ssa = SSAFilter(unbounded, c.human, SSAConfig(**SSA_PAPER, index_backend="torch"), (0, 1, 2, 3), (4, 5, 6, 7))
     box = ActuatorBoxFilter(
         -np.asarray(c.robot.torque_limit, dtype=float), np.asarray(c.robot.torque_limit, dtype=float)
     )
@@ -72,7 +75,7 @@ def _cbf(scene: Scene, policy_dir=None):
     from safefilters.systems import ArmIndexBarrier
 
     c, g = scene.config, CBF_ARM
-    barrier = ArmIndexBarrier(c.robot, c.human, g["d_min"], g["k"])
+    barrier = ArmIndexBarrier(c.robot, c.human, g["d_min"], g["k"], backend="torch")
     return Filtered(
         NominalController(scene),
         CBFFilter(barrier, c.robot.torque_low, c.robot.torque_high, CBFConfig(alpha=g["alpha"])),
@@ -85,7 +88,7 @@ def _hocbf(scene: Scene, policy_dir=None):
     from safefilters.systems import ArmDistanceBarrier
 
     c, g = scene.config, HOCBF_ARM
-    barrier = ArmDistanceBarrier(c.robot, c.human, g["d_min"])
+    barrier = ArmDistanceBarrier(c.robot, c.human, g["d_min"], backend="torch")
     config = HOCBFConfig(alpha1=g["alpha1"], alpha2=g["alpha2"])
     return Filtered(NominalController(scene), HOCBFFilter(barrier, c.robot.torque_low, c.robot.torque_high, config))
 

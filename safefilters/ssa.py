@@ -50,7 +50,7 @@ from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE  # noqa: F401 (re-expor
 from .row_filter import RowQPFilter
 from .safety_index import SSARows
 from .ssa_cvxpy import SSACvxpyQP, ssa_cvxpy_problem
-from .ssa_index import N_PAIRS, CapsulePairIndex, IndexTerms  # noqa: F401 (re-exported)
+from .ssa_index import N_PAIRS, CapsulePairIndex, IndexTerms, check_backend  # noqa: F401 (re-exported)
 from .systems.arm_pair import ArmPairIndex
 
 __all__ = [
@@ -90,12 +90,14 @@ class SSAConfig:
     constraint_tol: float = 1e-6  # an OSQP answer must meet its rows to this, else the emergency action
     layout: str = "per_item"  # OSQP only: "per_item": one problem per item; "block": one block-diagonal problem
     witness_motion: bool = True  # keep the ṡ, ṫ terms of d̈ (exact); False: witness points held fixed
+    index_backend: str = "numpy"  # the index's arithmetic: "numpy" (no torch) or "torch" (the scene's tables)
 
     def __post_init__(self):
         for name in ("d_min", "k", "eta"):
             check_number(name, getattr(self, name), 0.0)
         if not isinstance(self.witness_motion, (bool, np.bool_)):
             raise ValueError(f"witness_motion must be True or False, got {self.witness_motion!r}")
+        check_backend(self.index_backend, "index_backend")
         self.qp_settings()  # validates the QP fields (weights, solver, tolerances, layout)
         weight_matrix(self.weights, 2)  # the arm has two joints
 
@@ -155,7 +157,14 @@ class SSAFilter(RowQPFilter):
     ):
         self.robot, self.obstacle, self.config = robot, obstacle, config
         pairs = ArmPairIndex(
-            robot, obstacle, config.d_min, config.k, config.witness_motion, robot_columns, obstacle_columns
+            robot,
+            obstacle,
+            config.d_min,
+            config.k,
+            config.witness_motion,
+            robot_columns,
+            obstacle_columns,
+            config.index_backend,
         )
         self.robot_columns, self.obstacle_columns = pairs.robot_columns, pairs.obstacle_columns
         self.index = pairs.index

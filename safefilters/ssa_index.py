@@ -10,18 +10,16 @@ the capsule clearance and `d_min` the clearance the index keeps), and its Lie de
 knows nothing of the QP that uses it (`safefilters.qp`).
 
 It is written once over an array backend (`safefilters.geometry.array_ops`) and evaluated in
-float64 with numpy (`backend="numpy"`: no torch needed) or with torch (`backend="torch"`, torch
-imported on first use). The default, `backend="auto"`, picks torch where torch is already imported
-when the index is built (a simulation or training process: the arithmetic the paper's tables were
-made with, bit for bit) and numpy otherwise; it never imports torch itself. The two agree to
-rounding (a few 1e-16 on the scene's states): torch's sin, cos and vector norm round some last
-bits differently from numpy's (torch's norm fuses a multiply-add), so a closed loop run with one
-is not bit-for-bit the one run with the other. Pass `backend` to pin it.
+float64 with numpy (`backend="numpy"`, the default: no torch needed) or with torch
+(`backend="torch"`, torch imported on first use: the arithmetic the paper's tables were made with,
+bit for bit, which the tabletop scene's methods ask for). The choice is always explicit, never read
+from what happens to be imported. The two agree to rounding (a few 1e-16 on the scene's states):
+torch's sin, cos and vector norm round some last bits differently from numpy's (torch's norm fuses
+a multiply-add), so a closed loop run with one is not bit-for-bit the one run with the other.
 """
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
@@ -31,10 +29,10 @@ import numpy as np
 from .arm import NUMPY_OPS, ArmParams, ee_jacobian, ee_jacobian_dot_qd, forward_dynamics, kinematics
 from .geometry import NUMPY_ARRAY_OPS, segment_distance, torch_array_ops
 
-__all__ = ["CapsulePairIndex", "IndexTerms", "N_PAIRS", "INDEX_BACKENDS", "resolve_backend"]
+__all__ = ["CapsulePairIndex", "IndexTerms", "N_PAIRS", "INDEX_BACKENDS", "check_backend"]
 
 N_PAIRS = 4  # robot link i (0: base-elbow, 1: elbow-end effector) x obstacle link j; pair index 2 i + j
-INDEX_BACKENDS = ("auto", "numpy", "torch")
+INDEX_BACKENDS = ("numpy", "torch")
 
 
 @dataclass
@@ -54,13 +52,11 @@ class IndexTerms:
         return self.lf + np.einsum("bpm,bm->bp", self.lg, u)
 
 
-def resolve_backend(backend: str) -> str:
-    """The backend ("numpy" or "torch") a request means: "auto" is torch if torch is already imported, else numpy."""
+def check_backend(backend: str, name: str = "backend") -> str:
+    """`backend` if it is one of INDEX_BACKENDS, else a ValueError naming the option `name`."""
     if backend not in INDEX_BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(INDEX_BACKENDS)}, got {backend!r}")
-    if backend != "auto":
-        return backend
-    return "torch" if sys.modules.get("torch") is not None else "numpy"
+        raise ValueError(f"{name} must be one of {', '.join(INDEX_BACKENDS)}, got {backend!r}")
+    return backend
 
 
 def _backend(name: str) -> tuple[SimpleNamespace, SimpleNamespace, Any]:
@@ -158,9 +154,8 @@ class CapsulePairIndex:
     """SSA safety index φ = D² − d² − k ḋ for the 4 link pairs of a controlled arm and an obstacle arm.
 
     `evaluate(x_robot, x_obstacle)` takes joint states (q1, q2, q̇1, q̇2) of both arms, (B, 4) each,
-    and returns `IndexTerms` (numpy) for all pairs at once. `backend`: "numpy" (float64, no torch),
-    "torch" (imported on first use) or "auto" (torch if already imported, else numpy), fixed when
-    the index is built (`self.backend` is the one used); see the module docstring for the derivation.
+    and returns `IndexTerms` (numpy) for all pairs at once. `backend`: "numpy" (float64, no torch)
+    or "torch" (imported on first use); see the module docstring for the derivation and how the two differ.
     """
 
     def __init__(
@@ -171,9 +166,9 @@ class CapsulePairIndex:
         k: float,
         witness_motion: bool = True,
         min_distance: float = 1e-6,
-        backend: str = "auto",
+        backend: str = "numpy",
     ):
-        self.backend = resolve_backend(backend)
+        self.backend = check_backend(backend)
         self.robot, self.obstacle = robot, obstacle
         self.witness_motion = witness_motion
         self.d_min, self.k = float(d_min), float(k)

@@ -139,7 +139,9 @@ def _ssa(scene: Scene, x: Tensor, target: Tensor) -> Tensor:
     c = scene.config
     filt = _SSA_FILTERS.get(c)
     if filt is None:
-        filt = _SSA_FILTERS[c] = SSAFilter(c.robot, c.human, SSAConfig(), (0, 1, 2, 3), (4, 5, 6, 7))
+        filt = _SSA_FILTERS[c] = SSAFilter(
+            c.robot, c.human, SSAConfig(index_backend="torch"), (0, 1, 2, 3), (4, 5, 6, 7)
+        )
     nominal = torch_computed_torque(c.robot, c.robot_gains, x[:, :4], target)
     u, _ = filt.filter(x.numpy(), nominal.numpy())
     return torch.as_tensor(u, dtype=x.dtype)

@@ -18,7 +18,7 @@ import safefilters
 from safefilters.arm import ArmParams
 from safefilters.geometry import segment_distance
 from safefilters.ssa import SSAConfig, SSAFilter
-from safefilters.ssa_index import CapsulePairIndex, resolve_backend
+from safefilters.ssa_index import CapsulePairIndex
 
 try:
     import tomllib
@@ -238,11 +238,15 @@ def test_numpy_ssa_on_extreme_states_acts_as_the_torch_one_finite_and_in_the_box
     np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-9)
 
 
-def test_index_backend_choice():
-    assert resolve_backend("numpy") == "numpy" and resolve_backend("torch") == "torch"
-    assert resolve_backend("auto") == "torch"  # torch is imported in this process (the subprocess tests cover numpy)
-    with pytest.raises(ValueError, match="backend"):
+def test_index_backend_is_explicit_never_read_from_what_is_imported():
+    # torch is imported in this process, yet the default stays numpy: only a config or argument picks torch
+    assert "torch" in sys.modules and CapsulePairIndex(ROBOT, OBSTACLE, 0.05, 0.05).backend == "numpy"
+    assert SSAFilter(ROBOT, OBSTACLE).index.backend == "numpy"
+    assert SSAFilter(ROBOT, OBSTACLE, SSAConfig(index_backend="torch")).index.backend == "torch"
+    with pytest.raises(ValueError, match="backend must be one of numpy, torch, got 'jax'"):
         CapsulePairIndex(ROBOT, OBSTACLE, 0.05, 0.05, backend="jax")
+    with pytest.raises(ValueError, match="index_backend must be one of numpy, torch, got 'auto'"):
+        SSAConfig(index_backend="auto")
 
 
 def test_numpy_segment_distance_against_closed_forms_and_torch():

@@ -71,9 +71,10 @@ class ArmPairIndex:
         witness_motion: bool = True,
         robot_columns: Sequence[int] = (0, 1, 2, 3),
         obstacle_columns: Sequence[int] = (4, 5, 6, 7),
+        backend: str = "numpy",
     ):
         self.robot_columns, self.obstacle_columns = _columns(robot_columns, obstacle_columns)
-        self.index = CapsulePairIndex(robot, obstacle, d_min, k, witness_motion)
+        self.index = CapsulePairIndex(robot, obstacle, d_min, k, witness_motion, backend=backend)
         self.rows, self.action_dim = N_PAIRS, 2
         self.width = max(self.robot_columns + self.obstacle_columns) + 1
 
@@ -89,10 +90,12 @@ class ArmIndexBarrier:
 
     relative_degree = 1
 
-    def __init__(self, robot: ArmParams, obstacle: ArmParams, d_min: float, k: float, **columns):
+    def __init__(
+        self, robot: ArmParams, obstacle: ArmParams, d_min: float, k: float, backend: str = "numpy", **columns
+    ):
         check_number("d_min", d_min, 0.0)
         check_number("k", k, 0.0)
-        self.pairs = ArmPairIndex(robot, obstacle, d_min, k, **columns)
+        self.pairs = ArmPairIndex(robot, obstacle, d_min, k, backend=backend, **columns)
         self.rows, self.action_dim = self.pairs.rows, 2
 
     def evaluate(self, state: np.ndarray) -> BarrierTerms:
@@ -106,9 +109,9 @@ class ArmDistanceBarrier:
 
     relative_degree = 2
 
-    def __init__(self, robot: ArmParams, obstacle: ArmParams, d_min: float, **columns):
+    def __init__(self, robot: ArmParams, obstacle: ArmParams, d_min: float, backend: str = "numpy", **columns):
         check_number("d_min", d_min, 0.0)
-        self.pairs = ArmPairIndex(robot, obstacle, d_min, DISTANCE_INDEX_K, **columns)
+        self.pairs = ArmPairIndex(robot, obstacle, d_min, DISTANCE_INDEX_K, backend=backend, **columns)
         self.safe_distance = self.pairs.index.safe_distance
         self.rows, self.action_dim = self.pairs.rows, 2
 
