@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from slide.humans import SimulatedHuman, check_human_kind
+from slide.rollout import rollout
 from slide.scene import Scene
 
 from .progress import progress_steps
@@ -77,11 +78,9 @@ class Outcomes:
         }
 
 
-def episode_events(scene: Scene, x: torch.Tensor, active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(collided, reached) among the running trials at joint states x: a collision ends a trial first;
-    a reach counts only without one (the one definition of a trial's end, shared by every rollout)."""
-    hit = active & (scene.failure_margin(x) > 0)
-    return hit, active & ~hit & (scene.target_margin(x) <= 0)
+def scene_margins(scene: Scene):
+    """x -> (failure margin, target margin) of the scene's joint states (the closed loop's events)."""
+    return lambda x: (scene.failure_margin(x), scene.target_margin(x))
 
 
 def run_closed_loop(
@@ -94,59 +93,51 @@ def run_closed_loop(
     desc: str = "",
     on_step=None,
 ) -> Outcomes:
-    """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans.
+    """Roll out `controller` (numpy state batch -> robot torques) against a batch of humans, through the
+    rollout engine (slide.rollout).
 
     `on_step(k, x, u_robot, u_human, active)`, if given, sees every control step before the scene
     advances (for diagnostics that need the torques, e.g. scripts/inference_hypothesis_check.py)."""
     check_human_kind(human_kind)
     c = scene.config
-    x = trials.states.clone()
-    n = x.shape[0]
+    n = trials.states.shape[0]
     human = SimulatedHuman(scene, human_kind, trials.human_goals, torch.Generator().manual_seed(trials.seed + 1))
     if hasattr(controller, "reset"):
         controller.reset(n)
-    active = torch.ones(n, dtype=torch.bool)
-    collision = torch.zeros(n, dtype=torch.bool)
-    completion = torch.zeros(n, dtype=torch.bool)
-    end_step = torch.full((n,), c.steps, dtype=torch.long)
-    interventions = torch.zeros(n, dtype=torch.long)
-    fallbacks = torch.zeros(n, dtype=torch.long)
-    traj: dict[str, list] = {
-        "state": [x.numpy().copy()],
-        "human_goal": [human.goal.numpy().copy()],
-        "human_belief": [human.belief.numpy().copy()],
-    }
-    for k in progress_steps(c.steps, desc or "closed loop", progress):  # a bar, or lines where not a terminal
+    counts = {"interventions": torch.zeros(n, dtype=torch.long), "fallbacks": torch.zeros(n, dtype=torch.long)}
+    traj: dict[str, list] = {"state": [], "human_goal": [], "human_belief": []}
+
+    def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
         report = getattr(controller, "last_report", None)
         if report is not None:
-            interventions += torch.as_tensor(report.intervened).long() & active.long()
-            fallbacks += torch.as_tensor(report.fallback_used).long() & active.long()
+            counts["interventions"] += torch.as_tensor(report.intervened).long() & active.long()
+            counts["fallbacks"] += torch.as_tensor(report.fallback_used).long() & active.long()
         u_h = human.act(x)
         if on_step is not None:
-            on_step(k, x, u_r, u_h, active.clone())
+            on_step(k, x, u_r, u_h, active)
         x_next = scene.step(x, u_r, u_h)
         human.observe(x, u_r, active, x_next=x_next)
-        x = torch.where(active[:, None], x_next, x)
-        hit, reached = episode_events(scene, x, active)
-        collision |= hit
-        completion |= reached
-        end_step = torch.where(hit | reached, torch.full_like(end_step, k + 1), end_step)
-        active &= ~(hit | reached)
-        if record:
-            traj["state"].append(x.numpy().copy())
-            traj["human_goal"].append(human.goal.numpy().copy())
-            traj["human_belief"].append(human.belief.numpy().copy())  # (B, G): its belief over the robot's goal
-        if not active.any():
-            break
+        return x_next
+
+    def keep(k: int, x: torch.Tensor) -> None:
+        traj["state"].append(x.numpy().copy())
+        traj["human_goal"].append(human.goal.numpy().copy())
+        traj["human_belief"].append(human.belief.numpy().copy())  # (B, G): its belief over the robot's goal
+
+    x0 = trials.states.clone()
+    if record:
+        keep(0, x0)
+    ticks = progress_steps(c.steps, desc or "closed loop", progress)  # a bar, or lines where not a terminal
+    ep, _ = rollout(x0, c.steps, step, scene_margins(scene), keep if record else None, ticks=ticks)
     return Outcomes(
-        collision.numpy(),
-        completion.numpy(),
-        end_step.numpy(),
+        ep.collision.numpy(),
+        ep.completion.numpy(),
+        ep.end_step.numpy(),
         human.switches.numpy(),
-        interventions.numpy(),
+        counts["interventions"].numpy(),
         {k: np.stack(v, 1) for k, v in traj.items()} if record else {},
-        fallbacks.numpy(),
+        counts["fallbacks"].numpy(),
     )
 
 

@@ -31,9 +31,10 @@ from slide.deploy import policy_controller
 from slide.humans import HUMAN_KINDS
 from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
 from slide.policy_io import check_method, load_policy, make_game
+from slide.rollout import rollout
 from slide.scene import Scene
 
-from .evaluate import Outcomes, Trials, episode_events, run_closed_loop
+from .evaluate import Outcomes, Trials, run_closed_loop, scene_margins
 
 OPPONENTS = ("learned adversary", *HUMAN_KINDS)
 
@@ -72,31 +73,20 @@ def start_values(solver, game, states: torch.Tensor) -> torch.Tensor:
 @torch.no_grad()
 def adversary_rollout(solver, game, states: torch.Tensor, steps: int) -> Outcomes:
     """The policy against its trained adversary (deterministic, projected into the game's box at
-    every step), with the closed loop's termination: a collision (g > 0) ends a trial as a failure,
-    reaching an object (l <= 0) first as a success, the time limit as a timeout."""
-    scene = game.scene
-    n = states.shape[0]
-    s = game.track(None, states)
-    x = states.clone()
-    active = torch.ones(n, dtype=torch.bool)
-    collision, completion = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
-    end = torch.full((n,), steps, dtype=torch.long)
-    for k in range(steps):
+    every step), with the closed loop's termination (slide.rollout): a collision (g > 0) ends a trial
+    as a failure, reaching an object (l <= 0) first as a success, the time limit as a timeout."""
+
+    def step(k: int, s: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         obs = game.observe(s)
         lo, hi = game.adversary_box(s)
-        u_r = solver.robot_policy(obs).double()
-        u_a = solver.adversary_policy(obs, lo, hi).double()
-        s = game.step(s, u_r, u_a)
-        x = torch.where(active[:, None], s[:, :8], x)
-        hit, reached = episode_events(scene, x, active)
-        collision |= hit
-        completion |= reached
-        end = torch.where(hit | reached, torch.full_like(end, k + 1), end)
-        active &= ~(hit | reached)
-        if not active.any():
-            break
-    zeros = np.zeros(n, dtype=int)
-    return Outcomes(collision.numpy(), completion.numpy(), end.numpy(), zeros)
+        return game.step(s, solver.robot_policy(obs).double(), solver.adversary_policy(obs, lo, hi).double())
+
+    def margins(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return scene_margins(game.scene)(s[:, :8])
+
+    ep, _ = rollout(game.track(None, states), steps, step, margins)
+    zeros = np.zeros(states.shape[0], dtype=int)
+    return Outcomes(ep.collision.numpy(), ep.completion.numpy(), ep.end_step.numpy(), zeros)
 
 
 @dataclass

@@ -23,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from comparisons.evaluate import Trials, episode_events, run_closed_loop
+from comparisons.evaluate import Trials, run_closed_loop, scene_margins
 from safefilters.computed_torque import torch_computed_torque
 from slide.config import scene_config
 from slide.nominal import NominalController
 from slide.reachers import StraightLineReacher
+from slide.rollout import rollout
 from slide.scene import Scene
 
 CHECK_S = 1.5  # G2's time
@@ -83,15 +84,9 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None, restrict=None) -
     c = scene.config
     robot = StraightLineReacher(scene)
     tracker = GameTracker(box) if box is not None else None
-    x = batch.states.clone()
-    n = x.shape[0]
-    active, hit, reached = (
-        torch.ones(n, dtype=torch.bool),
-        torch.zeros(n, dtype=torch.bool),
-        torch.zeros(n, dtype=torch.bool),
-    )
     full = torch.as_tensor(c.human.torque_high, dtype=torch.float64)
-    for _ in range(c.steps):
+
+    def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         u_r = torch.as_tensor(robot(x.numpy()))
         ee_r = scene.robot.points(x[:, :4])[2]
         u_h = torch_computed_torque(c.human, c.human_model.gains, x[:, 4:], ee_r).clamp(-full, full)
@@ -101,14 +96,10 @@ def intercept_collisions(scene: Scene, batch: Trials, box=None, restrict=None) -
             u_h = torch.minimum(torch.maximum(u_h, lo.double()), hi.double())
         if restrict is not None:
             u_h = restrict(x, u_r, u_h, active)
-        x_next = scene.step(x, u_r, u_h)
-        x = torch.where(active[:, None], x_next, x)
-        h, r = episode_events(scene, x, active)
-        hit |= h
-        reached |= r
-        active &= ~(h | r)
-        if not active.any():
-            break
+        return scene.step(x, u_r, u_h)
+
+    ep, _ = rollout(batch.states.clone(), c.steps, step, scene_margins(scene))
+    hit, reached = ep.collision, ep.completion
     return {"collision_rate": float(hit.double().mean()), "completion_rate": float(reached.double().mean())}
 
 

@@ -48,6 +48,7 @@ from safefilters.interface import check_number
 
 from .config import ADDED_OPTIONS
 from .humans import SimulatedHuman, check_human_kind
+from .rollout import rollout
 from .scene import Scene
 
 Tensor = torch.Tensor
@@ -86,6 +87,8 @@ class DataConfig:
         _check_int("DataConfig.seed", self.seed, 0, 2**63 - 1)
         check_number("DataConfig.robot_goal_hazard", self.robot_goal_hazard, 0.0, high=1.0)
         check_human_kind(self.human_kind)
+        if self.plan_steps < self.pred_steps:
+            raise ValueError(f"DataConfig.plan_steps ({self.plan_steps}) must be >= pred_steps ({self.pred_steps})")
         if not self.robot_mix:
             raise ValueError("DataConfig.robot_mix needs at least one (controller, weight) pair")
         for name, w in self.robot_mix:
@@ -178,14 +181,7 @@ def interactive_mask(human_goal: Tensor) -> Tensor:
 
 def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False) -> dict:
     """Roll out `cfg.trajectories` interactions in one batch; return the dataset dict (see module doc)."""
-    check_human_kind(cfg.human_kind)
-    if cfg.trajectories <= 0:
-        raise ValueError(f"trajectories must be positive, got {cfg.trajectories}")
-    if not 0.0 <= cfg.robot_goal_hazard <= 1.0:
-        raise ValueError(f"robot_goal_hazard must be in [0, 1], got {cfg.robot_goal_hazard}")
-    if cfg.plan_steps < cfg.pred_steps:
-        raise ValueError("plan_steps must be >= pred_steps")
-    c = scene.config
+    c = scene.config  # cfg checked its fields when it was made (DataConfig.__post_init__)
     n, g = cfg.trajectories, c.n_objects
     steps = c.steps + cfg.plan_steps - cfg.pred_steps
     gen = torch.Generator().manual_seed(int(cfg.seed))
@@ -202,13 +198,10 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
         who = torch.zeros(n, dtype=torch.long)
 
     states, u_rs, u_hs, h_goals, r_goals = [x], [], [], [], []
-    it = range(steps)
-    if progress:
-        from tqdm import tqdm
+    goal = {"robot": robot_goal}
 
-        it = tqdm(it, desc="rollouts", leave=False)
-    for _ in it:
-        target = scene.objects[robot_goal]
+    def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        target = scene.objects[goal["robot"]]
         u_r = ROBOT_CONTROLLERS[names[0]](scene, x, target)
         for i, name in enumerate(names[1:], start=1):
             rows = who == i
@@ -216,17 +209,23 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
                 u_r[rows] = ROBOT_CONTROLLERS[name](scene, x[rows], target[rows])
         u_h = human.act(x)
         h_goals.append(human.goal.clone())
-        r_goals.append(robot_goal.clone())
+        r_goals.append(goal["robot"].clone())
         x_next = scene.step(x, u_r, u_h)
         human.observe(x, u_r, x_next=x_next)
         # the robot re-draws its goal (among the other objects) with a small hazard per step
         redraw = torch.rand(n, generator=gen, dtype=torch.float64) < cfg.robot_goal_hazard
         offset = torch.randint(1, g, (n,), generator=gen)
-        robot_goal = torch.where(redraw, (robot_goal + offset) % g, robot_goal)
+        goal["robot"] = torch.where(redraw, (goal["robot"] + offset) % g, goal["robot"])
         u_rs.append(u_r)
         u_hs.append(u_h.clamp(scene.human_low, scene.human_high))
-        states.append(x_next)
-        x = x_next
+        return x_next
+
+    ticks = range(steps)
+    if progress:
+        from tqdm import tqdm
+
+        ticks = tqdm(ticks, desc="rollouts", leave=False)
+    rollout(x, steps, step, record=lambda k, x_k: states.append(x_k), ticks=ticks)  # a fixed horizon: no events
 
     state = torch.stack(states, 1)  # (N, T+1, 8)
     flat = state.reshape(-1, 8)

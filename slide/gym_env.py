@@ -42,6 +42,7 @@ from safefilters.interface import check_number
 from . import ENV_ID
 from .config import SceneConfig
 from .humans import SimulatedHuman, check_human_kind
+from .rollout import episode_events
 from .scene import Scene
 
 if TYPE_CHECKING:
@@ -119,8 +120,9 @@ class TabletopEnv(gym.Env):
 
     def _info(self) -> dict[str, Any]:
         x = self._state("step")
-        g, l = float(self.scene.failure_margin(x)[0]), float(self.scene.target_margin(x)[0])
-        info = {"l": l, "g": g, "collision": g > 0, "reached": l <= 0 and g <= 0}
+        failure, target = self.scene.failure_margin(x), self.scene.target_margin(x)
+        hit, reached = episode_events(failure, target, torch.ones(1, dtype=torch.bool))  # the engine's end
+        info = {"l": float(target[0]), "g": float(failure[0]), "collision": bool(hit[0]), "reached": bool(reached[0])}
         if self._human is not None:
             info["human_goal"] = int(self._human.goal[0])
         return info

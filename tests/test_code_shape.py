@@ -30,7 +30,6 @@ KNOWN = {
     "slide/reach_avoid/solver.py::__init__": (69, 8),
     "comparisons/prediction_tables.py::save_fig4": (68, 8),
     "slide/reach_avoid/update.py::fast_update": (64, 8),
-    "comparisons/evaluate.py::run_closed_loop": (64, 8),
     "comparisons/bench_ssa.py::benchmark_ssa": (63, 8),
     "slide/reach_avoid/reference.py::reference_update": (62, 8),
     "slide/reach_avoid/config.py::validate": (62, 8),

@@ -34,3 +34,8 @@ def test_the_defaults_and_the_edges_of_each_range_are_accepted():
     DataConfig(trajectories=1, seed=0, robot_goal_hazard=0.0, history_steps=1, pred_steps=1, plan_steps=1)
     DataConfig(seed=2**63 - 1, robot_goal_hazard=1.0, human_kind="adversarial")
     assert DataConfig(**DataConfig(trajectories=7).to_dict()) == DataConfig(trajectories=7)
+
+
+def test_the_plan_must_cover_the_prediction_horizon():
+    with pytest.raises(ValueError, match=r"DataConfig.plan_steps \(5\) must be >= pred_steps \(10\)"):
+        DataConfig(plan_steps=5)

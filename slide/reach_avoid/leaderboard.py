@@ -16,6 +16,7 @@ from typing import Any, cast
 
 import torch
 
+from ..rollout import rollout
 from .networks import SquashedGaussianActor, average_weights, to_box
 
 __all__ = ["evaluate", "update_leaderboard", "draw_adversaries", "robot_candidates", "average_robot"]
@@ -40,16 +41,9 @@ def evaluate(
     n = int(n_envs or solver.cfg.eval_envs)
     steps = int(steps or solver.cfg.eval_steps or game.max_steps)
     gen = torch.Generator().manual_seed(seed)
-    s = game.reset(n, gen).repeat(k, 1)
     rand = torch.Generator(device=dev).manual_seed(seed + 1)
-    outcome = torch.zeros(n * k, dtype=torch.long, device=dev)  # 0 run, 1 success, 2 fail
-    for _ in range(steps + 1):
-        l, g = game.target_margin(s).to(dev), game.failure_margin(s).to(dev)
-        live = outcome == 0
-        outcome[live & (g > 0)] = 2
-        outcome[live & (g <= 0) & (l <= 0)] = 1
-        if not (outcome == 0).any():
-            break
+
+    def step(_: int, s: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         obs = game.observe(s).to(dev, torch.float32)
         lo, hi = [t.to(dev, torch.float32) for t in game.adversary_box(s)]
         u_r = to_box(robot.deterministic(obs), solver.robot_low, solver.robot_high)
@@ -61,16 +55,19 @@ def evaluate(
                 if adv is None
                 else adv.deterministic(obs[sl])
             )
-        s = game.step(s, u_r, to_box(a, lo, hi))
+        return game.step(s, u_r, to_box(a, lo, hi))
+
+    def margins(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return game.failure_margin(s), game.target_margin(s)
+
+    # the start states are checked too: a game may start inside its target or failure set
+    ep, _ = rollout(game.reset(n, gen).repeat(k, 1), steps, step, margins, check_start=True)
     res = []
     for i in range(k):
-        o = outcome[i * n : (i + 1) * n]
+        sl = slice(i * n, (i + 1) * n)
+        success, failure = ep.completion[sl].float().mean(), ep.collision[sl].float().mean()
         res.append(
-            {
-                "success": float((o == 1).float().mean()),
-                "failure": float((o == 2).float().mean()),
-                "timeout": float((o == 0).float().mean()),
-            }
+            {"success": float(success), "failure": float(failure), "timeout": float(ep.active[sl].float().mean())}
         )
     return res
 
