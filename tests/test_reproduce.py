@@ -1,5 +1,8 @@
 """`slide reproduce` end to end at a tiny size: every artefact appears, and its Table I rows are what
-`slide evaluate` computes on the same trials (determinism itself: tests/test_evaluate.py)."""
+`slide evaluate` computes on the same trials (determinism itself: tests/test_evaluate.py). The closed
+loops run in this process (`workers=1`): spawned workers would each import torch and load the
+policies again, and that runs in other processes give the same outcomes bit for bit is
+tests/test_parallel.py's check."""
 
 import json
 
@@ -21,7 +24,7 @@ TABLES = [
 
 @pytest.mark.slow
 def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
-    meta = reproduce(str(tmp_path), trials=12, seed=3, progress=False)
+    meta = reproduce(str(tmp_path), trials=12, seed=3, progress=False, workers=1)
     produced = {p.name for p in tmp_path.iterdir()}
     assert set(TABLES) <= produced and {"fig3_completion_times.png", "fig5_rollouts.png"} <= produced
     table = json.loads((tmp_path / "table1_closed_loop.json").read_text())
@@ -33,4 +36,4 @@ def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
     for why in meta["skipped"].values():
         assert "slide train-" in why
     stages = {"closed_loop_runs", "table1", "table4", "ood_all_methods", "tables2_3", "figures"}
-    assert set(meta["step_wall_time_s"]) == stages
+    assert set(meta["step_wall_time_s"]) == stages and meta["closed_loop_workers"] == 1
