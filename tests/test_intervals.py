@@ -233,21 +233,24 @@ def test_parquet_holds_the_same_table_where_pandas_and_pyarrow_are_installed(tmp
 
 
 @pytest.mark.slow
-def test_reproduce_table1_writes_intervals_apart_and_keeps_its_json_rows(tmp_path):
+def test_reproduce_table1_writes_intervals_apart_and_keeps_its_json_rows(tmp_path, evaluated):
+    """Table I of `slide reproduce` on the trials `slide evaluate` ran in `evaluated` (24, seed 3): its
+    rows are that command's, its intervals Wilson's on the per-trial counts."""
     from comparisons.reproduce import Reproduction
-    from comparisons.tables import evaluate_methods
 
-    r = Reproduction(tmp_path, trials=10, seed=2, progress=False)
+    results, t = evaluated
+    r = Reproduction(tmp_path, trials=24, seed=3, progress=False)
     r.available = lambda methods: ["nosafety", "ssa"]  # the two cheap methods stand for the table
     r.table1()
     table = json.loads((tmp_path / "table1_closed_loop.json").read_text())
-    direct, outs = evaluate_methods(["nosafety", "ssa"], "influenceable", 10, 2, progress=False)
-    assert table == {k: direct[k] for k in ("human", "trials", "seed", "methods")}  # no interval keys in it
+    assert table == {k: results[k] for k in ("human", "trials", "seed", "methods")}  # no interval keys in it
     iv = json.loads((tmp_path / "table1_intervals.json").read_text())
-    assert (iv["trials"], iv["seed"], iv["settings"]["level"]) == (10, 2, 0.95)
+    assert (iv["trials"], iv["seed"], iv["settings"]["level"]) == (24, 3, 0.95)
     for m in ("nosafety", "ssa"):
-        ref = outcome_intervals(outs[m], Scene().config.dt)
-        assert iv["methods"][m]["completion_rate"] == pytest.approx(ref["completion_rate"])
+        k = int(t["completion"][t["method"] == m].sum())
+        ref = binomtest(k, 24).proportion_ci(method="wilson")
+        want = {"value": k / 24, "lo": ref.low, "hi": ref.high}
+        assert iv["methods"][m]["completion_rate"] == pytest.approx(want, abs=1e-12), m
     assert "| NoSafety | " in (tmp_path / "table1_closed_loop.md").read_text()
     assert "] | " in (tmp_path / "table1_closed_loop.md").read_text()  # bracketed intervals in the cells
 
