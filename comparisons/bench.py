@@ -407,6 +407,12 @@ def _filter_sections() -> list[tuple[str, Callable[[bool], list[tuple[str, str]]
     return [("Control barrier functions", bench_cbf), ("Predictive safety filter", bench_mpsf)]
 
 
+def _step_breakdown(quick: bool) -> list[tuple[str, str]]:
+    from .bench_step import bench_step_breakdown
+
+    return bench_step_breakdown(quick)
+
+
 SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Import", bench_import),
     ("Simulator", bench_simulator),
@@ -418,6 +424,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Reach-avoid solver", bench_solver),
     ("SLIDE's nominal plan", bench_plan),
     ("Training games", bench_games),
+    ("One collection step, part by part, beside its arithmetic floor", _step_breakdown),
     ("Training env steps", bench_collect),
     ("Rollout shield", bench_shield),
     ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),
