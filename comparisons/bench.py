@@ -107,8 +107,8 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 
 
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
-    """The solver's gradient step beside a textbook two-player SAC update and the pre-issue-28
-    update of the same networks and batch, timed in interleaved rounds of one process
+    """The solver's gradient step beside a textbook two-player SAC update and the reference update
+    (one network at a time, the plain update the fast one matches) of the same networks and batch, timed in interleaved rounds of one process
     (slide.reach_avoid.speed): steps/s by the wall clock and by this process's CPU time (which a
     loaded machine disturbs less), the fast update at one thread and at two."""
     from slide.presets import PAPER as ARM_SOLVER
@@ -134,7 +134,7 @@ def bench_solver(quick: bool) -> list[tuple[str, str]]:
         rows.append(
             (
                 f"reach-avoid SAC update, {what}, {ARM_SOLVER.depth}x{ARM_SOLVER.hidden} MLPs, "
-                f"batch {ARM_SOLVER.batch_size}: textbook SAC, pre-issue-28 reference, fast",
+                f"batch {ARM_SOLVER.batch_size}: textbook SAC, reference (plain) update, fast",
                 cells,
             )
         )
