@@ -1,6 +1,7 @@
 """The Gymnasium environment passes gymnasium's own checker and follows the batched scene exactly;
 the safety-filter wrapper applies the filter's action and reports what the filter itself reports."""
 
+import os
 import warnings
 
 import gymnasium as gym
@@ -12,8 +13,11 @@ from gymnasium.utils.env_checker import check_env
 import slide  # noqa: F401  registers slide/Tabletop-v0
 from safefilters.gym import SafetyFilterWrapper
 from safefilters.ssa import SSAConfig, SSAFilter
+from slide.config import SceneConfig
 from slide.gym_env import ENV_ID, TabletopEnv
 from slide.scene import Scene
+
+FULL = os.environ.get("GYM_ENV_FULL") == "1"  # the default scene's whole episodes, as in the docstrings
 
 # what check_env may say about these environments: the action space is the robot's torques in N·m
 # (not normalised to [-1, 1], by design), and a wrapped environment is not its unwrapped one
@@ -91,11 +95,13 @@ def test_steps_margins_and_episode_end_follow_the_scene():
     """Replayed with the batched scene and the same (scripted) human torques, the environment's
     observations and margins match step for step; it terminates exactly at the first collision or
     reach, and otherwise truncates exactly at the scene's step count, never before; stepping on
-    after the end raises."""
-    scene = Scene()
-    for seed in range(6):
+    after the end raises. Each end is met: on a 3 s scene (30 steps) start 3 collides, 9 reaches, 0
+    runs out of time (GYM_ENV_FULL=1: the default 15 s scene, starts 0-5, 772 steps instead of 79)."""
+    scene = Scene() if FULL else Scene(SceneConfig(episode_time=3.0))
+    ends = set()
+    for seed in range(6) if FULL else (0, 3, 9):
         human = lambda x: torch.full((1, 2), 3.0, dtype=torch.float64)  # noqa: E731  a steady push
-        env = TabletopEnv(human)
+        env = TabletopEnv(human, scene.config)
         obs, info = env.reset(seed=seed)
         x = env._x.clone()  # the start state, replayed independently below
         u = np.array([6.0, -4.0], np.float32)
@@ -111,8 +117,10 @@ def test_steps_margins_and_episode_end_follow_the_scene():
             if term or trunc:
                 break
         assert t == scene.config.steps or term
+        ends.add("collision" if info["collision"] else "reached" if info["reached"] else "time")
         with pytest.raises(RuntimeError, match="episode has ended"):
             env.step(u)
+    assert ends == {"collision", "reached", "time"}
 
 
 @pytest.mark.parametrize(
@@ -174,15 +182,16 @@ def test_wrapper_reports_what_the_filter_reports_and_applies_its_action():
     """Against a scripted human (so the step can be replayed), every step: the wrapper's info equals
     the report of a second SSA called directly on the same joint state and action, and the
     environment's next state is the scene stepped with that filter's action; the cost is 1 exactly
-    on a collision or a relaxed/failed step."""
+    on a collision or a relaxed/failed step. Two episodes of a 3.5 s scene (70 steps) meet the
+    filter passing, solving and relaxing (GYM_ENV_FULL=1: four of the default 15 s scene, 600 steps)."""
     human = lambda x: torch.tensor([[6.0, -3.0]], dtype=torch.float64)  # noqa: E731  pushes toward the robot
-    base = TabletopEnv(human)
+    base = TabletopEnv(human, SceneConfig() if FULL else SceneConfig(episode_time=3.5))
     scene = base.scene
     env = SafetyFilterWrapper(base, ssa_for(scene))
     reference = ssa_for(scene)
     rng = np.random.default_rng(3)
-    intervened = 0
-    for seed in range(4):
+    statuses = set()
+    for seed in range(4) if FULL else (1, 3):
         env.reset(seed=seed)
         done = False
         while not done:
@@ -201,8 +210,8 @@ def test_wrapper_reports_what_the_filter_reports_and_applies_its_action():
             np.testing.assert_array_equal(base.filter_state(), x_next.numpy())
             unsafe = info["collision"] or report.solver_status[0] in ("relaxed", "failed")
             assert info["cost"] == (1.0 if unsafe else 0.0)
-            intervened += info["intervened"]
-    assert intervened > 0  # the random torques do get filtered
+            statuses.add(info["solver_status"])
+    assert {"passthrough", "solved", "relaxed"} <= statuses  # the random torques do get filtered, both ways
 
 
 def test_wrapper_refuses_an_env_without_filter_state():

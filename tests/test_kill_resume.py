@@ -1,47 +1,84 @@
 """A quick training SIGKILLed at random points and resumed each time ends as an uninterrupted run:
 the same exported weights, the same log (each step once), the same recorded command, and no
-temporary file left behind."""
+temporary file left behind.
 
+Each training is its own process running the command line's `main`, forked from a server that has
+imported the CLI, the training and torch once (a fresh interpreter spends about 6 s CPU on those
+imports before the first step; the kills and resumes need separate processes, not separate imports).
+`python -m comparisons.cli` itself is started as a subprocess in tests/test_cli_errors.py."""
+
+import contextlib
+import io
 import json
+import multiprocessing
 import os
 import random
-import signal
-import subprocess
 import sys
+import threading
 import time
+import traceback
 from pathlib import Path
 
 import torch
 
+from comparisons.cli import main
+
 REPO = Path(__file__).resolve().parents[1]
 TIMING = ("wall_time_s", "time_split_s")
 KILLS = int(os.environ.get("KILL_RESUME_KILLS", "3"))  # CI: 3; the issue's 20 once by hand (research log)
-# the quick preset lengthened to 300 gradient steps (a few seconds), checkpointed and logged every 20,
-# so that kills land inside training rather than after it
+# the quick preset lengthened to 160 gradient steps (robot 50, adversary 30, alternating 80; about 6 s CPU),
+# checkpointed and logged every 10, so that kills land inside training rather than after it.
+# KILL_RESUME_FULL=1: 300 steps (100, 50, 150) checkpointed and logged every 20.
+FULL = os.environ.get("KILL_RESUME_FULL") == "1"
+STEPS, EVERY = ((100, 50, 150), 20) if FULL else ((50, 30, 80), 10)
 LONGER = [
     "--quick",
-    "--set",
-    "pretrain_robot_steps=100",
-    "--set",
-    "pretrain_adversary_steps=50",
-    "--set",
-    "alternate_steps=150",
-    "--set",
-    "checkpoint_every=20",
+    *("--set", f"pretrain_robot_steps={STEPS[0]}"),
+    *("--set", f"pretrain_adversary_steps={STEPS[1]}"),
+    *("--set", f"alternate_steps={STEPS[2]}"),
+    *("--set", f"checkpoint_every={EVERY}"),
+    *("--set", f"log_every={EVERY}"),
 ]
-LOGGED = list(range(20, 301, 20))
+LOGGED = list(range(EVERY, sum(STEPS) + 1, EVERY))
 
 
-def _launch(argv: list[str]) -> subprocess.Popen:
-    env = dict(os.environ, OMP_NUM_THREADS="1", SLIDE_NO_COMPILE="1")
-    return subprocess.Popen(
-        [sys.executable, "-m", "comparisons.cli", *argv],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+# the server imports these once; every training process is forked from it (fast, and without the
+# threads of the pytest process)
+FORKS = multiprocessing.get_context("forkserver")
+FORKS.set_forkserver_preload(["comparisons.cli", "slide.train_policy", "torch._dynamo", __name__])
+
+
+def _cli(argv: list[str], log: str) -> None:
+    """The body of a training process: `slide argv` on one thread, uncompiled, its stderr (and any
+    traceback) into `log`; the exit status is main's."""
+    from tqdm import tqdm
+
+    os.environ.update(OMP_NUM_THREADS="1", SLIDE_NO_COMPILE="1")
+    os.chdir(REPO)
+    tqdm.set_lock(threading.RLock())  # not tqdm's named semaphore, which a SIGKILL would leave behind
+    with open(log, "w") as err:
+        try:
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main(argv)
+        except BaseException:
+            traceback.print_exc(file=err)
+            code = 1
+    sys.exit(code)
+
+
+def _launch(argv: list[str]) -> multiprocessing.process.BaseProcess:
+    log = Path(argv[argv.index("--run-dir") + 1]).parent / f"stderr-{time.monotonic_ns()}.txt"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    proc = FORKS.Process(target=_cli, args=(argv, str(log)), daemon=True)
+    proc.log = log  # type: ignore[attr-defined]
+    proc.start()
+    return proc
+
+
+def _finish(proc: multiprocessing.process.BaseProcess, timeout: float = 300) -> None:
+    """Wait for a training process; it must exit 0 (else its stderr is the failure message)."""
+    proc.join(timeout)
+    assert proc.exitcode == 0, (proc.exitcode, proc.log.read_text())  # type: ignore[attr-defined]
 
 
 def _state(run: Path) -> tuple[int | None, list[int], list[str]]:
@@ -74,8 +111,7 @@ def uninterrupted(root: Path) -> tuple[Path, float]:
         "--out",
         str(root / "out"),
     ]
-    _, err = (proc := _launch(argv)).communicate(timeout=300)
-    assert proc.returncode == 0, err
+    _finish(_launch(argv))
     return root, json.loads((root / "out" / "meta.json").read_text())["wall_time_s"]
 
 
@@ -99,7 +135,7 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
         t0 = time.perf_counter()
         proc = _launch(argv)
         if startup is None:  # calibrate: the first process's imports and set-up end when run.json appears
-            while not (run / "run.json").is_file() and proc.poll() is None:
+            while not (run / "run.json").is_file() and proc.is_alive():
                 time.sleep(0.01)
             startup = time.perf_counter() - t0
         done = _state(run)[0] or 0
@@ -107,15 +143,13 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
             rng.uniform(0.2, 0.8) * window if not delays else rng.uniform(0.0, window * (1 - done / LOGGED[-1]) + 0.5)
         )
         time.sleep(max(0.0, delay - (time.perf_counter() - t0)))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc.kill()  # SIGKILL
+        proc.join()
         delays.append((round(delay, 3), _state(run)))
     argv = ["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume"]
     if not (run / "checkpoint.pt").is_file():
         argv = start
-    proc = _launch(argv)
-    _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
+    _finish(_launch(argv))
     return run, out, delays
 
 
