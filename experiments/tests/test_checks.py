@@ -378,14 +378,18 @@ def test_robot_snapshots_check_rows_match_the_export(tmp_path):
         scene, policy_controller(solver, game), "influenceable", Trials.sample(scene, 6, 3), progress=False
     ).summary(scene.config.dt)
     assert {k: rows[-1][k] for k in direct} == pytest.approx(direct, nan_ok=True)
-    train_policy("robust-ra", tmp_path / "plain", tmp_path / "plain-out", quick=True, progress=False)
+    # a run trained without --average-robot saves an empty snapshot list: the same checkpoint with that list
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert [m["born"] for m in ckpt["robot_snapshots"]] == [60, 80]
+    (tmp_path / "plain").mkdir()
+    torch.save({**ckpt, "robot_snapshots": []}, tmp_path / "plain" / "checkpoint.pt")
     with pytest.raises(ValueError, match="no robot snapshots"):
         mod.snapshot_outcomes(
             "robust-ra",
             scene,
             Trials.sample(scene, 2, 0),
             "influenceable",
-            str(tmp_path / "plain-out"),
+            str(tmp_path / "out"),
             str(tmp_path / "plain"),
         )
 
