@@ -96,7 +96,8 @@ def test_out_of_range_seed_names_the_range(seed, tmp_path, capsys):
 
 def test_a_broken_later_checkpoint_fails_before_earlier_methods_run(tmp_path, capsys, monkeypatch):
     """Every controller is built (every checkpoint loaded) before the first method runs: a truncated
-    policy named last fails at once, not after NoSafety's 1000 trials."""
+    policy named last fails at once, not after NoSafety's 1000 trials. One worker: the methods run in
+    this process, where the patched closed loop would see a run (spawned workers would not)."""
     monkeypatch.chdir(ROOT)
     bad = tmp_path / "robust-ra"
     shutil.copytree(ROOT / "paper_results/checkpoints/robust-ra", bad)
@@ -106,7 +107,17 @@ def test_a_broken_later_checkpoint_fails_before_earlier_methods_run(tmp_path, ca
 
     monkeypatch.setattr(tables, "run_closed_loop", lambda *a, **k: calls.append(1))
     fails_cleanly(
-        ["evaluate", "--methods", "nosafety,robust-ra", "--trials", "1000", "--policy-dir", f"robust-ra={bad}"],
+        [
+            "evaluate",
+            "--methods",
+            "nosafety,robust-ra",
+            "--trials",
+            "1000",
+            "--policy-dir",
+            f"robust-ra={bad}",
+            "--workers",
+            "1",
+        ],
         capsys,
         "policy.pt",
         tmp_path,
