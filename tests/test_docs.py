@@ -42,12 +42,14 @@ def test_cli_page_has_a_section_for_every_command():
     assert headings == {name for name, *_ in COMMANDS}
 
 
-@pytest.mark.slow
-def test_quick_start_examples_run(tmp_path):
+def test_quick_start_examples_run(monkeypatch, capsys):
+    """Each Python block of the quick start runs as written, from the repository root, in its own
+    namespace as a script's `__main__` (in this process: a fresh interpreter's torch import would be
+    most of the time)."""
     blocks = re.findall(r"```python\n(.*?)```", (DOCS / "quickstart.md").read_text(), re.S)
     assert len(blocks) == 2
-    # one interpreter for both (the imports are most of the time), each block in its own namespace
-    script = "\n".join(f"exec({code!r}, {{'__name__': '__main__'}})" for code in blocks)
-    run = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr[-3000:]
-    assert "(4, 2)" in run.stdout  # the SLIDE example's action batch
+    monkeypatch.chdir(ROOT)
+    capsys.readouterr()
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"docs/quickstart.md, block {i + 1}", "exec"), {"__name__": "__main__"})
+    assert "(4, 2)" in capsys.readouterr().out  # the SLIDE example's action batch
