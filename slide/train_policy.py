@@ -234,7 +234,7 @@ def train_policy(
         "grad_steps": solver.grad_steps,
         "schedule_steps": solver.cfg.total_steps,
         "env_steps": solver.env_steps,
-        # where the wall time went (seconds) and the whole-run rates
+        # where the wall time went (seconds; the parts sum to wall_time_s, see time_breakdown) and the rates
         "time_split_s": solver.time_breakdown(),
         "grad_steps_per_s": round(solver.grad_steps / max(solver.wall_time, 1e-9), 2),
         "env_steps_per_s": round(solver.env_steps / max(solver.wall_time, 1e-9), 1),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -21,6 +22,7 @@ from slide.reach_avoid import (
     reach_avoid_target,
     validate_game,
 )
+from slide.reach_avoid.buffer import ReplayBuffer
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
@@ -844,3 +846,91 @@ def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
     hint = r"'select_robot' \(removed: measured, not adopted\); valid fields: seed, device"
     with pytest.raises(ValueError, match=hint):
         parse_field("select_robot", "true")
+
+
+# ---------------------------------------------------------------------------- per-step fast paths, bit for bit
+@pytest.mark.parametrize("n", [1, 7, 100, 256, 1000])
+def test_temperature_gradient_is_autograds_to_the_bit(n):
+    from slide.reach_avoid.update import temperature_grad
+
+    g = torch.Generator().manual_seed(n)
+    for _ in range(20):
+        x = torch.randn(n, generator=g) * 3.0 - 2.0
+        log_alpha = torch.tensor(math.log(0.05) + float(torch.randn((), generator=g)), requires_grad=True)
+        (-(log_alpha * x).mean()).backward()
+        assert torch.equal(temperature_grad(x), log_alpha.grad)
+        assert temperature_grad(x).shape == ()
+
+
+def _adam_pair(**options):
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.ReLU(), torch.nn.Linear(8, 2))
+    twin = copy.deepcopy(net)
+    return (net, torch.optim.Adam(net.parameters(), lr=1e-2, **options)), (
+        twin,
+        torch.optim.Adam(twin.parameters(), lr=1e-2, **options),
+    )
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"fused": True},
+        {"fused": True, "betas": (0.8, 0.9), "eps": 1e-6},
+        {},
+        {"fused": True, "amsgrad": True},
+        {"fused": True, "weight_decay": 0.1},
+    ],
+)
+def test_lean_adam_step_takes_optimizer_steps_to_the_bit(options):
+    # fused one-group Adam: the kernels called directly; any other option falls back to opt.step()
+    from slide.reach_avoid.update import adam_step
+
+    (net, opt), (twin, twin_opt) = _adam_pair(**options)
+    x = torch.randn(64, 3, generator=torch.Generator().manual_seed(1))
+    fallbacks, step_method = [], twin_opt.step
+    twin_opt.step = lambda: (fallbacks.append(1), step_method())
+    for _ in range(5):
+        for m, o, step in ((net, opt, opt.step), (twin, twin_opt, lambda: adam_step(twin_opt))):
+            o.zero_grad(set_to_none=True)
+            m(x).square().mean().backward()
+            step()
+    for a, b in zip(net.parameters(), twin.parameters(), strict=True):
+        assert torch.equal(a, b)
+    sd, twin_sd = opt.state_dict()["state"], twin_opt.state_dict()["state"]
+    assert all(torch.equal(sd[k][f], twin_sd[k][f]) for k in sd for f in sd[k])
+    assert float(twin_sd[0]["step"]) == 5
+    lean = options.get("fused") and not (options.get("amsgrad") or options.get("weight_decay"))
+    assert len(fallbacks) == (1 if lean else 5)  # the lean path from the second step on (the state exists)
+
+
+def test_replay_buffer_rows_and_the_ring_wrap_match_index_assignment():
+    spec = {"x": ((2,), torch.float32), "f": ((), torch.bool), "l": ((), torch.float32)}
+    buf = ReplayBuffer(10, spec)
+    ref = {"x": torch.zeros(10, 2), "f": torch.zeros(10, dtype=torch.bool), "l": torch.zeros(10)}
+    g = torch.Generator().manual_seed(0)
+    ptr = 0
+    for n in (4, 4, 4, 3, 10, 1):  # the third add wraps, the fifth fills the whole ring from ptr 5
+        batch = {
+            "x": torch.randn(n, 2, generator=g),
+            "f": torch.rand(n, generator=g) > 0.5,
+            "l": torch.randn(n, generator=g),
+        }
+        rows = [(ptr + i) % 10 for i in range(n)]
+        for k in ref:
+            ref[k][rows] = batch[k]
+        ptr = (ptr + n) % 10
+        buf.add(batch)
+        assert buf.ptr == ptr and all(torch.equal(buf.data[k], ref[k]) for k in ref)
+    idx = torch.randint(10, (25,), generator=g)
+    got = buf.take(idx)
+    assert all(torch.equal(got[k], ref[k][idx]) and got[k].dtype == ref[k].dtype for k in ref)
+    assert set(buf.take(idx, ("l",))) == {"l"}
+
+
+def test_an_actors_act_is_its_samples_action_from_the_same_draw():
+    actor = SquashedGaussianActor(3, 2, hidden=8, depth=2)
+    obs = torch.randn(50, 3)
+    a = actor.act(obs, torch.Generator().manual_seed(4))
+    b, _ = actor.sample(obs, torch.Generator().manual_seed(4))
+    assert torch.equal(a, b)

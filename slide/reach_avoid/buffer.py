@@ -25,9 +25,13 @@ class ReplayBuffer:
         n = next(iter(batch.values())).shape[0]
         if n > self.capacity:
             raise ValueError(f"cannot add {n} transitions to a buffer of {self.capacity}")
-        idx = (self.ptr + torch.arange(n, device=self.data[next(iter(self.data))].device)) % self.capacity
-        for k, buf in self.data.items():
-            buf[idx] = batch[k]
+        if self.ptr + n <= self.capacity:  # one contiguous block of rows: a slice copy, no index tensor
+            for k, buf in self.data.items():
+                buf[self.ptr : self.ptr + n] = batch[k]
+        else:
+            idx = (self.ptr + torch.arange(n, device=self.data[next(iter(self.data))].device)) % self.capacity
+            for k, buf in self.data.items():
+                buf.index_copy_(0, idx, batch[k].to(buf.dtype))
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
@@ -39,8 +43,9 @@ class ReplayBuffer:
         return torch.randint(self.size, (batch_size,), generator=generator, device=generator.device)
 
     def take(self, idx: Tensor, keys: tuple[str, ...] | None = None) -> dict[str, Tensor]:
-        """The fields (all, or ``keys``) of rows ``idx``."""
-        return {k: self.data[k][idx] for k in (keys or self.data)}
+        """The fields (all, or ``keys``) of rows ``idx`` (a 1-D index tensor; `index_select` copies
+        the same rows as ``data[k][idx]`` without advanced indexing's overhead)."""
+        return {k: self.data[k].index_select(0, idx) for k in (keys or self.data)}
 
     def rows_after(self, idx: Tensor) -> Tensor:
         """How many rows were written after each row ``idx`` (ring order, oldest first)."""

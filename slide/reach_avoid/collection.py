@@ -118,7 +118,7 @@ def collect(solver: Any, phase: str | None) -> None:
     if phase is None:  # warm-up: both players uniform
         a_r = uniform(solver, n, solver.robot_dim)
     else:
-        a_r, _ = solver.robot.sample(obs, solver.rng)
+        a_r = solver.robot.act(obs, solver.rng)
         k = round(c.mean_action_share * n)
         if k:  # these environments play the deployed policy
             a_r[n - k :] = solver.robot.deterministic(obs[n - k :])
@@ -130,9 +130,9 @@ def collect(solver: Any, phase: str | None) -> None:
         for k in torch.unique(solver.env_adv).tolist():  # sorted: deterministic RNG order
             m = solver.env_adv == k
             actor = solver.adversary if k < 0 else solver._lb_modules[k]
-            a_a_unit[m] = actor.sample(obs[m], solver.rng)[0]
+            a_a_unit[m] = actor.act(obs[m], solver.rng)
     else:
-        a_a_unit, _ = solver.adversary.sample(obs, solver.rng)
+        a_a_unit = solver.adversary.act(obs, solver.rng)
     u_r = to_box(a_r, solver.robot_low, solver.robot_high)
     u_a, a_a = adv_to_full(solver, a_a_unit, low, high)
     t_env = time.perf_counter()

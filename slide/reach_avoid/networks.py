@@ -77,12 +77,20 @@ class SquashedGaussianActor(nn.Module):
         """The mode's squashed mean, tanh(mu(obs))."""
         return torch.tanh(self._dist(obs)[0])
 
-    def sample(self, obs: Tensor, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """Reparameterised sample ``a`` and its log-density in the squashed space, shape (n,)."""
+    def _draw(self, obs: Tensor, generator: torch.Generator | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One reparameterised draw: the squashed action, its pre-tanh value, the noise and log σ."""
         mean, log_std = self._dist(obs)
         eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
         pre = mean + log_std.exp() * eps
-        a = torch.tanh(pre)
+        return torch.tanh(pre), pre, eps, log_std
+
+    def act(self, obs: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """A sampled action alone: `sample`'s action, the same random draw, without its log-density."""
+        return self._draw(obs, generator)[0]
+
+    def sample(self, obs: Tensor, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Reparameterised sample ``a`` and its log-density in the squashed space, shape (n,)."""
+        a, pre, eps, log_std = self._draw(obs, generator)
         # log N(pre) - log|d tanh/d pre|, with log(1 - tanh^2 x) = 2 (log 2 - x - softplus(-2x)).
         log_n = -0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
         log_jac = 2.0 * (math.log(2.0) - pre - F.softplus(-2.0 * pre))

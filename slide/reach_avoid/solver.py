@@ -142,9 +142,10 @@ class ReachAvoidSolver(PolicyQueries):
         self.env_steps = 0
         self.wall_time = 0.0
         self.eval_count = 0
-        # seconds spent acting (actor sampling), in the game (step, observe, box, resets), in
-        # gradient steps and in leaderboard evaluations; the game may split its share (`timers`)
-        self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0}
+        # seconds of train() spent acting (actor sampling), in the game (step, observe, box, resets),
+        # in gradient steps, leaderboard evaluations, checkpoints and log records (writing them and
+        # the callback); the game may split its share (`timers`); the rest is time_breakdown's "other"
+        self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0, "checkpoint": 0.0, "log": 0.0}
         self._train_ready = False
 
     # ------------------------------------------------------------------ schedule
@@ -209,12 +210,16 @@ class ReachAvoidSolver(PolicyQueries):
         return self.log_alpha[who].detach().exp()
 
     def _step_opt(self, name: str, loss: Tensor, params: list) -> None:
-        opt = self.opt[name]
-        opt.zero_grad(set_to_none=True)
+        for p in params:  # the optimiser's own parameters: its zero_grad(set_to_none=True)
+            p.grad = None
         loss.backward()
+        self._apply_grads(name, params)
+
+    def _apply_grads(self, name: str, params: list) -> None:
+        """Clip (SolverConfig.grad_clip) and take optimiser ``name``'s step on the gradients in ``params``."""
         if self.cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
-        opt.step()
+        update.adam_step(self.opt[name])
 
     def _update(self, phase: str) -> None:
         """One gradient step: critic always; the phase's actor (and temperature) every actor_every
@@ -233,8 +238,9 @@ class ReachAvoidSolver(PolicyQueries):
     def _update_alpha(self, who: str, logp: Tensor, target_entropy: float) -> None:
         if not self.cfg.learn_alpha:
             return
-        loss = -(self.log_alpha[who] * (logp + target_entropy)).mean()
-        self._step_opt(f"alpha_{who}", loss, [self.log_alpha[who]])
+        # the loss -(log α (log π + H)).mean() is not logged: only its gradient is formed
+        self.log_alpha[who].grad = update.temperature_grad(logp + target_entropy)
+        self._apply_grads(f"alpha_{who}", [self.log_alpha[who]])
 
     # ------------------------------------------------------------------ leaderboard
     def evaluate(
@@ -315,6 +321,7 @@ class ReachAvoidSolver(PolicyQueries):
                 self.wall_time = wall0 + time.perf_counter() - t0
                 if self.grad_steps >= next_log or self.grad_steps >= c.total_steps:
                     if self._chunk["n_critic"]:
+                        t_log = time.perf_counter()
                         rec = self._log_record(self._last_eval)
                         records.append(rec)
                         if log_path is not None:
@@ -322,15 +329,24 @@ class ReachAvoidSolver(PolicyQueries):
                         if callback is not None:
                             callback(rec)
                         bar.set_postfix(critic=f"{rec['critic_loss']:.3g}", gamma=f"{rec['gamma']:.4f}")
+                        self.time_split["log"] += time.perf_counter() - t_log
                     next_log = (self.grad_steps // c.log_every + 1) * c.log_every
                 if next_ckpt is not None and self.grad_steps >= next_ckpt and checkpoint_path is not None:
-                    self.save(checkpoint_path)
+                    self._timed_save(checkpoint_path)
                     next_ckpt = (self.grad_steps // c.checkpoint_every + 1) * c.checkpoint_every
+            if checkpoint_path is not None:
+                self._timed_save(checkpoint_path)
         finally:
             bar.close()
-        if checkpoint_path is not None:
-            self.save(checkpoint_path)
+            self.wall_time = wall0 + time.perf_counter() - t0
         return records
+
+    def _timed_save(self, path: str | os.PathLike) -> None:
+        """A training checkpoint, its seconds counted in time_split["checkpoint"] (a checkpoint
+        holds the counts up to its start, as it holds the wall time)."""
+        t = time.perf_counter()
+        self.save(path)
+        self.time_split["checkpoint"] += time.perf_counter() - t
 
     def _log_record(self, last_eval: dict) -> dict:
         ch, self._chunk = self._chunk, self._new_chunk()
@@ -359,16 +375,19 @@ class ReachAvoidSolver(PolicyQueries):
         return rec
 
     def time_breakdown(self) -> dict[str, float]:
-        """Cumulative seconds per part of training: act, env, update, evaluate. Where the game keeps
-        its own `timers` (e.g. predictor and plan), env is split into those and the rest,
-        "simulate"; only their time inside env steps counts (a compile at the first reset, or
-        the game's share of leaderboard evaluations, stays out of them)."""
+        """Cumulative seconds per part of training, summing to the training's wall time: act and env
+        (collection: actor sampling, the game), update (gradient steps), evaluate (leaderboard
+        evaluations), checkpoint, log, and other (the loop's own time, the rest of ``wall_time``).
+        Where the game keeps its own `timers` (e.g. predictor and plan), env is split into those
+        and the rest, "simulate"; only their time inside env steps counts (a compile at the first
+        reset, or the game's share of leaderboard evaluations, stays out of them)."""
         out = dict(self.time_split)
         parts = {k[len("env.") :]: out.pop(k) for k in list(out) if k.startswith("env.")}
         if parts:
             env = out.pop("env")
             out.update(parts)
             out["simulate"] = env - sum(parts.values())
+        out["other"] = self.wall_time - sum(out.values())
         return {k: round(v, 3) for k, v in out.items()}
 
     # ------------------------------------------------------------------ checkpoints

@@ -22,12 +22,73 @@ from torch import Tensor
 from ..training_checks import finite_scalar
 from .config import gamma_at
 
-__all__ = ["fast_update", "critic_loss"]
+__all__ = ["fast_update", "critic_loss", "adam_step", "temperature_grad"]
+
+# the one-group Adam options `adam_step` runs itself (anything else goes through Optimizer.step)
+_LEAN_ADAM = {
+    "fused": True,
+    "amsgrad": False,
+    "maximize": False,
+    "capturable": False,
+    "differentiable": False,
+    "decoupled_weight_decay": False,
+}
 
 
 def critic_loss(q: Tensor, y: Tensor) -> Tensor:
     """Sum over the twins of each twin's mean squared error to the targets: ``q`` (2, n), ``y`` (n,)."""
     return (q - y).square().mean(1).sum()
+
+
+def adam_step(opt: torch.optim.Adam) -> None:
+    """``opt.step()`` of a fused one-group Adam whose state exists, without the Optimizer wrapper's
+    per-call work (profiler records, grad-mode switch, state regrouping): the same two kernels
+    (`_foreach_add_` on the step counts, `_fused_adam_`) on the same tensors, so the same floats.
+    Any other optimiser, option, hook, missing gradient or first step goes through ``opt.step()``."""
+    group = opt.param_groups[0]
+    params = group["params"]
+    state = opt.state
+    lean = (
+        len(opt.param_groups) == 1
+        and all(group.get(k) == v for k, v in _LEAN_ADAM.items())
+        and not group["weight_decay"]
+        and not isinstance(group["lr"], Tensor)
+        and not (opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks)
+        and all(p.grad is not None and p in state for p in params)
+    )
+    if not lean:
+        opt.step()
+        return
+    steps = [state[p]["step"] for p in params]
+    beta1, beta2 = group["betas"]
+    with torch.no_grad():
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            [p.grad for p in params],
+            [state[p]["exp_avg"] for p in params],
+            [state[p]["exp_avg_sq"] for p in params],
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def temperature_grad(x: Tensor) -> Tensor:
+    """The gradient in ``log α`` (a 0-d tensor) of the temperature loss ``-(log α * x).mean()``
+    (``x`` = log π + target entropy, 1-D), formed with autograd's own operations in its order (the
+    negated seed spread by the mean's backward, times ``x``, summed back to a scalar), so it is
+    autograd's gradient to the bit without building and running a graph."""
+    seed = torch.ones((), dtype=x.dtype, device=x.device).neg()
+    return (seed.expand(x.shape) / x.numel() * x).sum(0, keepdim=True).view(())
 
 
 def _critic_input(obs: Tensor, a_r: Tensor, a_a: Tensor) -> Tensor:
@@ -51,11 +112,11 @@ def fast_update(s: Any, phase: str) -> None:
         if c.deterministic_robot_target:
             a_r2 = s.robot.deterministic(nxt["next_obs"])
         else:
-            a_r2, _ = s.robot.sample(nxt["next_obs"], s.rng)
+            a_r2 = s.robot.act(nxt["next_obs"], s.rng)
         if phase == "robot":  # the behaviour adversary of phase 1 is uniform in its box
             a_a2_unit = s._uniform(c.batch_size, s.adv_dim)
         else:
-            a_a2_unit, _ = s.adversary.sample(nxt["next_obs"], s.rng)
+            a_a2_unit = s.adversary.act(nxt["next_obs"], s.rng)
         _, a_a2 = s._adv_to_full(a_a2_unit, nxt["next_low"], nxt["next_high"])
         qt = s.critic_target.twins(_critic_input(nxt["next_obs"], a_r2, a_a2))
         q_next = 0.5 * (qt[0] + qt[1]) + 0.5 * c.target_twin_weight * (qt[0] - qt[1]).abs()
