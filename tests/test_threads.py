@@ -3,6 +3,7 @@ resume (whose networks then equal the uninterrupted run's bit for bit at two thr
 
 import json
 import os
+import shutil
 
 import pytest
 import torch
@@ -84,12 +85,16 @@ def test_a_two_thread_run_records_its_count_and_a_resume_keeps_it(tmp_path, monk
     assert all(torch.equal(nets[0][n][k], v) for n in nets[1] for k, v in nets[1][n].items())  # bitwise
 
 
-def test_a_run_started_before_threads_were_recorded_resumes_on_the_old_default_of_one(tmp_path, monkeypatch):
+def test_a_run_started_before_threads_were_recorded_resumes_on_the_old_default_of_one(
+    quick_robust_run, tmp_path, monkeypatch
+):
     run, out = tmp_path / "run", tmp_path / "out"
-    assert main(["train-policy", "--method", "robust-ra", "--quick", "--run-dir", str(run), "--out", str(out)]) == 0
+    shutil.copytree(quick_robust_run / "run", run)  # a one-thread quick run (conftest's OMP_NUM_THREADS)
     started = json.loads((run / "run.json").read_text())
+    assert started["options"]["threads"] == 1
     del started["options"]["threads"]  # as run.json was written before --threads
     (run / "run.json").write_text(json.dumps(started))
     monkeypatch.delenv("OMP_NUM_THREADS")  # the new default would be every core
-    assert main(["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--resume", "--export-only"]) == 0
+    argv = ["train-policy", "--method", "robust-ra", "--run-dir", str(run), "--out", str(out), "--resume"]
+    assert main([*argv, "--export-only"]) == 0
     assert json.loads((out / "meta.json").read_text())["threads"] == 1
