@@ -162,7 +162,8 @@ def read_table(path) -> dict[str, np.ndarray]:
 def evaluated(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluate")
     argv = ["evaluate", "--methods", "nosafety,ssa", "--trials", "24", "--seed", "3", "--out", str(out / "r.json")]
-    argv += ["--trials-out", str(out / "trials.csv"), "--paired", "ssa,nosafety"]
+    # one process: that other processes give the same outcomes is tests/test_parallel.py's check
+    argv += ["--trials-out", str(out / "trials.csv"), "--paired", "ssa,nosafety", "--workers", "1"]
     assert main(argv) == 0
     return json.loads((out / "r.json").read_text()), read_table(out / "trials.csv")
 
