@@ -1,16 +1,17 @@
 """The `slide` command line: evaluate, bench, reproduce (and the training commands).
 
 Each command is a pair (add its arguments, run it) registered in `COMMANDS`; a `ValueError` or
-`FileNotFoundError` raised by a command is printed as one clear line, never a deep traceback.
+`FileNotFoundError` raised by a command is printed as one clear line, never a deep traceback. A
+command's module is imported, and its arguments added, only when that command is used (or its help
+shown), so `slide CMD` loads CMD's dependencies only and `slide --help` loads no torch.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable
-
-import torch
 
 from .cli_args import DefaultsHelpFormatter, Output, check_outputs, number, positive_int, seed_int
 
@@ -245,65 +246,123 @@ def _write_calibration(a: argparse.Namespace, rec: dict, filter_out, command: st
     print("\n".join(md))
 
 
+def _lazy(module: str, name: str) -> Callable:
+    """`comparisons.<module>.<name>`, imported at its first call."""
+
+    def call(arg):
+        return getattr(importlib.import_module(f"{__package__}.{module}"), name)(arg)
+
+    call.__name__ = call.__qualname__ = f"{module}.{name}"
+    return call
+
+
 Command = tuple[str, str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], None]]
 COMMANDS: list[Command] = [
     ("evaluate", "closed-loop evaluation of methods against a simulated human", _evaluate_args, _evaluate),
     ("bench", "simulator, controller and evaluation benchmarks", _bench_args, _bench),
     ("reproduce", "regenerate the paper's tables and figures into paper_results/", _reproduce_args, _reproduce),
     ("calibrate-filter", "choose the SLIDE value filter's threshold on calibration seeds", _calibrate_args, _calibrate),
-]
-from . import cmd_predictors as _cp  # noqa: E402  (data and behaviour predictors)
-
-COMMANDS += [
-    ("data", "generate interaction rollouts for the behaviour predictors", _cp.data_args, _cp.data_run),
-    ("train-predictor", "train the marginal or conditional behaviour predictor", _cp.train_args, _cp.train_run),
-    ("eval-predictors", "Tables II and III and Fig. 4 on held-out data", _cp.eval_args, _cp.eval_run),
-]
-from . import cmd_policies as _pol  # noqa: E402  (issues 5-6: reach-avoid policies)
-
-COMMANDS += [("train-policy", "train a reach-avoid policy (robust-ra, marginal-ra, slide)", _pol.add_args, _pol.run)]
-from . import cmd_sweep as _sw  # noqa: E402  (sweeps on Ray)
-
-COMMANDS += [
+    # data and behaviour predictors
+    (
+        "data",
+        "generate interaction rollouts for the behaviour predictors",
+        _lazy("cmd_predictors", "data_args"),
+        _lazy("cmd_predictors", "data_run"),
+    ),
+    (
+        "train-predictor",
+        "train the marginal or conditional behaviour predictor",
+        _lazy("cmd_predictors", "train_args"),
+        _lazy("cmd_predictors", "train_run"),
+    ),
+    (
+        "eval-predictors",
+        "Tables II and III and Fig. 4 on held-out data",
+        _lazy("cmd_predictors", "eval_args"),
+        _lazy("cmd_predictors", "eval_run"),
+    ),
+    # reach-avoid policies
+    (
+        "train-policy",
+        "train a reach-avoid policy (robust-ra, marginal-ra, slide)",
+        _lazy("cmd_policies", "add_args"),
+        _lazy("cmd_policies", "run"),
+    ),
+    # sweeps on Ray
     (
         "sweep",
         "train and evaluate methods x training seeds x scenes on Ray, with a report",
-        _sw.sweep_args,
-        _sw.sweep_run,
+        _lazy("cmd_sweep", "sweep_args"),
+        _lazy("cmd_sweep", "sweep_run"),
     ),
-    ("sweep-report", "regenerate a sweep folder's report (Markdown, JSON, figure)", _sw.report_args, _sw.report_run),
-]
-
-from . import cmd_verify as _vf  # noqa: E402  (calibrated bounds, verified safe sets)
-
-COMMANDS += [
+    (
+        "sweep-report",
+        "regenerate a sweep folder's report (Markdown, JSON, figure)",
+        _lazy("cmd_sweep", "report_args"),
+        _lazy("cmd_sweep", "report_run"),
+    ),
+    # calibrated bounds, verified safe sets
     (
         "verify",
         "post-verify learned safe sets: certified starts' safe-and-reach rates",
-        _vf.verify_args,
-        _vf.verify_run,
+        _lazy("cmd_verify", "verify_args"),
+        _lazy("cmd_verify", "verify_run"),
     ),
     (
         "calibrate-bound",
         "split-conformal calibration of the inferred human control bound",
-        _vf.calibrate_args,
-        _vf.calibrate_run,
+        _lazy("cmd_verify", "calibrate_args"),
+        _lazy("cmd_verify", "calibrate_run"),
+    ),
+    # one closed-loop trial as a GIF or MP4
+    (
+        "animate",
+        "one trial of slide evaluate's closed loop as a GIF or MP4",
+        _lazy("animate", "animate_args"),
+        _lazy("animate", "animate_run"),
     ),
 ]
-from . import animate as _an  # noqa: E402  (one closed-loop trial as a GIF or MP4)
-
-COMMANDS += [
-    ("animate", "one trial of slide evaluate's closed loop as a GIF or MP4", _an.animate_args, _an.animate_run)
-]
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _CommandParser(argparse.ArgumentParser):
+    """A command's parser that adds its arguments (importing its module) when first used: to parse
+    them, or to print its help or usage."""
+
+    def __init__(self, *args, add_args: Callable[[argparse.ArgumentParser], None] | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._add_args = add_args
+
+    def complete(self) -> _CommandParser:
+        if self._add_args is not None:
+            add_args, self._add_args = self._add_args, None
+            add_args(self)
+        return self
+
+    def parse_known_args(self, args=None, namespace=None):
+        self.complete()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self.complete()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self.complete()
+        return super().format_usage()
+
+
+def build_parser(lazy: bool = False) -> argparse.ArgumentParser:
+    """The `slide` parser; every command's arguments added, or with `lazy` only the used command's
+    (when it parses)."""
     parser = argparse.ArgumentParser(prog="slide", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_CommandParser)
     for name, help_text, add_args, run in COMMANDS:
-        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter)
-        add_args(p)
+        p = sub.add_parser(
+            name, help=help_text, description=help_text, formatter_class=DefaultsHelpFormatter, add_args=add_args
+        )
         p.set_defaults(run=run)
+        if not lazy:
+            p.complete()
     return parser
 
 
@@ -313,10 +372,12 @@ def main(argv: list[str] | None = None) -> int:
     # on 2 shared cores); set OMP_NUM_THREADS to override. `train-policy` sets its own for the
     # training (--threads, default every core: its gradient steps gain from a second). Read after
     # the arguments, so that --help works whatever it holds.
-    from slide.threads import env_threads
-
-    args = build_parser().parse_args(argv)
+    args = build_parser(lazy=True).parse_args(argv)
     try:
+        import torch
+
+        from slide.threads import env_threads
+
         torch.set_num_threads(env_threads() or 1)
         args.run(args)
     except (ValueError, FileNotFoundError) as e:

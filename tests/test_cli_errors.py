@@ -297,6 +297,31 @@ def test_a_bad_omp_num_threads_is_one_line_naming_it_and_help_still_works(
         assert e.value.code == 0 and "usage: slide" in capsys.readouterr().out
 
 
+def test_the_module_runs_as_the_slide_command_and_its_help_and_argument_errors_load_no_torch():
+    """`python -m comparisons.cli` is the `slide` command: --help lists every command and exits 0, a bad
+    value is one usage error and exit 2, both without importing torch (a command's modules load only
+    when it runs)."""
+    import subprocess
+    import sys
+
+    from comparisons.cli import COMMANDS
+
+    def slide(*argv):
+        cmd = [sys.executable, "-X", "importtime", "-m", "comparisons.cli", *argv]
+        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+        imported = {
+            line.rsplit("|", 1)[1].strip() for line in run.stderr.splitlines() if line.startswith("import time")
+        }
+        errors = [line for line in run.stderr.splitlines() if not line.startswith("import time")]
+        return run.returncode, run.stdout, errors, imported
+
+    code, out, errors, imported = slide("--help")
+    assert code == 0 and errors == [] and all(f"    {name} " in out for name, *_ in COMMANDS), out
+    assert "comparisons.cli_args" in imported and "torch" not in imported and "comparisons.animate" not in imported
+    code, _, errors, imported = slide("evaluate", "--trials", "0")
+    assert code == 2 and "--trials" in errors[-1] and "torch" not in imported, errors
+
+
 def test_every_subcommand_help_shows_the_defaults(capsys):
     """Each option with a value by default shows it in --help (an independent reading: the parser's
     own defaults against the printed text)."""
