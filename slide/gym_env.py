@@ -157,15 +157,17 @@ class TabletopEnv(gym.Env):
             raise ValueError(f"the human callable must return torques of shape (1, 2), got {tuple(u.shape)}")
         return u
 
-    def _invalid(self, x_next: torch.Tensor, u_h: torch.Tensor) -> str | None:
-        """Why the step cannot be simulated or observed faithfully, or None."""
+    def _invalid(self, x_next: torch.Tensor, u_h: torch.Tensor) -> tuple[str | None, np.ndarray | None]:
+        """Why the step cannot be simulated or observed faithfully (or None), and the next state's
+        observation where it was computed."""
         if not torch.isfinite(u_h).all():
-            return "the human's torque is not finite"
+            return "the human's torque is not finite", None
         if not torch.isfinite(x_next).all():
-            return "the next state is not finite"
-        if not self.observation_space.contains(self._obs(x_next)):
-            return "the next state is outside the observation bounds (joint speed above max_joint_speed)"
-        return None
+            return "the next state is not finite", None
+        obs = self._obs(x_next)
+        if not self.observation_space.contains(obs):
+            return "the next state is outside the observation bounds (joint speed above max_joint_speed)", obs
+        return None, obs
 
     def step(self, action):
         x = self._state("step")
@@ -177,7 +179,7 @@ class TabletopEnv(gym.Env):
         u_r, u_h = torch.from_numpy(a), self._human_torque(x)
         x_next = self.scene.step(x, u_r, u_h)
         self._t += 1
-        reason = self._invalid(x_next, u_h)
+        reason, obs = self._invalid(x_next, u_h)
         if reason is not None:  # held at the last valid state; a failure, never collision-free
             self._done = True
             info = {"l": float("nan"), "g": float("nan"), "collision": True, "reached": False, "invalid": reason}
@@ -192,7 +194,7 @@ class TabletopEnv(gym.Env):
         self._done = bool(terminated or truncated)
         if self.render_mode == "human":
             self.render()
-        return self._obs(), reward, bool(terminated), bool(truncated), info
+        return obs, reward, bool(terminated), bool(truncated), info
 
     def _draw(self) -> SceneArtist:
         from .render import SceneArtist, offscreen_figure
