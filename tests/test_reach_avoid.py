@@ -708,7 +708,9 @@ def sign_agreement(solver: ReachAvoidSolver, n: int = 100) -> float:
     return float(((learned <= 0) == (ref.value <= 0)).mean())
 
 
-# 9,000 gradient steps: the smallest schedule measured to clear the 0.90 bar with margin at several seeds
+# 9,000 gradient steps: the smallest schedule measured to clear the 0.90 bar at several seeds (seed 0: 0.9216);
+# the shorter ones and two env steps per batched step tried in experiments/plans/di_known_answer_schedule.md
+# fall below 0.92 at some seed
 DI_TEST_CONFIG = dict(
     hidden=64,
     depth=2,

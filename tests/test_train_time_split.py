@@ -73,7 +73,7 @@ def _sleepy_save(solver: ReachAvoidSolver, pause: float) -> list[int]:
 
 
 def test_parts_sum_to_the_wall_time_and_each_sleep_is_counted_in_its_part(tmp_path):
-    pause, step_pause = 0.15, 0.002
+    pause, step_pause = 0.1, 0.001
     game = SleepyGame(step_pause)
     solver = ReachAvoidSolver(game, small_config(checkpoint_every=50))
     saves = _sleepy_save(solver, pause)
@@ -123,7 +123,7 @@ def test_a_resumed_run_keeps_the_split_of_its_checkpoint(tmp_path):
 def test_the_export_meta_records_the_split_summing_to_its_wall_time(tmp_path, monkeypatch):
     from slide import train_policy as tp
 
-    pause = 0.15
+    pause = 0.1
     monkeypatch.setattr(tp, "make_game", lambda *a, **kw: SleepyGame(0.0))
     real_train = ReachAvoidSolver.train
 
