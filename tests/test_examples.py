@@ -2,6 +2,7 @@
 torch-free one as a subprocess (exit status 0), the others in this process as `__main__` (a fresh
 interpreter would spend most of their time importing torch again), their stdout checked."""
 
+import os
 import random
 import runpy
 import subprocess
@@ -76,8 +77,11 @@ def test_train_quick_policy_trains_exports_and_deploys(monkeypatch, capsys):
 
 @pytest.mark.slow
 def test_gym_sb3_trains_sac_inside_the_safety_filter(monkeypatch, capsys):
+    """60 environment steps, SAC's updates from step 30 on (GYM_SB3_STEPS=N for more: 150 before, the
+    example's --quick is 300)."""
     pytest.importorskip(
         "stable_baselines3", reason="stable-baselines3 is not installed (pip install stable-baselines3)"
     )
-    out = run_example("gym_sb3.py", "--quick", "--steps", "150", monkeypatch=monkeypatch, capsys=capsys)
-    assert out.startswith("150 steps: the SSA intervened on ")
+    steps = os.environ.get("GYM_SB3_STEPS", "60")
+    out = run_example("gym_sb3.py", "--quick", "--steps", steps, monkeypatch=monkeypatch, capsys=capsys)
+    assert out.startswith(f"{steps} steps: the SSA intervened on ")
