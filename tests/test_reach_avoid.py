@@ -886,6 +886,8 @@ def _adam_pair(**options):
 )
 def test_lean_adam_step_takes_optimizer_steps_to_the_bit(options):
     # fused one-group Adam: the kernels called directly; any other option falls back to opt.step()
+    from torch.optim.optimizer import register_optimizer_step_post_hook
+
     from slide.reach_avoid.update import adam_step
 
     (net, opt), (twin, twin_opt) = _adam_pair(**options)
@@ -904,6 +906,14 @@ def test_lean_adam_step_takes_optimizer_steps_to_the_bit(options):
     assert float(twin_sd[0]["step"]) == 5
     lean = options.get("fused") and not (options.get("amsgrad") or options.get("weight_decay"))
     assert len(fallbacks) == (1 if lean else 5)  # the lean path from the second step on (the state exists)
+    # a step hook registered for every optimiser is honoured: such steps go through opt.step()
+    seen: list[int] = []
+    handle = register_optimizer_step_post_hook(lambda *a: seen.append(1))
+    try:
+        adam_step(twin_opt)
+    finally:
+        handle.remove()
+    assert seen == [1]
 
 
 def test_replay_buffer_rows_and_the_ring_wrap_match_index_assignment():

@@ -53,7 +53,7 @@ def adam_step(opt: torch.optim.Adam) -> None:
         and all(group.get(k) == v for k, v in _LEAN_ADAM.items())
         and not group["weight_decay"]
         and not isinstance(group["lr"], Tensor)
-        and not (opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks)
+        and not (opt._optimizer_step_pre_hooks or opt._optimizer_step_post_hooks or _global_step_hooks())
         and all(p.grad is not None and p in state for p in params)
     )
     if not lean:
@@ -80,6 +80,13 @@ def adam_step(opt: torch.optim.Adam) -> None:
             grad_scale=None,
             found_inf=None,
         )
+
+
+def _global_step_hooks() -> bool:
+    """Whether any optimizer step hook is registered for every optimiser (torch.optim.optimizer)."""
+    from torch.optim import optimizer
+
+    return bool(optimizer._global_optimizer_pre_hooks or optimizer._global_optimizer_post_hooks)
 
 
 def temperature_grad(x: Tensor) -> Tensor:
