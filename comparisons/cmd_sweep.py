@@ -65,7 +65,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
         "--address",
         default=None,
         help="auto | HOST:PORT: join that Ray cluster (default: start "
-        "a local Ray with this machine's cores); the folder must be on storage every node shares",
+        "a local Ray with the cores this process may use); the folder must be on storage every node shares",
     )
     p.add_argument(
         "--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)"
@@ -123,8 +123,9 @@ def report_run(a: argparse.Namespace) -> None:
 
 
 class RayBackend:
-    """Ray as the sweep's executor: a local Ray with this machine's cores, or the cluster at `address`
-    (a Ray already initialised in this process, e.g. by a test, is used as it is)."""
+    """Ray as the sweep's executor: a local Ray with the cores this process may use (its CPU affinity,
+    as `taskset` or a cpuset sets it), or the cluster at `address` (a Ray already initialised in this
+    process, e.g. by a test, is used as it is)."""
 
     def __init__(self, address: str | None = None, max_retries: int = 3):
         try:
@@ -137,9 +138,11 @@ class RayBackend:
         self.owned = not ray.is_initialized()
         address = address or os.environ.get("RAY_ADDRESS")  # Ray's own way to name a cluster
         if self.owned:
+            from .parallel import default_workers
+
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a local Ray reports nothing unless asked to
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-            ray.init(address=address, **kw) if address else ray.init(num_cpus=os.cpu_count(), **kw)
+            ray.init(address=address, **kw) if address else ray.init(num_cpus=default_workers(), **kw)
         self.remote = ray.remote(execute)
 
     def capacity(self) -> float:

@@ -5,9 +5,11 @@ killed midway and finished by the same command with the same report as an uninte
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -20,11 +22,10 @@ import pytest
 
 from comparisons.cmd_sweep import RAY_MISSING, RayBackend, progress
 from comparisons.headline import check_rules
-from comparisons.sweep import Request, open_manifest, parse_seeds, plan, write_manifest
+from comparisons.sweep import Request, open_manifest, parse_seeds, plan, task_file, write_manifest
 from comparisons.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
-QUICK = ["--methods", "robust-ra,slide", "--seeds", "0-1", "--preset", "quick", "--trials", "8"]
 
 
 # --- the request ---
@@ -313,121 +314,221 @@ def test_sweep_report_regenerates_byte_identical_json(tmp_path):
         write_report(tmp_path / "nothing")
 
 
-# --- a real sweep on a local Ray ---
-@pytest.fixture(scope="module")
-def local_ray():
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
+# --- a real sweep: uninterrupted in this process, then as `slide sweep` on a local Ray, killed and finished ---
+# The quick preset made shorter: 50 gradient steps over the three phases (one alternating cycle) with a
+# checkpoint every 10, so a training has mid-training checkpoints to be killed after, and one evaluation seed
+# (an evaluation's cost is its episodes' steps, about the same for 8 trials as for 1). SWEEP_TEST_FULL=1 runs
+# the full size instead: the quick preset as it is (100 steps, a checkpoint every 40) at evaluation seeds 1, 2.
+FULL = os.environ.get("SWEEP_TEST_FULL", "") not in ("", "0")
+SHORT = {"pretrain_robot_steps": 20, "pretrain_adversary_steps": 10, "alternate_steps": 20, "checkpoint_every": 10}
+SWEEP = Request(
+    ("robust-ra", "slide"),
+    (0, 1),
+    preset="quick",
+    settings={} if FULL else SHORT,
+    trials=8,
+    eval_seeds=(1, 2) if FULL else (1,),
+)
+
+
+@contextlib.contextmanager
+def _at(folder: Path):
+    """Work in `folder` (the shipped predictors are found from the repository root), then back."""
+    cwd = os.getcwd()
+    os.chdir(folder)
+    try:
+        yield
+    finally:
+        os.chdir(cwd)
+
+
+class InProcessBackend(InlineBackend):
+    """RayBackend's interface, each task run at once in this process by comparisons.sweep.execute (what a
+    Ray worker runs); this process's torch threads, OMP_NUM_THREADS and working directory are restored."""
+
+    def __init__(self):
+        super().__init__()
+        self.results = {}
+
+    def submit(self, task, session):
+        import torch
+
+        from comparisons.sweep import execute
+
+        threads, omp = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
+        try:
+            with _at(Path.cwd()):
+                self.results[task["id"]] = execute(task, session)
+        except Exception as e:  # the driver meets it in result(), as it would a Ray task's
+            self.results[task["id"]] = e
+        finally:
+            torch.set_num_threads(threads)
+            if omp is None:
+                os.environ.pop("OMP_NUM_THREADS", None)
+            else:
+                os.environ["OMP_NUM_THREADS"] = omp
+        return task["id"]
+
+    def result(self, handle):
+        r = self.results.pop(handle)
+        if isinstance(r, Exception):
+            raise r
+        return r
 
 
 @pytest.fixture(scope="module")
-def straight_sweep(local_ray, tmp_path_factory):
-    """The quick sweep of two methods x two seeds, uninterrupted, in this process (Ray tasks)."""
+def straight_sweep(tmp_path_factory):
+    """SWEEP uninterrupted, its tasks run in this process: one process and no Ray to start, and the killed
+    sweep (on Ray) ending with this report also shows that the report does not depend on the executor."""
     from comparisons.cmd_sweep import run_sweep
 
     out = tmp_path_factory.mktemp("sweep-straight")
-    cwd = os.getcwd()
-    os.chdir(ROOT)  # the shipped predictors are found from the repository root
-    try:
-        run_sweep(Request(("robust-ra", "slide"), (0, 1), preset="quick", trials=8), out, log=lambda s: None)
-    finally:
-        os.chdir(cwd)
+    with _at(ROOT):
+        run_sweep(SWEEP, out, backend=InProcessBackend(), log=lambda s: None)
     return out
 
 
-@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the module's Ray and straight sweep once
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the straight sweep once
 @pytest.mark.slow
 def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(straight_sweep):
     man = json.loads((straight_sweep / "manifest.json").read_text())
     assert man["progress"]["done"] == man["progress"]["total"] == 8
     assert all(r["status"] == "done" and r["wall_time_s"] > 0 and r["commit"] for r in man["runs"].values())
     train = man["runs"]["train/fast-robot/slide-s1"]
-    assert train["command"].startswith("slide train-policy --method slide --preset quick --seed 1")
+    assert train["command"].startswith("slide train-policy --method slide --preset quick ")
+    assert " --seed 1 " in train["command"] and all(f"--set {k}={v} " in train["command"] for k, v in SHORT.items())
     assert train["config"]["seed"] == 1
     meta = json.loads((straight_sweep / "runs/fast-robot/slide-s1/export/meta.json").read_text())
     assert meta["config"]["solver"]["seed"] == 1 and meta["grad_steps"] == meta["schedule_steps"]
+    assert all(meta["config"]["solver"][k] == v for k, v in SWEEP.settings.items())  # the settings reach training
     rep = json.loads((straight_sweep / "report.json").read_text())
     sc = rep["scenes"]["fast-robot"]
     assert set(sc["methods"]) == {"robust-ra", "slide"} and not rep["missing"]
     for m in sc["methods"].values():
-        assert set(m["per_seed"]) == {"0", "1"} and all(r["trials"] == 16 for r in m["per_seed"].values())
+        assert set(m["per_seed"]) == {"0", "1"}
+        assert all(r["trials"] == 8 * len(SWEEP.eval_seeds) for r in m["per_seed"].values())
         r = m["per_seed"]["0"]
         assert r["collision_rate"] + r["completion_rate"] + r["timeout_rate"] == pytest.approx(1.0)
     assert "wall_time" not in json.dumps(rep)
 
 
-@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the module's Ray and straight sweep once
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the straight sweep once
 @pytest.mark.slow
-def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path):
-    """`slide sweep` killed (its whole process group, Ray with it) once a training run has finished;
-    the finished run's export marker removed too (as if killed between its last checkpoint and its
-    export); the same command again resumes it from its checkpoint and ends with the same report.
-    During that second sweep one Ray worker is killed mid-training: Ray retries its task, which
+def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, monkeypatch):
+    """`slide sweep` (its own local Ray, on the one core it is given) killed, its whole process group
+    with Ray in it, once a training run has finished; that run's export marker removed too (as if killed
+    between its last checkpoint and its export); the same request again, on a local Ray of one CPU in this
+    process, resumes it from its checkpoint and ends with the report of the uninterrupted sweep, byte for
+    byte. During that second session one Ray worker is killed mid-training: Ray retries its task, which
     resumes from the checkpoint the killed attempt wrote."""
+    ray = pytest.importorskip("ray")
     from comparisons.cmd_sweep import run_sweep
 
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "comparisons.cli", "sweep", *QUICK, "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:]]
+    monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    with open(tmp_path / "first.log", "w") as first:
+        proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=first, stderr=subprocess.STDOUT)
+    if hasattr(os, "sched_setaffinity"):  # one core, so its Ray has one CPU: one worker to start, no idle one
+        os.sched_setaffinity(proc.pid, {max(os.sched_getaffinity(0))})  # long before the sweep starts Ray
     exports = out / "runs" / "fast-robot"
     try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not list(exports.glob("*/export/meta.json")):
-            assert proc.poll() is None, "the sweep ended before it could be interrupted"
-            time.sleep(0.2)
+        deadline = time.time() + 600
+        while not list(exports.glob("*/export/meta.json")):
+            assert proc.poll() is None, f"the sweep ended before it could be interrupted:\n{_tail(tmp_path)}"
+            assert time.time() < deadline, f"no training finished in 600 s:\n{_tail(tmp_path)}"
+            time.sleep(0.1)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+    workers = [json.loads(m.read_text())["pid"] for m in (out / "tasks").glob("*.started.json")]
+    assert _all_end(workers, 60), "a Ray worker of the killed sweep still runs a minute after it"
     finished = list(exports.glob("*/export/meta.json"))
     assert finished and not (out / "report.json").exists()
     run = finished[0].parent.parent.name
     finished[0].unlink()
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < 8
-    killed = []
-    watcher = threading.Thread(
-        target=_kill_a_worker_after_its_checkpoint, args=(out, time.time(), run, killed), daemon=True
-    )
-    watcher.start()
-    cwd = os.getcwd()
-    os.chdir(ROOT)
+    assert man["sessions"][0]["cpus"] == (1.0 if hasattr(os, "sched_setaffinity") else os.cpu_count())
+    killed: list = []
+    since, stop = time.time(), threading.Event()
+    watcher = threading.Thread(target=_kill_a_worker_mid_training, args=(out, since, killed, stop), daemon=True)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
-        run_sweep(Request(("robust-ra", "slide"), (0, 1), preset="quick", trials=8), out, log=lambda s: None)
+        watcher.start()
+        with _at(ROOT):
+            run_sweep(SWEEP, out, log=lambda s: None)
     finally:
-        os.chdir(cwd)
-    watcher.join(1)
+        stop.set()
+        watcher.join(10)
+        ray.shutdown()
     man = json.loads((out / "manifest.json").read_text())
     assert " --resume " in man["runs"][f"train/fast-robot/{run}"]["command"]
     assert len(man["sessions"]) == 2 and man["progress"]["done"] == 8
-    assert killed, "no training task was caught between its checkpoint and its export"
-    # Ray ran the killed task again and it resumed its checkpoint (its log shows both attempts)
-    log = (out / "tasks" / (killed[0].replace("/", "__") + ".log")).read_text()
-    assert log.count("--- ") >= 2 and "--resume" in log.split("--- ")[-1].splitlines()[0]
+    assert killed, "no training task of the second session was caught between two of its checkpoints"
+    # Ray ran the killed task again and it resumed the checkpoint (its log shows both attempts)
+    heads = [line for line in task_file(out, killed[0], ".log").read_text().splitlines() if line.startswith("--- ")]
+    assert len(heads) >= 2 and "--resume" in heads[-1]
     assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
 
 
-def _kill_a_worker_after_its_checkpoint(out: Path, since: float, skip: str, killed: list) -> None:
-    """SIGKILL the Ray worker of the first training task (other than `skip`) of this session that has
-    written a checkpoint but not its export (the pid comes from the task's started marker)."""
-    deadline = time.time() + 60
-    while time.time() < deadline and not killed:
-        for marker in (out / "tasks").glob("train__*.started.json"):
-            try:
-                info = json.loads(marker.read_text())
-            except ValueError:
+def _tail(folder: Path) -> str:
+    return "\n".join((folder / "first.log").read_text().splitlines()[-20:])
+
+
+def _all_end(pids: list[int], timeout: float) -> bool:
+    """Whether every one of `pids` has ended (a zombie has) within `timeout` seconds."""
+    deadline = time.time() + timeout
+    while any(map(_running, pids)):
+        if time.time() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        stat = Path(f"/proc/{pid}/stat")
+        return not stat.exists() or stat.read_text().rsplit(")", 1)[-1].split()[0] != "Z"
+    except (ProcessLookupError, FileNotFoundError):
+        return False
+
+
+def _mid_training(out: Path, marker: Path, since: float, total: int) -> int | None:
+    """The worker pid of the training task of `marker` if its attempt started after `since` has written
+    a checkpoint and not yet reached step `total` (nor its export); else None."""
+    run = out / "runs" / "fast-robot" / marker.name.split("__")[-1].removesuffix(".started.json")
+    try:
+        info = json.loads(marker.read_text())
+        fresh = (run / "run" / "checkpoint.pt").stat().st_mtime > info["started"] > since
+        step = json.loads((run / "run" / "metrics.jsonl").read_text().splitlines()[-1])["grad_steps"]
+    except (OSError, ValueError, IndexError, KeyError):  # not written yet, or a line half written
+        return None
+    # the log record of a step is written before its checkpoint: below `total`, the checkpoint is mid-training
+    return info["pid"] if fresh and step < total and not (run / "export" / "meta.json").exists() else None
+
+
+def _kill_a_worker_mid_training(out: Path, since: float, killed: list, stop: threading.Event) -> None:
+    """SIGKILL the Ray worker of the first training task of this session caught between two checkpoints
+    (the pid comes from the task's started marker), and append the task's id to `killed`. The worker is
+    stopped (SIGSTOP) and the files read again before the kill, so it never lands after the task has
+    finished (Ray would then retry whatever the worker ran next, or nothing); one found past its last
+    checkpoint by then runs on."""
+    total = SWEEP.solver_config(0).total_steps
+    while not stop.is_set():
+        for marker in sorted((out / "tasks").glob("train__*.started.json")):
+            pid = _mid_training(out, marker, since, total)
+            if pid is None:
                 continue
-            run = out / "runs" / "fast-robot" / marker.name.split("__")[-1].removesuffix(".started.json")
-            ckpt = run / "run" / "checkpoint.pt"
-            if (
-                run.name != skip
-                and info["started"] > since
-                and ckpt.is_file()
-                and ckpt.stat().st_mtime > info["started"]
-                and not (run / "export" / "meta.json").exists()
-            ):
-                os.kill(info["pid"], signal.SIGKILL)
-                killed.append(f"train/fast-robot/{run.name}")
-                return
-        time.sleep(0.05)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGSTOP)
+                try:
+                    if _mid_training(out, marker, since, total) == pid:
+                        os.kill(pid, signal.SIGKILL)
+                        killed.append(marker.name.removesuffix(".started.json").replace("__", "/"))
+                        return
+                finally:
+                    if not killed:
+                        os.kill(pid, signal.SIGCONT)
+        time.sleep(0.02)
