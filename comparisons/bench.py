@@ -19,6 +19,8 @@ from slide.io import atomic_write_text
 from slide.nominal import NominalController
 from slide.scene import Scene
 
+from .bench_step import bench_step_breakdown, interleaved_cpu_times
+
 
 def _median_time(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up (CasADi maps are built on first call)
@@ -108,9 +110,10 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
     """The solver's gradient step beside a textbook two-player SAC update and the reference update
-    (one network at a time, the plain update the fast one matches) of the same networks and batch, timed in interleaved rounds of one process
-    (slide.reach_avoid.speed): steps/s by the wall clock and by this process's CPU time (which a
-    loaded machine disturbs less), the fast update at one thread and at two."""
+    (one network at a time, the plain update the fast one matches) of the same networks and batch,
+    timed in interleaved rounds of one process (slide.reach_avoid.speed): steps/s by the wall clock
+    and by this process's CPU time (which a loaded machine disturbs less), the fast update at one
+    thread and at two."""
     from slide.presets import PAPER as ARM_SOLVER
     from slide.reach_avoid.speed import update_rates
 
@@ -230,7 +233,7 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # as the update's references: one thread, whatever the machine's load
         try:
-            t = _interleaved_cpu_times(timers, 3 if quick else 20)
+            t = interleaved_cpu_times(timers, 3 if quick else 20)
         finally:
             torch.set_num_threads(threads)
         for how in games:
@@ -248,19 +251,6 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
         ("reset of 5 finished envs (rejection sampling, 8 candidates per state and round)", f"{dt * 1e3:.1f} ms/call")
     )
     return rows
-
-
-def _interleaved_cpu_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Median process CPU seconds per call of each function, timed in interleaved rounds."""
-    for fn in fns.values():
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            t = time.process_time()
-            fn()
-            times[k].append(time.process_time() - t)
-    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def bench_collect(quick: bool) -> list[tuple[str, str]]:
@@ -407,12 +397,6 @@ def _filter_sections() -> list[tuple[str, Callable[[bool], list[tuple[str, str]]
     return [("Control barrier functions", bench_cbf), ("Predictive safety filter", bench_mpsf)]
 
 
-def _step_breakdown(quick: bool) -> list[tuple[str, str]]:
-    from .bench_step import bench_step_breakdown
-
-    return bench_step_breakdown(quick)
-
-
 SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Import", bench_import),
     ("Simulator", bench_simulator),
@@ -424,7 +408,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Reach-avoid solver", bench_solver),
     ("SLIDE's nominal plan", bench_plan),
     ("Training games", bench_games),
-    ("One collection step, part by part, beside its arithmetic floor", _step_breakdown),
+    ("One collection step, part by part, beside its arithmetic floor", bench_step_breakdown),
     ("Training env steps", bench_collect),
     ("Rollout shield", bench_shield),
     ("Training runs (from the shipped checkpoints' meta.json, measured while training)", bench_training_runs),

@@ -15,13 +15,27 @@ so the ratio says how far each part is from its arithmetic.
 
 from __future__ import annotations
 
+import statistics
 import time
 from collections.abc import Callable
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-__all__ = ["bench_step_breakdown", "matmul_rate", "torch_flops"]
+__all__ = ["bench_step_breakdown", "interleaved_cpu_times", "matmul_rate", "torch_flops"]
+
+
+def interleaved_cpu_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median process CPU seconds per call of each function, timed in interleaved rounds."""
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t = time.process_time()
+            fn()
+            times[k].append(time.process_time() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def matmul_rate(size: int = 512, repeats: int = 10) -> float:
@@ -44,8 +58,12 @@ def torch_flops(fn: Callable[[], object]) -> int:
 
 
 def _casadi_ops(batched, n: int) -> int:
-    """Instructions of a compiled CasADi function's batched call (each one operation, per item)."""
-    return int(batched.function.n_instructions()) * n
+    """Instructions of a compiled CasADi function's batched call (each one operation, per item): those of
+    the SX function it was compiled from (slide.casadi_batch.INSTRUCTIONS)."""
+    from slide.casadi_batch import INSTRUCTIONS
+
+    f = batched.function
+    return (INSTRUCTIONS[f.name()] if f.is_a("External") else int(f.n_instructions())) * n
 
 
 def _method_games(quick: bool):
@@ -112,8 +130,6 @@ def bench_step_breakdown(quick: bool) -> list[tuple[str, str]]:
     rounds), each beside its floor; bookkeeping = the game step less its parts."""
     from slide.presets import PAPER
 
-    from .bench import _interleaved_cpu_times
-
     n, rows = PAPER.n_envs, []
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -121,7 +137,7 @@ def bench_step_breakdown(quick: bool) -> list[tuple[str, str]]:
         rate = matmul_rate()
         for method, make in _method_games(quick):
             parts = _parts(make(), n, PAPER.hidden, PAPER.depth)
-            t = _interleaved_cpu_times({k: fn for k, (fn, _) in parts.items()}, 3 if quick else 30)
+            t = interleaved_cpu_times({k: fn for k, (fn, _) in parts.items()}, 3 if quick else 30)
             inside = [k for k in parts if k not in ("game step", "policies (robot and adversary, one sample each)")]
             rest = t["game step"] - sum(t[k] for k in inside)
             for k, (_, ops) in parts.items():

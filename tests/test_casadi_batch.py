@@ -46,3 +46,53 @@ def test_without_function_buffers_the_same_numbers():
     plain = MappedFunction(f)
     plain._mapped[4] = (f.map(4, "serial"), None, None)
     np.testing.assert_array_equal(plain(x, y), MappedFunction(f)(x, y))
+
+
+# --- the compile cache ---
+def _function(name: str = "cached_f"):
+    import casadi as ca
+
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2)
+    return name, [x, y], [ca.vertcat(ca.sin(x[0]) * y[1] + x[2] / (1 + y[0] ** 2), ca.sqrt(x[1] ** 2 + 1))]
+
+
+def test_a_compiled_function_is_built_once_per_cache_and_equals_the_virtual_machine_bitwise(tmp_path, monkeypatch):
+    from slide.casadi_batch import BatchedFunction, build_function
+
+    monkeypatch.setenv("SLIDE_JIT_CACHE", str(tmp_path))
+    vm, compiled_flag = build_function(*_function(), jit=False)
+    first, compiled = build_function(*_function(), jit=True)
+    entries = list(tmp_path.glob("cached_f-*.so"))
+    assert compiled and not compiled_flag and len(entries) == 1 and first.is_a("External")
+    stamp = entries[0].stat().st_mtime_ns
+    second, _ = build_function(*_function(), jit=True)  # loaded, not built again
+    assert [p.name for p in tmp_path.iterdir()] == [entries[0].name] and entries[0].stat().st_mtime_ns == stamp
+    rng = np.random.default_rng(0)
+    x, y = (torch.from_numpy(rng.normal(size=(1000, k)) * 3) for k in (3, 2))
+    want = BatchedFunction(vm)(x, y)
+    for f in (first, second):
+        assert torch.equal(BatchedFunction(f)(x, y), want)
+    name, inputs, _ = _function()
+    import casadi as ca
+
+    build_function(name, inputs, [ca.vertcat(inputs[0][0] * 2)], jit=True)  # other source: another entry
+    assert len(list(tmp_path.glob("cached_f-*.so"))) == 2
+
+
+def test_a_broken_cache_entry_is_built_again_and_the_cache_can_be_off(tmp_path, monkeypatch):
+    from slide.casadi_batch import BatchedFunction, build_function
+
+    good, broken = tmp_path / "good", tmp_path / "broken"
+    monkeypatch.setenv("SLIDE_JIT_CACHE", str(good))
+    f, _ = build_function(*_function("broken_f"), jit=True)
+    (entry,) = good.glob("broken_f-*.so")
+    broken.mkdir()
+    (broken / entry.name).write_bytes(b"not a shared object")  # the same key, cut short
+    monkeypatch.setenv("SLIDE_JIT_CACHE", str(broken))
+    again, compiled = build_function(*_function("broken_f"), jit=True)
+    x, y = torch.ones(4, 3), torch.ones(4, 2)
+    assert compiled and (broken / entry.name).stat().st_size == entry.stat().st_size
+    assert torch.equal(BatchedFunction(again)(x, y), BatchedFunction(f)(x, y))
+    monkeypatch.setenv("SLIDE_JIT_CACHE", "off")
+    build_function(*_function("off_f"), jit=True)
+    assert not list(tmp_path.rglob("off_f-*"))

@@ -318,7 +318,7 @@ def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
 
     x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
     vm = nominal.NominalPlan(scene, 3, 2)
-    monkeypatch.setitem(casadi_batch.JIT_OPTIONS, "compiler", "/nonexistent/cc")
+    monkeypatch.setenv("CC", "/nonexistent/cc")
     nominal._plan_function.cache_clear()
     try:
         with warnings.catch_warnings(record=True) as caught:
