@@ -22,9 +22,9 @@ from slide.config import SceneConfig
 from slide.scene import Scene
 
 from .evaluate import Outcomes, Trials, run_closed_loop
-from .methods import build
+from .methods import NEEDS, build
 
-__all__ = ["RunJob", "default_workers", "run_jobs"]
+__all__ = ["RunJob", "check_checkpoints", "default_workers", "run_jobs"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,14 @@ def _run_one(job: RunJob, config: SceneConfig, threads: int, progress: bool | No
     return run_closed_loop(scene, controller, job.human, batch, record=job.record, progress=progress, desc=desc)
 
 
+def check_checkpoints(jobs: Sequence[RunJob], config: SceneConfig) -> None:
+    """Load every learned method's checkpoints here, once per (method, folder), as its worker will: a
+    missing, corrupt or mismatched one fails before any run starts, as it does in one process."""
+    scene = Scene(config)
+    for method, policy_dir in dict.fromkeys((j.method, j.policy_dir) for j in jobs if j.method in NEEDS):
+        build(method, scene, policy_dir)
+
+
 def run_jobs(
     jobs: Sequence[RunJob], config: SceneConfig, workers: int | None = None, progress: bool | None = None
 ) -> dict[RunJob, Outcomes]:
@@ -65,6 +73,7 @@ def run_jobs(
     unique = list(dict.fromkeys(jobs))
     if workers == 1 or len(unique) <= 1:
         return {job: _run_one(job, config, threads, progress) for job in unique}
+    check_checkpoints(unique, config)
     out: dict[RunJob, Outcomes] = {}
     t0 = time.perf_counter()
     with ProcessPoolExecutor(min(workers, len(unique)), mp_context=get_context("spawn")) as pool:
