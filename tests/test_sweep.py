@@ -1,7 +1,7 @@
 """`slide sweep` (issue 30): the request's checks, the plan, the report's numbers against independent
 computations (scipy's percentile bootstrap, the exact bootstrap distribution, hand-computed paired
-differences), and, on a local Ray, a real quick sweep of two methods x two training seeds that is
-killed midway and finished by the same command with the same report as an uninterrupted one."""
+differences), and a real (shortened quick) sweep of two methods x two training seeds, uninterrupted in
+this process, and on a local Ray killed midway and finished by the same request with the same report."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import itertools
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -388,7 +389,7 @@ def straight_sweep(tmp_path_factory):
     return out
 
 
-@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the straight sweep once
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
 @pytest.mark.slow
 def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(straight_sweep):
     man = json.loads((straight_sweep / "manifest.json").read_text())
@@ -412,7 +413,29 @@ def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(st
     assert "wall_time" not in json.dumps(rep)
 
 
-@pytest.mark.xdist_group("ray-sweep")  # one worker runs both: the straight sweep once
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
+@pytest.mark.slow
+def test_an_evaluation_task_evaluates_each_seed_it_lacks_and_keeps_each_trial(straight_sweep, tmp_path):
+    """An eval task of two seeds whose first seed's record exists (as after a kill between the two)
+    evaluates the second only; its record holds each trial, and the rates of the summary are their means."""
+    req = Request(("robust-ra",), (0,), preset="quick", settings=SWEEP.settings, trials=4, eval_seeds=(1, 2))
+    task = next(t for t in plan(req, tmp_path) if t["kind"] == "eval")
+    shutil.copytree(straight_sweep / "runs/fast-robot/robust-ra-s0/export", task["params"]["export"])
+    first, second = map(Path, task["outputs"])
+    first.write_text("the first seed's record")
+    backend = InProcessBackend()
+    with _at(ROOT):
+        backend.result(backend.submit(task, "session"))
+    assert first.read_text() == "the first seed's record"
+    rec = json.loads(second.read_text())
+    assert (rec["eval_seed"], rec["trials"], rec["method"]) == (2, 4, "robust-ra")
+    col, comp, end = (np.array(rec[k]) for k in ("collision", "completion", "end_step"))
+    assert col.shape == comp.shape == end.shape == (4,) and not np.any(col & comp)
+    assert rec["summary"]["collision_rate"] == pytest.approx(col.mean())
+    assert rec["summary"]["completion_rate"] == pytest.approx(comp.mean())
+
+
+@pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
 @pytest.mark.slow
 def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, monkeypatch):
     """`slide sweep` (its own local Ray, on the one core it is given) killed, its whole process group
