@@ -51,14 +51,17 @@ class BeliefGame(ArmGame):
         jit: bool = False,
         failure_buffer: float = 0.0,
     ):
-        """`jit` compiles the scene step and the nominal plan to C (training)."""
+        """`jit` compiles the scene step and the nominal plan to C (training); without it the plan is
+        compiled once a batch of many trials needs it (`NominalPlan`'s "auto": deployment's closed
+        loops), unless SLIDE_NO_COMPILE=1."""
         super().__init__(scene_config, reset, failure_buffer, jit)
         self.predictor = predictor.eval().requires_grad_(False)
         self.hist = predictor.config.history_steps
         self.plan_steps = predictor.config.plan_steps
         # the 2 s plan was most of a SLIDE step's cost in torch
         self.plan_substeps = plan_substeps(scene_config)
-        self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=jit)
+        plan_jit = jit or ("auto" if os.environ.get("SLIDE_NO_COMPILE") != "1" else False)
+        self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=plan_jit)
         self.conditional = predictor.config.kind == "cbp"
         self._cache: tuple | None = None
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver

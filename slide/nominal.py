@@ -82,20 +82,34 @@ def _plan_function(
     return build_function("nominal_plan", [x, target], [ca.horzcat(*ee)], jit)
 
 
+# "auto" compiles the plan at the first batch of at least this many rows (a closed loop of many
+# trials); smaller batches run in the virtual machine, whose numbers are the compiled ones bitwise
+AUTO_JIT_ROWS = 256
+
+
 class NominalPlan:
     """The nominal plan (as `nominal_plan`, to rounding) as one CasADi Function of the whole
     rollout, evaluated for the batch in one mapped call: per env about 240 us in CasADi's virtual
-    machine and 60 us compiled to C (`jit`, about 10 s once per process), against 1.4 ms for the
-    torch rollout at 128 envs (`slide bench`). Without a C compiler `jit` warns and runs uncompiled."""
+    machine and 60 us compiled to C (`jit`; compiling takes about 10 s, once per machine: the compiled
+    functions are cached, `slide.casadi_batch`), against 1.4 ms for the torch rollout at 128 envs
+    (`slide bench`). `jit="auto"` compiles at the first batch of AUTO_JIT_ROWS or more rows and runs
+    smaller ones uncompiled (the same numbers). Without a C compiler `jit` warns and runs uncompiled."""
 
-    def __init__(self, scene: Scene, steps: int, substeps: int | None = None, jit: bool = False):
+    def __init__(self, scene: Scene, steps: int, substeps: int | None = None, jit: bool | str = False):
+        if jit not in (True, False, "auto"):
+            raise ValueError(f"jit must be True, False or 'auto', got {jit!r}")
         c = scene.config
-        self.scene, self.steps = scene, steps
-        function, self.compiled = _plan_function(c.robot, c.robot_gains, c.dt, substeps or c.substeps, steps, jit)
+        self.scene, self.steps, self._auto = scene, steps, jit == "auto"
+        self._key = (c.robot, c.robot_gains, c.dt, substeps or c.substeps, steps)
+        function, self.compiled = _plan_function(*self._key, jit is True)
         self._batched = BatchedFunction(function)
 
     def __call__(self, x: Tensor, goal: Tensor | None = None) -> Tensor:
         """Robot end-effector positions (B, steps, 2) toward `goal` (default: the closest object)."""
         if goal is None:
             goal = closest_object(self.scene, x)
+        if self._auto and x.shape[0] >= AUTO_JIT_ROWS:
+            self._auto = False  # one try: compiled from now on, or uncompiled (warned) without a compiler
+            function, self.compiled = _plan_function(*self._key, True)
+            self._batched = BatchedFunction(function)
         return self._batched(x[:, :4], self.scene.objects[goal]).transpose(1, 2)

@@ -2,6 +2,7 @@
 and NoSafety reaches an object when alone."""
 
 import numpy as np
+import pytest
 import torch
 
 from safefilters.arm import ArmParams, ee_jacobian, ee_jacobian_dot_qd, forward_dynamics, kinematics
@@ -60,3 +61,17 @@ def test_plan_follows_the_same_law_as_nosafety(scene):
         # same goal throughout (closest at the start) unless the closest object changes on the way
         same = closest_object(scene, xr) == closest_object(scene, x)
         np.testing.assert_allclose(plan[same, k].numpy(), scene.robot.points(xr[:, :4])[2][same].numpy(), atol=1e-9)
+
+
+def test_an_auto_plan_compiles_at_its_first_large_batch_with_the_same_numbers_bitwise(scene):
+    from slide.nominal import AUTO_JIT_ROWS, NominalPlan
+
+    x = scene.sample_initial_states(AUTO_JIT_ROWS, torch.Generator().manual_seed(1))
+    vm, auto = NominalPlan(scene, 3, 2), NominalPlan(scene, 3, 2, jit="auto")
+    small = auto(x[:5])
+    assert not auto.compiled and torch.equal(small, vm(x[:5]))
+    large = auto(x)
+    assert auto.compiled and not vm.compiled and torch.equal(large, vm(x))
+    assert torch.equal(auto(x[:5]), small)  # compiled from now on, the same numbers
+    with pytest.raises(ValueError, match="jit must be True, False or 'auto'"):
+        NominalPlan(scene, 3, 2, jit="yes")

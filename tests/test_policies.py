@@ -306,7 +306,7 @@ def test_compiled_plan_gives_the_virtual_machines_numbers(scene, tmp_path, monke
     vm = nominal.NominalPlan(scene, 3, 2)
     compiled = nominal.NominalPlan(scene, 3, 2, jit=True)
     assert compiled.compiled and not vm.compiled
-    torch.testing.assert_close(compiled(x), vm(x), rtol=0, atol=1e-12)
+    assert torch.equal(compiled(x), vm(x))  # bitwise: deployment switches between the two by batch size
     assert list(tmp_path.iterdir()) == []
 
 
