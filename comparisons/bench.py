@@ -342,7 +342,9 @@ def bench_training_runs(quick: bool) -> list[tuple[str, str]]:
         def cost(k: str, v: float, m=m, batches=batches, n_envs=n_envs) -> str:
             if k == "update":
                 return f" ({1e3 * v / m['grad_steps']:.1f} ms/gradient step)"
-            return "" if k == "evaluate" else f" ({1e3 * v / batches:.1f} ms/env step of {n_envs} envs)"
+            if k in ("act", "env", "simulate", "plan", "predictor"):  # parts of every batched env step
+                return f" ({1e3 * v / batches:.1f} ms/env step of {n_envs} envs)"
+            return ""  # leaderboard evaluation, checkpoints, logging, the rest: no per-item cost
 
         parts = ", ".join(
             f"{k} {100 * v / wall:.0f}%{cost(k, v)}" for k, v in sorted(split.items(), key=lambda kv: -kv[1])
