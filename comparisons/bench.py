@@ -111,11 +111,12 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
     """The solver's gradient step beside a textbook two-player SAC update and the reference update
     (one network at a time, the plain update the fast one matches) of the same networks and batch,
-    timed in interleaved rounds of one process (slide.reach_avoid.speed): steps/s by the wall clock
+    timed in interleaved rounds of one process (comparisons.bench_update): steps/s by the wall clock
     and by this process's CPU time (which a loaded machine disturbs less), the fast update at one
     thread and at two."""
     from slide.presets import PAPER as ARM_SOLVER
-    from slide.reach_avoid.speed import update_rates
+
+    from .bench_update import update_rates
 
     rows = []
     for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):

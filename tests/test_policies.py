@@ -314,7 +314,7 @@ def test_compiled_plan_falls_back_loudly_without_a_compiler(scene, monkeypatch):
     """With no C compiler the plan warns once and runs in CasADi's virtual machine."""
     import warnings
 
-    from slide import casadi_batch, nominal
+    from slide import nominal
 
     x = scene.sample_initial_states(5, torch.Generator().manual_seed(0))
     vm = nominal.NominalPlan(scene, 3, 2)

@@ -4,7 +4,7 @@ from .checkpoint import CheckpointError
 from .config import SolverConfig, config_from_dict, gamma_at
 from .game import ReachAvoidGame, validate_game
 from .jsonl import append_jsonl
-from .solver import ReachAvoidSolver, benchmark_update_speed
+from .solver import ReachAvoidSolver
 from .targets import reach_avoid_target, shape_margin
 
 __all__ = [
@@ -18,5 +18,4 @@ __all__ = [
     "shape_margin",
     "gamma_at",
     "append_jsonl",
-    "benchmark_update_speed",
 ]

@@ -4,8 +4,8 @@ The solver composes the package's parts: `config` (SolverConfig, the discount sc
 `collection` (the batch of training environments), `buffer` (the replay ring), `targets` (the
 backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's weight average),
 `checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls) and
-`update` (the gradient step on the batched twin critic of `stacked`; `reference` keeps the
-pre-issue-28 step it matches). Here: construction, the schedule and the training loop. Conventions (paper
+`update` (the gradient step on the batched twin critic of `stacked`; `comparisons.bench_reference`
+keeps the plain per-network step it matches). Here: construction, the schedule and the training loop. Conventions (paper
 Sec. III-IV):
 
 * critic targets are formed in `targets.py` (terminal handling, shaping, n-step chains), with
@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from ..io import atomic_torch_save
 from ..training_checks import check_finite_parameters, finite_scalar
-from . import benchmark, checkpoint, collection, leaderboard, targets, update
+from . import checkpoint, collection, leaderboard, targets, update
 from .buffer import ReplayBuffer
 from .checkpoint import CheckpointError
 from .config import SolverConfig, gamma_at
@@ -57,8 +57,23 @@ __all__ = [
     "shape_margin",
     "gamma_at",
     "append_jsonl",
-    "benchmark_update_speed",
 ]
+
+
+def _game_dims(game: ReachAvoidGame) -> dict[str, Any]:
+    """A game's sizes and action boxes, as the solver (and its checkpoints) keep them."""
+    rl, rh = game.robot_box()
+    al, ah = game.adversary_full_box()
+    return {
+        "obs_dim": int(game.obs_dim),
+        "robot_dim": int(game.robot_action_dim),
+        "adv_dim": int(game.adversary_action_dim),
+        "max_steps": int(game.max_steps),
+        "robot_low": rl.float(),
+        "robot_high": rh.float(),
+        "adv_low": al.float(),
+        "adv_high": ah.float(),
+    }
 
 
 class ReachAvoidSolver(PolicyQueries):
@@ -85,24 +100,9 @@ class ReachAvoidSolver(PolicyQueries):
         self.cfg = cfg
         self.game = game
         self.device = torch.device(cfg.device)
-        if game is not None:
-            rl, rh = game.robot_box()
-            al, ah = game.adversary_full_box()
-            dims: dict[str, Any] = {
-                "obs_dim": int(game.obs_dim),
-                "robot_dim": int(game.robot_action_dim),
-                "adv_dim": int(game.adversary_action_dim),
-                "max_steps": int(game.max_steps),
-                "robot_low": rl.float(),
-                "robot_high": rh.float(),
-                "adv_low": al.float(),
-                "adv_high": ah.float(),
-            }
-        elif _dims is not None:
-            dims = _dims
-        else:
+        self.dims = dims = _game_dims(game) if game is not None else _dims
+        if dims is None:
             raise ValueError("ReachAvoidSolver needs a game (or a checkpoint via load())")
-        self.dims = dims
         self.obs_dim, self.robot_dim, self.adv_dim = dims["obs_dim"], dims["robot_dim"], dims["adv_dim"]
         dev = self.device
         self.robot_low, self.robot_high = dims["robot_low"].to(dev), dims["robot_high"].to(dev)
@@ -126,14 +126,7 @@ class ReachAvoidSolver(PolicyQueries):
             "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
             "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
         }
-        adam = self.adam_options
-        self.opt = {
-            "critic": torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, **adam),
-            "robot": torch.optim.Adam(self.robot.parameters(), lr=cfg.lr_actor, **adam),
-            "adversary": torch.optim.Adam(self.adversary.parameters(), lr=cfg.lr_actor, **adam),
-            "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha, **adam),
-            "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha, **adam),
-        }
+        self.opt = self._optimisers()
         self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
         self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
         # robot actors at the start of each alternating cycle (average_robot): {"born", "actor"}
@@ -147,6 +140,17 @@ class ReachAvoidSolver(PolicyQueries):
         # the callback); the game may split its share (`timers`); the rest is time_breakdown's "other"
         self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0, "checkpoint": 0.0, "log": 0.0}
         self._train_ready = False
+
+    def _optimisers(self) -> dict[str, torch.optim.Adam]:
+        """Adam for the critic, both actors and both temperatures."""
+        cfg, adam = self.cfg, self.adam_options
+        return {
+            "critic": torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, **adam),
+            "robot": torch.optim.Adam(self.robot.parameters(), lr=cfg.lr_actor, **adam),
+            "adversary": torch.optim.Adam(self.adversary.parameters(), lr=cfg.lr_actor, **adam),
+            "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha, **adam),
+            "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha, **adam),
+        }
 
     # ------------------------------------------------------------------ schedule
     def phase_at(self, step: int) -> str:
@@ -223,7 +227,7 @@ class ReachAvoidSolver(PolicyQueries):
 
     def _update(self, phase: str) -> None:
         """One gradient step: critic always; the phase's actor (and temperature) every actor_every
-        (update.fast_update; reference.reference_update is the pre-issue-28 code it matches)."""
+        (update.fast_update; comparisons.bench_reference.reference_update is the plain step it matches)."""
         update.fast_update(self, phase)
 
     def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
@@ -306,30 +310,12 @@ class ReachAvoidSolver(PolicyQueries):
                 for _ in range(c.updates_per_iter):
                     if self.grad_steps >= c.total_steps:
                         break
-                    t_up = time.perf_counter()
-                    if self._robot_snapshot_due(self.grad_steps):
-                        self.robot_snapshots.append(
-                            {"born": self.grad_steps, "actor": copy.deepcopy(self.robot).requires_grad_(False)}
-                        )
-                    if self._leaderboard_due(self.grad_steps):
-                        self._last_eval = self._update_leaderboard()
-                        t_eval, t_up = t_up, time.perf_counter()
-                        self.time_split["evaluate"] += t_up - t_eval
-                    self._update(self.phase_at(self.grad_steps))
-                    self.time_split["update"] += time.perf_counter() - t_up
+                    self._gradient_step()
                     bar.update(1)
                 self.wall_time = wall0 + time.perf_counter() - t0
                 if self.grad_steps >= next_log or self.grad_steps >= c.total_steps:
                     if self._chunk["n_critic"]:
-                        t_log = time.perf_counter()
-                        rec = self._log_record(self._last_eval)
-                        records.append(rec)
-                        if log_path is not None:
-                            append_jsonl(log_path, rec)
-                        if callback is not None:
-                            callback(rec)
-                        bar.set_postfix(critic=f"{rec['critic_loss']:.3g}", gamma=f"{rec['gamma']:.4f}")
-                        self.time_split["log"] += time.perf_counter() - t_log
+                        records.append(self._log(log_path, callback, bar))
                     next_log = (self.grad_steps // c.log_every + 1) * c.log_every
                 if next_ckpt is not None and self.grad_steps >= next_ckpt and checkpoint_path is not None:
                     self._timed_save(checkpoint_path)
@@ -340,6 +326,32 @@ class ReachAvoidSolver(PolicyQueries):
             bar.close()
             self.wall_time = wall0 + time.perf_counter() - t0
         return records
+
+    def _gradient_step(self) -> None:
+        """One gradient step of the schedule, with the robot snapshot and leaderboard update due at it."""
+        t_up = time.perf_counter()
+        if self._robot_snapshot_due(self.grad_steps):
+            self.robot_snapshots.append(
+                {"born": self.grad_steps, "actor": copy.deepcopy(self.robot).requires_grad_(False)}
+            )
+        if self._leaderboard_due(self.grad_steps):
+            self._last_eval = self._update_leaderboard()
+            t_eval, t_up = t_up, time.perf_counter()
+            self.time_split["evaluate"] += t_up - t_eval
+        self._update(self.phase_at(self.grad_steps))
+        self.time_split["update"] += time.perf_counter() - t_up
+
+    def _log(self, log_path: str | os.PathLike | None, callback: Callable[[dict], None] | None, bar) -> dict:
+        """The log record of the steps since the last one: appended to `log_path`, passed to `callback`."""
+        t_log = time.perf_counter()
+        rec = self._log_record(self._last_eval)
+        if log_path is not None:
+            append_jsonl(log_path, rec)
+        if callback is not None:
+            callback(rec)
+        bar.set_postfix(critic=f"{rec['critic_loss']:.3g}", gamma=f"{rec['gamma']:.4f}")
+        self.time_split["log"] += time.perf_counter() - t_log
+        return rec
 
     def _timed_save(self, path: str | os.PathLike) -> None:
         """A training checkpoint, its seconds counted in time_split["checkpoint"] (a checkpoint
@@ -425,21 +437,3 @@ class ReachAvoidSolver(PolicyQueries):
         if steps <= 0:
             raise ValueError(f"extend needs a positive number of gradient steps, got {steps}")
         self.cfg = dataclasses.replace(self.cfg, alternate_steps=self.cfg.alternate_steps + int(steps))
-
-
-def benchmark_update_speed(
-    obs_dim: int = 24,
-    robot_dim: int = 2,
-    adv_dim: int = 2,
-    hidden: int = 256,
-    depth: int = 4,
-    batch_size: int = 256,
-    n_envs: int = 256,
-    n_updates: int = 200,
-    n_collect: int = 50,
-    device: str = "cpu",
-) -> dict:
-    """Gradient steps/s (critic + one actor + temperature) and env steps/s (batched act+step) on the
-    synthetic linear game of slide.reach_avoid.benchmark."""
-    cfg, game = benchmark.setup(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, n_envs, device)
-    return benchmark.measure(ReachAvoidSolver(game, cfg), n_updates, n_collect)

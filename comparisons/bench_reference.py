@@ -1,11 +1,10 @@
 """The reference reach-avoid SAC update: the solver's gradient step as the textbook writes it (the fast update
 is checked against it).
 
-`fast_update` (update.py) computes the same losses and gradients faster; tests compare the two on
+`fast_update` (slide/reach_avoid/update.py) computes the same losses and gradients faster; tests compare the two on
 random batches (same seeds, float tolerance), and `slide bench` times both. `ReferenceSolver` is
 the solver with the reference layout throughout: a `TwinCritic` (two `nn.Sequential` MLPs), default
-`torch.optim.Adam` and this update. The code below is the pre-issue-28 `ReachAvoidSolver._update`
-unchanged except that it is a function of the solver.
+`torch.optim.Adam` and this update, one network at a time, written as a function of the solver.
 """
 
 from __future__ import annotations
@@ -16,9 +15,9 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from .config import gamma_at
-from .networks import TwinCritic
-from .solver import ReachAvoidSolver
+from slide.reach_avoid.config import gamma_at
+from slide.reach_avoid.networks import TwinCritic
+from slide.reach_avoid.solver import ReachAvoidSolver
 
 __all__ = ["reference_update", "ReferenceSolver"]
 
@@ -103,7 +102,7 @@ def reference_update(self: Any, phase: str) -> None:
 
 
 class ReferenceSolver(ReachAvoidSolver):
-    """`ReachAvoidSolver` with the pre-issue-28 layout and update (the tests' and bench's reference)."""
+    """`ReachAvoidSolver` with the plain layout and update (the tests' and bench's reference)."""
 
     critic_class = TwinCritic
     adam_options: dict = {}

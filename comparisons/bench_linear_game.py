@@ -1,8 +1,7 @@
 """A micro-benchmark of the solver's update and collection speed on a synthetic linear game.
 
-`slide bench` uses it (through `slide.reach_avoid.solver.benchmark_update_speed`) to size networks for the
-arm game on a given machine without the scene's cost: it times gradient steps (critic + one actor +
-temperature) and batched environment steps.
+`slide bench` (comparisons.bench_update) times the solver's gradient steps on it without the scene's
+cost; `measure` also times batched environment steps.
 """
 
 from __future__ import annotations
@@ -11,7 +10,7 @@ import time
 
 import torch
 
-from .config import SolverConfig
+from slide.reach_avoid.config import SolverConfig
 
 __all__ = ["LinearGame", "setup", "measure"]
 
