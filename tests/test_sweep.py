@@ -397,7 +397,9 @@ def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(st
     assert all(r["status"] == "done" and r["wall_time_s"] > 0 and r["commit"] for r in man["runs"].values())
     train = man["runs"]["train/fast-robot/slide-s1"]
     assert train["command"].startswith("slide train-policy --method slide --preset quick ")
-    assert " --seed 1 " in train["command"] and all(f"--set {k}={v} " in train["command"] for k, v in SHORT.items())
+    assert " --seed 1 " in train["command"] and all(
+        f"--set {k}={v} " in train["command"] for k, v in SWEEP.settings.items()
+    )
     assert train["config"]["seed"] == 1
     meta = json.loads((straight_sweep / "runs/fast-robot/slide-s1/export/meta.json").read_text())
     assert meta["config"]["solver"]["seed"] == 1 and meta["grad_steps"] == meta["schedule_steps"]
