@@ -126,7 +126,7 @@ class ReachAvoidSolver(PolicyQueries):
             "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
             "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
         }
-        self.opt = self._optimisers()
+        self._opt: dict[str, torch.optim.Adam] | None = None  # made at first use: see `opt`
         self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
         self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
         # robot actors at the start of each alternating cycle (average_robot): {"born", "actor"}
@@ -140,6 +140,15 @@ class ReachAvoidSolver(PolicyQueries):
         # the callback); the game may split its share (`timers`); the rest is time_breakdown's "other"
         self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0, "checkpoint": 0.0, "log": 0.0}
         self._train_ready = False
+
+    @property
+    def opt(self) -> dict[str, torch.optim.Adam]:
+        """The optimisers, made at first use (training, or a checkpoint's optimiser state): a loaded
+        policy that is only evaluated never builds them, and so never pays the ~2 s import of
+        torch._dynamo that the first `torch.optim.Adam` of a process triggers."""
+        if self._opt is None:
+            self._opt = self._optimisers()
+        return self._opt
 
     def _optimisers(self) -> dict[str, torch.optim.Adam]:
         """Adam for the critic, both actors and both temperatures."""
