@@ -65,23 +65,20 @@ def quick_robust_run(tmp_path_factory):
 # rest as they free up; a test started last would hold one worker while the other idles. A test not
 # listed keeps its place after these; one renamed only loses its priority.
 SLOW_FIRST = (
-    "tests/test_sweep.py::test_quick_sweep_trains",  # with the next one: xdist_group ray-sweep, ~110 s
+    "tests/test_sweep.py::test_quick_sweep_trains",  # with the next one: xdist_group ray-sweep, ~60-70 s on one worker
     "tests/test_sweep.py::test_a_killed_sweep",
     "tests/test_reach_avoid.py::test_learned_value_matches_grid_reach_avoid_set",
-    "tests/test_kill_resume.py::",
     "tests/test_reproduce.py::",
-    "tests/test_gym_env.py::test_wrapper_reports_what_the_filter_reports",
     "experiments/tests/test_checks.py::test_robot_snapshots_check_rows_match_the_export",
-    "tests/test_gym_env.py::test_steps_margins_and_episode_end",
-    "tests/test_examples.py::test_gym_sb3_trains_sac",
+    "tests/test_kill_resume.py::",
     "tests/test_threads.py::test_a_two_thread_run",
-    "tests/test_examples.py::test_train_quick_policy",
     "tests/test_ssa.py::test_binding_states_match_cvxpy_twin",
-    "tests/test_methods_fuzz.py::test_every_method_is_finite_in_the_box_and_reports_what_it_did[mpsf]",
-    "tests/test_qp_exact.py::test_relaxation_is_least_violation_then_nearest",
-    "tests/test_docs.py::test_quick_start_examples_run",
     "tests/test_predictors.py::test_cli_end_to_end",
+    "tests/test_training_cli.py::test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported",
+    "tests/test_qp_exact.py::test_relaxation_is_least_violation_then_nearest",
+    "tests/test_packaging.py::test_unpacked_wheel_finds_its_checkpoints_from_an_empty_folder",
     "tests/test_geometry.py::test_exact_at_every_scale_and_angle",
+    "tests/test_parallel.py::test_runs_in_two_processes_equal_the_runs_in_this_one",
 )
 
 

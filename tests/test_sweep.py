@@ -379,8 +379,9 @@ class InProcessBackend(InlineBackend):
 
 @pytest.fixture(scope="module")
 def straight_sweep(tmp_path_factory):
-    """SWEEP uninterrupted, its tasks run in this process: one process and no Ray to start, and the killed
-    sweep (on Ray) ending with this report also shows that the report does not depend on the executor."""
+    """SWEEP uninterrupted, its tasks run in this process: one process and no Ray to start; the killed
+    sweep, whose first session ran on Ray, ending with this report also shows that the report does not
+    depend on the executor."""
     from comparisons.cmd_sweep import run_sweep
 
     out = tmp_path_factory.mktemp("sweep-straight")
@@ -440,34 +441,43 @@ def test_an_evaluation_task_evaluates_each_seed_it_lacks_and_keeps_each_trial(st
 @pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
 @pytest.mark.slow
 def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, monkeypatch):
-    """`slide sweep` (its own local Ray, on the one core it is given) killed, its whole process group
-    with Ray in it, once a training run has finished; that run's export marker removed too (as if killed
-    between its last checkpoint and its export); the same request again, on a local Ray of one CPU in this
-    process, resumes it from its checkpoint and ends with the report of the uninterrupted sweep, byte for
-    byte. During that second session one Ray worker is killed mid-training: Ray retries its task, which
-    resumes from the checkpoint the killed attempt wrote."""
-    ray = pytest.importorskip("ray")
+    """`slide sweep` (its own local Ray, on the one core it is given) loses a Ray worker mid-training: Ray
+    retries its task, which resumes from the checkpoint the killed attempt wrote. Once a training run has
+    finished the sweep is killed, its whole process group with Ray in it, and that run's export marker
+    removed too (as if killed between its last checkpoint and its export); the same request again (its
+    tasks run in this process) resumes from the checkpoints and ends with the report of the uninterrupted
+    sweep, byte for byte."""
+    pytest.importorskip("ray")
     from comparisons.cmd_sweep import run_sweep
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:]]
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+    killed: list = []
+    since, stop = time.time(), threading.Event()
+    watcher = threading.Thread(target=_kill_a_worker_mid_training, args=(out, since, killed, stop), daemon=True)
     with open(tmp_path / "first.log", "w") as first:
         proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=first, stderr=subprocess.STDOUT)
     if hasattr(os, "sched_setaffinity"):  # one core, so its Ray has one CPU: one worker to start, no idle one
         os.sched_setaffinity(proc.pid, {max(os.sched_getaffinity(0))})  # long before the sweep starts Ray
     exports = out / "runs" / "fast-robot"
+    watcher.start()
     try:
         deadline = time.time() + 600
-        while not list(exports.glob("*/export/meta.json")):
+        while not (killed and _attempts(out, killed[0]) >= 2 and list(exports.glob("*/export/meta.json"))):
             assert proc.poll() is None, f"the sweep ended before it could be interrupted:\n{_tail(tmp_path)}"
-            assert time.time() < deadline, f"no training finished in 600 s:\n{_tail(tmp_path)}"
+            assert time.time() < deadline, f"no worker killed and training finished in 600 s:\n{_tail(tmp_path)}"
             time.sleep(0.1)
     finally:
+        stop.set()
+        watcher.join(10)
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     workers = [json.loads(m.read_text())["pid"] for m in (out / "tasks").glob("*.started.json")]
     assert _all_end(workers, 60), "a Ray worker of the killed sweep still runs a minute after it"
+    # Ray ran the killed task again and it resumed the checkpoint (its log shows both attempts)
+    heads = [line for line in task_file(out, killed[0], ".log").read_text().splitlines() if line.startswith("--- ")]
+    assert len(heads) >= 2 and "--resume" in heads[-1] and "--resume" not in heads[0]
     finished = list(exports.glob("*/export/meta.json"))
     assert finished and not (out / "report.json").exists()
     run = finished[0].parent.parent.name
@@ -475,26 +485,18 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < 8
     assert man["sessions"][0]["cpus"] == (1.0 if hasattr(os, "sched_setaffinity") else os.cpu_count())
-    killed: list = []
-    since, stop = time.time(), threading.Event()
-    watcher = threading.Thread(target=_kill_a_worker_mid_training, args=(out, since, killed, stop), daemon=True)
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    try:
-        watcher.start()
-        with _at(ROOT):
-            run_sweep(SWEEP, out, log=lambda s: None)
-    finally:
-        stop.set()
-        watcher.join(10)
-        ray.shutdown()
+    with _at(ROOT):
+        run_sweep(SWEEP, out, backend=InProcessBackend(), log=lambda s: None)
     man = json.loads((out / "manifest.json").read_text())
     assert " --resume " in man["runs"][f"train/fast-robot/{run}"]["command"]
     assert len(man["sessions"]) == 2 and man["progress"]["done"] == 8
-    assert killed, "no training task of the second session was caught between two of its checkpoints"
-    # Ray ran the killed task again and it resumed the checkpoint (its log shows both attempts)
-    heads = [line for line in task_file(out, killed[0], ".log").read_text().splitlines() if line.startswith("--- ")]
-    assert len(heads) >= 2 and "--resume" in heads[-1]
     assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
+
+
+def _attempts(out: Path, task_id: str) -> int:
+    """How many attempts of a task have started (the header lines of its log)."""
+    log = task_file(out, task_id, ".log")
+    return sum(line.startswith("--- ") for line in log.read_text().splitlines()) if log.is_file() else 0
 
 
 def _tail(folder: Path) -> str:
@@ -535,7 +537,7 @@ def _mid_training(out: Path, marker: Path, since: float, total: int) -> int | No
 
 
 def _kill_a_worker_mid_training(out: Path, since: float, killed: list, stop: threading.Event) -> None:
-    """SIGKILL the Ray worker of the first training task of this session caught between two checkpoints
+    """SIGKILL the Ray worker of the first training task started after `since` caught between two checkpoints
     (the pid comes from the task's started marker), and append the task's id to `killed`. The worker is
     stopped (SIGSTOP) and the files read again before the kill, so it never lands after the task has
     finished (Ray would then retry whatever the worker ran next, or nothing); one found past its last
