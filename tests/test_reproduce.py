@@ -5,6 +5,7 @@ policies again, and that runs in other processes give the same outcomes bit for 
 tests/test_parallel.py's check."""
 
 import json
+import os
 
 import pytest
 
@@ -22,13 +23,24 @@ TABLES = [
 ]
 
 
+# Table I's rows here: every kind of method (none, a QP filter, learned policies, the value filter). The
+# other filters' rows (ssa-paper, cbf, hocbf, mpsf) go through the same factory and run_jobs as ssa's and
+# cost most of the closed loops at this size; their closed loops are tested in test_methods_fuzz, test_cbf,
+# test_mpsf and test_parallel. REPRODUCE_TEST_ALL=1 runs all ten rows.
+ROWS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
+
+
 @pytest.mark.slow
-def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path):
+def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path, monkeypatch):
+    import comparisons.reproduce as module
+
+    if os.environ.get("REPRODUCE_TEST_ALL", "") in ("", "0"):
+        monkeypatch.setattr(module, "TABLE1_METHODS", ROWS)
     meta = reproduce(str(tmp_path), trials=12, seed=3, progress=False, workers=1)
     produced = {p.name for p in tmp_path.iterdir()}
     assert set(TABLES) <= produced and {"fig3_completion_times.png", "fig5_rollouts.png"} <= produced
     table = json.loads((tmp_path / "table1_closed_loop.json").read_text())
-    assert table["trials"] == 12 and table["seed"] == 3
+    assert table["trials"] == 12 and table["seed"] == 3 and set(table["methods"]) == set(module.TABLE1_METHODS)
     direct, _ = evaluate_methods(["nosafety", "slide"], "influenceable", 12, 3, Scene(), progress=False)
     for m in ("nosafety", "slide"):
         assert table["methods"][m] == direct["methods"][m], m
