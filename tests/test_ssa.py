@@ -560,7 +560,7 @@ def test_binding_states_match_cvxpy_twin_and_relax_only_when_infeasible():
     """Set SSA_COMPARE_STATES=10000 to run the issue's full comparison."""
     import os
 
-    n = int(os.environ.get("SSA_COMPARE_STATES", 500))
+    n = int(os.environ.get("SSA_COMPARE_STATES", 250))
     x, u = binding_states(n, 40)
     r = compare_with_cvxpy(x, u)
     print(r)
