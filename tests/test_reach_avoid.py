@@ -13,6 +13,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from solver_configs import tiny_config
 
 from slide.reach_avoid import (
     CheckpointError,
@@ -25,30 +26,6 @@ from slide.reach_avoid import (
 from slide.reach_avoid.buffer import ReplayBuffer
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
-
-
-def tiny_config(**kw) -> SolverConfig:
-    base = dict(
-        hidden=16,
-        depth=1,
-        n_envs=8,
-        buffer_size=4096,
-        learning_starts=64,
-        batch_size=32,
-        pretrain_robot_steps=20,
-        pretrain_adversary_steps=20,
-        alternate_steps=60,
-        adversary_block=10,
-        robot_block=10,
-        leaderboard_size=2,
-        eval_envs=8,
-        eval_steps=10,
-        gamma_anneal_steps=50,
-        log_every=25,
-        updates_per_iter=2,
-    )
-    base.update(kw)
-    return SolverConfig(**base)
 
 
 class CounterGame:

@@ -11,35 +11,12 @@ import json
 import time
 
 import pytest
+from solver_configs import tiny_config
 
-from slide.reach_avoid import ReachAvoidSolver, SolverConfig
+from slide.reach_avoid import ReachAvoidSolver
 from slide.reach_avoid.double_integrator import DoubleIntegratorGame
 
 PARTS = {"act", "env", "update", "evaluate", "checkpoint", "log", "other"}
-
-
-def small_config(**kw) -> SolverConfig:
-    """Every phase of the schedule in 100 gradient steps (two per env step), a log record every 25."""
-    base = dict(
-        hidden=16,
-        depth=1,
-        n_envs=8,
-        buffer_size=4096,
-        learning_starts=64,
-        batch_size=32,
-        pretrain_robot_steps=20,
-        pretrain_adversary_steps=20,
-        alternate_steps=60,
-        adversary_block=10,
-        robot_block=10,
-        leaderboard_size=2,
-        eval_envs=8,
-        eval_steps=10,
-        gamma_anneal_steps=50,
-        log_every=25,
-        updates_per_iter=2,
-    )
-    return SolverConfig(**{**base, **kw})
 
 
 class SleepyGame(DoubleIntegratorGame):
@@ -75,7 +52,7 @@ def _sleepy_save(solver: ReachAvoidSolver, pause: float) -> list[int]:
 def test_parts_sum_to_the_wall_time_and_each_sleep_is_counted_in_its_part(tmp_path):
     pause, step_pause = 0.1, 0.001
     game = SleepyGame(step_pause)
-    solver = ReachAvoidSolver(game, small_config(checkpoint_every=50))
+    solver = ReachAvoidSolver(game, tiny_config(checkpoint_every=50))
     saves = _sleepy_save(solver, pause)
     update = solver._update
     solver._update = lambda phase: (time.sleep(step_pause), update(phase))
@@ -106,7 +83,7 @@ def test_parts_sum_to_the_wall_time_and_each_sleep_is_counted_in_its_part(tmp_pa
 
 def test_a_resumed_run_keeps_the_split_of_its_checkpoint(tmp_path):
     path = tmp_path / "ckpt.pt"
-    first = ReachAvoidSolver(DoubleIntegratorGame(), small_config())
+    first = ReachAvoidSolver(DoubleIntegratorGame(), tiny_config())
     _sleepy_save(first, 0.1)
     first.train(until=50, progress=False, checkpoint_path=path)
     saved = ReachAvoidSolver.resume(path, DoubleIntegratorGame())
@@ -132,7 +109,7 @@ def test_the_export_meta_records_the_split_summing_to_its_wall_time(tmp_path, mo
         return real_train(self, *a, **kw)
 
     monkeypatch.setattr(ReachAvoidSolver, "train", train_with_sleepy_saves)
-    tp.train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=small_config(), progress=False)
+    tp.train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=tiny_config(), progress=False)
     meta = json.loads((tmp_path / "out" / "meta.json").read_text())
     split = meta["time_split_s"]
     assert set(split) == PARTS
