@@ -365,7 +365,6 @@ def write_prediction_tables(
         for key in ("fde", "bound_size")
         for sub in SUBSETS
     }
-    bench_ms = {k: [1e3 * v for v in time_bound(m, scene)] for k, m in models.items()}
     share = res["cbp"]["interactive"]["points"] / res["cbp"]["all"]["points"]
     command = command or "slide eval-predictors"
     provenance = (
@@ -374,11 +373,8 @@ def write_prediction_tables(
         f"Checkpoints: `{marginal}` (`{models['marginal'].meta['command']}`), "
         f"`{cbp}` (`{models['cbp'].meta['command']}`)."
     )
-    # timings vary run to run, so they go to benchmarks.md (`slide bench`), not into the tables
-    bench = (
-        "The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`); this run measured "
-        "it too, in the returned record."
-    )
+    # timings vary run to run, so they are measured by `slide bench` (benchmarks.md), not here
+    bench = "The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`)."
     out = Path(out_dir)
     files = []
     text = to_json(undefined_as_null(res), out, indent=2) + "\n"  # an empty bin's error: null
@@ -420,7 +416,6 @@ def write_prediction_tables(
         "results": res,
         "diffs": {f"{k}/{s}": v for (k, s), v in diffs.items()},
         "files": [str(f) for f in files],
-        "bound_ms": bench_ms,
         "fig4": fig,
         "interactive_share": share,
     }
