@@ -24,6 +24,8 @@ from comparisons.tables import markdown_table
 from comparisons.trials_out import COLUMNS, STATE_COLUMNS, check_trials_out
 from slide.scene import Scene
 
+pytestmark = pytest.mark.xdist_group("intervals")  # the module's slide evaluate run made once, on one worker
+
 
 def scipy_percentile(samples, statistic, paired=False):
     ci = bootstrap(

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("wheel")  # the module's wheel built once, on one worker
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("safefilters", "slide", "comparisons")
 SHIPPED = ("robust-ra", "marginal-ra", "slide", "predictors")  # the default scene's folders

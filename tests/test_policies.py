@@ -23,6 +23,9 @@ from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.game import validate_game
 from slide.train_policy import train_policy
 
+# the session's quick Robust-RA run (tests/conftest.py) trained once, on one worker
+pytestmark = pytest.mark.xdist_group("quick-robust-run")
+
 
 @pytest.fixture(scope="module")
 def quick_policy(quick_robust_run):

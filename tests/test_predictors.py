@@ -19,6 +19,8 @@ from slide.predictors import (
 )
 from slide.train_predictor import TrainConfig, train_predictor
 
+pytestmark = pytest.mark.xdist_group("predictors")  # the module's tiny dataset generated once, on one worker
+
 SHIPPED_CBP = Path(__file__).resolve().parents[1] / "paper_results/checkpoints/predictors/cbp.pt"
 
 

@@ -13,6 +13,9 @@ from comparisons.cli import main
 from slide.reach_avoid.solver import ReachAvoidSolver
 from slide.threads import default_threads, training_threads
 
+# the session's quick Robust-RA run (tests/conftest.py) trained once, on one worker
+pytestmark = pytest.mark.xdist_group("quick-robust-run")
+
 
 def _blas_threads() -> list[int]:
     return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
