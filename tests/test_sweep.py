@@ -318,18 +318,21 @@ def test_sweep_report_regenerates_byte_identical_json(tmp_path):
 # --- a real sweep: uninterrupted in this process, then as `slide sweep` on a local Ray, killed and finished ---
 # The quick preset made shorter: 50 gradient steps over the three phases (one alternating cycle) with a
 # checkpoint every 10, so a training has mid-training checkpoints to be killed after, and one evaluation seed
-# (an evaluation's cost is its episodes' steps, about the same for 8 trials as for 1). SWEEP_TEST_FULL=1 runs
-# the full size instead: the quick preset as it is (100 steps, a checkpoint every 40) at evaluation seeds 1, 2.
+# (an evaluation's cost is its episodes' steps, about the same for 8 trials as for 1), one method (Robust-RA:
+# the sweep treats every method alike; the report's method comparison is checked on a hand computation above).
+# SWEEP_TEST_FULL=1 runs the full size instead: Robust-RA and SLIDE with the quick preset as it is (100 steps,
+# a checkpoint every 40) at evaluation seeds 1, 2.
 FULL = os.environ.get("SWEEP_TEST_FULL", "") not in ("", "0")
 SHORT = {"pretrain_robot_steps": 20, "pretrain_adversary_steps": 10, "alternate_steps": 20, "checkpoint_every": 10}
 SWEEP = Request(
-    ("robust-ra", "slide"),
+    ("robust-ra", "slide") if FULL else ("robust-ra",),
     (0, 1),
     preset="quick",
     settings={} if FULL else SHORT,
     trials=8,
     eval_seeds=(1, 2) if FULL else (1,),
 )
+TASKS = 2 * len(SWEEP.methods) * len(SWEEP.seeds)  # a training and an evaluation per method and seed
 
 
 @contextlib.contextmanager
@@ -392,22 +395,23 @@ def straight_sweep(tmp_path_factory):
 
 @pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
 @pytest.mark.slow
-def test_quick_sweep_trains_evaluates_and_aggregates_two_methods_by_two_seeds(straight_sweep):
+def test_quick_sweep_trains_evaluates_and_aggregates_its_methods_by_two_seeds(straight_sweep):
     man = json.loads((straight_sweep / "manifest.json").read_text())
-    assert man["progress"]["done"] == man["progress"]["total"] == 8
+    assert man["progress"]["done"] == man["progress"]["total"] == TASKS
     assert all(r["status"] == "done" and r["wall_time_s"] > 0 and r["commit"] for r in man["runs"].values())
-    train = man["runs"]["train/fast-robot/slide-s1"]
-    assert train["command"].startswith("slide train-policy --method slide --preset quick ")
+    last = SWEEP.methods[-1]
+    train = man["runs"][f"train/fast-robot/{last}-s1"]
+    assert train["command"].startswith(f"slide train-policy --method {last} --preset quick ")
     assert " --seed 1 " in train["command"] and all(
         f"--set {k}={v} " in train["command"] for k, v in SWEEP.settings.items()
     )
     assert train["config"]["seed"] == 1
-    meta = json.loads((straight_sweep / "runs/fast-robot/slide-s1/export/meta.json").read_text())
+    meta = json.loads((straight_sweep / f"runs/fast-robot/{last}-s1/export/meta.json").read_text())
     assert meta["config"]["solver"]["seed"] == 1 and meta["grad_steps"] == meta["schedule_steps"]
     assert all(meta["config"]["solver"][k] == v for k, v in SWEEP.settings.items())  # the settings reach training
     rep = json.loads((straight_sweep / "report.json").read_text())
     sc = rep["scenes"]["fast-robot"]
-    assert set(sc["methods"]) == {"robust-ra", "slide"} and not rep["missing"]
+    assert set(sc["methods"]) == set(SWEEP.methods) and not rep["missing"]
     for m in sc["methods"].values():
         assert set(m["per_seed"]) == {"0", "1"}
         assert all(r["trials"] == 8 * len(SWEEP.eval_seeds) for r in m["per_seed"].values())
@@ -483,13 +487,13 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
     run = finished[0].parent.parent.name
     finished[0].unlink()
     man = json.loads((out / "manifest.json").read_text())
-    assert man["progress"]["done"] < 8
+    assert man["progress"]["done"] < TASKS
     assert man["sessions"][0]["cpus"] == (1.0 if hasattr(os, "sched_setaffinity") else os.cpu_count())
     with _at(ROOT):
         run_sweep(SWEEP, out, backend=InProcessBackend(), log=lambda s: None)
     man = json.loads((out / "manifest.json").read_text())
     assert " --resume " in man["runs"][f"train/fast-robot/{run}"]["command"]
-    assert len(man["sessions"]) == 2 and man["progress"]["done"] == 8
+    assert len(man["sessions"]) == 2 and man["progress"]["done"] == TASKS
     assert (out / "report.json").read_bytes() == (straight_sweep / "report.json").read_bytes()
 
 
