@@ -268,20 +268,10 @@ class PredictiveSafetyFilter:
         return np.concatenate([stage, terminal, box, [r.rows + big_n * m]]).astype(int)
 
     def osqp_settings(self) -> dict:
-        c = self.config
-        return dict(
-            verbose=False,
-            eps_abs=c.eps_abs,
-            eps_rel=c.eps_rel,
-            max_iter=int(c.max_iter),
-            polishing=bool(c.polish),
-            warm_starting=True,
-            rho=0.1,
-            scaling=0,  # the rows are unit-normalised already (and OSQP's scaling was measured slower here)
-            eps_prim_inf=1e-9,
-            eps_dual_inf=1e-9,
-            adaptive_rho_interval=25,
-        )
+        from .qp_osqp import osqp_options
+
+        # the rows are unit-normalised already (and OSQP's scaling was measured slower here)
+        return osqp_options(self.config, rho=0.1, scaling=0)
 
     def reset(self, batch: int) -> None:
         """Forget every plan (a new episode); the OSQP problem is kept for the same batch size."""

@@ -25,7 +25,7 @@ from .interface import (
     clip_to_box,
 )
 from .qp_exact import box_rows, min_max_violation_2d, solve_qp_2d, solve_relaxed_2d  # noqa: F401
-from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE, BlockQP, PerItemQP
+from .qp_osqp import OSQP_SOLVED, OSQP_SOLVED_INACCURATE, BlockQP, PerItemQP, osqp_options
 
 BOX_TOL = 1e-9  # the final action is within this of the box (it is clipped, then asserted)
 
@@ -217,19 +217,7 @@ class HalfPlaneQP:
         self._qps: dict[int, object] = {}
 
     def osqp_settings(self) -> dict:
-        c = self.settings
-        return dict(
-            verbose=False,
-            eps_abs=c.eps_abs,
-            eps_rel=c.eps_rel,
-            max_iter=int(c.max_iter),
-            polishing=bool(c.polish),
-            polish_refine_iter=5,
-            warm_starting=True,
-            eps_prim_inf=1e-9,
-            eps_dual_inf=1e-9,
-            adaptive_rho_interval=25,
-        )  # 25: OSQP's 50 stalls on some items
+        return osqp_options(self.settings, polish_refine_iter=5)
 
     def problem(self, batch: int):
         """The OSQP problem(s) for this batch size, set up on first use and then reused."""

@@ -15,6 +15,26 @@ OSQP_SOLVED = 1  # osqp status values (osqp.SolverStatus): solved
 OSQP_SOLVED_INACCURATE = 2
 
 
+def osqp_options(config, **extra) -> dict:
+    """OSQP settings from a config's eps_abs, eps_rel, max_iter and polish: quiet, warm-started, tight
+    infeasibility tolerances, rho adapted every 25 iterations (OSQP's 50 stalls on some items); `extra` adds
+    or overrides settings."""
+    return (
+        dict(
+            verbose=False,
+            eps_abs=config.eps_abs,
+            eps_rel=config.eps_rel,
+            max_iter=int(config.max_iter),
+            polishing=bool(config.polish),
+            warm_starting=True,
+            eps_prim_inf=1e-9,
+            eps_dual_inf=1e-9,
+            adaptive_rho_interval=25,
+        )
+        | extra
+    )
+
+
 def _osqp_solve(solver) -> tuple[np.ndarray | None, int, int]:
     """Solve; return (x, status value, iterations). Reads OSQP 1.x's extension object directly when
     it is there: the public `solve()` copies every info field into a new namespace on each call,
