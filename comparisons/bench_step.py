@@ -58,12 +58,10 @@ def torch_flops(fn: Callable[[], object]) -> int:
 
 
 def _casadi_ops(batched, n: int) -> int:
-    """Instructions of a compiled CasADi function's batched call (each one operation, per item): those of
-    the SX function it was compiled from (slide.casadi_batch.INSTRUCTIONS)."""
-    from slide.casadi_batch import INSTRUCTIONS
-
+    """Instructions of a CasADi function's batched call (each one operation, per item); a compiled one
+    counts those of the SX function it was compiled from (`sx_instructions`, slide.casadi_batch)."""
     f = batched.function
-    return (INSTRUCTIONS[f.name()] if f.is_a("External") else int(f.n_instructions())) * n
+    return int(getattr(f, "sx_instructions", None) or f.n_instructions()) * n
 
 
 def _method_games(quick: bool):

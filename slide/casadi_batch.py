@@ -73,10 +73,6 @@ def _cpu_id() -> str:
     return "\n".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags"))}))
 
 
-# operation counts of the SX functions behind compiled ones (a loaded shared object has none)
-INSTRUCTIONS: dict[str, int] = {}
-
-
 def compile_function(function: ca.Function) -> ca.Function:
     """`function` compiled to C (the compiler CC, else gcc, with JIT_FLAGS) and loaded, from the cache
     when it holds it."""
@@ -92,12 +88,13 @@ def compile_function(function: ca.Function) -> ca.Function:
     so = folder / f"{name}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.so"
     if not so.is_file():
         _build(so, source, [cc, *flags])
-    INSTRUCTIONS[name] = int(function.n_instructions())
     try:
-        return ca.external(name, str(so))
+        compiled = ca.external(name, str(so))
     except RuntimeError:  # an entry that does not load (cut short, say): built again, once
         _build(so, source, [cc, *flags])
-        return ca.external(name, str(so))
+        compiled = ca.external(name, str(so))
+    compiled.sx_instructions = int(function.n_instructions())  # type: ignore[attr-defined]  # a loaded .so has no count
+    return compiled
 
 
 def _build(so: Path, source: str, compiler: list[str]) -> None:
