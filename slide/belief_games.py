@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from .casadi_batch import compile_allowed
 from .config import SceneConfig
 from .games import ArmGame, ResetConfig
 from .nominal import NominalPlan
@@ -60,7 +61,7 @@ class BeliefGame(ArmGame):
         self.plan_steps = predictor.config.plan_steps
         # the 2 s plan was most of a SLIDE step's cost in torch
         self.plan_substeps = plan_substeps(scene_config)
-        plan_jit = jit or ("auto" if os.environ.get("SLIDE_NO_COMPILE") != "1" else False)
+        plan_jit = jit or ("auto" if compile_allowed() else False)
         self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=plan_jit)
         self.conditional = predictor.config.kind == "cbp"
         self._cache: tuple | None = None

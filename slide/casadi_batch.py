@@ -46,6 +46,11 @@ def _temporary_directory() -> str:
     return path
 
 
+def compile_allowed() -> bool:
+    """False where SLIDE_NO_COMPILE=1 asks training's games and SLIDE's plan to stay uncompiled."""
+    return os.environ.get("SLIDE_NO_COMPILE") != "1"
+
+
 def cache_directory() -> Path:
     """Where compiled functions are kept (see the module docstring)."""
     env = os.environ.get("SLIDE_JIT_CACHE", "").strip()

@@ -198,10 +198,10 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
         who = torch.zeros(n, dtype=torch.long)
 
     states, u_rs, u_hs, h_goals, r_goals = [x], [], [], [], []
-    goal = {"robot": robot_goal}
 
     def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-        target = scene.objects[goal["robot"]]
+        nonlocal robot_goal
+        target = scene.objects[robot_goal]
         u_r = ROBOT_CONTROLLERS[names[0]](scene, x, target)
         for i, name in enumerate(names[1:], start=1):
             rows = who == i
@@ -209,13 +209,13 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
                 u_r[rows] = ROBOT_CONTROLLERS[name](scene, x[rows], target[rows])
         u_h = human.act(x)
         h_goals.append(human.goal.clone())
-        r_goals.append(goal["robot"].clone())
+        r_goals.append(robot_goal.clone())
         x_next = scene.step(x, u_r, u_h)
         human.observe(x, u_r, x_next=x_next)
         # the robot re-draws its goal (among the other objects) with a small hazard per step
         redraw = torch.rand(n, generator=gen, dtype=torch.float64) < cfg.robot_goal_hazard
         offset = torch.randint(1, g, (n,), generator=gen)
-        goal["robot"] = torch.where(redraw, (goal["robot"] + offset) % g, goal["robot"])
+        robot_goal = torch.where(redraw, (robot_goal + offset) % g, robot_goal)
         u_rs.append(u_r)
         u_hs.append(u_h.clamp(scene.human_low, scene.human_high))
         return x_next

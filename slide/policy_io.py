@@ -14,6 +14,7 @@ import hashlib
 import os
 from pathlib import Path
 
+from .casadi_batch import compile_allowed
 from .config import ADDED_OPTIONS, SceneConfig
 from .data import config_differences
 from .games import ArmGame
@@ -62,7 +63,7 @@ def make_game(
     a training run but not a test."""
     check_method(method)
     scene_config = scene_config or SceneConfig()
-    jit = training and os.environ.get("SLIDE_NO_COMPILE") != "1"
+    jit = training and compile_allowed()
     if method == "robust-ra":
         return ArmGame(scene_config, failure_buffer=failure_buffer, jit=jit)
     from .belief_games import BeliefGame  # Marginal-RA and SLIDE need the trained predictors
