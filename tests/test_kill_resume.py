@@ -13,6 +13,7 @@ import json
 import multiprocessing
 import os
 import random
+import signal
 import sys
 import threading
 import time
@@ -117,9 +118,11 @@ def uninterrupted(root: Path) -> tuple[Path, float]:
 
 def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[Path, Path, list[tuple]]:
     """Start the lengthened quick Robust-RA run in root/run (export root/out), SIGKILL it `kills` times
-    at random points (the first process's start-up time, then: the first kill between 20% and 80%
-    of `window`, the uninterrupted training's seconds; each later one up to the share of `window` that
-    the steps still to go would take, plus half a second for a resumed start-up or the export),
+    at random points (the first kill once a randomly chosen checkpoint short of the last is written, the
+    process stopped and checked first so it lands mid-training, else between 20% and 80% of `window`,
+    the uninterrupted training's seconds, after the first process's start-up; each later one up to the
+    share of `window` that the steps still to go would take, plus half a second for a resumed start-up
+    or the export),
     resuming it after each (or starting it again, as the resume error says, when no checkpoint was
     written yet), then resume it to the end. Returns the run and export folders and, per kill, its
     delay (s) and what it left (see _state)."""
@@ -139,6 +142,10 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
                 time.sleep(0.01)
             startup = time.perf_counter() - t0
         done = _state(run)[0] or 0
+        target = rng.choice(LOGGED[1:-1])  # the first kill: after a random checkpoint short of the last
+        if not delays and _kill_after_a_mid_training_checkpoint(proc, run, t0, startup + 2 * window, target):
+            delays.append((round(time.perf_counter() - t0, 3), _state(run)))
+            continue
         delay = startup + (
             rng.uniform(0.2, 0.8) * window if not delays else rng.uniform(0.0, window * (1 - done / LOGGED[-1]) + 0.5)
         )
@@ -151,6 +158,24 @@ def train_with_kills(root: Path, kills: int, seed: int, window: float) -> tuple[
         argv = start
     _finish(_launch(argv))
     return run, out, delays
+
+
+def _kill_after_a_mid_training_checkpoint(proc, run: Path, t0: float, by: float, target: int) -> bool:
+    """SIGKILL the training once it has written its checkpoint of step `target` or later but before its
+    last (stopped with SIGSTOP and checked again first, so the kill lands mid-training whatever the
+    machine's speed); False, and the process left running, if none is seen within `by` seconds of t0."""
+    while time.perf_counter() - t0 < by and proc.is_alive():
+        step = _state(run)[0]
+        if step is not None and target <= step < LOGGED[-1]:
+            os.kill(proc.pid, signal.SIGSTOP)
+            if (_state(run)[0] or 0) < LOGGED[-1]:
+                proc.kill()  # SIGKILL
+                proc.join()
+                return True
+            os.kill(proc.pid, signal.SIGCONT)
+            return False
+        time.sleep(0.005)
+    return False
 
 
 def assert_same_as_uninterrupted(run: Path, out: Path, ref: Path) -> None:
