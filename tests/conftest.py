@@ -2,7 +2,10 @@
 and the known-slow tests collected first (so that `pytest -n 2 --dist loadgroup` starts them first)."""
 
 import os
+import random
+import zlib
 
+import numpy as np
 import pytest
 
 # idle OpenMP threads sleep instead of spinning: a two-thread training beside the other worker ran 7x
@@ -25,6 +28,16 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(autouse=True)
+def seeded_global_rngs(request):
+    """Each test starts torch's, numpy's and Python's global generators from a seed of its own id, so a
+    test that draws from them sees the same numbers whatever ran before it on its worker."""
+    seed = zlib.crc32(request.node.nodeid.encode())
+    torch.manual_seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (the legacy global generator is the one a stray draw uses)
+    random.seed(seed)
 
 
 @pytest.fixture(scope="session")

@@ -74,11 +74,22 @@ def test_check_state_errors_name_the_problem():
 
 
 def test_fused_step_equals_separate_arm_steps(scene):
-    x = scene.sample_initial_states(16, torch.Generator().manual_seed(4))
-    x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64)
-    u_r, u_h = torch.randn(16, 2, dtype=torch.float64) * 5, torch.randn(16, 2, dtype=torch.float64) * 3
+    """The fused step equals each arm stepped alone with its torque clipped to its own box;
+    the draws reach past both boxes so the clipping is exercised too."""
+    gen = torch.Generator().manual_seed(4)
+    x = scene.sample_initial_states(16, gen)
+    x[:, [2, 3, 6, 7]] = torch.randn(16, 4, dtype=torch.float64, generator=gen)
+    u_r = torch.randn(16, 2, dtype=torch.float64, generator=gen) * 12
+    u_h = torch.randn(16, 2, dtype=torch.float64, generator=gen) * 6
     c = scene.config
+    box_r = [torch.as_tensor(b, dtype=torch.float64) for b in (c.robot.torque_low, c.robot.torque_high)]
+    box_h = [torch.as_tensor(b, dtype=torch.float64) for b in (c.human.torque_low, c.human.torque_high)]
+    assert ((u_r < box_r[0]) | (u_r > box_r[1]) | (u_h < box_h[0]) | (u_h > box_h[1])).any()
     sep = torch.cat(
-        [scene.robot.step(x[:, :4], u_r, c.dt, c.substeps), scene.human.step(x[:, 4:], u_h, c.dt, c.substeps)], 1
+        [
+            scene.robot.step(x[:, :4], u_r.clamp(*box_r), c.dt, c.substeps),
+            scene.human.step(x[:, 4:], u_h.clamp(*box_h), c.dt, c.substeps),
+        ],
+        1,
     )
     torch.testing.assert_close(scene.step(x, u_r, u_h), sep, atol=1e-12, rtol=0)
