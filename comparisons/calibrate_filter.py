@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comparisons.evaluate import Trials, run_closed_loop, summarise_outcomes
 from safefilters.interface import Filtered
 from safefilters.value_filter import ValueFilterConfig
 from slide.deploy import GameTracker, LearnedValueFilter, Tracking, policy_controller
@@ -24,8 +25,6 @@ from slide.nominal import NominalController
 from slide.paths import policy_dir
 from slide.policy_io import load_policy
 from slide.scene import Scene
-
-from .evaluate import Trials, run_closed_loop, summarise_outcomes
 
 FILTER_NAME = "filter.json"  # beside the SLIDE export: the calibrated threshold
 

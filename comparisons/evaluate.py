@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from comparisons.progress import progress_steps
 from slide.humans import SimulatedHuman, check_human_kind
 from slide.rollout import rollout
 from slide.scene import Scene
-
-from .progress import progress_steps
 
 # Working memory of one closed-loop trial, in copies of its state (8 float64 joint angles and speeds):
 # the state, the human's belief and goal, the controller's and the game's per-trial tensors and the
@@ -31,7 +30,7 @@ TRIAL_BYTES = TRIAL_STATE_COPIES * 8 * 8
 def check_trial_count(flag: str, trials: int, batches: int = 1) -> None:
     """Refuse, before any work, a trial count whose closed loop would not fit in memory (more than a
     quarter of the machine's; `batches` of them held at once)."""
-    from .cli_args import check_fits_memory
+    from slide.checks import check_fits_memory
 
     check_fits_memory(flag, trials, batches * TRIAL_BYTES)
 

@@ -140,11 +140,10 @@ def _slide_filter(scene: Scene, policy_dir=None):
     """NoSafety wrapped by the SLIDE value filter: nominal torques while SLIDE's value says they are
     safe, at the threshold `slide calibrate-filter` chose (threshold 0 if it has not run).
     `policy_dir` swaps the SLIDE checkpoint (and reads its own filter.json if it has one)."""
+    from comparisons.calibrate_filter import FILTER_NAME, load_filter_config
     from safefilters.interface import Filtered
     from slide.deploy import GameTracker, LearnedValueFilter, Tracking
     from slide.policy_io import load_policy
-
-    from .calibrate_filter import FILTER_NAME, load_filter_config
 
     solver, game = load_policy("slide", policy_dir, scene.config)
     config = load_filter_config(Path(policy_dir) / FILTER_NAME if policy_dir else None)[0]

@@ -18,11 +18,10 @@ from multiprocessing import get_context
 
 import torch
 
+from comparisons.evaluate import Outcomes, Trials, run_closed_loop
+from comparisons.methods import NEEDS, build
 from slide.config import SceneConfig
 from slide.scene import Scene
-
-from .evaluate import Outcomes, Trials, run_closed_loop
-from .methods import NEEDS, build
 
 __all__ = ["RunJob", "check_checkpoints", "default_workers", "run_jobs"]
 

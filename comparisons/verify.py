@@ -27,14 +27,13 @@ import numpy as np
 import torch
 from scipy.stats import beta
 
+from comparisons.evaluate import Outcomes, Trials, run_closed_loop, scene_margins
 from slide.deploy import policy_controller
 from slide.humans import HUMAN_KINDS
 from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
 from slide.policy_io import check_method, load_policy, make_game
 from slide.rollout import rollout
 from slide.scene import Scene
-
-from .evaluate import Outcomes, Trials, run_closed_loop, scene_margins
 
 OPPONENTS = ("learned adversary", *HUMAN_KINDS)
 

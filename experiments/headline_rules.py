@@ -27,7 +27,7 @@ import argparse
 import json
 from pathlib import Path
 
-from comparisons.headline import NEEDED, check_rules  # the registered rules: one definition
+from comparisons.reports.headline import NEEDED, check_rules  # the registered rules: one definition
 
 METRICS = ("collision_rate", "completion_rate", "timeout_rate", "completion_time_mean")
 

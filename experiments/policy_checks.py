@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import torch
 
-from comparisons.cmd_predictors import scene_arg
+from comparisons.cli.predictors import scene_arg
 from comparisons.evaluate import Trials
 from slide.config import scene_config
 from slide.humans import check_human_kind

@@ -18,8 +18,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from comparisons.headline import check_rules  # noqa: E402
-from comparisons.paper_numbers import TABLE1, TABLE2, TABLE3, TABLE4  # noqa: E402
+from comparisons.reports.headline import check_rules  # noqa: E402
+from comparisons.reports.paper_numbers import TABLE1, TABLE2, TABLE3, TABLE4  # noqa: E402
 
 __all__ = ["load", "claims", "replication_means", "plan_result", "scene_rows", "render", "main"]
 
@@ -603,7 +603,7 @@ def render(with_figure: bool = True) -> str:
         "## Every scene and gate tried",
         "",
         "Registered before each run in `experiments/writeups/scene_choice_plan.md` or `docs/research-log.md`.",
-        "Rules (`comparisons/headline.py`): A Robust-RA safe (<= 5% collisions, >= 90% completions); B the",
+        "Rules (`comparisons/reports/headline.py`): A Robust-RA safe (<= 5% collisions, >= 90% completions); B the",
         "paper's headline; C SLIDE >= 0.1 s faster than both. Gates (`experiments/contested_gate.py`): G1",
         "NoSafety collides 20-35%, G2 the human reads the robot's goal, G3 an intercepting human inside the",
         "bound collides at most half as often as with the whole box and 10 points less. Pilot numbers are",

@@ -21,7 +21,7 @@ import argparse
 import numpy as np
 import torch
 
-from comparisons.cmd_predictors import scene_arg
+from comparisons.cli.predictors import scene_arg
 from comparisons.evaluate import Trials, run_closed_loop
 from slide.config import scene_config
 from slide.deploy import policy_controller

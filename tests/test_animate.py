@@ -6,10 +6,10 @@ import pytest
 from matplotlib import animation
 from PIL import Image
 
-from comparisons.animate import record_trial
 from comparisons.cli import main
 from comparisons.evaluate import Trials, run_closed_loop
 from comparisons.methods import build
+from comparisons.reports.animate import record_trial
 from slide.render import SceneArtist, offscreen_figure, rgb_array
 from slide.scene import Scene
 

@@ -130,3 +130,36 @@ def test_loading_a_policy_or_a_predictor_does_not_import_a_trainer():
         if loader in edges:
             trainers = sorted(t for t in reach(loader) if t in ("slide.train_policy", "slide.train_predictor"))
             assert not trainers, f"{loader} imports {trainers}"
+
+
+# comparisons/ in layers, each importing only those below it: the engine (top-level modules: methods,
+# evaluation, verification, the sweep folder's files), then the reports and the benchmarks, then the
+# orchestration (reproduce, retrain, sweep), then the command line, which nothing imports
+COMPARISONS_LAYERS = {
+    "engine": ("comparisons.reports", "comparisons.bench", "comparisons.orchestration", "comparisons.cli"),
+    "comparisons.reports": ("comparisons.bench", "comparisons.orchestration", "comparisons.cli"),
+    "comparisons.bench": ("comparisons.orchestration", "comparisons.cli"),
+    "comparisons.orchestration": ("comparisons.cli",),
+}
+
+
+def _layer(module: str) -> str:
+    for layer in COMPARISONS_LAYERS:
+        if module == layer or module.startswith(layer + "."):
+            return layer
+    return "comparisons.cli" if module.startswith("comparisons.cli") else "engine"
+
+
+# the sweep's worker still re-parses `slide train-policy`/`data`/`train-predictor` command lines
+REPARSES_COMMAND_LINES = {"comparisons.orchestration.sweep"}
+
+
+def test_comparisons_layers_import_only_downwards():
+    wrong = sorted(
+        f"{m} imports {i}"
+        for m, p in toolkit_modules().items()
+        if m.startswith("comparisons.") and _layer(m) != "comparisons.cli" and m not in REPARSES_COMMAND_LINES
+        for i in imports_of(p)
+        if any(i == f or i.startswith(f + ".") for f in COMPARISONS_LAYERS[_layer(m)])
+    )
+    assert not wrong, "; ".join(wrong)

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from comparisons.bench_step import bench_step_breakdown, matmul_rate, torch_flops
+from comparisons.bench.step import bench_step_breakdown, matmul_rate, torch_flops
 from slide.reach_avoid.networks import mlp
 
 

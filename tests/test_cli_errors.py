@@ -103,7 +103,7 @@ def test_a_broken_later_checkpoint_fails_before_earlier_methods_run(tmp_path, ca
     shutil.copytree(ROOT / "paper_results/checkpoints/robust-ra", bad)
     (bad / "policy.pt").write_bytes(b"")
     calls = []
-    import comparisons.tables as tables
+    import comparisons.reports.tables as tables
 
     monkeypatch.setattr(tables, "run_closed_loop", lambda *a, **k: calls.append(1))
     fails_cleanly(
@@ -304,7 +304,7 @@ def test_the_module_runs_as_the_slide_command_and_its_help_and_argument_errors_l
     import subprocess
     import sys
 
-    from comparisons.cli import COMMANDS
+    from comparisons.cli.main import COMMANDS
 
     def slide(*argv):
         cmd = [sys.executable, "-X", "importtime", "-m", "comparisons.cli", *argv]
@@ -317,7 +317,7 @@ def test_the_module_runs_as_the_slide_command_and_its_help_and_argument_errors_l
 
     code, out, errors, imported = slide("--help")
     assert code == 0 and errors == [] and all(f"    {name} " in out for name, *_ in COMMANDS), out
-    assert "comparisons.cli_args" in imported and "torch" not in imported and "comparisons.animate" not in imported
+    assert "comparisons.cli.args" in imported and "torch" not in imported and "comparisons.cli.animate" not in imported
     code, _, errors, imported = slide("evaluate", "--trials", "0")
     assert code == 2 and "--trials" in errors[-1] and "torch" not in imported, errors
 
@@ -327,7 +327,7 @@ def test_every_subcommand_help_shows_the_defaults(capsys):
     own defaults against the printed text)."""
     import argparse
 
-    from comparisons.cli import build_parser
+    from comparisons.cli.main import build_parser
 
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     for name, parser in sub.choices.items():
@@ -362,7 +362,7 @@ def test_a_command_that_fails_mid_way_removes_what_it_created_and_keeps_what_was
 
 
 def test_evaluate_that_fails_after_writing_its_results_removes_them(shipped, tmp_path, capsys, monkeypatch):
-    import comparisons.tables as tables
+    import comparisons.reports.tables as tables
 
     def broken(*a, **k):
         raise ValueError("the histogram could not be drawn")
@@ -376,12 +376,12 @@ def test_evaluate_that_fails_after_writing_its_results_removes_them(shipped, tmp
 
 def test_the_memory_limit_is_a_quarter_of_the_machine(monkeypatch):
     """4 GiB of memory and 4 KiB per trial: 2**18 trials fit a quarter exactly, one more does not."""
-    from comparisons import cli_args
+    from slide import checks
 
-    monkeypatch.setattr(cli_args, "machine_memory", lambda: 4 * 2**30)
-    cli_args.check_fits_memory("--trials", 2**18, 4096)
+    monkeypatch.setattr(checks, "machine_memory", lambda: 4 * 2**30)
+    checks.check_fits_memory("--trials", 2**18, 4096)
     with pytest.raises(ValueError, match=r"--trials 262145 needs about 1\.0 GiB.*use at most 262144"):
-        cli_args.check_fits_memory("--trials", 2**18 + 1, 4096)
+        checks.check_fits_memory("--trials", 2**18 + 1, 4096)
 
 
 @pytest.mark.parametrize(
@@ -416,7 +416,7 @@ def test_library_configs_refuse_the_same_values_at_construction(config, field, v
 
 def test_a_folder_made_for_an_output_stays_when_something_else_wrote_into_it(shipped, tmp_path, capsys, monkeypatch):
     """Only the command's own outputs go: a file another process put in the new folder meanwhile stays."""
-    import comparisons.tables as tables
+    import comparisons.reports.tables as tables
 
     def broken(*a, **k):
         (tmp_path / "res" / "other.txt").write_text("someone else's")

@@ -35,7 +35,7 @@ def test_site_builds_strictly(tmp_path):
 
 
 def test_cli_page_has_a_section_for_every_command():
-    from comparisons.cli import COMMANDS
+    from comparisons.cli.main import COMMANDS
 
     page = (DOCS / "cli.md").read_text()
     headings = set(re.findall(r"^## slide (\S+)$", page, re.M))

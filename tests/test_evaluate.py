@@ -9,7 +9,7 @@ import torch
 
 from comparisons.cli import main
 from comparisons.evaluate import Trials, run_closed_loop
-from comparisons.tables import evaluate_methods
+from comparisons.reports.tables import evaluate_methods
 from slide.nominal import NominalController
 
 
@@ -97,7 +97,7 @@ def test_controller_bad_state_is_a_clear_error(scene):
 
 def test_bench_report_formats_each_section_as_a_table(tmp_path):
     """The report's layout on two stand-in sections (the measurements themselves are `slide bench`'s)."""
-    from comparisons.bench import SECTIONS, bench_simulator, run_benchmarks
+    from comparisons.bench.run import SECTIONS, bench_simulator, run_benchmarks
 
     fake = [("First", lambda quick: [("a", "1 ms")]), ("Second", lambda quick: [("b", "2 µs"), ("c", "3")])]
     text = run_benchmarks(str(tmp_path / "b.md"), quick=True, sections=fake)

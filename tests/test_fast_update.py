@@ -1,5 +1,5 @@
 """The fast gradient step (update.py, StackedTwinCritic, multi-tensor Adam) against the reference
-one (comparisons/bench_reference.py: the plain update, TwinCritic, default Adam): same seeds give the same
+one (comparisons/bench/reference.py: the plain update, TwinCritic, default Adam): same seeds give the same
 losses, gradients and weights to float tolerance; checkpoints of either layout load into both."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import glob
 import pytest
 import torch
 
-from comparisons.bench_linear_game import LinearGame
-from comparisons.bench_reference import ReferenceSolver
+from comparisons.bench.linear_game import LinearGame
+from comparisons.bench.reference import ReferenceSolver
 from slide.reach_avoid import SolverConfig
 from slide.reach_avoid.networks import TwinCritic
 from slide.reach_avoid.solver import ReachAvoidSolver
@@ -164,7 +164,7 @@ def test_shipped_exports_answer_as_the_reference_layout_bitwise():
 
 
 def test_update_rates_time_the_textbook_reference_and_fast_updates_side_by_side():
-    from comparisons.bench_update import update_rates
+    from comparisons.bench.update import update_rates
 
     r = update_rates(obs_dim=4, hidden=8, depth=1, batch_size=16, rounds=1, steps_per_round=2, threads=(1,))
     assert set(r["rates"]) == {"textbook@1", "reference@1", "fast@1"}

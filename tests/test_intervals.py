@@ -18,10 +18,10 @@ from scipy.stats import binomtest, bootstrap
 import comparisons.progress as progress
 from comparisons.cli import main
 from comparisons.evaluate import Outcomes, Trials
-from comparisons.intervals import outcome_intervals, paired_difference, parse_pairs, wilson_interval
-from comparisons.sweep_report import BOOT_SEED, N_RESAMPLES
-from comparisons.tables import markdown_table
-from comparisons.trials_out import COLUMNS, STATE_COLUMNS, check_trials_out
+from comparisons.reports.intervals import outcome_intervals, paired_difference, parse_pairs, wilson_interval
+from comparisons.reports.sweep_report import BOOT_SEED, N_RESAMPLES
+from comparisons.reports.tables import markdown_table
+from comparisons.reports.trials_out import COLUMNS, STATE_COLUMNS, check_trials_out
 from slide.scene import Scene
 
 pytestmark = pytest.mark.xdist_group("intervals")  # the module's slide evaluate run made once, on one worker
@@ -214,7 +214,7 @@ def test_evaluate_json_holds_intervals_and_the_paired_difference(evaluated):
 
 
 def test_trials_out_paths_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
-    import comparisons.tables as tables
+    import comparisons.reports.tables as tables
 
     monkeypatch.setattr(tables, "run_closed_loop", lambda *a, **k: pytest.fail("ran before the check"))
     assert main(["evaluate", "--trials", "5", "--trials-out", str(tmp_path / "t.xlsx")]) == 2
@@ -239,7 +239,7 @@ def test_parquet_holds_the_same_table_where_pandas_and_pyarrow_are_installed(tmp
 def test_reproduce_table1_writes_intervals_apart_and_keeps_its_json_rows(tmp_path, evaluated):
     """Table I of `slide reproduce` on the trials `slide evaluate` ran in `evaluated` (24, seed 3): its
     rows are that command's, its intervals Wilson's on the per-trial counts."""
-    from comparisons.reproduce import Reproduction
+    from comparisons.orchestration.reproduce import Reproduction
 
     results, t = evaluated
     r = Reproduction(tmp_path, trials=24, seed=3, progress=False)

@@ -12,8 +12,8 @@ import torch
 
 from comparisons.calibrate_filter import FILTER_NAME, load_filter_config
 from comparisons.cli import main
-from comparisons.sweep import read_manifest
-from comparisons.sweep_report import read_eval_record
+from comparisons.manifest import read_manifest
+from comparisons.reports.sweep_report import read_eval_record
 from slide import paths
 from slide.io import ArtifactError
 from slide.policy_io import file_sha256, load_policy

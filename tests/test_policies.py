@@ -80,7 +80,7 @@ def test_rerun_without_resume_refuses_and_resume_continues(quick_policy, tmp_pat
 
 def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, scene):
     from comparisons.methods import parse_policy_dirs
-    from comparisons.tables import evaluate_methods
+    from comparisons.reports.tables import evaluate_methods
 
     out = str(quick_policy[0] / "out")
     dirs = parse_policy_dirs([f"Robust-RA={out}"])
@@ -99,7 +99,7 @@ def test_evaluate_loads_a_policy_dir_other_than_the_shipped_one(quick_policy, sc
 
 def test_shielded_methods_evaluate_like_any_other(quick_policy, scene):
     from comparisons.methods import DISPLAY, parse_policy_dirs
-    from comparisons.tables import evaluate_methods
+    from comparisons.reports.tables import evaluate_methods
 
     dirs = parse_policy_dirs([f"robust-ra-shield={quick_policy[0] / 'out'}"])
     results, outcomes = evaluate_methods(

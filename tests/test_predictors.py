@@ -174,7 +174,7 @@ def test_shipped_cbp_reacts_to_plans(scene):
     """The trained CBP's predictions differ across robot plans (Fig. 4's claim), at held-out states."""
     model = load_predictor(SHIPPED_CBP)
     data = generate_interactions(scene, DataConfig(trajectories=20, seed=77))
-    from comparisons.prediction_tables import cbp_under_plans
+    from comparisons.reports.prediction_tables import cbp_under_plans
 
     tr = torch.arange(20).repeat_interleave(4)
     st = torch.tensor([10, 30, 60, 90]).repeat(20)
@@ -354,7 +354,7 @@ def test_named_scenes_are_recorded_and_checked(tmp_path, monkeypatch, capsys):
 
 
 def test_table3_names_the_scenes_own_torque_box():
-    from comparisons.prediction_tables import table3_markdown
+    from comparisons.reports.prediction_tables import table3_markdown
 
     entry = {"bound_size": [1.0, 2.0], "points": 3}
     res = {k: {s: entry for s in ("all", "interactive", "non_interactive")} for k in ("marginal", "cbp")}

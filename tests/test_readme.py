@@ -5,10 +5,10 @@ import json
 import re
 from pathlib import Path
 
-from comparisons.headline import check_rules, headline_summary
-from comparisons.paper_numbers import TABLE1
-from comparisons.reproduce import TABLE1_METHODS, scene_summary
-from comparisons.tables import markdown_table
+from comparisons.orchestration.reproduce import TABLE1_METHODS, scene_summary
+from comparisons.reports.headline import check_rules, headline_summary
+from comparisons.reports.paper_numbers import TABLE1
+from comparisons.reports.tables import markdown_table
 from slide.config import SceneConfig
 
 ROOT = Path(__file__).resolve().parents[1]

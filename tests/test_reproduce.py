@@ -9,8 +9,8 @@ import os
 
 import pytest
 
-from comparisons.reproduce import reproduce
-from comparisons.tables import evaluate_methods
+from comparisons.orchestration.reproduce import reproduce
+from comparisons.reports.tables import evaluate_methods
 from slide.scene import Scene
 
 TABLES = [
@@ -32,7 +32,7 @@ ROWS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 
 @pytest.mark.slow
 def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path, monkeypatch):
-    import comparisons.reproduce as module
+    import comparisons.orchestration.reproduce as module
 
     if os.environ.get("REPRODUCE_TEST_ALL", "") in ("", "0"):
         monkeypatch.setattr(module, "TABLE1_METHODS", ROWS)

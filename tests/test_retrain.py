@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from comparisons.retrain import Stage, plan_stages, run_stages, schedule
+from comparisons.orchestration.retrain import Stage, plan_stages, run_stages, schedule
 from slide import paths
 
 

@@ -21,10 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comparisons.cmd_sweep import RAY_MISSING, RayBackend, progress
-from comparisons.headline import check_rules
-from comparisons.sweep import Request, open_manifest, parse_seeds, plan, task_file, write_manifest
-from comparisons.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
+from comparisons.cli.sweep import RAY_MISSING, RayBackend, progress
+from comparisons.manifest import task_file, write_manifest
+from comparisons.orchestration.sweep import Request, open_manifest, parse_seeds, plan
+from comparisons.reports.headline import check_rules
+from comparisons.reports.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +50,7 @@ def test_bad_requests_fail_in_one_line_naming_what_is_wrong(tmp_path):
     import argparse
 
     from comparisons.cli import main
-    from comparisons.cmd_sweep import request_from_args, sweep_args
+    from comparisons.cli.sweep import request_from_args, sweep_args
 
     parser = argparse.ArgumentParser()
     sweep_args(parser)
@@ -175,7 +176,7 @@ class InlineBackend:
 
 
 def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_it(tmp_path):
-    from comparisons.cmd_sweep import run_sweep
+    from comparisons.cli.sweep import run_sweep
 
     req = Request(("robust-ra", "slide"), (0,), scenes=("viscous",), preset="quick", trials=4, eval_seeds=(1,))
     b = InlineBackend()
@@ -201,7 +202,7 @@ def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_
 def test_a_second_sweep_into_a_busy_folder_is_refused(tmp_path):
     import fcntl
 
-    from comparisons.cmd_sweep import run_sweep
+    from comparisons.cli.sweep import run_sweep
 
     tmp_path.joinpath(".lock").touch()
     with open(tmp_path / ".lock") as held:
@@ -347,7 +348,7 @@ def _at(folder: Path):
 
 
 class InProcessBackend(InlineBackend):
-    """RayBackend's interface, each task run at once in this process by comparisons.sweep.execute (what a
+    """RayBackend's interface, each task run at once in this process by comparisons.orchestration.sweep.execute (what a
     Ray worker runs); this process's torch threads, OMP_NUM_THREADS and working directory are restored."""
 
     def __init__(self):
@@ -357,7 +358,7 @@ class InProcessBackend(InlineBackend):
     def submit(self, task, session):
         import torch
 
-        from comparisons.sweep import execute
+        from comparisons.orchestration.sweep import execute
 
         threads, omp = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
         try:
@@ -385,7 +386,7 @@ def straight_sweep(tmp_path_factory):
     """SWEEP uninterrupted, its tasks run in this process: one process and no Ray to start; the killed
     sweep, whose first session ran on Ray, ending with this report also shows that the report does not
     depend on the executor."""
-    from comparisons.cmd_sweep import run_sweep
+    from comparisons.cli.sweep import run_sweep
 
     out = tmp_path_factory.mktemp("sweep-straight")
     with _at(ROOT):
@@ -452,7 +453,7 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
     tasks run in this process) resumes from the checkpoints and ends with the report of the uninterrupted
     sweep, byte for byte."""
     pytest.importorskip("ray")
-    from comparisons.cmd_sweep import run_sweep
+    from comparisons.cli.sweep import run_sweep
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:]]

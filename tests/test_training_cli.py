@@ -22,7 +22,7 @@ def _solver_of_command(command: str):
     """The SolverConfig a recorded command trains, resolved by the CLI's own parser and the presets."""
     import argparse
 
-    from comparisons.cmd_policies import add_args
+    from comparisons.cli.policies import add_args
 
     p = argparse.ArgumentParser()
     add_args(p)

@@ -76,7 +76,7 @@ def test_coverage_files_are_strict_json_with_an_unattainable_coverage_as_null(tm
     """Five calibration points cannot give 95% coverage (split conformal needs rank ceil(6 * 0.95) = 6 > 5):
     z is infinite, the bound the whole torque box. coverage.json stays strict JSON, that z as null; the markdown
     shows it as inf."""
-    from comparisons.cmd_verify import write_coverage
+    from comparisons.cli.verify import write_coverage
     from slide.conformal import conformal_quantile
 
     z = conformal_quantile(np.random.default_rng(0).random(5), 0.05)

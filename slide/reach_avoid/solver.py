@@ -4,7 +4,7 @@ The solver composes the package's parts: `config` (SolverConfig, the discount sc
 `collection` (the batch of training environments), `buffer` (the replay ring), `targets` (the
 backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's weight average),
 `checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls) and
-`update` (the gradient step on the batched twin critic of `stacked`; `comparisons.bench_reference`
+`update` (the gradient step on the batched twin critic of `stacked`; `comparisons.bench.reference`
 keeps the plain per-network step it matches). Here: construction, the schedule and the training loop. Conventions (paper
 Sec. III-IV):
 
@@ -236,7 +236,7 @@ class ReachAvoidSolver(PolicyQueries):
 
     def _update(self, phase: str) -> None:
         """One gradient step: critic always; the phase's actor (and temperature) every actor_every
-        (update.fast_update; comparisons.bench_reference.reference_update is the plain step it matches)."""
+        (update.fast_update; comparisons.bench.reference.reference_update is the plain step it matches)."""
         update.fast_update(self, phase)
 
     def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:

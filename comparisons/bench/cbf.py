@@ -50,10 +50,9 @@ def arm_rows(batch: int, steps: int, every: int = 10) -> list[tuple[str, str]]:
     """The SSA, CBF-QP and HOCBF in the arm's closed loop on the same trials: each one's intervention
     share, and its filter's median CPU time per call on the states its own loop visited (every
     `every`-th step), the three timed interleaved, call by call."""
+    from comparisons.evaluate import Trials, run_closed_loop
+    from comparisons.methods import DISPLAY, build
     from slide.scene import Scene
-
-    from .evaluate import Trials, run_closed_loop
-    from .methods import DISPLAY, build
 
     base = Scene()
     scene = Scene(replace(base.config, episode_time=steps * base.config.dt))

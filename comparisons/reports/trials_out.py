@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from comparisons.evaluate import Outcomes, Trials
 from slide.io import atomic_write_bytes, atomic_write_text
-
-from .evaluate import Outcomes, Trials
 
 __all__ = ["STATE_COLUMNS", "COLUMNS", "SUFFIXES", "check_trials_out", "trial_columns", "write_trials"]
 

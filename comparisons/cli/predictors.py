@@ -15,10 +15,9 @@ import sys
 import time
 from pathlib import Path
 
+from comparisons.cli.args import Output, check_outputs, number, positive_int, seed_int
+from comparisons.cli.args import command_line as _command_line
 from slide.paths import predictor_path
-
-from .cli_args import Output, check_outputs, number, positive_int, seed_int
-from .cli_args import command_line as _command_line
 
 
 # --- data ---
@@ -185,7 +184,7 @@ def eval_args(p: argparse.ArgumentParser) -> None:
 def eval_run(a: argparse.Namespace) -> None:
     import torch
 
-    from .prediction_tables import write_prediction_tables
+    from comparisons.reports.prediction_tables import write_prediction_tables
 
     with check_outputs([Output("--out", a.out, kind="dir")]):
         torch.set_num_threads(a.threads)

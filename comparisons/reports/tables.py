@@ -8,13 +8,12 @@ from typing import cast
 
 import numpy as np
 
+from comparisons.evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
+from comparisons.methods import DISPLAY, build, parse_methods
+from comparisons.parallel import RunJob, run_jobs
+from comparisons.reports.paper_numbers import TABLE1
 from slide.io import atomic_write_json, save_figure, undefined_as_null
 from slide.scene import Scene
-
-from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
-from .methods import DISPLAY, build, parse_methods
-from .paper_numbers import TABLE1
-from .parallel import RunJob, run_jobs
 
 
 def evaluate_methods(
@@ -63,7 +62,7 @@ def _pct(x: float) -> str:
 
 
 def _bracket(iv: dict | None, key: str, scale: float, digits: int) -> str:
-    """ " [lo, hi]" of one interval cell (`comparisons.intervals`), or nothing without intervals."""
+    """ " [lo, hi]" of one interval cell (`comparisons.reports.intervals`), or nothing without intervals."""
     if iv is None:
         return ""
     lo, hi = iv[key]["lo"], iv[key]["hi"]
@@ -72,7 +71,7 @@ def _bracket(iv: dict | None, key: str, scale: float, digits: int) -> str:
 
 def markdown_table(results: dict, paper: dict | None = TABLE1, intervals: dict | None = None) -> str:
     """Our rows (percentages, mean ± std seconds) beside the paper's where it reports the method;
-    with `intervals` (method -> `comparisons.intervals.outcome_intervals`), each rate and mean time
+    with `intervals` (method -> `comparisons.reports.intervals.outcome_intervals`), each rate and mean time
     is followed by its 95% interval in brackets."""
     head = "| Method | Collision | Completion | Timeout | Completion time (s) |"
     if paper:

@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .cli_args import SEED_MAX, Output, check_outputs, command_line, number, positive_int, seed_int
-from .cmd_predictors import scene_arg
+from comparisons.cli.args import SEED_MAX, Output, check_outputs, command_line, number, positive_int, seed_int
+from comparisons.cli.predictors import scene_arg
 
 
 def _command(name: str, a: argparse.Namespace, add_args) -> str:
@@ -47,12 +47,11 @@ def verify_args(p: argparse.ArgumentParser) -> None:
 def verify_run(a: argparse.Namespace) -> None:
     import torch
 
+    from comparisons.evaluate import check_trial_count
+    from comparisons.verify import run_verify
     from slide.config import scene_config
     from slide.policy_io import POLICY_METHODS, check_method
     from slide.scene import Scene
-
-    from .evaluate import check_trial_count
-    from .verify import run_verify
 
     methods = list(POLICY_METHODS) if a.method == "all" else [check_method(a.method)]
     if a.predictors is not None:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from comparisons.reports.paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
 from slide.bounds import bound_size
 from slide.data import DataConfig, generate_interactions, load_dataset
 from slide.io import atomic_write_text, git_commit, save_figure, to_json, undefined_as_null
@@ -27,8 +28,6 @@ from slide.paths import predictor_path
 from slide.predictor_io import load_predictor
 from slide.predictors import BehaviorPredictor, dataset_examples, displacement_errors, make_features
 from slide.scene import Scene
-
-from .paper_numbers import TABLE2, TABLE2_POINTS, TABLE3
 
 HELD_OUT = DataConfig(trajectories=100, seed=1000)
 SUBSETS = ("all", "interactive", "non_interactive")

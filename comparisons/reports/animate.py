@@ -1,4 +1,4 @@
-"""`slide animate`: one closed-loop trial as a GIF (or MP4), from the same loop as `slide evaluate`.
+"""One closed-loop trial as a GIF (or MP4), from the same loop as `slide evaluate`.
 
 The trial is trial K of `Trials.sample(scene, trials, seed)` run through `run_closed_loop`, exactly as
 `slide evaluate --trials N --seed S` runs it (the starts and the humans' noise depend on the batch
@@ -12,19 +12,16 @@ state the trial ended in.
 
 from __future__ import annotations
 
-import argparse
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from comparisons.evaluate import Outcomes, Trials, run_closed_loop
 from slide.scene import OBS_DIM, Scene
 
-from .cli_args import Output, check_outputs, positive_int, seed_int
-from .evaluate import Outcomes, Trials, run_closed_loop
-
-__all__ = ["TrialFrames", "record_trial", "write_animation", "animate_args", "animate_run", "FORMATS"]
+__all__ = ["TrialFrames", "record_trial", "write_animation", "FORMATS"]
 
 FORMATS = (".gif", ".mp4")
 
@@ -114,59 +111,3 @@ def write_animation(
         fig.tight_layout()
     animation.FuncAnimation(fig, draw, frames=n, blit=False).save(str(path), writer=writer)
     return n
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, e.g. 480x400, got {text!r}") from None
-    if min(w, h) < 64:
-        raise argparse.ArgumentTypeError(f"each side must be at least 64 pixels, got {text!r}")
-    return w, h
-
-
-def animate_args(p: argparse.ArgumentParser) -> None:
-    from .cmd_predictors import scene_arg
-
-    p.add_argument("--method", default="slide", help="one method name (as in slide evaluate --methods)")
-    p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
-    p.add_argument("--seed", type=seed_int, default=0, help="the evaluation seed (slide evaluate --seed)")
-    p.add_argument("--trial", type=int, default=0, help="which trial of the batch, from 0")
-    p.add_argument(
-        "--trials", type=positive_int, default=1000, help="the batch the trial is drawn from (slide evaluate --trials)"
-    )
-    p.add_argument("--out", required=True, help="the animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
-    p.add_argument("--size", type=_size, default=(480, 400), help="frame size WIDTHxHEIGHT in pixels")
-    p.add_argument("--fps", type=positive_int, default=10, help="frames per second (10: real time)")
-    p.add_argument("--policy-dir", default=None, metavar="DIR", help="load a learned method's checkpoint from DIR")
-    scene_arg(p)
-
-
-def animate_run(a: argparse.Namespace) -> None:
-    from matplotlib import animation
-
-    from slide.config import scene_config
-    from slide.humans import check_human_kind
-
-    from .methods import DISPLAY, build, parse_methods
-
-    names = parse_methods(a.method)
-    if len(names) != 1:
-        raise ValueError(f"--method takes one method, got {a.method!r}")
-    method = names[0]
-    check_human_kind(a.human)
-    if not 0 <= a.trial < a.trials:
-        raise ValueError(f"--trial must lie in [0, {a.trials - 1}] (--trials {a.trials}), got {a.trial}")
-    suffix = Path(a.out).suffix.lower()
-    if suffix not in FORMATS:
-        raise ValueError(f"--out {a.out}: give a .gif or .mp4 path")
-    if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
-        raise ValueError(f"--out {a.out}: an .mp4 needs ffmpeg on PATH (not found); give a .gif path instead")
-    with check_outputs([Output("--out", a.out)]):
-        scene = Scene(scene_config(a.scene))
-        controller = build(method, scene, a.policy_dir)
-        frames = record_trial(scene, controller, a.human, Trials.sample(scene, a.trials, a.seed), a.trial)
-        label = f"{DISPLAY.get(method, method)} vs {a.human} human, seed {a.seed}, trial {a.trial}"
-        n = write_animation(scene, frames, a.out, label, a.size, a.fps)
-    print(f"wrote {a.out}: {n} frames, {frames.outcome}")

@@ -10,7 +10,7 @@ the sweep reports and the README's summary.
 
 from __future__ import annotations
 
-from .paper_numbers import TABLE1
+from comparisons.reports.paper_numbers import TABLE1
 
 NEEDED = ("robust-ra", "marginal-ra", "slide")
 COLLISION_SLACK = 0.015  # Rule B: SLIDE may collide this much more often than Robust-RA

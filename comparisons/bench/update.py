@@ -6,7 +6,7 @@ load falls on all alike (medians over rounds, wall and process CPU time):
 * ``textbook``: a plain two-player SAC update written from the textbook (`TextbookSAC`): two
   ``nn.Sequential`` Q networks on ``[obs, a_R, a_A]``, a squashed-Gaussian actor per player, default
   Adam, critic every step, one actor and its temperature every ``actor_every`` steps, Polyak target;
-* ``reference``: the solver's plain per-network update (`comparisons.bench_reference.ReferenceSolver`);
+* ``reference``: the solver's plain per-network update (`comparisons.bench.reference.ReferenceSolver`);
 * ``fast``: the solver's update (`update.fast_update`).
 """
 
@@ -22,11 +22,10 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
+from comparisons.bench import linear_game as benchmark
+from comparisons.bench.reference import ReferenceSolver
 from slide.reach_avoid.networks import SquashedGaussianActor, mlp
 from slide.reach_avoid.solver import ReachAvoidSolver
-
-from . import bench_linear_game as benchmark
-from .bench_reference import ReferenceSolver
 
 __all__ = ["TextbookSAC", "update_rates"]
 

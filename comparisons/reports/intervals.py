@@ -2,7 +2,7 @@
 
 Rates (collision, completion, timeout) get Wilson score intervals (closed form; sensible at 0 or n
 events, unlike the normal approximation). The mean completion time gets a percentile bootstrap
-interval over the completed trials (`comparisons.sweep_report.bootstrap_ci`: seeded, so a report
+interval over the completed trials (`comparisons.reports.sweep_report.bootstrap_ci`: seeded, so a report
 is reproducible). Two methods run on the same trials (same seed: the same starts and human noise)
 are compared pair by pair: the per-trial difference in collision (A minus B, -1, 0 or 1) and in
 completion time on the trials both complete, each with a paired bootstrap interval (the trials are
@@ -16,10 +16,9 @@ import math
 import numpy as np
 from scipy.stats import norm
 
+from comparisons.evaluate import Outcomes
+from comparisons.reports.sweep_report import BOOT_SEED, N_RESAMPLES, bootstrap_ci
 from safefilters.interface import check_number
-
-from .evaluate import Outcomes
-from .sweep_report import BOOT_SEED, N_RESAMPLES, bootstrap_ci
 
 __all__ = [
     "LEVEL",
@@ -116,7 +115,7 @@ def parse_pairs(specs: list[str] | None, methods: list[str]) -> list[tuple[str, 
 
 
 def intervals_record(outcomes: dict[str, Outcomes], dt: float, results: dict, level: float = LEVEL) -> dict:
-    """The intervals of a results table (`comparisons.tables.evaluate_methods`' JSON object: its human,
+    """The intervals of a results table (`comparisons.reports.tables.evaluate_methods`' JSON object: its human,
     trials and seed are copied) as one JSON object, with how they were computed."""
     return {
         "human": results["human"],

@@ -15,11 +15,10 @@ from functools import partial
 
 import torch
 
+from comparisons.bench.step import bench_step_breakdown, interleaved_cpu_times
 from slide.io import atomic_write_text
 from slide.nominal import NominalController
 from slide.scene import Scene
-
-from .bench_step import bench_step_breakdown, interleaved_cpu_times
 
 
 def _median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -65,7 +64,7 @@ def bench_nominal(quick: bool) -> list[tuple[str, str]]:
 
 
 def bench_evaluation(quick: bool) -> list[tuple[str, str]]:
-    from .tables import evaluate_methods
+    from comparisons.reports.tables import evaluate_methods
 
     trials = 100 if quick else 1000
     t = time.perf_counter()
@@ -75,13 +74,13 @@ def bench_evaluation(quick: bool) -> list[tuple[str, str]]:
 
 
 def bench_ssa(quick: bool) -> list[tuple[str, str]]:
-    from .bench_ssa import benchmark_ssa
+    from comparisons.bench.ssa import benchmark_ssa
 
     batch = 100 if quick else 1000
     both = benchmark_ssa(batch=batch, steps=20 if quick else 150)
     r, osqp = both["exact"], both["per_item"]  # the default exact 2-D solver, beside OSQP (the alternative back end)
     t = time.perf_counter()
-    from .tables import evaluate_methods
+    from comparisons.reports.tables import evaluate_methods
 
     evaluate_methods("ssa", "influenceable", batch, 0, progress=False)
     wall = time.perf_counter() - t
@@ -103,7 +102,7 @@ def bench_ssa(quick: bool) -> list[tuple[str, str]]:
 
 
 def bench_predictor(quick: bool) -> list[tuple[str, str]]:
-    from .prediction_tables import bench_predictor_bound
+    from comparisons.reports.prediction_tables import bench_predictor_bound
 
     return bench_predictor_bound(quick)
 
@@ -111,12 +110,11 @@ def bench_predictor(quick: bool) -> list[tuple[str, str]]:
 def bench_solver(quick: bool) -> list[tuple[str, str]]:
     """The solver's gradient step beside a textbook two-player SAC update and the reference update
     (one network at a time, the plain update the fast one matches) of the same networks and batch,
-    timed in interleaved rounds of one process (comparisons.bench_update): steps/s by the wall clock
+    timed in interleaved rounds of one process (comparisons.bench.update): steps/s by the wall clock
     and by this process's CPU time (which a loaded machine disturbs less), the fast update at one
     thread and at two."""
+    from comparisons.bench.update import update_rates
     from slide.presets import PAPER as ARM_SOLVER
-
-    from .bench_update import update_rates
 
     rows = []
     for obs_dim, what in ((24, "Robust-RA (24-D)"), (39, "Marginal-RA / SLIDE (39-D)")):
@@ -394,8 +392,8 @@ def bench_import(quick: bool) -> list[tuple[str, str]]:
 
 
 def _filter_sections() -> list[tuple[str, Callable[[bool], list[tuple[str, str]]]]]:
-    from .bench_cbf import bench_cbf
-    from .bench_mpsf import bench_mpsf
+    from comparisons.bench.cbf import bench_cbf
+    from comparisons.bench.mpsf import bench_mpsf
 
     return [("Control barrier functions", bench_cbf), ("Predictive safety filter", bench_mpsf)]
 

@@ -7,7 +7,7 @@ training seeds, N_RESAMPLES resamples from a fixed seed, so the report is reprod
 interval describes variation between training runs, which is what a new seed would see). Paired
 completion-time differences between methods: at each training seed, on the trials both complete
 (same evaluation seed, hence the same initial conditions), A's time minus B's; pooled over seeds as
-above. The registered headline rules (comparisons.headline.check_rules) per seed and pooled.
+above. The registered headline rules (comparisons.reports.headline.check_rules) per seed and pooled.
 
 The JSON holds no wall times, paths or commits (those are in the manifest and the Markdown), so a
 sweep that was interrupted and resumed writes the same bytes as one that ran straight through.
@@ -22,6 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from comparisons.manifest import MANIFEST, read_manifest, run_folder
+from comparisons.methods import DISPLAY
+from comparisons.reports.headline import check_rules
 from slide.io import (
     ArtifactError,
     atomic_write_json,
@@ -31,10 +34,6 @@ from slide.io import (
     save_figure,
     undefined_as_null,
 )
-
-from .headline import check_rules
-from .methods import DISPLAY
-from .sweep import MANIFEST, read_manifest, run_folder
 
 __all__ = ["bootstrap_ci", "aggregate", "write_report", "N_RESAMPLES", "BOOT_SEED", "LEVEL"]
 
@@ -216,7 +215,7 @@ def markdown(report: dict, manifest: dict) -> str:
             lines.append(f"| {name} | {seeds} | {_ci(d['pooled'], _sec)} | {d['pooled']['pairs']} |")
         rules = sc["rules"]
         mark = lambda v: "n/a" if v is None else ("holds" if v else "fails")  # noqa: E731
-        lines += ["", "Headline rules (comparisons.headline):", "", "| | A | B | C |", "|---|---|---|---|"]
+        lines += ["", "Headline rules (comparisons.reports.headline):", "", "| | A | B | C |", "|---|---|---|---|"]
         for s, r in rules["per_seed"].items():
             lines.append(f"| seed {s} | {mark(r['A'])} | {mark(r['B'])} | {mark(r['C'])} |")
         r = rules["pooled"]

@@ -16,12 +16,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from comparisons.evaluate import Trials, run_closed_loop
 from safefilters.interface import Filtered
 from safefilters.ssa import SSAConfig, SSAFilter
 from slide.nominal import NominalController
 from slide.scene import Scene
-
-from .evaluate import Trials, run_closed_loop
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "exact": dict(solver="exact"),

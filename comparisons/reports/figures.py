@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from comparisons.evaluate import Outcomes
+from comparisons.methods import DISPLAY
 from slide.config import CLASS_NAMES
 from slide.io import atomic_write_text, save_figure
 from slide.scene import Scene
-
-from .evaluate import Outcomes
-from .methods import DISPLAY
 
 OBJECT_COLOURS = ("goldenrod", "tab:blue", "tab:orange", "tab:cyan")
 

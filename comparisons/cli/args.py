@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Literal
 
 from safefilters.interface import check_number
-from slide.checks import SEED_MAX
+from slide.checks import SEED_MAX, check_device, check_fits_memory
 
 __all__ = [
     "positive_int",
@@ -86,45 +86,6 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if not action.option_strings or d is None or d is False or d == [] or d is argparse.SUPPRESS:
             return text
         return text if "default" in text else f"{text} (default: %(default)s)"
-
-
-def machine_memory() -> int:
-    """This machine's physical memory in bytes."""
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def check_fits_memory(flag: str, count: int, bytes_each: int, share: float = 0.25) -> None:
-    """Refuse a count whose working memory (`bytes_each` per item, an estimate) exceeds `share` of the
-    machine's memory, before anything is allocated."""
-    total, need = machine_memory(), count * bytes_each
-    if need > share * total:
-        raise ValueError(
-            f"{flag} {count} needs about {need / 2**30:.1f} GiB (about {bytes_each / 1024:.0f} KiB each), over "
-            f"{share:.0%} of this machine's {total / 2**30:.1f} GiB memory; use at most "
-            f"{int(share * total) // bytes_each}"
-        )
-
-
-def check_device(flag: str, name: str) -> str:
-    """A torch device this machine has (cpu; cuda[:i] with a GPU of that index; mps where available),
-    or a ValueError naming `flag`."""
-    import torch
-
-    try:
-        dev = torch.device(name)
-    except (RuntimeError, TypeError):
-        raise ValueError(f"{flag} {name!r} is not a torch device; use cpu or cuda (cuda:0, ...)") from None
-    if dev.type == "cuda":
-        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if n == 0 or (dev.index or 0) >= n:
-            have = f"{n} CUDA GPU(s)" if n else "no usable CUDA GPU (torch.cuda.is_available() is False)"
-            raise ValueError(f"{flag} {name!r}: this machine has {have}; use cpu")
-    elif dev.type == "mps":
-        if not torch.backends.mps.is_available():
-            raise ValueError(f"{flag} {name!r}: MPS is not available on this machine; use cpu")
-    elif dev.type != "cpu":
-        raise ValueError(f"{flag} {name!r}: only cpu, cuda and mps devices are supported")
-    return name
 
 
 @dataclass(frozen=True)

@@ -13,16 +13,15 @@ from pathlib import Path
 
 import torch
 
+from comparisons.evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
+from comparisons.methods import DISPLAY, build, missing_artifact
+from comparisons.parallel import RunJob, default_workers, run_jobs
+from comparisons.reports.headline import headline_summary
+from comparisons.reports.intervals import intervals_record
+from comparisons.reports.paper_numbers import TABLE1, TABLE4
+from comparisons.reports.tables import markdown_table, save_histogram, write_results
 from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
 from slide.scene import Scene
-
-from .evaluate import Outcomes, Trials, run_closed_loop, summarise_outcomes
-from .headline import headline_summary
-from .intervals import intervals_record
-from .methods import DISPLAY, build, missing_artifact
-from .paper_numbers import TABLE1, TABLE4
-from .parallel import RunJob, default_workers, run_jobs
-from .tables import markdown_table, save_histogram, write_results
 
 TABLE1_METHODS = [
     "nosafety",
@@ -179,13 +178,13 @@ class Reproduction:
         if why:
             self.skipped["predictors"] = why
             return
-        from .prediction_tables import write_prediction_tables
+        from comparisons.reports.prediction_tables import write_prediction_tables
 
         write_prediction_tables(str(self.out), command=self.command)
 
     # --- Fig. 5 and Fig. 6 ---
     def figures(self) -> None:
-        from .figures import fig5_rollouts, fig6_stubborn
+        from comparisons.reports.figures import fig5_rollouts, fig6_stubborn
 
         methods = self.available(["slide", "marginal-ra", "robust-ra"])
         if methods:

@@ -1,7 +1,7 @@
 """`slide sweep`'s pipeline: the request, its plan of tasks, the manifest, and what one task does.
 
 A sweep trains every method of a request at every training seed on every scene, evaluates each
-policy at the evaluation seeds, and aggregates them (comparisons.sweep_report). It is a list of
+policy at the evaluation seeds, and aggregates them (comparisons.reports.sweep_report). It is a list of
 tasks, each a plain dict (so Ray or any executor can ship it to a worker):
 
     data/SCENE, predictor/SCENE/KIND    the scene's interaction data and predictors, once per scene,
@@ -28,9 +28,10 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from comparisons.manifest import MANIFEST, SCHEMA, read_manifest, run_folder, task_file, write_manifest
 from slide import presets
 from slide.config import DEFAULT_SCENE, SCENES
-from slide.io import ArtifactError, atomic_write_json, git_commit, read_json, require_keys, undefined_as_null
+from slide.io import atomic_write_json, git_commit, undefined_as_null
 from slide.policy_io import POLICY_METHODS
 
 __all__ = [
@@ -47,8 +48,6 @@ __all__ = [
     "task_file",
 ]
 
-MANIFEST = "manifest.json"
-SCHEMA = 1
 PREDICTOR_FOR = {"marginal-ra": "marginal", "slide": "cbp"}  # robust-ra needs none
 
 
@@ -190,16 +189,6 @@ def _cli(*parts) -> list[str]:
 
 def _command(argv: list[str]) -> str:
     return " ".join(shlex.quote(a) for a in argv)
-
-
-def task_file(out: Path, task_id: str, suffix: str) -> Path:
-    """Where the sweep keeps a task's log and started marker: OUT/tasks/<id with / as __><suffix>."""
-    return out / "tasks" / (task_id.replace("/", "__") + suffix)
-
-
-def run_folder(out: Path, scene: str, method: str, seed: int) -> Path:
-    """One training run's folder in a sweep: run/ (checkpoint, log), export/, eval-sE.json."""
-    return out / "runs" / scene / f"{method}-s{seed}"
 
 
 def plan(req: Request, out: str | os.PathLike, cpus: int = 1) -> list[dict]:
@@ -379,28 +368,11 @@ def open_manifest(out: Path, req: Request) -> dict:
     return man
 
 
-def read_manifest(path: Path) -> dict:
-    """A sweep's manifest; unusable content (empty, not JSON, a part missing or of the wrong type) is
-    an ArtifactError naming the file."""
-    how = "move it away to start the sweep again"
-    try:
-        man = read_json(path, "sweep manifest")
-        require_keys(man, path, ["request", "runs", "progress"], "sweep manifest")
-        require_keys(man, path, ["sessions"], "sweep manifest", list)
-    except ArtifactError as e:
-        raise ArtifactError(f"{e}; {how}") from None
-    return man
-
-
-def write_manifest(out: Path, man: dict) -> None:
-    """The manifest, atomically (a reader or a killed sweep never sees half of it)."""
-    atomic_write_json(out / MANIFEST, man, sort_keys=True)
-
-
 # --- one task, in a worker ---
 def _run_command(argv: list[str]) -> None:
     """A `slide` command line run in this process (as `slide` would, without importing comparisons.cli)."""
-    from . import cmd_policies, cmd_predictors
+    from comparisons.cli import policies as cmd_policies
+    from comparisons.cli import predictors as cmd_predictors
 
     table = {
         "train-policy": (cmd_policies.add_args, cmd_policies.run),
@@ -415,10 +387,9 @@ def _run_command(argv: list[str]) -> None:
 
 def _evaluate(prm: dict) -> None:
     """Each eval seed's trials of one export, per trial (for the report's paired differences)."""
+    from comparisons.reports.tables import evaluate_methods
     from slide.config import scene_config
     from slide.scene import Scene
-
-    from .tables import evaluate_methods
 
     scene = Scene(scene_config(prm["scene"]))
     m = prm["method"]

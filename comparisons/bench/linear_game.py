@@ -1,6 +1,6 @@
 """A micro-benchmark of the solver's update and collection speed on a synthetic linear game.
 
-`slide bench` (comparisons.bench_update) times the solver's gradient steps on it without the scene's
+`slide bench` (comparisons.bench.update) times the solver's gradient steps on it without the scene's
 cost; `measure` also times batched environment steps.
 """
 

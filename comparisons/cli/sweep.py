@@ -4,7 +4,7 @@
     slide sweep ... --address auto          # join a running Ray cluster instead of starting a local one
     slide sweep-report runs/sweeps/NAME     # the report again, from the folder alone
 
-The tasks of comparisons.sweep run as Ray tasks that declare what they need (`num_cpus`, and
+The tasks of comparisons.orchestration.sweep run as Ray tasks that declare what they need (`num_cpus`, and
 `num_gpus` with `--device cuda`), so a cluster schedules them unchanged; the driver here submits
 each as soon as what it needs is done, keeps the manifest and prints progress with an estimate of
 the time left. A killed worker's task is retried by Ray (`max_retries`) and resumes its checkpoint;
@@ -22,11 +22,11 @@ import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .cli_args import Output, check_device, check_outputs, number, positive_int
+from comparisons.cli.args import Output, check_device, check_outputs, number, positive_int
 
 if TYPE_CHECKING:
-    from .sweep import Request
-# comparisons.sweep (and the slide modules it needs) is imported where it is used, so that every other
+    from comparisons.orchestration.sweep import Request
+# comparisons.orchestration.sweep (and the slide modules it needs) is imported where it is used, so that every other
 # `slide` command starts as fast as before
 
 RAY_MISSING = "slide sweep runs its tasks on Ray, which is not installed here: pip install '.[distributed]'"
@@ -76,11 +76,10 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
 
 def request_from_args(a: argparse.Namespace) -> Request:
     """The Request of a `slide sweep` command line; every check fails here, before any work."""
+    from comparisons.orchestration.sweep import Request, parse_list, parse_seeds
     from slide import presets
     from slide.config import SCENES
     from slide.policy_io import POLICY_METHODS
-
-    from .sweep import Request, parse_list, parse_seeds
 
     return Request(
         methods=parse_list(a.methods, POLICY_METHODS, "--methods"),
@@ -100,7 +99,7 @@ def request_from_args(a: argparse.Namespace) -> Request:
 
 
 def sweep_run(a: argparse.Namespace) -> None:
-    from .evaluate import check_trial_count
+    from comparisons.evaluate import check_trial_count
 
     req = request_from_args(a)
     check_device("--device", req.device)
@@ -115,7 +114,7 @@ def report_args(p: argparse.ArgumentParser) -> None:
 
 
 def report_run(a: argparse.Namespace) -> None:
-    from .sweep_report import write_report
+    from comparisons.reports.sweep_report import write_report
 
     check_outputs([Output("dir", a.dir, kind="dir", exists=True)])
     for f in write_report(a.dir):
@@ -132,13 +131,13 @@ class RayBackend:
             import ray
         except ImportError:
             raise ValueError(RAY_MISSING) from None
-        from .sweep import execute
+        from comparisons.orchestration.sweep import execute
 
         self.ray, self.max_retries = ray, max_retries
         self.owned = not ray.is_initialized()
         address = address or os.environ.get("RAY_ADDRESS")  # Ray's own way to name a cluster
         if self.owned:
-            from .parallel import default_workers
+            from comparisons.parallel import default_workers
 
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a local Ray reports nothing unless asked to
             kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
@@ -188,8 +187,8 @@ def _error_line(e: BaseException) -> str:
 
 def estimate_s(task: dict, runs: dict) -> float:
     """A task's expected wall time: the mean of finished tasks of its kind and method (or predictor),
-    else a rough prior (training: the schedule at the shipped run's rate; see comparisons.retrain)."""
-    from .retrain import FALLBACK_EPOCH_S, policy_rate
+    else a rough prior (training: the schedule at the shipped run's rate; see comparisons.orchestration.retrain)."""
+    from comparisons.orchestration.retrain import FALLBACK_EPOCH_S, policy_rate
 
     group = task["id"].rsplit("-s", 1)[0] if task["kind"] in ("train", "eval") else task["id"]
     seen = [
@@ -248,7 +247,7 @@ def run_sweep(
     """Run (or finish) the sweep of `req` in `out`, write its report, and return the manifest. Raises
     ValueError naming the failed tasks (and their logs) if any failed; the rest still completes.
     `backend` replaces the RayBackend (anything with its methods; the tests use a synchronous one)."""
-    from .sweep import MANIFEST, is_done, open_manifest, plan, write_manifest
+    from comparisons.orchestration.sweep import MANIFEST, is_done, open_manifest, plan, write_manifest
 
     out = Path(out)
     with _folder_lock(out):
@@ -316,7 +315,7 @@ def run_sweep(
                 backend.close()
     failed = [t["id"] for t in tasks if runs[t["id"]]["status"] == "failed"]
     if any(runs[t["id"]]["status"] == "done" for t in tasks if t["kind"] == "eval"):
-        from .sweep_report import write_report
+        from comparisons.reports.sweep_report import write_report
 
         for f in write_report(out):
             log(f"wrote {f}")
@@ -332,7 +331,7 @@ def _mark_running(tasks: list[dict], runs: dict, pending: dict, out: Path, sessi
     """Submitted tasks that have started (their marker names this session) are running; True if any changed."""
     import json
 
-    from .sweep import task_file
+    from comparisons.manifest import task_file
 
     changed = False
     for tid in pending.values():

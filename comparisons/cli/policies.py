@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 
-from .cli_args import Output, check_device, check_outputs, number, positive_int, seed_int
-from .cmd_predictors import scene_arg
+from comparisons.cli.args import Output, check_device, check_outputs, number, positive_int, seed_int
+from comparisons.cli.predictors import scene_arg
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Callable
 
-from .cli_args import DefaultsHelpFormatter, Output, check_outputs, number, positive_int, seed_int
+from comparisons.cli.args import DefaultsHelpFormatter, Output, check_outputs, number, positive_int, seed_int
 
 
 # --- evaluate ---
@@ -46,7 +46,7 @@ def _evaluate_args(p: argparse.ArgumentParser) -> None:
         help="A minus B on the same trials (collision, completion, time) with paired 95%% intervals; repeatable",
     )
     workers_arg(p)
-    from .cmd_predictors import scene_arg
+    from comparisons.cli.predictors import scene_arg
 
     scene_arg(p)
 
@@ -61,15 +61,14 @@ def workers_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _evaluate(a: argparse.Namespace) -> None:
+    from comparisons.evaluate import Trials, check_trial_count
+    from comparisons.methods import parse_methods, parse_policy_dirs
+    from comparisons.reports.intervals import intervals_record, paired_difference, paired_lines, parse_pairs
+    from comparisons.reports.tables import evaluate_methods, print_table, save_histogram, write_results
+    from comparisons.reports.trials_out import check_trials_out, trial_columns, write_trials
     from slide.config import scene_config
     from slide.humans import check_human_kind
     from slide.scene import Scene
-
-    from .evaluate import Trials, check_trial_count
-    from .intervals import intervals_record, paired_difference, paired_lines, parse_pairs
-    from .methods import parse_methods, parse_policy_dirs
-    from .tables import evaluate_methods, print_table, save_histogram, write_results
-    from .trials_out import check_trials_out, trial_columns, write_trials
 
     methods = parse_methods(a.methods)  # everything is checked before any work
     check_human_kind(a.human)
@@ -111,7 +110,7 @@ def _bench_args(p: argparse.ArgumentParser) -> None:
 
 
 def _bench(a: argparse.Namespace) -> None:
-    from .bench import run_benchmarks
+    from comparisons.bench.run import run_benchmarks
 
     with check_outputs([Output("--out", a.out)]):
         print(run_benchmarks(a.out, quick=a.quick))
@@ -134,8 +133,8 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
 
 
 def _reproduce(a: argparse.Namespace) -> None:
-    from .evaluate import check_trial_count
-    from .reproduce import reproduce
+    from comparisons.evaluate import check_trial_count
+    from comparisons.orchestration.reproduce import reproduce
 
     stage_times = None
     if a.dry_run and not a.retrain:
@@ -144,7 +143,7 @@ def _reproduce(a: argparse.Namespace) -> None:
     # a new --out folder is removed if the command fails; an existing one keeps what was written
     with check_outputs([Output("--out", a.out, kind="dir")]):
         if a.retrain:
-            from .retrain import retrain
+            from comparisons.orchestration.retrain import retrain
 
             stage_times = retrain(a.jobs, dry_run=a.dry_run)
             if a.dry_run:
@@ -154,7 +153,7 @@ def _reproduce(a: argparse.Namespace) -> None:
 
 # --- calibrate-filter ---
 def _calibrate_args(p: argparse.ArgumentParser) -> None:
-    from .calibrate_filter import DEFAULT_THRESHOLDS
+    from comparisons.calibrate_filter import DEFAULT_THRESHOLDS
 
     p.add_argument("--seeds", default="1,2", help="calibration seeds, e.g. 1,2 or 1-4 (never 0, the tables' seed)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per seed")
@@ -186,9 +185,9 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
 def _calibrate(a: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from .calibrate_filter import calibrate, filter_file
-    from .evaluate import check_trial_count
-    from .sweep import parse_seeds
+    from comparisons.calibrate_filter import calibrate, filter_file
+    from comparisons.evaluate import check_trial_count
+    from comparisons.orchestration.sweep import parse_seeds
 
     seeds = list(parse_seeds(a.seeds, "--seeds"))
     if 0 in seeds:
@@ -225,9 +224,8 @@ def parse_thresholds(text: str) -> list[float]:
 
 def _write_calibration(a: argparse.Namespace, rec: dict, filter_out, command: str) -> None:
     """The calibration's Markdown report into --out (and to stdout)."""
+    from comparisons.calibrate_filter import sweep_table
     from slide.io import atomic_write_text
-
-    from .calibrate_filter import sweep_table
 
     md = [
         "# SLIDE filter: threshold calibration",
@@ -266,53 +264,53 @@ COMMANDS: list[Command] = [
     (
         "data",
         "generate interaction rollouts for the behaviour predictors",
-        _lazy("cmd_predictors", "data_args"),
-        _lazy("cmd_predictors", "data_run"),
+        _lazy("predictors", "data_args"),
+        _lazy("predictors", "data_run"),
     ),
     (
         "train-predictor",
         "train the marginal or conditional behaviour predictor",
-        _lazy("cmd_predictors", "train_args"),
-        _lazy("cmd_predictors", "train_run"),
+        _lazy("predictors", "train_args"),
+        _lazy("predictors", "train_run"),
     ),
     (
         "eval-predictors",
         "Tables II and III and Fig. 4 on held-out data",
-        _lazy("cmd_predictors", "eval_args"),
-        _lazy("cmd_predictors", "eval_run"),
+        _lazy("predictors", "eval_args"),
+        _lazy("predictors", "eval_run"),
     ),
     # reach-avoid policies
     (
         "train-policy",
         "train a reach-avoid policy (robust-ra, marginal-ra, slide)",
-        _lazy("cmd_policies", "add_args"),
-        _lazy("cmd_policies", "run"),
+        _lazy("policies", "add_args"),
+        _lazy("policies", "run"),
     ),
     # sweeps on Ray
     (
         "sweep",
         "train and evaluate methods x training seeds x scenes on Ray, with a report",
-        _lazy("cmd_sweep", "sweep_args"),
-        _lazy("cmd_sweep", "sweep_run"),
+        _lazy("sweep", "sweep_args"),
+        _lazy("sweep", "sweep_run"),
     ),
     (
         "sweep-report",
         "regenerate a sweep folder's report (Markdown, JSON, figure)",
-        _lazy("cmd_sweep", "report_args"),
-        _lazy("cmd_sweep", "report_run"),
+        _lazy("sweep", "report_args"),
+        _lazy("sweep", "report_run"),
     ),
     # calibrated bounds, verified safe sets
     (
         "verify",
         "post-verify learned safe sets: certified starts' safe-and-reach rates",
-        _lazy("cmd_verify", "verify_args"),
-        _lazy("cmd_verify", "verify_run"),
+        _lazy("verify", "verify_args"),
+        _lazy("verify", "verify_run"),
     ),
     (
         "calibrate-bound",
         "split-conformal calibration of the inferred human control bound",
-        _lazy("cmd_verify", "calibrate_args"),
-        _lazy("cmd_verify", "calibrate_run"),
+        _lazy("verify", "calibrate_args"),
+        _lazy("verify", "calibrate_run"),
     ),
     # one closed-loop trial as a GIF or MP4
     (
