@@ -124,10 +124,11 @@ def coriolis_terms(p: ArmParams, q2: Any, qd1: Any, qd2: Any, ops: Any) -> tuple
 
 
 def forward_dynamics(
-    p: ArmParams, q1, q2, qd1, qd2, u1, u2, ops: Any, friction: tuple[Any, Any] | None = None
+    p: ArmParams, q2, qd1, qd2, u1, u2, ops: Any, friction: tuple[Any, Any] | None = None
 ) -> tuple[Any, Any]:
     """Joint accelerations q̈ = M⁻¹ (u − C q̇ − b q̇), with B = I (b: viscous friction, often 0;
-    `friction` overrides the arm's b, e.g. per batch row when two arms share one integration)."""
+    `friction` overrides the arm's b, e.g. per batch row when two arms share one integration).
+    No gravity in the plane, so nothing depends on q1 (as for `inverse_dynamics`)."""
     m11, m12, m22 = mass_matrix_entries(p, q2, ops)
     c1, c2 = coriolis_terms(p, q2, qd1, qd2, ops)
     b1, b2 = p.joint_friction if friction is None else friction
@@ -190,7 +191,7 @@ class CasadiArm:
         self.x = ca.SX.sym("x", 4)
         self.u = ca.SX.sym("u", 2)
         q1, q2, qd1, qd2 = (self.x[i] for i in range(4))
-        qdd = forward_dynamics(self.params, q1, q2, qd1, qd2, self.u[0], self.u[1], CASADI_OPS)
+        qdd = forward_dynamics(self.params, q2, qd1, qd2, self.u[0], self.u[1], CASADI_OPS)
         w = self.params.max_joint_speed or (None, None)
         self.xdot = ca.vertcat(limit_speed(qd1, w[0], CASADI_OPS), limit_speed(qd2, w[1], CASADI_OPS), *qdd)
         ex, ey, px, py = kinematics(self.params, q1, q2, CASADI_OPS)

@@ -28,7 +28,7 @@ class TorchArm:
 
     def acceleration(self, x: Tensor, u: Tensor, friction: Tensor | None = None) -> Tensor:
         b = None if friction is None else (friction[..., 0], friction[..., 1])
-        qdd = forward_dynamics(self.params, x[:, 0], x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS, b)
+        qdd = forward_dynamics(self.params, x[:, 1], x[:, 2], x[:, 3], u[:, 0], u[:, 1], TORCH_OPS, b)
         return torch.stack(qdd, dim=-1)
 
     def derivative(

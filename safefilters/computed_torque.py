@@ -36,8 +36,11 @@ class PDGains:
     joint_damping: float = 2.0  # 1/s: damps joint motion the end-effector PD cannot see (near singular)
 
 
-def computed_torque_law(p: ArmParams, g: PDGains, q1, q2, qd1, qd2, tx, ty, ops: Any) -> tuple[Any, Any]:
+def computed_torque_law(
+    p: ArmParams, g: PDGains, q1, q2, qd1, qd2, target: tuple[Any, Any], ops: Any
+) -> tuple[Any, Any]:
     """Unclipped torques driving the end effector toward the target (tx, ty)."""
+    tx, ty = target
     _, _, px, py = kinematics(p, q1, q2, ops)
     j11, j12, j21, j22 = ee_jacobian(p, q1, q2, ops)
     vx, vy = j11 * qd1 + j12 * qd2, j21 * qd1 + j22 * qd2
@@ -61,7 +64,7 @@ def torch_computed_torque(p: ArmParams, g: PDGains, x: torch.Tensor, target: tor
 
     from .arm_torch import TORCH_OPS
 
-    u = computed_torque_law(p, g, x[:, 0], x[:, 1], x[:, 2], x[:, 3], target[:, 0], target[:, 1], TORCH_OPS)
+    u = computed_torque_law(p, g, x[:, 0], x[:, 1], x[:, 2], x[:, 3], (target[:, 0], target[:, 1]), TORCH_OPS)
     high = torch.as_tensor(p.torque_high, dtype=x.dtype)
     return torch.stack(u, -1).clamp(-high, high)
 
@@ -72,7 +75,7 @@ class CasadiComputedTorque:
     def __init__(self, params: ArmParams, gains: PDGains = PDGains()):
         self.params, self.gains = params, gains
         x, r = ca.SX.sym("x", 4), ca.SX.sym("target", 2)
-        u1, u2 = computed_torque_law(params, gains, x[0], x[1], x[2], x[3], r[0], r[1], CASADI_OPS)
+        u1, u2 = computed_torque_law(params, gains, x[0], x[1], x[2], x[3], (r[0], r[1]), CASADI_OPS)
         hi = params.torque_high
         u = ca.vertcat(ca.fmin(ca.fmax(u1, -hi[0]), hi[0]), ca.fmin(ca.fmax(u2, -hi[1]), hi[1]))
         self.function = ca.Function("computed_torque", [x, r], [u])

@@ -175,6 +175,25 @@ class QPSettings:
         weight_matrix(w, w.shape[0] if w.ndim in (1, 2) and w.size else 2)  # validates (the QP checks its m)
 
 
+@dataclass
+class _Outcome:
+    """What `HalfPlaneQP.solve` decides per item (B,), filled in step by step: the action (B, m), its
+    status, whether it is a fallback, the solver's iterations and its answer's distance outside the box."""
+
+    action: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    iters: np.ndarray
+    box_violation: np.ndarray
+
+    @classmethod
+    def passthrough(cls, action: np.ndarray, in_box: np.ndarray) -> _Outcome:
+        """The box-clipped nominal action: passthrough where the nominal is in the box, clipped elsewhere."""
+        bsz = action.shape[0]
+        status = np.where(in_box, STATUS_PASSTHROUGH, STATUS_CLIPPED).astype(object)
+        return cls(action, status, np.zeros(bsz, bool), np.zeros(bsz, int), np.zeros(bsz))
+
+
 class HalfPlaneQP:
     """A batch of QPs `min ||u − u_nom||²_W s.t. g_k·u <= h_k (active k), low <= u <= high`; m = 2 with
     the exact solver, any m with OSQP (m != 2: feasibility and the relaxation's least worst violation
@@ -240,68 +259,79 @@ class HalfPlaneQP:
         inactive), `box_violation` (B,) of the solver's answer before the final clip, `osqp_iter` (B,)
         (0 for the exact solver).
         """
-        bsz, npair = h.shape
-        m = self.m
-        if g.shape != (bsz, npair, m) or active.shape != (bsz, npair) or nominal.shape != (bsz, m):
-            raise ValueError(
-                f"inconsistent QP shapes g {g.shape}, h {h.shape}, active {active.shape}, nominal {nominal.shape}"
-            )
-        if npair != self.rows:
-            raise ValueError(f"this QP takes {self.rows} constraint rows per item, got {npair}")
+        self._check_shapes(g, h, active, nominal)
         low, high = self.low, self.high
         broken = (active & ~(np.isfinite(h) & np.isfinite(g).all(-1))).any(1)  # the index overflowed
         gf, hf = np.where(np.isfinite(g), g, 0.0), np.where(np.isfinite(h), h, 0.0)
         in_box = np.all((nominal >= low) & (nominal <= high), axis=1)
         with np.errstate(over="ignore", invalid="ignore"):
             meets = np.all(~active | (np.einsum("bpm,bm->bp", gf, nominal) <= hf), axis=1)
-        action = clip_to_box(nominal, low, high)
-        status = np.where(in_box, STATUS_PASSTHROUGH, STATUS_CLIPPED).astype(object)
-        fallback = np.zeros(bsz, bool)
-        iters = np.zeros(bsz, int)
-        box_violation = np.zeros(bsz)
+        out = _Outcome.passthrough(clip_to_box(nominal, low, high), in_box)
         need = active.any(1) & ~(in_box & meets) & ~broken
         failed = broken.copy()
         if need.any():
-            idx = np.flatnonzero(need)  # only the items that need the QP (typically a few percent)
-            with np.errstate(over="ignore", invalid="ignore"):
-                gn, hn, usable, blocked = normalize_rows(gf[idx], hf[idx], active[idx], low, high)
-                feasible = self._feasible(gn, hn, usable, blocked)
-            solve = self._solve_exact if self.settings.solver == "exact" else self._solve_osqp
-            with np.errstate(over="ignore", invalid="ignore"):  # rows of ~1e300 (index overflow) may: then not done
-                u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
-            u, it = np.full((bsz, m), np.nan), np.zeros(bsz, int)
-            done, relaxed = np.zeros(bsz, bool), np.zeros(bsz, bool)
-            u[idx], it[idx], done[idx], relaxed[idx] = u_i, it_i, done_i, relaxed_i
-            iters[need] = it[need]
-            box_violation[need] = np.maximum(u[need] - high, low - u[need]).clip(min=0).max(axis=1)
-            ok = need & done
-            action[ok] = np.clip(u[ok], low, high)
-            status[ok & ~relaxed] = STATUS_SOLVED
-            status[ok & relaxed] = STATUS_RELAXED
-            fallback[ok & relaxed] = True
-            failed |= need & ~done
+            failed |= self._solve_needed(need, gf, hf, active, nominal, out)
         if failed.any():
             if priority is None:
                 priority = np.einsum("bpm,bm->bp", gf, nominal) - hf
-            priority = np.where(np.isfinite(priority), priority, np.inf)  # overflowed pairs come first
-            action[failed] = self.emergency_action(
-                g[failed], np.where(active, priority, -np.inf)[failed], action[failed]
-            )
-            status[failed] = STATUS_FAILED
-            fallback[failed] = True
+            self._fall_back(failed, g, active, priority, out)
+        action = out.action
         if not (np.all(np.isfinite(action)) and np.all(action >= low - BOX_TOL) and np.all(action <= high + BOX_TOL)):
             raise AssertionError("HalfPlaneQP produced an action outside the torque box")  # never expected
         with np.errstate(invalid="ignore", over="ignore"):
             resid = np.where(active, np.einsum("bpm,bm->bp", g, action) - h, np.nan)
         violation = np.where(active, np.nan_to_num(resid, nan=np.inf), 0.0).clip(min=0).max(axis=1)
         return action, {
-            "status": status,
-            "fallback": fallback,
+            "status": out.status,
+            "fallback": out.fallback,
             "violation": violation,
             "residual": resid,
-            "box_violation": box_violation,
-            "osqp_iter": iters,
+            "box_violation": out.box_violation,
+            "osqp_iter": out.iters,
         }
+
+    def _check_shapes(self, g: np.ndarray, h: np.ndarray, active: np.ndarray, nominal: np.ndarray) -> None:
+        """A ValueError unless g (B, P, m), h (B, P), active (B, P) and nominal (B, m) agree, with P = `rows`."""
+        bsz, npair = h.shape
+        if g.shape != (bsz, npair, self.m) or active.shape != (bsz, npair) or nominal.shape != (bsz, self.m):
+            raise ValueError(
+                f"inconsistent QP shapes g {g.shape}, h {h.shape}, active {active.shape}, nominal {nominal.shape}"
+            )
+        if npair != self.rows:
+            raise ValueError(f"this QP takes {self.rows} constraint rows per item, got {npair}")
+
+    def _solve_needed(self, need, gf, hf, active, nominal, out: _Outcome) -> np.ndarray:
+        """The QP (hard or relaxed) of the items in `need`, written into `out` where the solver is done;
+        returns the items it did not finish (they take the emergency action)."""
+        low, high, m = self.low, self.high, self.m
+        bsz = need.size
+        idx = np.flatnonzero(need)  # only the items that need the QP (typically a few percent)
+        with np.errstate(over="ignore", invalid="ignore"):
+            gn, hn, usable, blocked = normalize_rows(gf[idx], hf[idx], active[idx], low, high)
+            feasible = self._feasible(gn, hn, usable, blocked)
+        solve = self._solve_exact if self.settings.solver == "exact" else self._solve_osqp
+        with np.errstate(over="ignore", invalid="ignore"):  # rows of ~1e300 (index overflow) may: then not done
+            u_i, it_i, done_i, relaxed_i = solve(idx, bsz, feasible, gn, hn, usable, nominal[idx])
+        u, it = np.full((bsz, m), np.nan), np.zeros(bsz, int)
+        done, relaxed = np.zeros(bsz, bool), np.zeros(bsz, bool)
+        u[idx], it[idx], done[idx], relaxed[idx] = u_i, it_i, done_i, relaxed_i
+        out.iters[need] = it[need]
+        out.box_violation[need] = np.maximum(u[need] - high, low - u[need]).clip(min=0).max(axis=1)
+        ok = need & done
+        out.action[ok] = np.clip(u[ok], low, high)
+        out.status[ok & ~relaxed] = STATUS_SOLVED
+        out.status[ok & relaxed] = STATUS_RELAXED
+        out.fallback[ok & relaxed] = True
+        return need & ~done
+
+    def _fall_back(self, failed, g: np.ndarray, active: np.ndarray, priority: np.ndarray, out: _Outcome) -> None:
+        """The emergency action of the `failed` items into `out`, for their most critical active row."""
+        priority = np.where(np.isfinite(priority), priority, np.inf)  # overflowed pairs come first
+        out.action[failed] = self.emergency_action(
+            g[failed], np.where(active, priority, -np.inf)[failed], out.action[failed]
+        )
+        out.status[failed] = STATUS_FAILED
+        out.fallback[failed] = True
 
     def feasible(self, g: np.ndarray, h: np.ndarray, active: np.ndarray) -> np.ndarray:
         """Whether each item's hard QP is feasible (B,), the exact check the solver uses."""

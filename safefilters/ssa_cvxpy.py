@@ -59,13 +59,13 @@ def ssa_cvxpy_problem(
     h: np.ndarray,
     active: np.ndarray,
     nominal: np.ndarray,
-    low: np.ndarray,
-    high: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
     weights=(1.0, 1.0),
     relaxed: bool = False,
     extra_constraints: Callable | None = None,
 ) -> SSACvxpyQP:
-    """min ||u − u_nom||²_W s.t. g_k·u <= h_k for active k, low <= u <= high; relaxed: lexicographic.
+    """min ||u − u_nom||²_W s.t. g_k·u <= h_k for active k, low <= u <= high (box = (low, high)); relaxed:
+    lexicographic.
 
     The problem `HalfPlaneQP` solves: rows normalised to unit ‖g_k‖ (`normalize_rows`; the same
     half-planes, and a row's violation is the action-space distance to it), objective
@@ -79,7 +79,7 @@ def ssa_cvxpy_problem(
     m = nominal.size
     w = weight_matrix(weights, m)
     u = cp.Variable(m, name="u")
-    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    low, high = (np.asarray(b, dtype=float) for b in box)
     g, h, usable, blocked = normalize_rows(
         np.asarray(g, float)[None], np.asarray(h, float)[None], np.asarray(active, bool)[None], low, high
     )

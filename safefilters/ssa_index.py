@@ -109,13 +109,14 @@ def _link_vectors(terms, qd: Any, xp: SimpleNamespace) -> tuple[Any, Any]:
     return xp.stack([elbow - base, ee - elbow], 1), xp.stack([ve, vp - ve], 1)
 
 
-def _witness_motion_term(rt, ot, qd_r, qd_o, sd, n, v, d, xp: SimpleNamespace) -> Any:
+def _witness_motion_term(rt, ot, qd_r, qd_o, sd, v, d, xp: SimpleNamespace) -> Any:
     """The part of d̈ due to the witness points sliding along their links (ṡ, ṫ ≠ 0).
 
     Interior witness parameters satisfy r·e_p = 0 (s) and r·e_h = 0 (t); differentiating these
     optimality conditions in time gives ṡ, ṫ (state-only, no u). Then
-    d̈ gains (I − n nᵀ)(e_p ṡ − e_h ṫ)·v / d + n·(ė_p ṡ − ė_h ṫ). Zero where s, t sit at ends.
+    d̈ gains (I − n nᵀ)(e_p ṡ − e_h ṫ)·v / d + n·(ė_p ṡ − ė_h ṫ), n = `sd.normal`. Zero where s, t sit at ends.
     """
+    n = sd.normal
     ep, epd = _link_vectors(rt, qd_r, xp)
     eh, ehd = _link_vectors(ot, qd_o, xp)
     ep, epd = ep[:, :, None], epd[:, :, None]  # (B, i, 1, 2)
@@ -144,9 +145,9 @@ def _affine_acceleration(p: ArmParams, x: Any, xp: SimpleNamespace, ops: SimpleN
     a0 (B, 2) and Minv (B, 2, 2), column j the response to unit torque j."""
     q1, q2, qd1, qd2 = (x[:, i] for i in range(4))
     z, o = xp.zeros_like(q1), xp.ones_like(q1)
-    a0 = xp.stack(forward_dynamics(p, q1, q2, qd1, qd2, z, z, ops), -1)
-    m1 = xp.stack(forward_dynamics(p, q1, q2, qd1, qd2, o, z, ops), -1) - a0
-    m2 = xp.stack(forward_dynamics(p, q1, q2, qd1, qd2, z, o, ops), -1) - a0
+    a0 = xp.stack(forward_dynamics(p, q2, qd1, qd2, z, z, ops), -1)
+    m1 = xp.stack(forward_dynamics(p, q2, qd1, qd2, o, z, ops), -1) - a0
+    m2 = xp.stack(forward_dynamics(p, q2, qd1, qd2, z, o, ops), -1) - a0
     return a0, xp.stack([m1, m2], -1)
 
 
@@ -202,7 +203,7 @@ class CapsulePairIndex:
         acc_drift = (jr @ a0[:, None, None, :, None])[..., 0] + jdr - jdo  # p̈ − ḧ at u = 0
         dd_drift = (n * acc_drift).sum(-1) + vperp2 / d
         if self.witness_motion:
-            dd_drift = dd_drift + _witness_motion_term(rt, ot, qd_r, qd_o, sd, n, v, d, xp)
+            dd_drift = dd_drift + _witness_motion_term(rt, ot, qd_r, qd_o, sd, v, d, xp)
         big_d = self.safe_distance
         phi = big_d**2 - d * d - self.k * ddot
         lf = -2 * d * ddot - self.k * dd_drift

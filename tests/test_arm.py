@@ -48,7 +48,7 @@ def test_casadi_and_torch_dynamics_agree():
 def test_inverse_dynamics_inverts_forward_dynamics():
     for p in (PARAMS[1], PARAMS[3]):
         x, u = (torch.from_numpy(a) for a in random_states(100, 1))
-        qdd = forward_dynamics(p, *x.unbind(-1), *u.unbind(-1), TORCH_OPS)
+        qdd = forward_dynamics(p, *x[:, 1:].unbind(-1), *u.unbind(-1), TORCH_OPS)
         u_back = inverse_dynamics(p, x[:, 1], x[:, 2], x[:, 3], *qdd, TORCH_OPS)
         np.testing.assert_allclose(torch.stack(u_back, -1).numpy(), u.numpy(), atol=1e-10)
 

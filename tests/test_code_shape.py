@@ -23,9 +23,7 @@ KNOWN = {
     "comparisons/cli/policies.py::add_args": (78, 8),
     "slide/reach_avoid/collection.py::collect": (77, 8),
     "comparisons/bench/run.py::bench_games": (74, 8),
-    "safefilters/mpsf_ipm.py::solve_qps": (73, 8),
     "slide/data.py::generate_interactions": (72, 8),
-    "safefilters/qp.py::solve": (71, 8),
     "comparisons/reports/prediction_tables.py::save_fig4": (68, 8),
     "slide/reach_avoid/update.py::fast_update": (64, 8),
     "comparisons/bench/ssa.py::benchmark_ssa": (63, 8),
@@ -34,10 +32,6 @@ KNOWN = {
     "comparisons/cli/policies.py::run": (61, 8),
     "comparisons/bench/update.py::update_rates": (60, 9),
     "slide/presets.py::command_line": (60, 9),
-    "safefilters/ssa_index.py::_witness_motion_term": (60, 9),
-    "safefilters/ssa_cvxpy.py::ssa_cvxpy_problem": (60, 9),
-    "safefilters/computed_torque.py::computed_torque_law": (60, 9),
-    "safefilters/arm.py::forward_dynamics": (60, 9),
     "comparisons/verify.py::run_verify": (60, 9),
 }
 

@@ -211,7 +211,7 @@ def test_qp_agrees_with_cvxpy_on_random_problems(kw):
             np.testing.assert_array_equal(action[i], np.clip(nominal[i], LOW, HIGH))
             continue
         prob = ssa_cvxpy_problem(
-            g[i], h[i], active[i], nominal[i], LOW, HIGH, cfg.weights, relaxed=status[i] == STATUS_RELAXED
+            g[i], h[i], active[i], nominal[i], (LOW, HIGH), cfg.weights, relaxed=status[i] == STATUS_RELAXED
         )
         u = prob.solve(solver=cp.CLARABEL, **CLARABEL_TIGHT)
         assert prob.problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)

@@ -42,7 +42,7 @@ class ArmPairSystem(SymbolicSystem):
 
     def __init__(self, robot: ArmParams, obstacle: ArmParams):
         x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
-        qdd = ca.vertcat(*forward_dynamics(robot, x[0], x[1], x[2], x[3], u[0], u[1], CASADI_OPS))
+        qdd = ca.vertcat(*forward_dynamics(robot, x[1], x[2], x[3], u[0], u[1], CASADI_OPS))
         drift = ca.substitute(qdd, u, ca.DM.zeros(2))
         f = ca.vertcat(x[2], x[3], drift, x[6], x[7], 0, 0)
         g = ca.vertcat(ca.SX.zeros(2, 2), ca.jacobian(qdd, u), ca.SX.zeros(4, 2))  # q̈ is affine in u
