@@ -132,3 +132,22 @@ def sweep_table(rec: dict) -> str:
             f"| {r['completion_time_mean']:.2f} | {100 * r['intervention_share']:.1f}% |"
         )
     return "\n".join(lines)
+
+
+def calibration_report(rec: dict, filter_out: Path | str, command: str) -> str:
+    """The calibration's Markdown report: the rule, the chosen threshold, the sweep and its provenance."""
+    return "\n".join(
+        [
+            "# SLIDE filter: threshold calibration",
+            "",
+            f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {rec['trials_per_seed']} "
+            f"trials on each of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.",
+            "",
+            f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_out}`.",
+            "",
+            sweep_table(rec),
+            "",
+            f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.",
+            "",
+        ]
+    )

@@ -150,15 +150,11 @@ def _layer(module: str) -> str:
     return "comparisons.cli" if module.startswith("comparisons.cli") else "engine"
 
 
-# the sweep's worker still re-parses `slide train-policy`/`data`/`train-predictor` command lines
-REPARSES_COMMAND_LINES = {"comparisons.orchestration.sweep"}
-
-
 def test_comparisons_layers_import_only_downwards():
     wrong = sorted(
         f"{m} imports {i}"
         for m, p in toolkit_modules().items()
-        if m.startswith("comparisons.") and _layer(m) != "comparisons.cli" and m not in REPARSES_COMMAND_LINES
+        if m.startswith("comparisons.") and _layer(m) != "comparisons.cli"
         for i in imports_of(p)
         if any(i == f or i.startswith(f + ".") for f in COMPARISONS_LAYERS[_layer(m)])
     )

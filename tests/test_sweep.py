@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comparisons.cli.sweep import RAY_MISSING, RayBackend, progress
 from comparisons.manifest import task_file, write_manifest
-from comparisons.orchestration.sweep import Request, open_manifest, parse_seeds, plan
+from comparisons.orchestration.graph import RAY_MISSING, RayBackend
+from comparisons.orchestration.request import Request, parse_seeds
+from comparisons.orchestration.sweep import open_manifest, plan, progress
 from comparisons.reports.headline import check_rules
 from comparisons.reports.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
 
@@ -105,12 +106,21 @@ def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
     assert len([k for k in tasks if k.startswith("train/")]) == 12
     slide_v = tasks["train/viscous/slide-s1"]
     assert slide_v["needs"] == ["predictor/viscous/cbp"] and tasks["train/viscous/robust-ra-s0"]["needs"] == []
-    assert "--predictors" not in tasks["train/fast-robot/slide-s0"]["argv"]
+    default = tasks["train/fast-robot/slide-s0"]
+    assert "--predictors" not in default["command"] and default["params"]["predictors"] is None
+    assert slide_v["params"]["predictors"] == str(tmp_path / "predictors" / "viscous")
     assert (
         " --set failure_penalty=1.5 --set propagate_failure=true --seed 1 --scene viscous --predictors "
         in slide_v["command"]
     )
-    assert "--resume" in slide_v["resume_argv"] and "--set" not in slide_v["resume_argv"]
+    assert "--resume" in slide_v["resume_command"] and "--set" not in slide_v["resume_command"]
+    # the job is a library call with the command's settings, not a command line to parse
+    assert slide_v["job"] == "train-policy" and slide_v["params"]["settings"] == {
+        "failure_penalty": 1.5,
+        "propagate_failure": True,
+        "seed": 1,
+        "device": "cpu",
+    }
     assert slide_v["config"]["seed"] == 1 and slide_v["config"]["failure_penalty"] == 1.5
     assert tasks["eval/viscous/slide-s1"]["needs"] == ["train/viscous/slide-s1"]
     gpu = {t["id"]: t["num_gpus"] for t in plan(Request(("robust-ra",), (0,), device="cuda"), tmp_path)}
@@ -176,7 +186,7 @@ class InlineBackend:
 
 
 def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_it(tmp_path):
-    from comparisons.cli.sweep import run_sweep
+    from comparisons.orchestration.sweep import run_sweep
 
     req = Request(("robust-ra", "slide"), (0,), scenes=("viscous",), preset="quick", trials=4, eval_seeds=(1,))
     b = InlineBackend()
@@ -202,7 +212,7 @@ def test_the_driver_runs_a_chain_to_the_end_and_a_failure_stops_only_what_needs_
 def test_a_second_sweep_into_a_busy_folder_is_refused(tmp_path):
     import fcntl
 
-    from comparisons.cli.sweep import run_sweep
+    from comparisons.orchestration.sweep import run_sweep
 
     tmp_path.joinpath(".lock").touch()
     with open(tmp_path / ".lock") as held:
@@ -358,7 +368,7 @@ class InProcessBackend(InlineBackend):
     def submit(self, task, session):
         import torch
 
-        from comparisons.orchestration.sweep import execute
+        from comparisons.orchestration.graph import execute
 
         threads, omp = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
         try:
@@ -386,7 +396,7 @@ def straight_sweep(tmp_path_factory):
     """SWEEP uninterrupted, its tasks run in this process: one process and no Ray to start; the killed
     sweep, whose first session ran on Ray, ending with this report also shows that the report does not
     depend on the executor."""
-    from comparisons.cli.sweep import run_sweep
+    from comparisons.orchestration.sweep import run_sweep
 
     out = tmp_path_factory.mktemp("sweep-straight")
     with _at(ROOT):
@@ -453,7 +463,7 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
     tasks run in this process) resumes from the checkpoints and ends with the report of the uninterrupted
     sweep, byte for byte."""
     pytest.importorskip("ray")
-    from comparisons.cli.sweep import run_sweep
+    from comparisons.orchestration.sweep import run_sweep
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:]]

@@ -187,7 +187,7 @@ def _calibrate(a: argparse.Namespace) -> None:
 
     from comparisons.calibrate_filter import calibrate, filter_file
     from comparisons.evaluate import check_trial_count
-    from comparisons.orchestration.sweep import parse_seeds
+    from comparisons.orchestration.request import parse_seeds
 
     seeds = list(parse_seeds(a.seeds, "--seeds"))
     if 0 in seeds:
@@ -224,24 +224,12 @@ def parse_thresholds(text: str) -> list[float]:
 
 def _write_calibration(a: argparse.Namespace, rec: dict, filter_out, command: str) -> None:
     """The calibration's Markdown report into --out (and to stdout)."""
-    from comparisons.calibrate_filter import sweep_table
+    from comparisons.calibrate_filter import calibration_report
     from slide.io import atomic_write_text
 
-    md = [
-        "# SLIDE filter: threshold calibration",
-        "",
-        f"NoSafety wrapped by SLIDE's value filter against the influenceable human, {a.trials} trials on each "
-        f"of seeds {rec['seeds']} (never seed 0, the tables' seed); rates averaged over seeds.",
-        "",
-        f"Rule: {rec['rule']}. Chosen threshold: **{rec['threshold']:g}**, saved to `{filter_out}`.",
-        "",
-        sweep_table(rec),
-        "",
-        f"Produced by `{command}` at commit `{rec['commit']}` in {rec['wall_time_s']:.0f} s.",
-        "",
-    ]
-    atomic_write_text(a.out, "\n".join(md))
-    print("\n".join(md))
+    md = calibration_report(rec, filter_out, command)
+    atomic_write_text(a.out, md)
+    print(md)
 
 
 def _lazy(module: str, name: str) -> Callable:

@@ -2,9 +2,11 @@
 
 data -> marginal and CBP predictors -> Robust-RA, Marginal-RA and SLIDE -> the SLIDE filter's
 threshold -> `slide reproduce`.
-Each stage is the CLI command a user would type (so its checkpoint's meta records exactly that
-command), run as a subprocess, at most `jobs` at a time, each as soon as what it needs exists.
-Before anything runs, the plan is printed with an estimate of every stage and of the whole.
+Each stage is a task of the same graph `slide sweep` runs (comparisons.orchestration.graph): a library
+job (jobs.py) that records the command a user would type for it, run in its own process on this
+machine (LocalBackend), at most `jobs` at a time, each as soon as what it needs is done. The
+retrained predictors, policies and filter threshold replace the shipped ones (the tables read
+those). Before anything runs, the plan is printed with an estimate of every stage and of the whole.
 An interrupted retrain started again resumes the policy runs from their checkpoints.
 """
 
@@ -12,14 +14,15 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
-from dataclasses import dataclass, field
-from io import TextIOWrapper
+import uuid
 from pathlib import Path
+from typing import Any
 
+from comparisons.calibrate_filter import DEFAULT_THRESHOLDS
+from comparisons.orchestration.graph import LocalBackend, run_graph
 from slide import paths, presets
+from slide.config import DEFAULT_SCENE
 from slide.threads import default_threads
 from slide.train_predictor import TrainConfig
 
@@ -27,14 +30,6 @@ from slide.train_predictor import TrainConfig
 # shipped meta.json records a measured one; each is the measured rate of an earlier run.
 FALLBACK_STEPS_PER_S = {"robust-ra": 25.0, "marginal-ra": 14.0, "slide": 10.0}
 FALLBACK_EPOCH_S = 30.0  # a predictor epoch of 378,000 points, likewise measured
-
-
-@dataclass
-class Stage:
-    name: str
-    argv: list[str]
-    needs: list[str] = field(default_factory=list)
-    estimate_s: float = 60.0
 
 
 def policy_rate(method: str) -> float:
@@ -56,55 +51,97 @@ def predictor_epoch_s() -> float:
         return FALLBACK_EPOCH_S
 
 
-def plan_stages(run_root: Path, data: Path) -> list[Stage]:
-    slide = [sys.executable, "-m", "comparisons.cli"]
+def _task(tid: str, job: str, params: dict, needs: list[str], estimate_s: float, command: str) -> dict:
+    """A retrain stage. It has no outputs that would mark it done: a retrain makes everything again
+    (a policy run resumes its checkpoint)."""
+    return {
+        "id": tid,
+        "job": job,
+        "kind": job,
+        "params": params | {"command": command},
+        "needs": needs,
+        "outputs": [],
+        "estimate_s": estimate_s,
+        "command": command,
+    }
+
+
+def plan_stages(run_root: Path, data: Path) -> list[dict]:
+    """The retrain's tasks, in an order where each follows what it needs (`cwd`, `out` and `num_cpus`
+    are added by `retrain`)."""
     predictor_s = TrainConfig().epochs * predictor_epoch_s()  # each predictor stops at its epochs or earlier
-    stages = [
-        Stage("data", slide + ["data", "--trajectories", "3000", "--seed", "0", "--out", str(data)], estimate_s=30)
+    tasks = [
+        _task(
+            "data",
+            "data",
+            {"scene": DEFAULT_SCENE, "trajectories": 3000, "seed": 0, "out": str(data)},
+            [],
+            30,
+            f"slide data --trajectories 3000 --seed 0 --out {data}",
+        )
     ]
     for kind in ("marginal", "cbp"):
-        stages.append(
-            Stage(
+        out = paths.predictor_path(kind)
+        tasks.append(
+            _task(
                 f"predictor-{kind}",
-                slide + ["train-predictor", "--kind", kind, "--data", str(data)],
+                "train-predictor",
+                {"kind": kind, "data": str(data), "out": str(out), "scene": DEFAULT_SCENE, "epochs": None},
                 ["data"],
                 predictor_s,
+                f"slide train-predictor --kind {kind} --data {data} --out {out} --overwrite-shipped",
             )
         )
     for method, needs in (("robust-ra", []), ("marginal-ra", ["predictor-marginal"]), ("slide", ["predictor-cbp"])):
-        run_dir = run_root / method
-        # the retrain replaces the shipped policies (the tables read them): asked for explicitly
-        argv = slide + [
-            "train-policy",
-            "--method",
+        run_dir, out = run_root / method, paths.policy_dir(method)
+        where = f"--run-dir {run_dir} --out {out} --overwrite-shipped"
+        params: dict[str, Any] = {
+            "method": method,
+            "preset": None,
+            "settings": {},
+            "scene": DEFAULT_SCENE,
+            "predictors": None,
+        }
+        task = _task(
             method,
-            "--run-dir",
-            str(run_dir),
-            "--out",
-            str(paths.policy_dir(method)),
-            "--overwrite-shipped",
-        ]
-        if (run_dir / "checkpoint.pt").is_file():
-            argv.append("--resume")
-        stages.append(Stage(method, argv, needs, presets.preset(method).total_steps / policy_rate(method)))
-    # it writes the chosen threshold beside the shipped SLIDE policy it calibrates: asked for explicitly
-    stages.append(Stage("slide-filter", slide + ["calibrate-filter", "--overwrite-shipped"], ["slide"], 120))
-    return stages
+            "train-policy",
+            params | {"run_dir": str(run_dir), "out": str(out), "overwrite_shipped": True},
+            needs,
+            presets.preset(method).total_steps / policy_rate(method),
+            f"slide train-policy --method {method} {where}",
+        )
+        task["resume_command"] = f"slide train-policy --method {method} --resume {where}"
+        tasks.append(task)
+    thresholds = ",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS)
+    calibration = {"seeds": [1, 2], "trials": 1000, "thresholds": list(DEFAULT_THRESHOLDS), "tolerance": 0.005}
+    command = f"slide calibrate-filter --seeds 1,2 --trials 1000 --thresholds {thresholds} --tolerance 0.005"
+    report = "paper_results/slide_filter_calibration.md"
+    tasks.append(
+        _task(
+            "slide-filter",
+            "calibrate-filter",
+            calibration | {"filter_out": None, "out": report},
+            ["slide"],
+            120,
+            f"{command} --overwrite-shipped",
+        )
+    )
+    return tasks
 
 
-def schedule(stages: list[Stage], jobs: int) -> dict[str, tuple[float, float]]:
-    """(start, end) of each stage, estimated, when stages start in list order as soon as their
+def schedule(tasks: list[dict], jobs: int) -> dict[str, tuple[float, float]]:
+    """(start, end) of each task, estimated, when tasks start in list order as soon as their
     needs are done and a job slot is free."""
     done: dict[str, tuple[float, float]] = {}
     running: list[tuple[float, str]] = []
-    now, todo = 0.0, list(stages)
+    now, todo = 0.0, list(tasks)
     while todo:
-        ready = [s for s in todo if all(n in done and done[n][1] <= now for n in s.needs)]
+        ready = [t for t in todo if all(n in done and done[n][1] <= now for n in t["needs"])]
         if ready and len(running) < jobs:
-            s = ready[0]
-            todo.remove(s)
-            done[s.name] = (now, now + s.estimate_s)
-            running.append((now + s.estimate_s, s.name))
+            t = ready[0]
+            todo.remove(t)
+            done[t["id"]] = (now, now + t["estimate_s"])
+            running.append((now + t["estimate_s"], t["id"]))
             continue
         running.sort()
         now = running.pop(0)[0]
@@ -135,56 +172,48 @@ def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False
         raise ValueError(f"jobs must be a positive integer, got {jobs}")
     root = Path(run_root)
     data = root / "data" / "train.pt"
-    stages = plan_stages(root, data)
-    est = schedule(stages, jobs)
+    tasks = plan_stages(root, data)
+    est = schedule(tasks, jobs)
     total = max(e for _, e in est.values())
     print(
-        f"slide reproduce --retrain: {len(stages)} stages, at most {jobs} at a time; estimated "
+        f"slide reproduce --retrain: {len(tasks)} stages, at most {jobs} at a time; estimated "
         f"{_fmt(total)} before the tables (the tables: {tables_estimate()}):"
     )
-    for s in stages:
-        start, end = est[s.name]
-        print(f"  {s.name:<20} ~{_fmt(s.estimate_s):>7}  (from ~{_fmt(start)})  {' '.join(s.argv[3:])}")
-    print(f"logs: {root}/logs/<stage>.log", flush=True)
+    for t in tasks:
+        start, end = est[t["id"]]
+        print(f"  {t['id']:<20} ~{_fmt(t['estimate_s']):>7}  (from ~{_fmt(start)})  {t['command']}")
+    print(f"logs: {root}/tasks/<stage>.log", flush=True)
     if dry_run:
         return {}
-    return run_stages(stages, jobs, root / "logs")
+    return run_stages(tasks, jobs, root)
 
 
-def run_stages(stages: list[Stage], jobs: int, log_dir: Path) -> dict[str, float]:
-    """Run the stages as subprocesses, at most `jobs` at once, each once its needs are done;
-    stop them all at the first failure, naming it and its log."""
-    log_dir.mkdir(parents=True, exist_ok=True)
-    # the cores shared among the stages that run at once (one each on 2 cores at the default 2 jobs)
-    per_stage = os.environ.get("OMP_NUM_THREADS") or str(max(1, default_threads() // jobs))
-    env = dict(os.environ, OMP_NUM_THREADS=per_stage)
-    running: dict[str, tuple[subprocess.Popen, float, TextIOWrapper]] = {}  # name -> (process, start, log)
-    pending, finished = list(stages), {}
-    t0 = time.perf_counter()
-    while pending or running:
-        for s in [s for s in pending if all(n in finished for n in s.needs)][: max(0, jobs - len(running))]:
-            pending.remove(s)
-            log = open(log_dir / f"{s.name}.log", "w")
-            running[s.name] = (
-                subprocess.Popen(s.argv, stdout=log, stderr=subprocess.STDOUT, env=env),
-                time.perf_counter(),
-                log,
-            )
-            print(f"[{_fmt(time.perf_counter() - t0)}] started {s.name}", flush=True)
-        time.sleep(0.2)  # poll the running stages
-        for name, (proc, t_start, log) in list(running.items()):
-            if proc.poll() is None:
-                continue
-            log.close()
-            del running[name]
-            if proc.returncode != 0:
-                for other, _, other_log in running.values():
-                    other.terminate()
-                    other_log.close()
-                raise RuntimeError(
-                    f"stage {name} failed (exit {proc.returncode}); see {log_dir}/{name}.log. "
-                    f"Run `slide reproduce --retrain` again to resume the policy runs."
-                )
-            finished[name] = round(time.perf_counter() - t_start, 1)
-            print(f"[{_fmt(time.perf_counter() - t0)}] finished {name} in {_fmt(finished[name])}", flush=True)
-    return finished
+def run_stages(tasks: list[dict], jobs: int, root: Path, backend=None) -> dict[str, float]:
+    """Run the tasks on `backend` (default: `jobs` local processes), each once its needs are done,
+    with the cores shared among those that run at once; stop them all at the first failure, naming
+    it and its log. Returns each task's wall time."""
+    # one core each on 2 cores at the default 2 jobs
+    per_task = int(os.environ.get("OMP_NUM_THREADS") or max(1, default_threads() // jobs))
+    tasks = [t | {"cwd": os.getcwd(), "out": str(root), "num_cpus": min(per_task, jobs), "num_gpus": 0} for t in tasks]
+    runs: dict[str, dict[str, Any]] = {t["id"]: {"status": "queued"} for t in tasks}
+    t0, seen = time.perf_counter(), dict[str, str]()
+
+    def report(pending: dict) -> None:
+        for tid in pending.values():
+            if tid not in seen:
+                seen[tid] = "started"
+                print(f"[{_fmt(time.perf_counter() - t0)}] started {tid}", flush=True)
+        for tid, r in runs.items():
+            if r["status"] == "done" and seen.get(tid) != "finished":
+                seen[tid] = "finished"
+                print(f"[{_fmt(time.perf_counter() - t0)}] finished {tid} in {_fmt(r['wall_time_s'])}", flush=True)
+
+    try:
+        run_graph(
+            tasks, runs, backend or LocalBackend(jobs), uuid.uuid4().hex, report, stop_on_failure=True, poll_s=0.2
+        )
+    except RuntimeError as e:
+        raise RuntimeError(
+            f"stage {e}; see {root}/tasks/. Run `slide reproduce --retrain` again to resume the policy runs."
+        ) from None
+    return {tid: r["wall_time_s"] for tid, r in runs.items()}
