@@ -13,10 +13,8 @@ MAX_LINES, MAX_PARAMS = 60, 8
 
 # "path::name": (lines, parameters) at most; to be split up, never to grow
 KNOWN = {
-    "comparisons/orchestration/sweep.py::plan": (142, 8),
     "slide/train_policy.py::train_policy": (132, 16),
     "slide/train_predictor.py::train_predictor": (99, 8),
-    "comparisons/cli/sweep.py::run_sweep": (92, 9),
     "comparisons/cli/verify.py::_calibrate_bound": (84, 8),
     "comparisons/reports/prediction_tables.py::write_prediction_tables": (86, 8),
     "slide/reach_avoid/double_integrator.py::solve_grid": (85, 8),
