@@ -64,7 +64,7 @@ def test_local_backend_runs_each_task_after_its_needs_and_two_at_once(tmp_path):
     ]
     tasks = [t | {"cwd": str(tmp_path), "out": str(tmp_path)} for t in tasks]
     runs = {t["id"]: {"status": "queued"} for t in tasks}
-    run_graph(tasks, runs, LocalBackend(2), "s", poll_s=0.05)
+    run_graph(tasks, runs, LocalBackend(2, preload=[]), "s", poll_s=0.05)
     rows = [line.split() for line in log.read_text().splitlines()]
     assert [r[0] for r in rows] == ["quick", "slow", "late"]
     assert len({r[1] for r in rows}) == 3  # a process each
@@ -80,7 +80,7 @@ def test_a_failing_stage_stops_the_retrain_and_is_named(tmp_path):
         _task("after", "graph_jobs:touch", {"file": str(tmp_path / "after")}, needs=["broken"]),
     ]
     with pytest.raises(RuntimeError, match=r"stage broken failed: ValueError: the stage broke; see .*tasks"):
-        run_stages(tasks, 2, tmp_path)
+        run_stages(tasks, 2, tmp_path, LocalBackend(2, preload=[]))
     assert time.time() - t0 < 20  # the sleeper was stopped, not waited for
     assert not (tmp_path / "after").exists() and not (tmp_path / "x").exists()
     assert Path(tmp_path / "tasks" / "broken.log").is_file()

@@ -80,6 +80,54 @@ def test_ray_missing_says_how_to_install(monkeypatch):
     assert "pip install '.[distributed]'" in RAY_MISSING
 
 
+def test_ray_backend_asks_ray_for_each_tasks_resources(monkeypatch):
+    """RayBackend against a stand-in `ray` module that records the calls: a local Ray with this
+    machine's workers and no dashboard, each task a remote `execute` with its CPUs, GPUs, retries (a
+    task's own error not retried) and name; wait returns every ready handle once one is; a Ray already
+    initialised (a cluster joined by the caller) is left running at close."""
+    import types
+
+    from comparisons.orchestration import graph
+
+    calls = []
+
+    class Remote:
+        def options(self, **kw):
+            calls.append(("options", kw))
+            return types.SimpleNamespace(remote=lambda task, session: ("ref", task["id"], session))
+
+    ray = types.SimpleNamespace(
+        is_initialized=lambda: bool(calls and calls[0][0] == "preinit"),
+        init=lambda **kw: calls.append(("init", kw)),
+        remote=lambda f: calls.append(("remote", f)) or Remote(),
+        cluster_resources=lambda: {"CPU": 6.0},
+        wait=lambda hs, num_returns, timeout: (hs[:num_returns], hs[num_returns:]),
+        get=lambda h: {"got": h},
+        shutdown=lambda: calls.append(("shutdown", {})),
+    )
+    monkeypatch.setitem(sys.modules, "ray", ray)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    b = RayBackend(max_retries=5)
+    from comparisons.parallel import default_workers
+
+    assert calls[0] == ("init", {"num_cpus": default_workers(), "include_dashboard": False, "log_to_driver": False})
+    assert calls[1] == ("remote", graph.execute) and b.capacity() == 6.0
+    task = {"id": "train/x/robust-ra-s0", "num_cpus": 2, "num_gpus": 1}
+    h = b.submit(task, "sess")
+    assert h == ("ref", "train/x/robust-ra-s0", "sess")
+    assert calls[2] == (
+        "options",
+        {"num_cpus": 2, "num_gpus": 1, "max_retries": 5, "retry_exceptions": False, "name": "train/x/robust-ra-s0"},
+    )
+    assert b.wait([h, "other"], timeout=1.0) == [h, "other"] and b.result(h) == {"got": h}
+    b.close()
+    assert calls[-1] == ("shutdown", {})
+    calls.clear()
+    calls.append(("preinit", {}))
+    RayBackend().close()  # joined, not owned: neither initialised nor shut down here
+    assert [c[0] for c in calls] == ["preinit", "remote"]
+
+
 def test_another_request_into_the_same_folder_is_refused_naming_the_difference(tmp_path):
     req = Request(("robust-ra",), (0, 1), preset="quick", trials=8)
     write_manifest(tmp_path, open_manifest(tmp_path, req))
@@ -453,27 +501,36 @@ def test_an_evaluation_task_evaluates_each_seed_it_lacks_and_keeps_each_trial(st
     assert rec["summary"]["completion_rate"] == pytest.approx(comp.mean())
 
 
+# the Ray run starts a local Ray (tens of seconds here): SWEEP_TEST_RAY=1 adds it; RayBackend's use of
+# Ray's API is checked against a stand-in in test_ray_backend_asks_ray_for_each_tasks_resources
+KILL_BACKENDS = ["local"] + (["ray"] if os.environ.get("SWEEP_TEST_RAY") == "1" else [])
+
+
 @pytest.mark.xdist_group("ray-sweep")  # one worker runs the three: the straight sweep once
 @pytest.mark.slow
-def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, monkeypatch):
-    """`slide sweep` (its own local Ray, on the one core it is given) loses a Ray worker mid-training: Ray
-    retries its task, which resumes from the checkpoint the killed attempt wrote. Once a training run has
-    finished the sweep is killed, its whole process group with Ray in it, and that run's export marker
-    removed too (as if killed between its last checkpoint and its export); the same request again (its
-    tasks run in this process) resumes from the checkpoints and ends with the report of the uninterrupted
-    sweep, byte for byte."""
-    pytest.importorskip("ray")
+@pytest.mark.parametrize("backend", KILL_BACKENDS)
+def test_a_killed_sweep_finishes_with_the_same_report(backend, straight_sweep, tmp_path, monkeypatch):
+    """`slide sweep` (on one worker: the local backend's one process at a time, or its own local Ray on
+    the one core it is given) loses a worker mid-training: the backend retries its task, which resumes
+    from the checkpoint the killed attempt wrote. Once a training run has finished the sweep is killed,
+    its whole process group with its workers in it, and that run's export marker removed too (as if
+    killed between its last checkpoint and its export); the same request again (its tasks run in this
+    process) resumes from the checkpoints and ends with the report of the uninterrupted sweep, byte for
+    byte."""
+    if backend == "ray":
+        pytest.importorskip("ray")
     from comparisons.orchestration.sweep import run_sweep
 
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:]]
+    local = ["--backend", "local", "--workers", "1"] if backend == "local" else []
+    cmd = [sys.executable, "-m", "comparisons.cli", *shlex.split(SWEEP.command(out))[1:], *local]
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     killed: list = []
     since, stop = time.time(), threading.Event()
     watcher = threading.Thread(target=_kill_a_worker_mid_training, args=(out, since, killed, stop), daemon=True)
     with open(tmp_path / "first.log", "w") as first:
         proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=first, stderr=subprocess.STDOUT)
-    if hasattr(os, "sched_setaffinity"):  # one core, so its Ray has one CPU: one worker to start, no idle one
+    if backend == "ray" and hasattr(os, "sched_setaffinity"):  # one core, so its Ray has one CPU: one worker
         os.sched_setaffinity(proc.pid, {max(os.sched_getaffinity(0))})  # long before the sweep starts Ray
     exports = out / "runs" / "fast-robot"
     watcher.start()
@@ -489,8 +546,8 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     workers = [json.loads(m.read_text())["pid"] for m in (out / "tasks").glob("*.started.json")]
-    assert _all_end(workers, 60), "a Ray worker of the killed sweep still runs a minute after it"
-    # Ray ran the killed task again and it resumed the checkpoint (its log shows both attempts)
+    assert _all_end(workers, 60), "a worker of the killed sweep still runs a minute after it"
+    # the backend ran the killed task again and it resumed the checkpoint (its log shows both attempts)
     heads = [line for line in task_file(out, killed[0], ".log").read_text().splitlines() if line.startswith("--- ")]
     assert len(heads) >= 2 and "--resume" in heads[-1] and "--resume" not in heads[0]
     finished = list(exports.glob("*/export/meta.json"))
@@ -499,7 +556,8 @@ def test_a_killed_sweep_finishes_with_the_same_report(straight_sweep, tmp_path, 
     finished[0].unlink()
     man = json.loads((out / "manifest.json").read_text())
     assert man["progress"]["done"] < TASKS
-    assert man["sessions"][0]["cpus"] == (1.0 if hasattr(os, "sched_setaffinity") else os.cpu_count())
+    one_cpu = backend == "local" or hasattr(os, "sched_setaffinity")
+    assert man["sessions"][0]["cpus"] == (1.0 if one_cpu else os.cpu_count())
     with _at(ROOT):
         run_sweep(SWEEP, out, backend=InProcessBackend(), log=lambda s: None)
     man = json.loads((out / "manifest.json").read_text())
@@ -552,10 +610,10 @@ def _mid_training(out: Path, marker: Path, since: float, total: int) -> int | No
 
 
 def _kill_a_worker_mid_training(out: Path, since: float, killed: list, stop: threading.Event) -> None:
-    """SIGKILL the Ray worker of the first training task started after `since` caught between two checkpoints
+    """SIGKILL the worker process of the first training task started after `since` caught between two checkpoints
     (the pid comes from the task's started marker), and append the task's id to `killed`. The worker is
     stopped (SIGSTOP) and the files read again before the kill, so it never lands after the task has
-    finished (Ray would then retry whatever the worker ran next, or nothing); one found past its last
+    finished (the backend would then retry whatever the worker ran next, or nothing); one found past its last
     checkpoint by then runs on."""
     total = SWEEP.solver_config(0).total_steps
     while not stop.is_set():

@@ -7,8 +7,8 @@
 
 The sweep itself is comparisons.orchestration.sweep: its tasks run on Ray (declaring `num_cpus`, and
 `num_gpus` with `--device cuda`, so a cluster schedules them unchanged) or as local processes. A
-killed worker's task is retried by Ray (`max_retries`) and resumes its checkpoint; a killed sweep
-started again with the same command skips what is done and resumes the rest.
+killed worker's task is retried (`--max-retries`, by Ray or the local backend) and resumes its checkpoint;
+a killed sweep started again with the same command skips what is done and resumes the rest.
 """
 
 from __future__ import annotations
@@ -75,7 +75,12 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
         "--device", default="cpu", help="cpu | cuda (each training and evaluation task then asks Ray for one GPU)"
     )
     p.add_argument("--cpus-per-run", type=positive_int, default=1, help="num_cpus of each task, its thread count")
-    p.add_argument("--max-retries", type=number(int, 0), default=3, help="Ray retries of a task whose worker died")
+    p.add_argument(
+        "--max-retries",
+        type=number(int, 0),
+        default=3,
+        help="retries of a task whose worker process died (killed, out of memory)",
+    )
 
 
 def request_from_args(a: argparse.Namespace) -> Request:
@@ -124,7 +129,7 @@ def backend_from_args(a: argparse.Namespace):
             raise ValueError("--address names a Ray cluster; it needs --backend ray")
         from comparisons.parallel import default_workers
 
-        return lambda: LocalBackend(a.workers or default_workers())
+        return lambda: LocalBackend(a.workers or default_workers(), a.max_retries)
     if a.workers is not None:
         raise ValueError("--workers sizes the local backend; with Ray the cluster's CPUs decide (--backend local)")
     return lambda: RayBackend(a.address, a.max_retries)

@@ -107,16 +107,37 @@ class _LocalTask:
     process: Any = None
     receive: Any = None
     outcome: tuple | None = field(default=None)
+    attempts: int = 0
+
+
+# what the local workers' server imports once, so that each task's process starts warm
+WORKER_PRELOAD = ["torch", "slide.scene", "slide.train_policy", "comparisons.orchestration.jobs"]
+
+
+def _fresh_process_context(preload: list[str]):
+    """Processes forked from a server that has imported `preload` and nothing of the driver
+    (forkserver; the server is this process's one, started at its first use), or spawned where there
+    is no forkserver (Windows)."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(preload)
+    return ctx
 
 
 class LocalBackend:
-    """Each task in a fresh process on this machine (spawned: no state of the driver leaks in), started
-    once its CPUs are free: at most `workers` CPUs busy (a task larger than that runs alone)."""
+    """Each task in a fresh process on this machine (no state of the driver leaks in), started
+    once its CPUs are free: at most `workers` CPUs busy (a task larger than that runs alone). A task
+    whose process dies without an answer (killed, or out of memory) is started again, up to
+    `max_retries` times, as Ray retries a task whose worker died; a training job then resumes its
+    checkpoint. A task that raises is not retried. `preload`: what the worker server imports once
+    (default WORKER_PRELOAD)."""
 
-    def __init__(self, workers: int = 1):
-        if workers < 1:
-            raise ValueError(f"workers must be a positive integer, got {workers}")
-        self.workers, self.context = workers, mp.get_context("spawn")
+    def __init__(self, workers: int = 1, max_retries: int = 3, preload: list[str] | None = None):
+        if workers < 1 or max_retries < 0:
+            raise ValueError(f"need workers >= 1 and max_retries >= 0, got {workers} and {max_retries}")
+        self.workers, self.max_retries = workers, max_retries
+        self.context = _fresh_process_context(WORKER_PRELOAD if preload is None else preload)
         self.queued: list[_LocalTask] = []
         self.running: list[_LocalTask] = []
 
@@ -138,23 +159,30 @@ class LocalBackend:
             h.receive, send = self.context.Pipe(duplex=False)
             h.process = self.context.Process(target=_execute_into, args=(send, h.task, h.session), name=h.task["id"])
             h.process.start()
+            h.attempts += 1
             send.close()
             self.running.append(h)
+
+    def _collect(self, h: _LocalTask) -> bool:
+        """Read an ended task's answer; False if its process died without one and it is queued again."""
+        try:
+            h.outcome = h.receive.recv()
+        except EOFError:
+            h.outcome = None
+        h.process.join()
+        self.running.remove(h)
+        if h.outcome is None:
+            if h.attempts <= self.max_retries:
+                self.queued.insert(0, h)
+                return False
+            h.outcome = (False, f"its process died {h.attempts} times (last exit code {h.process.exitcode})")
+        return True
 
     def wait(self, handles: list, timeout: float) -> list:
         """The handles among `handles` whose task has ended (waiting up to `timeout` s for one)."""
         live = [h for h in handles if h in self.running]
         ready = multiprocessing.connection.wait([h.receive for h in live], timeout) if live else []
-        ended = [h for h in live if h.receive in ready]
-        for h in ended:
-            try:
-                h.outcome = h.receive.recv()
-            except EOFError:  # it died before it could answer (killed, or out of memory)
-                h.outcome = (False, "its process ended without a result")
-            h.process.join()
-            if h.outcome[0] is False and h.process.exitcode:
-                h.outcome = (False, f"{h.outcome[1]} (exit code {h.process.exitcode})")
-            self.running.remove(h)
+        ended = [h for h in live if h.receive in ready and self._collect(h)]
         self._start_what_fits()
         return ended
 
