@@ -179,6 +179,49 @@ def interactive_mask(human_goal: Tensor) -> Tensor:
     return mask
 
 
+def _robot_controllers(cfg: DataConfig, n: int) -> tuple[list[str], Tensor]:
+    """The names in `cfg.robot_mix` and which of them drives each of the n trajectories (drawn by its weights)."""
+    names = [name for name, _ in cfg.robot_mix]
+    if len(names) == 1:
+        return names, torch.zeros(n, dtype=torch.long)
+    weights = torch.tensor([w for _, w in cfg.robot_mix], dtype=torch.float64)
+    return names, torch.multinomial(
+        weights, n, replacement=True, generator=torch.Generator().manual_seed(int(cfg.seed) + 2)
+    )
+
+
+class _Interactions:
+    """The batch's rollout step (each robot's controller toward its goal, the simulated human, the
+    robot's goal re-draws) and what it records per step: torques and both goals."""
+
+    def __init__(self, scene: Scene, cfg: DataConfig, gen: torch.Generator, robot_goal: Tensor, human: SimulatedHuman):
+        self.scene, self.cfg, self.gen, self.robot_goal, self.human = scene, cfg, gen, robot_goal, human
+        self.names, self.who = _robot_controllers(cfg, robot_goal.shape[0])
+        self.u_rs, self.u_hs, self.h_goals, self.r_goals = [], [], [], []
+
+    def step(self, k: int, x: Tensor, active: Tensor) -> Tensor:
+        scene, names, who, robot_goal = self.scene, self.names, self.who, self.robot_goal
+        n, g = robot_goal.shape[0], scene.config.n_objects
+        target = scene.objects[robot_goal]
+        u_r = ROBOT_CONTROLLERS[names[0]](scene, x, target)
+        for i, name in enumerate(names[1:], start=1):
+            rows = who == i
+            if rows.any():
+                u_r[rows] = ROBOT_CONTROLLERS[name](scene, x[rows], target[rows])
+        u_h = self.human.act(x)
+        self.h_goals.append(self.human.goal.clone())
+        self.r_goals.append(robot_goal.clone())
+        x_next = scene.step(x, u_r, u_h)
+        self.human.observe(x, u_r, x_next=x_next)
+        # the robot re-draws its goal (among the other objects) with a small hazard per step
+        redraw = torch.rand(n, generator=self.gen, dtype=torch.float64) < self.cfg.robot_goal_hazard
+        offset = torch.randint(1, g, (n,), generator=self.gen)
+        self.robot_goal = torch.where(redraw, (robot_goal + offset) % g, robot_goal)
+        self.u_rs.append(u_r)
+        self.u_hs.append(u_h.clamp(scene.human_low, scene.human_high))
+        return x_next
+
+
 def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False) -> dict:
     """Roll out `cfg.trajectories` interactions in one batch; return the dataset dict (see module doc)."""
     c = scene.config  # cfg checked its fields when it was made (DataConfig.__post_init__)
@@ -188,49 +231,19 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
     x, human_goal0 = scene.sample_starts(n, gen)
     robot_goal = torch.randint(g, (n,), generator=gen)
     human = SimulatedHuman(scene, cfg.human_kind, human_goal0, torch.Generator().manual_seed(int(cfg.seed) + 1))
-    names = [name for name, _ in cfg.robot_mix]
-    if len(names) > 1:
-        weights = torch.tensor([w for _, w in cfg.robot_mix], dtype=torch.float64)
-        who = torch.multinomial(
-            weights, n, replacement=True, generator=torch.Generator().manual_seed(int(cfg.seed) + 2)
-        )
-    else:
-        who = torch.zeros(n, dtype=torch.long)
-
-    states, u_rs, u_hs, h_goals, r_goals = [x], [], [], [], []
-
-    def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-        nonlocal robot_goal
-        target = scene.objects[robot_goal]
-        u_r = ROBOT_CONTROLLERS[names[0]](scene, x, target)
-        for i, name in enumerate(names[1:], start=1):
-            rows = who == i
-            if rows.any():
-                u_r[rows] = ROBOT_CONTROLLERS[name](scene, x[rows], target[rows])
-        u_h = human.act(x)
-        h_goals.append(human.goal.clone())
-        r_goals.append(robot_goal.clone())
-        x_next = scene.step(x, u_r, u_h)
-        human.observe(x, u_r, x_next=x_next)
-        # the robot re-draws its goal (among the other objects) with a small hazard per step
-        redraw = torch.rand(n, generator=gen, dtype=torch.float64) < cfg.robot_goal_hazard
-        offset = torch.randint(1, g, (n,), generator=gen)
-        robot_goal = torch.where(redraw, (robot_goal + offset) % g, robot_goal)
-        u_rs.append(u_r)
-        u_hs.append(u_h.clamp(scene.human_low, scene.human_high))
-        return x_next
-
+    run = _Interactions(scene, cfg, gen, robot_goal, human)
+    states = [x]
     ticks = range(steps)
     if progress:
         from tqdm import tqdm
 
         ticks = tqdm(ticks, desc="rollouts", leave=False)
-    rollout(x, steps, step, record=lambda k, x_k: states.append(x_k), ticks=ticks)  # a fixed horizon: no events
+    rollout(x, steps, run.step, record=lambda k, x_k: states.append(x_k), ticks=ticks)  # a fixed horizon: no events
 
     state = torch.stack(states, 1)  # (N, T+1, 8)
     flat = state.reshape(-1, 8)
     r_ee, h_ee = scene.end_effectors(flat)
-    human_goal = torch.stack(h_goals, 1)
+    human_goal = torch.stack(run.h_goals, 1)
     return {
         "format": DATA_FORMAT,
         "scene_config": c.to_dict(),
@@ -239,13 +252,13 @@ def generate_interactions(scene: Scene, cfg: DataConfig, progress: bool = False)
         "state": state,
         "robot_ee": r_ee.view(n, steps + 1, 2).float(),
         "human_ee": h_ee.view(n, steps + 1, 2).float(),
-        "robot_torque": torch.stack(u_rs, 1).float(),
-        "human_torque": torch.stack(u_hs, 1).float(),
+        "robot_torque": torch.stack(run.u_rs, 1).float(),
+        "human_torque": torch.stack(run.u_hs, 1).float(),
         "human_goal": human_goal,
-        "robot_goal": torch.stack(r_goals, 1),
+        "robot_goal": torch.stack(run.r_goals, 1),
         "interactive": interactive_mask(human_goal),
         "collision": (scene.failure_margin(flat) > 0).view(n, steps + 1),
-        "robot_controller": who,  # index into data_config.robot_mix, per trajectory
+        "robot_controller": run.who,  # index into data_config.robot_mix, per trajectory
     }
 
 

@@ -133,35 +133,35 @@ def _text(v) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
 
 
+# the run's options after --run-dir and --out, in order: (name, flag); each is left out when None
+# (failure_buffer also when 0, its default)
+_RUN_OPTIONS = (
+    ("predictors", "--predictors"),
+    ("failure_buffer", "--failure-buffer"),
+    ("scene", "--scene"),
+    ("threads", "--threads"),
+)
+
+
 def command_line(
-    method: str,
-    preset_name: str,
-    cfg: SolverConfig,
-    *,
-    run_dir: str | os.PathLike,
-    out: str | os.PathLike,
-    predictors: str | os.PathLike | None = None,
-    failure_buffer: float = 0.0,
-    scene: str | None = None,
-    threads: int | None = None,
+    method: str, preset_name: str, cfg: SolverConfig, *, run_dir: str | os.PathLike, out: str | os.PathLike, **options
 ) -> str:
     """The `slide train-policy` command that trains `cfg` again: the preset and a --set for every field
-    that differs from it (in field order), then the run's options (the thread count too: it changes
-    the floats)."""
+    that differs from it (in field order), then the run's options: `run_dir`, `out` and any of `_RUN_OPTIONS`
+    (predictors, failure_buffer, scene, threads; the thread count too: it changes the floats)."""
+    unknown = sorted(set(options) - {name for name, _ in _RUN_OPTIONS})
+    if unknown:
+        raise TypeError(f"command_line() got unexpected keyword arguments {unknown}")
     base = preset(preset_name)
     parts = ["slide", "train-policy", "--method", method, "--preset", preset_name]
     for name in field_names():
         if getattr(cfg, name) != getattr(base, name):
             parts += ["--set", f"{name}={_text(getattr(cfg, name))}"]
     parts += ["--run-dir", str(run_dir), "--out", str(out)]
-    if predictors is not None:
-        parts += ["--predictors", str(predictors)]
-    if failure_buffer:
-        parts += ["--failure-buffer", str(failure_buffer)]
-    if scene is not None:
-        parts += ["--scene", scene]
-    if threads is not None:
-        parts += ["--threads", str(threads)]
+    for name, flag in _RUN_OPTIONS:
+        value = options.get(name)
+        if value is not None and (name != "failure_buffer" or value):
+            parts += [flag, str(value)]
     if inside_shipped(out):
         parts.append("--overwrite-shipped")
     return " ".join(shlex.quote(p) for p in parts)

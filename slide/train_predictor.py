@@ -79,6 +79,80 @@ def _evaluate(model: BehaviorPredictor, feats, targets, batch: int = 8192) -> di
     return {k: v / n for k, v in tot.items()}
 
 
+def _predictor_config(data: dict, kind: str, pcfg: PredictorConfig | None) -> PredictorConfig:
+    """`pcfg`, or the default one of `kind` for the dataset's scene; a ValueError if it disagrees with the data."""
+    pcfg = pcfg or PredictorConfig(kind=kind, n_objects=len(data["scene_config"]["objects"]))
+    if pcfg.kind != kind:
+        raise ValueError(f"predictor config kind {pcfg.kind} != {kind}")
+    dc = data["data_config"]
+    for k in ("history_steps", "pred_steps", "plan_steps"):
+        if dc[k] != getattr(pcfg, k):
+            raise ValueError(f"dataset {k} = {dc[k]} but the predictor expects {getattr(pcfg, k)}")
+    return pcfg
+
+
+def _split(n: int, val_fraction: float, g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random split of n trajectories into (validation, training) indices (none validate when n = 1)."""
+    perm = torch.randperm(n, generator=g)
+    n_val = max(1, int(round(val_fraction * n))) if n > 1 else 0
+    val_tr, train_tr = perm[:n_val], perm[n_val:]
+    if train_tr.numel() == 0:
+        raise ValueError("the dataset is too small for a training/validation split")
+    return val_tr, train_tr
+
+
+def _train_epoch(model: BehaviorPredictor, opt, tr: dict, batch_size: int, g: torch.Generator, epoch: int) -> float:
+    """One pass over the training points in a random order; their mean training loss."""
+    x_train, y_train = tr["features"], tr["targets"]
+    p = x_train.shape[0]
+    model.train()
+    order = torch.randperm(p, generator=g)
+    run = 0.0
+    for i in range(0, p, batch_size):
+        idx = order[i : i + batch_size]
+        logits, mean, std = model(x_train[idx])
+        loss, _, _ = predictor_loss(logits, mean, std, model.normalise_targets(y_train[idx]))
+        value = finite_scalar(loss, "training loss", f"epoch {epoch + 1}, batch {i // batch_size + 1}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        run += value * idx.numel()
+    return run / p
+
+
+def _epoch_bar(epochs: int, kind: str, show: bool):
+    """The epochs as a tqdm progress bar (disabled unless `show`)."""
+    from tqdm import tqdm
+
+    return tqdm(range(epochs), desc=f"train {kind}", disable=not show)
+
+
+def _validate(model: BehaviorPredictor, va: dict, epoch: int) -> dict:
+    """The validation metrics after an epoch; a ValueError naming the epoch if the loss or a weight is not finite."""
+    model.eval()
+    val = _evaluate(model, va["features"], va["targets"])
+    finite_scalar(val["loss"], "validation loss", f"epoch {epoch + 1}")
+    check_finite_parameters({"predictor": model}, f"epoch {epoch + 1}")
+    return val
+
+
+def _log_epoch(row: dict, log) -> None:
+    """One line of an epoch's history row (when there is no progress bar)."""
+    log(
+        f"epoch {row['epoch']}: train {row['train_loss']:.4f} val {row['val_loss']:.4f} "
+        f"ade {row['val_ade']:.4f} fde {row['val_fde']:.4f} ({row['time_s']:.0f} s)"
+    )
+
+
+def _stop_reason(cfg: TrainConfig, since_best: int, t0: float) -> str | None:
+    """Why training stops after this epoch (early stop, wall-time cap), or None to go on."""
+    if since_best >= cfg.patience:
+        return f"early stop (no better validation loss for {cfg.patience} epochs)"
+    if cfg.max_minutes is not None and time.time() - t0 > 60 * cfg.max_minutes:
+        return f"wall-time cap ({cfg.max_minutes} min)"
+    return None
+
+
 def train_predictor(
     data: dict,
     kind: str,
@@ -92,88 +166,48 @@ def train_predictor(
     t0 = time.time()
     g = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
-    pcfg = pcfg or PredictorConfig(kind=kind, n_objects=len(data["scene_config"]["objects"]))
-    if pcfg.kind != kind:
-        raise ValueError(f"predictor config kind {pcfg.kind} != {kind}")
-    dc = data["data_config"]
-    for k in ("history_steps", "pred_steps", "plan_steps"):
-        if dc[k] != getattr(pcfg, k):
-            raise ValueError(f"dataset {k} = {dc[k]} but the predictor expects {getattr(pcfg, k)}")
-    n = data["state"].shape[0]
-    perm = torch.randperm(n, generator=g)
-    n_val = max(1, int(round(cfg.val_fraction * n))) if n > 1 else 0
-    val_tr, train_tr = perm[:n_val], perm[n_val:]
-    if train_tr.numel() == 0:
-        raise ValueError("the dataset is too small for a training/validation split")
+    pcfg = _predictor_config(data, kind, pcfg)
+    val_tr, train_tr = _split(data["state"].shape[0], cfg.val_fraction, g)
     tr = dataset_examples(data, pcfg, train_tr)
-    va = dataset_examples(data, pcfg, val_tr) if n_val else tr
+    va = dataset_examples(data, pcfg, val_tr) if val_tr.numel() else tr
     model = BehaviorPredictor(pcfg)
     model.set_statistics(tr["features"], tr["targets"])
-    x_train, y_train = tr["features"], tr["targets"]
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.lr_patience)
     best, best_state, since_best, history = math.inf, None, 0, []
     show = sys.stderr.isatty() if progress is None else progress
-    from tqdm import tqdm
-
-    bar = tqdm(range(cfg.epochs), desc=f"train {kind}", disable=not show)
+    bar = _epoch_bar(cfg.epochs, kind, show)
     stop_reason = "max epochs"
-    p = x_train.shape[0]
     for epoch in bar:
-        model.train()
-        order = torch.randperm(p, generator=g)
-        run = 0.0
-        for i in range(0, p, cfg.batch_size):
-            idx = order[i : i + cfg.batch_size]
-            logits, mean, std = model(x_train[idx])
-            loss, _, _ = predictor_loss(logits, mean, std, model.normalise_targets(y_train[idx]))
-            value = finite_scalar(loss, "training loss", f"epoch {epoch + 1}, batch {i // cfg.batch_size + 1}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            run += value * idx.numel()
-        model.eval()
-        val = _evaluate(model, va["features"], va["targets"])
-        finite_scalar(val["loss"], "validation loss", f"epoch {epoch + 1}")
-        check_finite_parameters({"predictor": model}, f"epoch {epoch + 1}")
+        train_loss = _train_epoch(model, opt, tr, cfg.batch_size, g, epoch)
+        val = _validate(model, va, epoch)
         sched.step(val["loss"])
-        row = {
-            "epoch": epoch + 1,
-            "train_loss": run / p,
-            **{f"val_{k}": v for k, v in val.items()},
-            "lr": opt.param_groups[0]["lr"],
-            "time_s": time.time() - t0,
-        }
+        row = {"epoch": epoch + 1, "train_loss": train_loss, **{f"val_{k}": v for k, v in val.items()}}
+        row.update(lr=opt.param_groups[0]["lr"], time_s=time.time() - t0)
         history.append(row)
         bar.set_postfix(train=f"{row['train_loss']:.3f}", val=f"{val['loss']:.3f}", fde=f"{val['fde']:.3f}")
         if not show and log is not None:
-            log(
-                f"epoch {epoch + 1}: train {row['train_loss']:.4f} val {val['loss']:.4f} "
-                f"ade {val['ade']:.4f} fde {val['fde']:.4f} ({row['time_s']:.0f} s)"
-            )
+            _log_epoch(row, log)
         if val["loss"] < best - 1e-4:
             best, best_state, since_best = val["loss"], copy.deepcopy(model.state_dict()), 0
         else:
             since_best += 1
-        if since_best >= cfg.patience:
-            stop_reason = f"early stop (no better validation loss for {cfg.patience} epochs)"
-            break
-        if cfg.max_minutes is not None and time.time() - t0 > 60 * cfg.max_minutes:
-            stop_reason = f"wall-time cap ({cfg.max_minutes} min)"
+        stop = _stop_reason(cfg, since_best, t0)
+        if stop is not None:
+            stop_reason = stop
             break
     bar.close()
     if best_state is not None:
         model.load_state_dict(best_state)
     model.eval()
-    final = _evaluate(model, va["features"], va["targets"])
     metrics = {
         "train_trajectories": int(train_tr.numel()),
-        "val_trajectories": int(n_val),
-        "train_points": int(p),
+        "val_trajectories": int(val_tr.numel()),
+        "train_points": int(tr["features"].shape[0]),
         "val_points": int(va["features"].shape[0]),
         "epochs_run": len(history),
         "stop_reason": stop_reason,
-        "best_val": final,
+        "best_val": _evaluate(model, va["features"], va["targets"]),
         "history": history,
         "wall_time_s": time.time() - t0,
     }

@@ -13,23 +13,13 @@ MAX_LINES, MAX_PARAMS = 60, 8
 
 # "path::name": (lines, parameters) at most; to be split up, never to grow
 KNOWN = {
-    "slide/train_policy.py::train_policy": (132, 16),
-    "slide/train_predictor.py::train_predictor": (99, 8),
     "comparisons/cli/verify.py::_calibrate_bound": (84, 8),
     "comparisons/reports/prediction_tables.py::write_prediction_tables": (86, 8),
-    "slide/reach_avoid/double_integrator.py::solve_grid": (85, 8),
-    "comparisons/cli/policies.py::add_args": (78, 8),
-    "slide/reach_avoid/collection.py::collect": (77, 8),
     "comparisons/bench/run.py::bench_games": (74, 8),
-    "slide/data.py::generate_interactions": (72, 8),
     "comparisons/reports/prediction_tables.py::save_fig4": (68, 8),
-    "slide/reach_avoid/update.py::fast_update": (64, 8),
     "comparisons/bench/ssa.py::benchmark_ssa": (63, 8),
     "comparisons/bench/reference.py::reference_update": (62, 8),
-    "slide/reach_avoid/config.py::validate": (62, 8),
-    "comparisons/cli/policies.py::run": (61, 8),
     "comparisons/bench/update.py::update_rates": (60, 9),
-    "slide/presets.py::command_line": (60, 9),
     "comparisons/verify.py::run_verify": (60, 9),
 }
 

@@ -141,6 +141,65 @@ class GridSolution:
         return np.stack([pp.ravel(), vv.ravel()], axis=1)
 
 
+def _check_game_options(order: str, gamma: float) -> None:
+    if order not in ("minmax", "maxmin"):
+        raise ValueError(f"order must be 'minmax' or 'maxmin', got {order!r}")
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+
+
+def _acceleration_lattice(prm: DoubleIntegratorParams, n_actions: int) -> tuple[np.ndarray, int]:
+    """The accelerations a = u + d (J,) of n_actions robot actions on [-u_max, u_max] and the disturbances
+    on [-d_max, d_max] at the same spacing, and n_d, the disturbances on each side of zero."""
+    du = 2 * prm.u_max / (n_actions - 1)
+    n_d = int(round(prm.d_max / du))
+    if n_d < 1 or abs(n_d * du - prm.d_max) > 1e-9:
+        raise ValueError(f"d_max={prm.d_max} must be a positive multiple of the action spacing {du}")
+    return -prm.u_max - prm.d_max + du * np.arange(n_actions + 2 * n_d), n_d
+
+
+@dataclass(frozen=True)
+class _Successors:
+    """The successor of every (acceleration, node) (J, n, n): bilinear weights `w` on the node indices `idx`
+    (the four corners) where it is inside the domain, else its exact terminal value max(l, g)."""
+
+    inside: np.ndarray
+    outside_value: np.ndarray
+    idx: list
+    w: list
+
+    @classmethod
+    def of(cls, prm: DoubleIntegratorParams, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> _Successors:
+        n = p.size
+        pp, vv = np.meshgrid(p, v, indexing="ij")
+        pn, vn = step_pv(prm, pp[None], vv[None], a[:, None, None])  # (J, n, n)
+        inside = (np.abs(pn) <= prm.p_lim) & (np.abs(vn) <= prm.v_lim)
+        outside_value = np.maximum(target_margin_pv(prm, pn, vn), failure_margin_pv(prm, pn, vn))
+        hp, hv = p[1] - p[0], v[1] - v[0]
+        fi = np.clip((pn - p[0]) / hp, 0, n - 1 - 1e-9)
+        fj = np.clip((vn - v[0]) / hv, 0, n - 1 - 1e-9)
+        i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
+        wi, wj = fi - i0, fj - j0
+        idx = [(i0 + di) * n + (j0 + dj) for di in (0, 1) for dj in (0, 1)]
+        w = [(wi if di else 1 - wi) * (wj if dj else 1 - wj) for di in (0, 1) for dj in (0, 1)]
+        return cls(inside, outside_value, idx, w)
+
+    def values(self, value: np.ndarray) -> np.ndarray:
+        """V(x+) (J, n, n) for a = u + d, from the node values (n, n)."""
+        flat = value.ravel()
+        nxt = sum(wk * flat[ik] for wk, ik in zip(self.w, self.idx))
+        return np.where(self.inside, nxt, self.outside_value)
+
+
+def _game_value(nxt: np.ndarray, n_actions: int, n_d: int, order: str) -> np.ndarray:
+    """min over robot actions of max over disturbances of V(x+) ("minmax"; "maxmin": the robot moves second)."""
+    # window k of the lattice: u_i + d_k = a_{i+k}, i over robot actions, k over disturbances
+    win = np.stack([nxt[k : k + n_actions] for k in range(2 * n_d + 1)])  # (K, I, n, n)
+    if order == "minmax":
+        return win.max(axis=0).min(axis=0)
+    return win.min(axis=1).max(axis=0)
+
+
 def solve_grid(
     params: DoubleIntegratorParams | None = None,
     n: int = 200,
@@ -165,15 +224,8 @@ def solve_grid(
     the robot moves second (the other information pattern), for a discretisation diagnostic.
     """
     prm = params or DoubleIntegratorParams()
-    if order not in ("minmax", "maxmin"):
-        raise ValueError(f"order must be 'minmax' or 'maxmin', got {order!r}")
-    if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    du = 2 * prm.u_max / (n_actions - 1)
-    n_d = int(round(prm.d_max / du))
-    if n_d < 1 or abs(n_d * du - prm.d_max) > 1e-9:
-        raise ValueError(f"d_max={prm.d_max} must be a positive multiple of the action spacing {du}")
-    a = -prm.u_max - prm.d_max + du * np.arange(n_actions + 2 * n_d)  # (J,) accelerations
+    _check_game_options(order, gamma)
+    a, n_d = _acceleration_lattice(prm, n_actions)
     p = -prm.p_lim + (np.arange(n) + 0.5) * (2 * prm.p_lim / n)
     v = -prm.v_lim + (np.arange(n) + 0.5) * (2 * prm.v_lim / n)
     pp, vv = np.meshgrid(p, v, indexing="ij")
@@ -181,32 +233,13 @@ def solve_grid(
     g = failure_margin_pv(prm, pp, vv)
     terminal = (l <= 0) | (g > 0)
     vmax = np.maximum(l, g)
-
-    # Successors for every (acceleration, node), bilinear weights precomputed once.
-    pn, vn = step_pv(prm, pp[None], vv[None], a[:, None, None])  # (J, n, n)
-    inside = (np.abs(pn) <= prm.p_lim) & (np.abs(vn) <= prm.v_lim)
-    outside_val = np.maximum(target_margin_pv(prm, pn, vn), failure_margin_pv(prm, pn, vn))
-    hp, hv = p[1] - p[0], v[1] - v[0]
-    fi = np.clip((pn - p[0]) / hp, 0, n - 1 - 1e-9)
-    fj = np.clip((vn - v[0]) / hv, 0, n - 1 - 1e-9)
-    i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
-    wi, wj = fi - i0, fj - j0
-    idx = [(i0 + di) * n + (j0 + dj) for di in (0, 1) for dj in (0, 1)]
-    w = [(wi if di else 1 - wi) * (wj if dj else 1 - wj) for di in (0, 1) for dj in (0, 1)]
+    successors = _Successors.of(prm, p, v, a)
 
     value = vmax.copy()
     reach_steps = np.where(value <= 0, 0, -1)
     converged, it = False, 0
     for it in range(1, max_iter + 1):
-        flat = value.ravel()
-        nxt = sum(wk * flat[ik] for wk, ik in zip(w, idx))
-        nxt = np.where(inside, nxt, outside_val)  # (J, n, n): V(x+) for a = u + d
-        # window k of the lattice: u_i + d_k = a_{i+k}, i over robot actions, k over disturbances
-        win = np.stack([nxt[k : k + n_actions] for k in range(2 * n_d + 1)])  # (K, I, n, n)
-        if order == "minmax":
-            best = win.max(axis=0).min(axis=0)
-        else:
-            best = win.min(axis=1).max(axis=0)
+        best = _game_value(successors.values(value), n_actions, n_d, order)
         new = (1 - gamma) * vmax + gamma * np.maximum(g, np.minimum(l, best))
         new = np.where(terminal, vmax, new)
         delta = np.abs(new - value).max()
