@@ -9,6 +9,7 @@ noise stream for a given seed, so the rows of a table are paired comparisons.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -82,6 +83,57 @@ def scene_margins(scene: Scene):
     return lambda x: (scene.failure_margin(x), scene.target_margin(x))
 
 
+class RunningRows:
+    """One closed-loop step's work for the trials still running only: a trial that has ended keeps its
+    state (`slide.rollout` freezes it) and its action and events are not read, so the scene's step and
+    margins are not computed for it, nor the action of a `rowwise` controller (one that computes each
+    row from that row alone and keeps nothing between calls: `comparisons.methods.ROWWISE`). That
+    arithmetic is row by row, so a running trial's numbers are those of the whole batch. Other
+    controllers and the human see every row (their batched networks and noise draws are the whole
+    batch's); an ended trial's action from a rowwise controller is zero."""
+
+    def __init__(self, scene: Scene):
+        self.scene, self.rows = scene, None
+
+    def start(self, active: torch.Tensor) -> None:
+        """This step's running trials: the rollout's mask, which its margins then read."""
+        self.n = active.shape[0]
+        self.rows = None if bool(active.all()) else active.nonzero().squeeze(1)
+
+    def control(self, controller, x: torch.Tensor) -> tuple[torch.Tensor, object]:
+        """The robot's torques (B, 2) and the controller's report (None, or intervened and
+        fallback_used per row, False for an ended trial)."""
+        rows = self.rows if getattr(controller, "rowwise", False) else None
+        if rows is None:
+            u = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
+            return u, getattr(controller, "last_report", None)
+        u_rows = torch.as_tensor(np.asarray(controller(x[rows].numpy()), dtype=float))
+        u = torch.zeros((self.n, *u_rows.shape[1:]), dtype=u_rows.dtype).index_copy_(0, rows, u_rows)
+        report = getattr(controller, "last_report", None)
+        if report is None:
+            return u, None
+        flags = {}
+        for name in ("intervened", "fallback_used"):
+            flags[name] = np.zeros(self.n, dtype=bool)
+            flags[name][rows.numpy()] = np.asarray(getattr(report, name), dtype=bool)
+        return u, SimpleNamespace(**flags)
+
+    def step(self, x: torch.Tensor, u_robot: torch.Tensor, u_human: torch.Tensor) -> torch.Tensor:
+        if self.rows is None:
+            return self.scene.step(x, u_robot, u_human)
+        rows = self.rows
+        return x.index_copy(0, rows, self.scene.step(x[rows], u_robot[rows], u_human[rows]))
+
+    def margins(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(failure, target) margins; an ended trial's are 0 and 1 (never read: `episode_events` masks them)."""
+        if self.rows is None:
+            return self.scene.failure_margin(x), self.scene.target_margin(x)
+        rows = self.rows
+        g, l = self.scene.failure_margin(x[rows]), self.scene.target_margin(x[rows])
+        failure = torch.zeros(x.shape[0], dtype=g.dtype).index_copy_(0, rows, g)
+        return failure, torch.ones(x.shape[0], dtype=l.dtype).index_copy_(0, rows, l)
+
+
 def run_closed_loop(
     scene: Scene,
     controller,
@@ -96,7 +148,8 @@ def run_closed_loop(
     rollout engine (slide.rollout).
 
     `on_step(k, x, u_robot, u_human, active)`, if given, sees every control step before the scene
-    advances (for diagnostics that need the torques, e.g. scripts/inference_hypothesis_check.py)."""
+    advances (for diagnostics that need the torques, e.g. scripts/inference_hypothesis_check.py; the
+    torques of ended trials are not defined, `RunningRows`)."""
     check_human_kind(human_kind)
     c = scene.config
     n = trials.states.shape[0]
@@ -105,17 +158,18 @@ def run_closed_loop(
         controller.reset(n)
     counts = {"interventions": torch.zeros(n, dtype=torch.long), "fallbacks": torch.zeros(n, dtype=torch.long)}
     traj: dict[str, list] = {"state": [], "human_goal": [], "human_belief": []}
+    running = RunningRows(scene)
 
     def step(k: int, x: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-        u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
-        report = getattr(controller, "last_report", None)
+        running.start(active)
+        u_r, report = running.control(controller, x)
         if report is not None:
             counts["interventions"] += torch.as_tensor(report.intervened).long() & active.long()
             counts["fallbacks"] += torch.as_tensor(report.fallback_used).long() & active.long()
         u_h = human.act(x)
         if on_step is not None:
             on_step(k, x, u_r, u_h, active)
-        x_next = scene.step(x, u_r, u_h)
+        x_next = running.step(x, u_r, u_h)
         human.observe(x, u_r, active, x_next=x_next)
         return x_next
 
@@ -128,7 +182,7 @@ def run_closed_loop(
     if record:
         keep(0, x0)
     ticks = progress_steps(c.steps, desc or "closed loop", progress)  # a bar, or lines where not a terminal
-    ep, _ = rollout(x0, c.steps, step, scene_margins(scene), keep if record else None, ticks=ticks)
+    ep, _ = rollout(x0, c.steps, step, running.margins, keep if record else None, ticks=ticks)
     return Outcomes(
         ep.collision.numpy(),
         ep.completion.numpy(),

@@ -221,13 +221,24 @@ def parse_methods(spec: str | list[str]) -> list[str]:
     return names
 
 
+# Methods whose controller computes each row of a batch from that row alone and keeps nothing between
+# calls (the mapped CasADi nominal; the SSA's index and its exact QP, item by item): the closed loop
+# asks them for the running trials only (`comparisons.evaluate.RunningRows`), with the whole batch's
+# numbers (Table I's 1000 trajectories, every human, are bitwise those of the whole batch). Not the
+# learned ones: a network's batched matrix product rounds a row differently at another batch size.
+ROWWISE = frozenset({"nosafety", "ssa", "ssa-paper"})
+
+
 def build(name: str, scene: Scene, policy_dir: str | None = None):
     """The controller of method `name`; `policy_dir` loads a learned method's checkpoint from
     there (e.g. a run's export) instead of paper_results/checkpoints/."""
     name = parse_methods([name])[0]
     if policy_dir is not None and name not in NEEDS:
         raise ValueError(f"{name} has no checkpoint to load: --policy-dir applies to {', '.join(NEEDS)}")
-    return METHODS[name](scene, policy_dir)
+    controller = METHODS[name](scene, policy_dir)
+    if name in ROWWISE:
+        controller.rowwise = True  # type: ignore[attr-defined]
+    return controller
 
 
 def parse_policy_dirs(specs: list[str] | None) -> dict[str, str]:

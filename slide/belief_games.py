@@ -64,6 +64,10 @@ class BeliefGame(ArmGame):
         plan_jit = jit or ("auto" if compile_allowed() else False)
         self._plan = NominalPlan(self.scene, self.plan_steps, self.plan_substeps, jit=plan_jit)
         self.conditional = predictor.config.kind == "cbp"
+        # deployment's closed loops (`slide.deploy.GameTracker`) set this: a trial that has ended keeps
+        # its joint state, and its plan is the last one (the plan is a function of the row alone)
+        self.reuse_plans = False
+        self._last_plan: tuple[Tensor, Tensor] | None = None
         self._cache: tuple | None = None
         self.timers = {"plan": 0.0, "predictor": 0.0}  # cumulative seconds, read by the solver
 
@@ -137,10 +141,26 @@ class BeliefGame(ArmGame):
         integration diverged (it did before the scene had joint speed limits, with the forearm
         spinning at tens of rad/s under random exploration torques) hold the current end
         effector instead, so no NaN can reach the replay buffer."""
-        plan = self._plan(x)
+        plan = self._plan_moved(x)
         bad = ~torch.isfinite(plan).flatten(1).all(1)
         if bad.any():
             plan[bad] = self.scene.end_effectors(x[bad])[0][:, None].expand(-1, self.plan_steps, -1).to(plan.dtype)
+        return plan
+
+    def _plan_moved(self, x: Tensor) -> Tensor:
+        """The raw plan of x. With `reuse_plans`, the rows whose joint state is bitwise the last call's
+        keep that call's plan and only the others are planned: the mapped plan computes each row on its
+        own (`safefilters.casadi_map`), so the numbers are those of planning every row."""
+        last, self._last_plan = self._last_plan, None
+        if not self.reuse_plans or last is None or last[0].shape != x.shape:
+            plan = self._plan(x)
+        else:
+            moved = ((x != last[0]) | (torch.signbit(x) != torch.signbit(last[0]))).any(1)  # NaN != NaN: moved
+            plan = last[1].clone()
+            if moved.any():
+                plan[moved] = self._plan(x[moved])
+        if self.reuse_plans:
+            self._last_plan = (x.clone(), plan.clone())
         return plan
 
     @torch.no_grad()

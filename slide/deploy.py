@@ -60,6 +60,8 @@ class GameTracker:
 
     def __init__(self, game):
         self.game = game
+        if hasattr(game, "reuse_plans"):  # a belief game: an ended trial's frozen state keeps its plan
+            game.reuse_plans = True
         self.reset()
 
     def reset(self, batch: int | None = None) -> None:

@@ -63,3 +63,117 @@ def test_a_broken_checkpoint_fails_before_any_worker_starts(tmp_path, monkeypatc
     with pytest.raises((ArtifactError, ValueError, FileNotFoundError), match="policy.pt"):
         parallel.run_jobs(jobs, SceneConfig(), workers=2, progress=False)
     assert not pools
+
+
+def test_runs_start_longest_first_by_cost_and_trials():
+    """The order is the measured cost per trial times the trials; a method without a cost goes first."""
+    from comparisons.parallel import RUN_COST, longest_first
+
+    assert "mpsf" not in RUN_COST and RUN_COST["slide"] > RUN_COST["ssa"] > RUN_COST["nosafety"]
+    jobs = [
+        RunJob("nosafety", "stubborn", 1000, 0),
+        RunJob("slide", "stubborn", 10, 0),  # few trials: cheaper than NoSafety's thousand
+        RunJob("ssa", "stubborn", 1000, 0),
+        RunJob("mpsf", "stubborn", 1000, 0),
+        RunJob("slide", "adversarial", 1000, 0),
+    ]
+    assert [jobs.index(j) for j in longest_first(jobs)] == [3, 4, 2, 0, 1]
+
+
+def test_a_failing_run_is_raised_and_the_others_stop(monkeypatch):
+    """The parent and the pool's feeders share the queue: a run that fails in either is raised by run_jobs,
+    and no further run starts (threads stand in for the spawned processes)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import comparisons.parallel as parallel
+
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", lambda n, mp_context: ThreadPoolExecutor(n))
+    started = []
+    real = parallel._run_one
+
+    def run_one(job, *args):
+        started.append(job)
+        return real(job, *args)
+
+    monkeypatch.setattr(parallel, "_run_one", run_one)
+    bad = [RunJob("nosafety", "nobody", 5, 0), RunJob("nosafety", "nobody", 4, 0)]  # more trials: they start first
+    later = [RunJob("nosafety", "stubborn", 2, 0), RunJob("nosafety", "stubborn", 3, 0)]
+    with pytest.raises(ValueError, match="unknown human"):
+        parallel.run_jobs(bad + later, SHORT, workers=2, progress=False)
+    assert not set(later) & set(started)  # both workers failed first; nothing after started
+
+
+def _reference_closed_loop(scene, controller, trials, human_kind):
+    """The closed loop written out: every row stepped, controlled and checked at every step."""
+    import torch
+
+    from comparisons.evaluate import Trials
+    from slide.humans import SimulatedHuman
+    from slide.rollout import episode_events
+
+    assert isinstance(trials, Trials)
+    n, x = trials.states.shape[0], trials.states.clone()
+    human = SimulatedHuman(scene, human_kind, trials.human_goals, torch.Generator().manual_seed(trials.seed + 1))
+    active, end = torch.ones(n, dtype=torch.bool), torch.full((n,), scene.config.steps)
+    collision, completion, states = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool), [x]
+    for k in range(scene.config.steps):
+        u_r = torch.as_tensor(np.asarray(controller(x.numpy()), dtype=float))
+        u_h = human.act(x)
+        x_next = scene.step(x, u_r, u_h)
+        human.observe(x, u_r, active, x_next=x_next)
+        x = torch.where(active[:, None], x_next, x)
+        hit, reached = episode_events(scene.failure_margin(x), scene.target_margin(x), active)
+        collision, completion = collision | hit, completion | reached
+        end = torch.where(hit | reached, torch.full_like(end, k + 1), end)
+        active = active & ~(hit | reached)
+        states.append(x)
+        if not active.any():
+            break
+    return collision.numpy(), completion.numpy(), end.numpy(), torch.stack(states, 1).numpy()
+
+
+@pytest.mark.parametrize("method", ["ssa", "slide"])
+def test_stepping_only_the_running_trials_gives_the_whole_batch_numbers(method):
+    """The closed loop computes the scene, margins and (SSA: a row-wise controller; SLIDE: its plan)
+    only for running trials: the outcomes and every recorded state equal, bitwise, those of a loop that
+    computes every row at every step."""
+    from comparisons.evaluate import Trials, run_closed_loop
+    from comparisons.methods import ROWWISE, build, missing_artifact
+    from slide.scene import Scene
+
+    if missing_artifact(method):
+        pytest.skip(missing_artifact(method))
+    scene = Scene(SHORT) if method == "ssa" else Scene()  # SLIDE's checkpoint is the default scene's
+    trials = Trials.sample(scene, 6, 4)
+    out = run_closed_loop(scene, build(method, scene), "influenceable", trials, record=True, progress=False)
+    collision, completion, end, states = _reference_closed_loop(scene, build(method, scene), trials, "influenceable")
+    assert (method in ROWWISE) == (method == "ssa")
+    assert len(set(out.end_step.tolist())) > 1  # trials end at different steps: some run on alone
+    assert np.array_equal(out.collision, collision) and np.array_equal(out.completion, completion)
+    assert np.array_equal(out.end_step, end)
+    steps = states.shape[1]  # the reference stops when every trial has ended, as the rollout does
+    assert out.trajectory["state"][:, :steps].tobytes() == states.tobytes()
+
+
+def test_a_belief_game_plans_only_the_rows_that_moved():
+    """With reuse_plans, rows whose joint state is unchanged keep their plan: the plan equals, bitwise, a
+    fresh plan of every row, and only the moved rows were planned."""
+    import torch
+
+    from slide.belief_games import BeliefGame
+    from slide.predictors import BehaviorPredictor, PredictorConfig
+
+    game, fresh = (BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp"))) for _ in range(2))
+    game.reuse_plans = True
+    x1 = game.scene.sample_initial_states(5, torch.Generator().manual_seed(3))
+    x2 = x1.clone()
+    x2[[1, 3], 2:4] += torch.tensor([0.3, -0.2], dtype=x2.dtype)  # two rows move
+    assert x1[4, 2] == 0 and not torch.signbit(x1[4, 2])
+    x2[4, 2] = -0.0  # equal, not bitwise: planned again too; rows 0 and 2 keep their state
+    planned = []
+    inner = game._plan
+    game._plan = lambda x: planned.append(x.shape[0]) or inner(x)
+    game.plan(x1)
+    assert game.plan(x2).numpy().tobytes() == fresh.plan(x2).numpy().tobytes()
+    assert planned == [5, 3]
+    assert not torch.equal(fresh.plan(x2), fresh.plan(x1))  # the moved rows' plans did change
