@@ -22,7 +22,7 @@ from slide.deploy import policy_controller
 from slide.policy_io import load_policy
 from slide.presets import preset
 from slide.scene import Scene
-from slide.train_policy import train_policy
+from slide.train_policy import TrainRun, train_policy
 
 
 def main() -> None:
@@ -36,7 +36,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(a.run_dir or Path(tmp) / "robust-ra")
-        meta = train_policy("robust-ra", run_dir=run, config=config, progress=False, threads=1)
+        meta = train_policy(TrainRun("robust-ra", run_dir=run, config=config, progress=False, threads=1))
         print(f"trained {meta.get('method', 'robust-ra')} and exported it to {run / 'export'}")
 
         scene = Scene()

@@ -14,13 +14,17 @@ from __future__ import annotations
 import io
 import os
 import shutil
-from dataclasses import asdict, replace
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from safefilters.interface import check_number
+
 from . import presets
+from .checks import check_count, check_device
 from .config import DEFAULT_SCENE, SCENES, SceneConfig
 from .io import ArtifactError, atomic_write_bytes, atomic_write_json, git_commit, read_json
 from .learning_curve import plot_learning_curve
@@ -30,6 +34,19 @@ from .reach_avoid.checkpoint import policy_state
 from .reach_avoid.jsonl import read_jsonl, truncate_jsonl
 from .reach_avoid.solver import ReachAvoidSolver, SolverConfig
 from .threads import check_threads, default_threads, training_threads
+
+__all__ = [
+    "TrainRun",
+    "train_policy",
+    "run_paths",
+    "read_run_record",
+    "export_policy",
+    "write_export",
+    "slim_shipped_export",
+    "remove_stale_temporaries",
+    "scene_name",
+    "EXPORT_FIELDS",
+]
 
 # SolverConfig fields that only choose which robot the export deploys: an export of a finished run may set them
 EXPORT_FIELDS = ("average_robot",)
@@ -92,6 +109,97 @@ def read_run_record(path: Path) -> dict:
     return rec
 
 
+@dataclass(frozen=True)
+class TrainRun:
+    """What `train_policy` does: train (or resume) a policy of `method` and export it.
+
+    The solver's settings are `config`, else the `preset` (default the method's; `quick` = preset
+    "quick"). `run_dir` (default runs/<method>) holds the run; `out` (default where the run was
+    started to export, else <run_dir>/export) the export. `resume` continues the run in `run_dir`
+    with its own config; `export_only` (with `resume`) exports its last checkpoint as it stands;
+    `extend` (with `resume`) lengthens the alternating phase by that many gradient steps, as if the
+    run had been scheduled that long from the start; `export_changes` (with `resume` and
+    `export_only`) sets EXPORT_FIELDS, e.g. a weight average of a finished run's snapshots.
+    `scene_config`, `predictor_dir` and `failure_buffer` are as in `make_game`. `threads`: torch
+    threads for the training (default `slide.threads.default_threads()`; a resumed run keeps the
+    count it started with, which it needs to end bitwise as the uninterrupted run). An out folder
+    inside the shipped checkpoints needs `overwrite_shipped`. Every field is checked here, before
+    any work, with a ValueError naming it."""
+
+    method: str
+    run_dir: str | os.PathLike | None = None
+    out: str | os.PathLike | None = None
+    resume: bool = False
+    quick: bool = False
+    preset: str | None = None
+    config: SolverConfig | None = None
+    export_only: bool = False
+    extend: int = 0
+    failure_buffer: float = 0.0
+    scene_config: SceneConfig | None = None
+    predictor_dir: str | os.PathLike | None = None
+    export_changes: Mapping[str, Any] | None = None
+    overwrite_shipped: bool = False
+    threads: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_method(self.method)
+        if self.quick and self.preset not in (None, "quick"):
+            raise ValueError(f"--quick is --preset quick; it conflicts with --preset {self.preset}")
+        check_count("--extend", self.extend, 0)
+        check_number("--failure-buffer", self.failure_buffer, 0.0)
+        if self.threads is not None:
+            check_threads(self.threads, "--threads")
+        if self.config is not None:
+            check_device("SolverConfig.device (--set device)", self.config.device)
+        if self.export_only and not self.resume:
+            raise ValueError("--export-only needs --resume (it exports an existing run)")
+        if self.resume and self.config is not None:
+            raise ValueError(
+                "a resumed run keeps its own config: pass no config (--config, --set, --seed start a new run; "
+                "only the exported robot may change, --average-robot with --export-only)"
+            )
+        if self.extend and not self.resume:
+            raise ValueError("--extend continues an existing run: pass --resume too")
+        if self.export_changes:
+            self._check_export_changes(self.export_changes)
+
+    def _check_export_changes(self, changes: Mapping[str, Any]) -> None:
+        unknown = sorted(set(changes) - set(EXPORT_FIELDS))
+        if unknown:
+            raise ValueError(f"only {', '.join(EXPORT_FIELDS)} may change on a re-export; got {unknown}")
+        if not (self.resume and self.export_only):
+            raise ValueError(
+                f"{', '.join(sorted(changes))} (--average-robot) chooses the exported robot of an existing run: "
+                "pass --resume --export-only (to train with it use --set average_robot=K)"
+            )
+
+    @property
+    def preset_name(self) -> str:
+        """The preset this request names (a resumed run keeps the one it was started with)."""
+        return "quick" if self.quick else (self.preset or presets.method_preset(self.method))
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Where a run lives and how it was (or is now) started: the resolved side of a TrainRun."""
+
+    run: Path
+    out: Path
+    preset: str
+    options: dict[str, Any]
+    recorded: dict
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.run / "checkpoint.pt"
+
+    @property
+    def log(self) -> Path:
+        return self.run / "metrics.jsonl"
+
+
 def _refuse_shipped(out: Path, overwrite_shipped: bool) -> None:
     if inside_shipped(out) and not overwrite_shipped:
         raise ValueError(
@@ -115,119 +223,88 @@ def _check_same_game(recorded: dict, options: dict) -> None:
         )
 
 
-def train_policy(
-    method: str,
-    run_dir: str | os.PathLike | None = None,
-    out_dir: str | os.PathLike | None = None,
-    resume: bool = False,
-    quick: bool = False,
-    config: SolverConfig | None = None,
-    progress: bool = True,
-    export_only: bool = False,
-    extend: int = 0,
-    failure_buffer: float = 0.0,
-    scene_config: SceneConfig | None = None,
-    predictor_dir: str | os.PathLike | None = None,
-    export_changes: dict | None = None,
-    preset: str | None = None,
-    overwrite_shipped: bool = False,
-    threads: int | None = None,
-) -> dict:
-    """Train (or resume) a policy, export it, and return its meta record.
-
-    The config is `config`, else the `preset` (default the method's; `quick` = "quick"). `resume`
-    continues the run in `run_dir` with its own config; `export_only` (with `resume`) exports its
-    last checkpoint as it stands; `extend` (with `resume`) lengthens the alternating phase by that
-    many gradient steps, as if the run had been scheduled that long from the start; `export_changes`
-    (with `export_only`) sets EXPORT_FIELDS, e.g. a weight average of a finished run's snapshots.
-    `scene_config` and `predictor_dir` are as in `make_game`. `threads`: torch threads for the
-    training (default `slide.threads.default_threads()`; a resumed run keeps the count it started with,
-    which it needs to end bitwise as the uninterrupted run)."""
-    check_method(method)
-    run, out = run_paths(method, run_dir, out_dir, resume)  # a resumed run exports where it was started to
-    ckpt, log, run_json = run / "checkpoint.pt", run / "metrics.jsonl", run / "run.json"
-    recorded = read_run_record(run_json) if resume and run_json.is_file() else {}
-    _refuse_shipped(out, overwrite_shipped)
-    preset_name = "quick" if quick else (preset or presets.method_preset(method))
+def _plan(req: TrainRun) -> _Plan:
+    """The run and export folders, the preset and the recorded options of a request; a resumed run's
+    own (checked against the request: a checkpoint to resume, the same game, preset and threads)."""
+    run, out = run_paths(req.method, req.run_dir, req.out, req.resume)  # a resumed run exports where it started to
+    recorded = read_run_record(run / "run.json") if req.resume and (run / "run.json").is_file() else {}
+    _refuse_shipped(out, req.overwrite_shipped)
     options: dict[str, Any] = {
         "run_dir": str(run),
         "out": str(out),
-        "predictors": None if predictor_dir is None else str(predictor_dir),
-        "failure_buffer": failure_buffer,
-        "scene": scene_name(scene_config),
-        "threads": default_threads() if threads is None else check_threads(threads, "--threads"),
+        "predictors": None if req.predictor_dir is None else str(req.predictor_dir),
+        "failure_buffer": req.failure_buffer,
+        "scene": scene_name(req.scene_config),
+        "threads": default_threads() if req.threads is None else req.threads,
     }
-    if resume:
-        if config is not None:
-            raise ValueError("a resumed run keeps its own config: pass no config (only export_changes may change)")
-        if not ckpt.is_file():
-            start = recorded.get("command") or presets.command_line(
-                method, preset_name, config or presets.preset(preset_name), **options
-            )
-            raise FileNotFoundError(
-                f"nothing to resume: {ckpt} does not exist (the run stopped before its first "
-                f"checkpoint); start it again with `{start}`"
-            )
-        _check_same_game(recorded, options)
-        if (quick or preset) and recorded.get("preset", preset_name) != preset_name:
-            raise ValueError(
-                f"the run in {run} was started with --preset {recorded['preset']}; a resumed run "
-                f"keeps its own config (drop --preset/--quick)"
-            )
-        preset_name = recorded.get("preset", preset_name)
-        started = recorded.get("options", {}).get("threads")
-        if threads is not None and started is not None and threads != started:
-            raise ValueError(
-                f"the run in {run} was started with --threads {started}; a resumed run keeps its "
-                f"thread count, so that it ends as the uninterrupted run (drop --threads)"
-            )
-        options = {**options, **recorded.get("options", {})}
-        if started is None and threads is None:  # started before --threads: the old CLI's count, to resume bitwise
-            options["threads"] = default_threads() if os.environ.get("OMP_NUM_THREADS", "").strip() else 1
-    elif extend:
-        raise ValueError("--extend continues an existing run: pass --resume too")
-    elif ckpt.exists():
-        raise ValueError(f"{ckpt} exists: pass --resume to continue it, or remove {run}/ to start over")
-    threads = options["threads"]
-    quick_game = preset_name == "quick"
-    game = make_game(
-        method,
-        training=not (quick_game or export_only),
-        scene_config=scene_config,
-        predictor_dir=predictor_dir,
-        failure_buffer=failure_buffer,
-    )
-    remove_stale_temporaries(run, out)
-    if resume:
-        solver = ReachAvoidSolver.resume(ckpt, game)
-        truncate_jsonl(log, solver.grad_steps)  # records after the checkpoint are logged again
-        if extend:
-            solver.extend(extend)
-        if export_changes:
-            if not export_only or set(export_changes) - set(EXPORT_FIELDS):
-                raise ValueError(
-                    f"only {', '.join(EXPORT_FIELDS)} may change on a resumed run, and only "
-                    f"with export_only; got {sorted(export_changes)}"
-                )
-            solver.cfg = replace(solver.cfg, **export_changes)
+    plan = _Plan(run, out, req.preset_name, options, recorded)
+    if not req.resume:
+        if plan.checkpoint.exists():
+            raise ValueError(f"{plan.checkpoint} exists: pass --resume to continue it, or remove {run}/ to start over")
+        return plan
+    return _resumed_plan(req, plan)
+
+
+def _resumed_plan(req: TrainRun, plan: _Plan) -> _Plan:
+    """A resumed run's plan: its recorded preset and options (threads included)."""
+    recorded, options = plan.recorded, plan.options
+    if not plan.checkpoint.is_file():
+        start = recorded.get("command") or presets.command_line(
+            req.method, plan.preset, presets.preset(plan.preset), **options
+        )
+        raise FileNotFoundError(
+            f"nothing to resume: {plan.checkpoint} does not exist (the run stopped before its first "
+            f"checkpoint); start it again with `{start}`"
+        )
+    _check_same_game(recorded, options)
+    if (req.quick or req.preset) and recorded.get("preset", plan.preset) != plan.preset:
+        raise ValueError(
+            f"the run in {plan.run} was started with --preset {recorded['preset']}; a resumed run "
+            f"keeps its own config (drop --preset/--quick)"
+        )
+    started = recorded.get("options", {}).get("threads")
+    if req.threads is not None and started is not None and req.threads != started:
+        raise ValueError(
+            f"the run in {plan.run} was started with --threads {started}; a resumed run keeps its "
+            f"thread count, so that it ends as the uninterrupted run (drop --threads)"
+        )
+    options = {**options, **recorded.get("options", {})}
+    if started is None and req.threads is None:  # started before --threads: the old CLI's count, to resume bitwise
+        options["threads"] = default_threads() if os.environ.get("OMP_NUM_THREADS", "").strip() else 1
+    return replace(plan, preset=recorded.get("preset", plan.preset), options=options)
+
+
+def _open_solver(req: TrainRun, plan: _Plan, game: Any) -> ReachAvoidSolver:
+    """The resumed run's solver (its log cut back to its checkpoint, extended, export fields set), or
+    a new one in a fresh run folder with its run.json."""
+    if req.resume:
+        solver = ReachAvoidSolver.resume(plan.checkpoint, game)
+        truncate_jsonl(plan.log, solver.grad_steps)  # records after the checkpoint are logged again
+        if req.extend:
+            solver.extend(req.extend)
+        if req.export_changes:
+            solver.cfg = replace(solver.cfg, **req.export_changes)
             solver.cfg.validate()
-    else:
-        cfg = config or presets.preset(preset_name)
-        solver = ReachAvoidSolver(game, cfg)
-        run.mkdir(parents=True, exist_ok=True)
-        log.unlink(missing_ok=True)
-        command = presets.command_line(method, preset_name, cfg, **options)
-        atomic_write_json(run_json, {"command": command, "preset": preset_name, "options": options})
-    if not export_only:
-        with training_threads(threads):
-            solver.train(log_path=log, checkpoint_path=ckpt, progress=progress)
-    records = read_jsonl(log)
+        return solver
+    cfg = req.config or presets.preset(plan.preset)
+    solver = ReachAvoidSolver(game, cfg)
+    plan.run.mkdir(parents=True, exist_ok=True)
+    plan.log.unlink(missing_ok=True)
+    command = presets.command_line(req.method, plan.preset, cfg, **plan.options)
+    atomic_write_json(plan.run / "run.json", {"command": command, "preset": plan.preset, "options": plan.options})
+    return solver
+
+
+def _meta(req: TrainRun, plan: _Plan, solver: ReachAvoidSolver, game: Any) -> dict:
+    """The export's meta record: command, timing, commit, configs, counters, final metrics."""
+    records = read_jsonl(plan.log)
+    wall = max(solver.wall_time, 1e-9)
     meta = {
-        "method": method,
+        "method": req.method,
         # regenerated from the config, so a resumed, extended or re-exported run names what it is
-        "command": presets.command_line(method, preset_name, solver.cfg, **options),
-        "preset": preset_name,
-        "threads": threads,  # torch threads of the training (numpy's BLAS on one)
+        "command": presets.command_line(req.method, plan.preset, solver.cfg, **plan.options),
+        "preset": plan.preset,
+        "threads": plan.options["threads"],  # torch threads of the training (numpy's BLAS on one)
         "wall_time_s": round(solver.wall_time, 1),
         "commit": git_commit(),
         "config": {"solver": asdict(solver.cfg), "game": game.config_dict()},
@@ -236,24 +313,43 @@ def train_policy(
         "env_steps": solver.env_steps,
         # where the wall time went (seconds; the parts sum to wall_time_s, see time_breakdown) and the rates
         "time_split_s": solver.time_breakdown(),
-        "grad_steps_per_s": round(solver.grad_steps / max(solver.wall_time, 1e-9), 2),
-        "env_steps_per_s": round(solver.env_steps / max(solver.wall_time, 1e-9), 1),
+        "grad_steps_per_s": round(solver.grad_steps / wall, 2),
+        "env_steps_per_s": round(solver.env_steps / wall, 1),
         "final_metrics": records[-1] if records else {},
     }
-    if predictor_dir is not None:  # the belief games' predictors, for load_policy to find again
-        meta["predictor_dir"] = str(predictor_dir)
+    if req.predictor_dir is not None:  # the belief games' predictors, for load_policy to find again
+        meta["predictor_dir"] = str(req.predictor_dir)
+    return meta
+
+
+def train_policy(req: TrainRun) -> dict:
+    """Train (or resume) a policy as `req` says (TrainRun), export it, and return its meta record."""
+    plan = _plan(req)
+    game = make_game(
+        req.method,
+        training=not (plan.preset == "quick" or req.export_only),
+        scene_config=req.scene_config,
+        predictor_dir=req.predictor_dir,
+        failure_buffer=req.failure_buffer,
+    )
+    remove_stale_temporaries(plan.run, plan.out)
+    solver = _open_solver(req, plan, game)
+    if not req.export_only:
+        with training_threads(plan.options["threads"]):
+            solver.train(log_path=plan.log, checkpoint_path=plan.checkpoint, progress=req.progress)
+    meta = _meta(req, plan, solver, game)
     robot = None
     if solver.cfg.average_robot:  # deploy the weight average of the last K (SolverConfig.average_robot)
         meta["robot_average"], robot = solver.average_robot_snapshots(solver.cfg.average_robot)
-    export_policy(solver, out, meta, log, robot=robot)
-    return {**meta, "out": str(out)}
+    export_policy(solver, plan.out, meta, plan.log, robot=robot)
+    return {**meta, "out": str(plan.out)}
 
 
 def export_policy(solver: ReachAvoidSolver, out: Path, meta: dict, log: Path, robot=None) -> None:
     """Write the policy export (actors and critic, see checkpoint.policy_state; `robot` replaces the
     final robot), then meta (with the export's SHA-256), log and curve, each atomically."""
     buf = io.BytesIO()
-    torch.save(policy_state(solver, robot), buf)
+    torch.save(policy_state(solver.state, solver.cfg, solver.game, robot), buf)
     write_export(out, buf.getvalue(), meta)
     if log.is_file():
         atomic_write_bytes(out / "metrics.jsonl", log.read_bytes())

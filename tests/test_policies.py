@@ -21,7 +21,7 @@ from slide.nominal import nominal_plan
 from slide.policy_io import load_policy
 from slide.predictors import BehaviorPredictor, PredictorConfig
 from slide.reach_avoid.game import validate_game
-from slide.train_policy import train_policy
+from slide.train_policy import TrainRun, train_policy
 
 # the session's quick Robust-RA run (tests/conftest.py) trained once, on one worker
 pytestmark = pytest.mark.xdist_group("quick-robust-run")
@@ -69,8 +69,8 @@ def test_rerun_without_resume_refuses_and_resume_continues(quick_policy, tmp_pat
     run = tmp_path / "run"
     shutil.copytree(root / "run", run)
     with pytest.raises(ValueError, match="--resume"):
-        train_policy("robust-ra", run, tmp_path / "o", quick=True, progress=False)
-    again = train_policy("robust-ra", run, tmp_path / "out2", resume=True, progress=False)
+        train_policy(TrainRun("robust-ra", run, tmp_path / "o", quick=True, progress=False))
+    again = train_policy(TrainRun("robust-ra", run, tmp_path / "out2", resume=True, progress=False))
     assert again["grad_steps"] == meta["grad_steps"]  # the schedule was already complete
     # the resumed run's meta keeps the command that started it (the copied run.json's)
     assert again["command"] == meta["command"]

@@ -109,7 +109,7 @@ def test_the_export_meta_records_the_split_summing_to_its_wall_time(tmp_path, mo
         return real_train(self, *a, **kw)
 
     monkeypatch.setattr(ReachAvoidSolver, "train", train_with_sleepy_saves)
-    tp.train_policy("robust-ra", tmp_path / "run", tmp_path / "out", config=tiny_config(), progress=False)
+    tp.train_policy(tp.TrainRun("robust-ra", tmp_path / "run", tmp_path / "out", config=tiny_config(), progress=False))
     meta = json.loads((tmp_path / "out" / "meta.json").read_text())
     split = meta["time_split_s"]
     assert set(split) == PARTS

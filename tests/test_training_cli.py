@@ -14,6 +14,7 @@ from comparisons.cli import main
 from slide import paths, presets
 from slide.policy_io import load_policy
 from slide.reach_avoid.solver import ReachAvoidSolver
+from slide.train_policy import TrainRun
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -343,3 +344,25 @@ def test_a_named_scene_with_its_predictors_and_a_weight_average_re_exported(tmp_
         == 2
     )
     assert "different scene" in (err := capsys.readouterr().err) and "--predictors DIR" in err
+
+
+@pytest.mark.parametrize(
+    "fields, match",
+    [
+        ({"export_only": True}, "--export-only needs --resume"),
+        ({"extend": 5}, "--extend continues an existing run"),
+        ({"extend": -1}, "--extend must be an integer >= 0"),
+        ({"resume": True, "config": presets.QUICK}, "keeps its own config"),
+        ({"resume": True, "export_only": True, "export_changes": {"seed": 1}}, r"only average_robot .*\['seed'\]"),
+        ({"resume": True, "export_changes": {"average_robot": 2}}, "pass --resume --export-only"),
+        ({"quick": True, "preset": "paper"}, "conflicts with --preset paper"),
+        ({"threads": 0}, "--threads must be a positive integer"),
+        ({"failure_buffer": float("nan")}, "--failure-buffer must be a finite number"),
+    ],
+)
+def test_a_bad_training_request_is_refused_by_name_before_any_work(fields, match, tmp_path):
+    with pytest.raises(ValueError, match=match):
+        TrainRun("robust-ra", tmp_path / "run", **fields)
+    with pytest.raises(ValueError, match="unknown policy method 'warp'"):
+        TrainRun("warp", tmp_path / "run")
+    assert not (tmp_path / "run").exists()

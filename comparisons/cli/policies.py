@@ -9,13 +9,24 @@ trains the same config again, regenerated from it (slide.presets.command_line).
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from comparisons.cli.args import Output, check_device, check_outputs, number, positive_int, seed_int
+from comparisons.cli.args import Output, check_outputs, number, positive_int, seed_int
 from comparisons.cli.predictors import scene_arg
+
+if TYPE_CHECKING:
+    from slide.train_policy import TrainRun
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", required=True, help="robust-ra | marginal-ra | slide")
+    _add_folder_args(p)
+    _add_config_args(p)
+    _add_game_args(p)
+    _add_export_args(p)
+
+
+def _add_folder_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", default=None, help="training state, log and curve (default runs/<method>)")
     p.add_argument(
         "--out",
@@ -28,6 +39,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="allow --out inside the shipped checkpoints (paper_results/checkpoints or $SLIDE_CHECKPOINTS)",
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--preset",
         default=None,
@@ -51,6 +65,17 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=seed_int, default=None, help="solver seed (= --set seed=N)")
     p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
+        "run keeps its own); numpy's BLAS runs on one",
+    )
+
+
+def _add_game_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
         "--failure-buffer",
         type=number(float, 0.0),
         default=0.0,
@@ -64,14 +89,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
         help="the scene's trained predictors (marginal-ra, slide; default paper_results/checkpoints/predictors)",
     )
     scene_arg(p)
-    p.add_argument(
-        "--threads",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help="torch threads for the training (default: OMP_NUM_THREADS, else every core; a resumed "
-        "run keeps its own); numpy's BLAS runs on one",
-    )
+
+
+def _add_export_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--export-only",
         action="store_true",
@@ -94,40 +114,43 @@ def add_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def run(a: argparse.Namespace) -> None:
+def request(a: argparse.Namespace) -> TrainRun:
+    """The training request of parsed arguments (TrainRun checks them all). A config is built for a
+    new run, and for a resumed one given --config, --set or --seed (which the request refuses)."""
     from slide import presets
     from slide.config import scene_config
-    from slide.policy_io import check_method
-    from slide.train_policy import run_paths, train_policy
+    from slide.train_policy import TrainRun
 
-    check_method(a.method)
-    if a.quick and a.preset not in (None, "quick"):
-        raise ValueError(f"--quick is --preset quick; it conflicts with --preset {a.preset}")
-    preset_name = "quick" if a.quick else a.preset
     settings = presets.parse_settings(a.settings)
     if a.seed is not None:
         settings["seed"] = a.seed
-    if a.export_only and not a.resume:
-        raise ValueError("--export-only needs --resume (it exports an existing run)")
-    export_changes, config = None, None
-    if a.resume:
-        if a.config or settings:
-            raise ValueError(
-                "--config, --set and --seed start a new run; a resumed run keeps its own config "
-                "(only --average-robot may change, with --export-only)"
-            )
-        if a.average_robot is not None:
-            if not a.export_only:
-                raise ValueError("--average-robot chooses the exported robot of a run: pass --resume --export-only")
-            export_changes = {"average_robot": a.average_robot}
-    else:
-        if a.average_robot is not None:
-            raise ValueError(
-                "--average-robot re-exports an existing run (with --resume --export-only); "
-                "to train with it use --set average_robot=K"
-            )
-        config = presets.solver_config(preset_name or presets.method_preset(a.method), a.config, settings)
-        check_device("--set device", config.device)
+    config = None
+    if not a.resume or a.config or settings:
+        preset_name = "quick" if a.quick else (a.preset or presets.method_preset(a.method))
+        config = presets.solver_config(preset_name, a.config, settings)
+    return TrainRun(
+        a.method,
+        a.run_dir,
+        a.out,
+        resume=a.resume,
+        quick=a.quick,
+        preset=a.preset,
+        config=config,
+        export_only=a.export_only,
+        extend=a.extend,
+        failure_buffer=a.failure_buffer,
+        scene_config=scene_config(a.scene),
+        predictor_dir=a.predictors,
+        export_changes=None if a.average_robot is None else {"average_robot": a.average_robot},
+        overwrite_shipped=a.overwrite_shipped,
+        threads=a.threads,
+    )
+
+
+def run(a: argparse.Namespace) -> None:
+    from slide.train_policy import run_paths, train_policy
+
+    req = request(a)
     run_dir, out = run_paths(a.method, a.run_dir, a.out, a.resume)
     # what a failed or killed training leaves is kept: --resume continues it
     outputs = [
@@ -135,22 +158,7 @@ def run(a: argparse.Namespace) -> None:
         Output("--out", out, kind="dir", keep_partial=True),
     ]
     check_outputs(outputs, overwrite_shipped=a.overwrite_shipped)
-    meta = train_policy(
-        a.method,
-        a.run_dir,
-        a.out,
-        resume=a.resume,
-        preset=preset_name,
-        config=config,
-        export_only=a.export_only,
-        extend=a.extend,
-        failure_buffer=a.failure_buffer,
-        scene_config=scene_config(a.scene),
-        predictor_dir=a.predictors,
-        export_changes=export_changes,
-        overwrite_shipped=a.overwrite_shipped,
-        threads=a.threads,
-    )
+    meta = train_policy(req)
     print(
         f"{a.method}: {meta['grad_steps']} gradient steps, {meta['env_steps']} env steps, "
         f"{meta['wall_time_s']:.0f} s; exported to {meta['out']}"

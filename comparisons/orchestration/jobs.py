@@ -62,6 +62,7 @@ def train_policy(p: dict) -> None:
     checkpoint exists is resumed with its own config."""
     from slide import presets
     from slide.config import scene_config
+    from slide.train_policy import TrainRun
     from slide.train_policy import train_policy as train
 
     resume = resumes(p)
@@ -69,15 +70,17 @@ def train_policy(p: dict) -> None:
     if not resume:
         config = presets.solver_config(p["preset"] or presets.method_preset(p["method"]), None, dict(p["settings"]))
     train(
-        p["method"],
-        p["run_dir"],
-        p["out"],
-        resume=resume,
-        preset=None if resume else p["preset"],
-        config=config,
-        scene_config=scene_config(p["scene"]),
-        predictor_dir=p.get("predictors"),
-        overwrite_shipped=bool(p.get("overwrite_shipped", False)),
+        TrainRun(
+            p["method"],
+            p["run_dir"],
+            p["out"],
+            resume=resume,
+            preset=None if resume else p["preset"],
+            config=config,
+            scene_config=scene_config(p["scene"]),
+            predictor_dir=p.get("predictors"),
+            overwrite_shipped=bool(p.get("overwrite_shipped", False)),
+        )
     )
 
 

@@ -344,14 +344,16 @@ def test_robot_snapshots_check_rows_match_the_export(tmp_path):
     from slide.deploy import policy_controller
     from slide.policy_io import load_policy
     from slide.presets import QUICK as QUICK_SOLVER
-    from slide.train_policy import train_policy
+    from slide.train_policy import TrainRun, train_policy
 
     train_policy(
-        "robust-ra",
-        tmp_path / "run",
-        tmp_path / "out",
-        config=dc_replace(QUICK_SOLVER, average_robot=2),
-        progress=False,
+        TrainRun(
+            "robust-ra",
+            tmp_path / "run",
+            tmp_path / "out",
+            config=dc_replace(QUICK_SOLVER, average_robot=2),
+            progress=False,
+        )
     )
     mod = _load_script("robot_snapshots_check")
     r = mod.main(

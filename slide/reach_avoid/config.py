@@ -15,7 +15,16 @@ import math
 from dataclasses import dataclass
 from typing import Any, cast
 
-__all__ = ["SolverConfig", "gamma_at", "config_from_dict", "parse_field", "field_names", "REMOVED_FIELDS"]
+__all__ = [
+    "SolverConfig",
+    "gamma_at",
+    "phase_at",
+    "cycle_start",
+    "config_from_dict",
+    "parse_field",
+    "field_names",
+    "REMOVED_FIELDS",
+]
 
 
 @dataclass
@@ -107,7 +116,7 @@ class SolverConfig:
         """Raise ValueError on an inconsistent configuration (a non-finite or out-of-range value included)."""
         from safefilters.interface import check_number
 
-        from ..checks import check_count, check_seed
+        from ..checks import check_seed
 
         check_seed("SolverConfig.seed", self.seed)
         for name in ("lr_critic", "lr_actor", "lr_alpha", "alpha_robot", "alpha_adversary"):
@@ -116,6 +125,12 @@ class SolverConfig:
             check_number(f"SolverConfig.{name}", getattr(self, name), 0.0)
         check_number("SolverConfig.target_entropy_per_dim", self.target_entropy_per_dim)
         _check_device(self.device)
+        self._check_counts()
+        self._check_ranges()
+
+    def _check_counts(self) -> None:
+        from ..checks import check_count
+
         for name in (
             "hidden",
             "depth",
@@ -143,6 +158,10 @@ class SolverConfig:
             "reset_pool",
         ):
             check_count(f"SolverConfig.{name}", getattr(self, name), 0)
+
+    def _check_ranges(self) -> None:
+        from ..checks import check_count
+
         if not 0.0 < self.gamma_start <= self.gamma_end < 1.0:
             raise ValueError(f"need 0 < gamma_start <= gamma_end < 1, got {self.gamma_start}, {self.gamma_end}")
         for name, unit in (
@@ -175,6 +194,23 @@ def _check_device(name: str) -> None:
         torch.device(name)
     except (RuntimeError, TypeError):
         raise ValueError(f"SolverConfig.device {name!r} is not a torch device; use cpu or cuda (cuda:0, ...)") from None
+
+
+def phase_at(cfg: SolverConfig, step: int) -> str:
+    """'robot' (pretrain), 'adversary' (pretrain), 'alt_adversary' or 'alt_robot' at a gradient step."""
+    if step < cfg.pretrain_robot_steps:
+        return "robot"
+    if step < cfg.pretrain_robot_steps + cfg.pretrain_adversary_steps:
+        return "adversary"
+    j = (step - cfg.pretrain_robot_steps - cfg.pretrain_adversary_steps) % (cfg.adversary_block + cfg.robot_block)
+    return "alt_adversary" if j < cfg.adversary_block else "alt_robot"
+
+
+def cycle_start(cfg: SolverConfig, step: int, offset: int = 0) -> bool:
+    """Whether `step` lies `offset` steps into a cycle (adversary block, then robot block) of the
+    alternating phase: 0 is an adversary block's start, adversary_block the leaderboard's update."""
+    j = step - cfg.pretrain_robot_steps - cfg.pretrain_adversary_steps
+    return j >= 0 and j % (cfg.adversary_block + cfg.robot_block) == offset
 
 
 def gamma_at(cfg: SolverConfig, step: int) -> float:

@@ -1,11 +1,13 @@
 """ISAACS-style reach-avoid soft actor-critic for two-player games (robot minimises, adversary maximises).
 
-The solver composes the package's parts: `config` (SolverConfig, the discount schedule),
-`collection` (the batch of training environments), `buffer` (the replay ring), `targets` (the
-backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's weight average),
-`checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls) and
-`update` (the gradient step on the batched twin critic of `stacked`; `comparisons.bench.reference`
-keeps the plain per-network step it matches). Here: construction, the schedule and the training loop. Conventions (paper
+The solver composes the package's parts: `config` (SolverConfig, the schedule), `state` (the
+training state, `TrainState`: networks, optimisers, counters, the training environments),
+`collection` (stepping the batch of training environments), `buffer` (the replay ring), `targets`
+(the backup), `leaderboard` (paired rollouts, the adversary leaderboard, the robot's weight
+average), `checkpoint` (training checkpoints and policy exports), `queries` (what deployment calls)
+and `update` (the gradient step on the batched twin critic of `stacked`;
+`comparisons.bench.reference` keeps the plain per-network step it matches). Here: the facade that
+holds a `TrainState` with its config and game, and the training loop. Conventions (paper
 Sec. III-IV):
 
 * critic targets are formed in `targets.py` (terminal handling, shaping, n-step chains), with
@@ -24,12 +26,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import os
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import torch
 from torch import Tensor
@@ -40,12 +41,13 @@ from ..training_checks import check_finite_parameters, finite_scalar
 from . import checkpoint, collection, leaderboard, targets, update
 from .buffer import ReplayBuffer
 from .checkpoint import CheckpointError
-from .config import SolverConfig, gamma_at
+from .config import SolverConfig, cycle_start, gamma_at, phase_at
 from .game import ReachAvoidGame
 from .jsonl import append_jsonl
 from .networks import SquashedGaussianActor
 from .queries import PolicyQueries
 from .stacked import StackedTwinCritic
+from .state import EnvBatch, Spaces, TrainState, new_chunk, optimisers
 from .targets import reach_avoid_target, shape_margin
 
 __all__ = [
@@ -58,6 +60,8 @@ __all__ = [
     "gamma_at",
     "append_jsonl",
 ]
+
+T = TypeVar("T")
 
 
 def _game_dims(game: ReachAvoidGame) -> dict[str, Any]:
@@ -76,21 +80,67 @@ def _game_dims(game: ReachAvoidGame) -> dict[str, Any]:
     }
 
 
+class _FromState(Generic[T]):
+    """A solver attribute kept in its `TrainState` (read and written there)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, solver: ReachAvoidSolver | None, owner: type | None = None) -> T:
+        if solver is None:  # on the class: the descriptor itself (for introspection and docs)
+            return self  # type: ignore[return-value]
+        return getattr(solver.state, self.name)
+
+    def __set__(self, solver: ReachAvoidSolver, value: T) -> None:
+        setattr(solver.state, self.name, value)
+
+
+class _FromEnvs(_FromState[T]):
+    """A solver attribute kept in its training environments (`EnvBatch`, once training started)."""
+
+    def __get__(self, solver: ReachAvoidSolver | None, owner: type | None = None) -> T:
+        if solver is None:
+            return self  # type: ignore[return-value]
+        return getattr(solver.state.training_envs(), self.name)
+
+    def __set__(self, solver: ReachAvoidSolver, value: T) -> None:
+        setattr(solver.state.training_envs(), self.name, value)
+
+
 class ReachAvoidSolver(PolicyQueries):
-    """Train and query a reach-avoid actor-critic on any ``ReachAvoidGame``."""
+    """Train and query a reach-avoid actor-critic on any ``ReachAvoidGame``: the facade of a
+    `TrainState` (``state``) with its config (``cfg``) and game; the state's parts read as the
+    solver's attributes (``solver.robot``, ``solver.grad_steps``, ``solver.buffer``, ...)."""
 
     # the twin critic's layout (reference.ReferenceSolver: networks.TwinCritic) and the Adam kernel
     # options of every optimiser (the fused kernel: the same arithmetic to rounding, fewer launches)
     critic_class: type = StackedTwinCritic
     adam_options: dict = {"fused": True}
-    # the training state, set by collection.init_training (or a resumed checkpoint)
-    buffer: ReplayBuffer
-    env_state: Tensor
-    env_t: Tensor
-    env_adv: Tensor
-    _pool: list[Tensor] | None
-    _chunk: dict
-    _last_eval: dict
+
+    critic = _FromState[torch.nn.Module]("critic")
+    critic_target = _FromState[torch.nn.Module]("critic_target")
+    robot = _FromState[SquashedGaussianActor]("robot")
+    adversary = _FromState[SquashedGaussianActor]("adversary")
+    log_alpha = _FromState[dict[str, Tensor]]("log_alpha")
+    leaderboard = _FromState[list[dict]]("leaderboard")
+    robot_snapshots = _FromState[list[dict]]("robot_snapshots")
+    grad_steps = _FromState[int]("grad_steps")
+    env_steps = _FromState[int]("env_steps")
+    wall_time = _FromState[float]("wall_time")
+    eval_count = _FromState[int]("eval_count")
+    time_split = _FromState[dict[str, float]]("time_split")
+    _lb_modules = _FromState[list[SquashedGaussianActor]]("lb_modules")
+    _params = _FromState[dict[str, list[Tensor]]]("params")
+    _chunk = _FromState[dict[str, float]]("chunk")
+    _last_eval = _FromState[dict]("last_eval")
+    buffer = _FromEnvs[ReplayBuffer]("buffer")
+    rng = _FromEnvs[torch.Generator]("rng")
+    env_rng = _FromEnvs[torch.Generator]("env_rng")
+    env_state = _FromEnvs[Tensor]("states")
+    env_t = _FromEnvs[Tensor]("t")
+    env_adv = _FromEnvs[Tensor]("adv")
+    _pool = _FromEnvs["list[Tensor] | None"]("pool")
+    _obs = _FromEnvs[Tensor]("obs")
 
     def __init__(
         self, game: ReachAvoidGame | None, config: SolverConfig | None = None, *, _dims: dict | None = None
@@ -103,141 +153,64 @@ class ReachAvoidSolver(PolicyQueries):
         self.dims = dims = _game_dims(game) if game is not None else _dims
         if dims is None:
             raise ValueError("ReachAvoidSolver needs a game (or a checkpoint via load())")
-        self.obs_dim, self.robot_dim, self.adv_dim = dims["obs_dim"], dims["robot_dim"], dims["adv_dim"]
-        dev = self.device
-        self.robot_low, self.robot_high = dims["robot_low"].to(dev), dims["robot_high"].to(dev)
-        self.adv_low, self.adv_high = dims["adv_low"].to(dev), dims["adv_high"].to(dev)
-
-        # Networks: initialised from the seed without touching the global RNG stream.
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(cfg.seed)
-            net: dict[str, Any] = dict(hidden=cfg.hidden, depth=cfg.depth, activation=cfg.activation)
-            self.critic = self.critic_class(self.obs_dim, self.robot_dim, self.adv_dim, **net).to(dev)
-            self.robot = SquashedGaussianActor(self.obs_dim, self.robot_dim, **net).to(dev)
-            self.adversary = SquashedGaussianActor(self.obs_dim, self.adv_dim, **net).to(dev)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self._params = {
-            "critic": list(self.critic.parameters()),
-            "robot": list(self.robot.parameters()),
-            "adversary": list(self.adversary.parameters()),
-            "critic_target": list(self.critic_target.parameters()),
-        }
-        self.log_alpha = {
-            "robot": torch.tensor(math.log(cfg.alpha_robot), device=dev, requires_grad=True),
-            "adversary": torch.tensor(math.log(cfg.alpha_adversary), device=dev, requires_grad=True),
-        }
-        self._opt: dict[str, torch.optim.Adam] | None = None  # made at first use: see `opt`
-        self.leaderboard: list[dict] = []  # {"score": robot success rate vs it, "born": grad step}
-        self._lb_modules: list[SquashedGaussianActor] = []  # the members' frozen networks
-        # robot actors at the start of each alternating cycle (average_robot): {"born", "actor"}
-        self.robot_snapshots: list[dict] = []
-        self.grad_steps = 0
-        self.env_steps = 0
-        self.wall_time = 0.0
-        self.eval_count = 0
-        # seconds of train() spent acting (actor sampling), in the game (step, observe, box, resets),
-        # in gradient steps, leaderboard evaluations, checkpoints and log records (writing them and
-        # the callback); the game may split its share (`timers`); the rest is time_breakdown's "other"
-        self.time_split = {"act": 0.0, "env": 0.0, "update": 0.0, "evaluate": 0.0, "checkpoint": 0.0, "log": 0.0}
-        self._train_ready = False
+        sp = Spaces.from_dims(dims, self.device)
+        self.obs_dim, self.robot_dim, self.adv_dim = sp.obs_dim, sp.robot_dim, sp.adv_dim
+        self.robot_low, self.robot_high, self.adv_low, self.adv_high = (
+            sp.robot_low,
+            sp.robot_high,
+            sp.adv_low,
+            sp.adv_high,
+        )
+        self.state = TrainState.create(cfg, sp, self.critic_class, self.adam_options)
 
     @property
     def opt(self) -> dict[str, torch.optim.Adam]:
-        """The optimisers, made at first use (training, or a checkpoint's optimiser state): a loaded
-        policy that is only evaluated never builds them, and so never pays the ~2 s import of
-        torch._dynamo that the first `torch.optim.Adam` of a process triggers."""
-        if self._opt is None:
-            self._opt = self._optimisers()
-        return self._opt
+        """The optimisers, made at first use (state.optimisers)."""
+        return optimisers(self.state, self.cfg)
 
-    def _optimisers(self) -> dict[str, torch.optim.Adam]:
-        """Adam for the critic, both actors and both temperatures."""
-        cfg, adam = self.cfg, self.adam_options
-        return {
-            "critic": torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, **adam),
-            "robot": torch.optim.Adam(self.robot.parameters(), lr=cfg.lr_actor, **adam),
-            "adversary": torch.optim.Adam(self.adversary.parameters(), lr=cfg.lr_actor, **adam),
-            "alpha_robot": torch.optim.Adam([self.log_alpha["robot"]], lr=cfg.lr_alpha, **adam),
-            "alpha_adversary": torch.optim.Adam([self.log_alpha["adversary"]], lr=cfg.lr_alpha, **adam),
-        }
+    @property
+    def _train_ready(self) -> bool:
+        return self.state.envs is not None
 
     # ------------------------------------------------------------------ schedule
     def phase_at(self, step: int) -> str:
         """'robot' (pretrain), 'adversary' (pretrain), 'alt_adversary' or 'alt_robot' at a step."""
-        c = self.cfg
-        if step < c.pretrain_robot_steps:
-            return "robot"
-        if step < c.pretrain_robot_steps + c.pretrain_adversary_steps:
-            return "adversary"
-        j = (step - c.pretrain_robot_steps - c.pretrain_adversary_steps) % (c.adversary_block + c.robot_block)
-        return "alt_adversary" if j < c.adversary_block else "alt_robot"
+        return phase_at(self.cfg, step)
 
-    def _leaderboard_due(self, step: int) -> bool:
-        c = self.cfg
-        j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
-        return j >= 0 and j % (c.adversary_block + c.robot_block) == c.adversary_block
-
-    def _robot_snapshot_due(self, step: int) -> bool:
-        """An adversary block of the alternating phase starts here: the robot is frozen as it stands."""
-        c = self.cfg
-        j = step - c.pretrain_robot_steps - c.pretrain_adversary_steps
-        return c.average_robot > 0 and j >= 0 and j % (c.adversary_block + c.robot_block) == 0
-
-    # ------------------------------------------------------------------ collection (collection.py)
+    # ------------------------------------------------------------------ the steps, on the state
     def _init_training(self) -> None:
-        collection.init_training(self)
+        self.state.envs = collection.init_training(self.game, self.cfg, self.state.spaces)
 
-    def _new_chunk(self) -> dict:
-        return {
-            "critic_loss": 0.0,
-            "n_critic": 0,
-            "robot_loss": 0.0,
-            "n_robot": 0,
-            "adversary_loss": 0.0,
-            "n_adversary": 0,
-            "episodes": 0,
-            "successes": 0,
-            "failures": 0,
-            "timeouts": 0,
-            "q_mean": 0.0,
-        }
-
-    def _refresh_cache(self, rows: Tensor | None = None, new: list[Tensor] | None = None) -> None:
-        collection.refresh_cache(self, rows, new)
+    def _envs_and_game(self) -> tuple[EnvBatch, ReachAvoidGame]:
+        if self.game is None:
+            raise ValueError("this solver was loaded without a game; pass game= to load() to train")
+        return self.state.training_envs(), self.game
 
     def _fresh_states(self, k: int) -> tuple[Tensor, list[Tensor] | None]:
-        return collection.fresh_states(self, k)
+        envs, game = self._envs_and_game()
+        return collection.fresh_states(envs, game, self.cfg, self.device, k)
 
     def _adv_to_full(self, a_unit: Tensor, low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
-        return collection.adv_to_full(self, a_unit, low, high)
+        return collection.adv_to_full(self.state.spaces, a_unit, low, high)
 
     def _uniform(self, n: int, d: int) -> Tensor:
-        return collection.uniform(self, n, d)
+        return collection.uniform(self.rng, n, d)
 
     def _collect(self, phase: str | None) -> None:
         """One batched env step: act, store n_envs transitions, reset finished envs in place."""
-        collection.collect(self, phase)
+        _, game = self._envs_and_game()
+        collection.collect(self.state, game, self.cfg, phase)
 
-    # ------------------------------------------------------------------ updates
     def _alpha(self, who: str) -> Tensor:
-        return self.log_alpha[who].detach().exp()
+        return self.state.alpha(who)
 
     def _step_opt(self, name: str, loss: Tensor, params: list) -> None:
-        for p in params:  # the optimiser's own parameters: its zero_grad(set_to_none=True)
-            p.grad = None
-        loss.backward()
-        self._apply_grads(name, params)
-
-    def _apply_grads(self, name: str, params: list) -> None:
-        """Clip (SolverConfig.grad_clip) and take optimiser ``name``'s step on the gradients in ``params``."""
-        if self.cfg.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(params, self.cfg.grad_clip)
-        update.adam_step(self.opt[name])
+        update.step_optimiser(self.state, self.cfg, name, loss, params)
 
     def _update(self, phase: str) -> None:
         """One gradient step: critic always; the phase's actor (and temperature) every actor_every
         (update.fast_update; comparisons.bench.reference.reference_update is the plain step it matches)."""
-        update.fast_update(self, phase)
+        update.fast_update(self.state, self.cfg, phase)
 
     def _backup(self, l: Tensor, g: Tensor, q_next: Tensor, terminal: Tensor, gamma: float) -> Tensor:
         return targets.backup(self.cfg, l, g, q_next, terminal, gamma)
@@ -249,11 +222,7 @@ class ReachAvoidSolver(PolicyQueries):
         return targets.chain_backup(self.cfg, self.buffer, rows, length, q_boot, gamma)
 
     def _update_alpha(self, who: str, logp: Tensor, target_entropy: float) -> None:
-        if not self.cfg.learn_alpha:
-            return
-        # the loss -(log α (log π + H)).mean() is not logged: only its gradient is formed
-        self.log_alpha[who].grad = update.temperature_grad(logp + target_entropy)
-        self._apply_grads(f"alpha_{who}", [self.log_alpha[who]])
+        update.update_alpha(self.state, self.cfg, who, logp, target_entropy)
 
     # ------------------------------------------------------------------ leaderboard
     def evaluate(
@@ -265,18 +234,15 @@ class ReachAvoidSolver(PolicyQueries):
         robot: SquashedGaussianActor | None = None,
     ) -> list[dict]:
         """Paired deterministic rollouts of the robot vs each adversary (see leaderboard.evaluate)."""
-        return leaderboard.evaluate(self, adversaries, n_envs, steps, seed, robot)
-
-    def _update_leaderboard(self) -> dict:
-        return leaderboard.update_leaderboard(self)
+        return leaderboard.evaluate(self.state, self.game, self.cfg, adversaries, n_envs, steps, seed, robot)
 
     def robot_candidates(self) -> list[tuple[int, SquashedGaussianActor]]:
         """(gradient step, robot actor) for every kept snapshot and then the current robot, oldest first."""
-        return leaderboard.robot_candidates(self)
+        return leaderboard.robot_candidates(self.state)
 
     def average_robot_snapshots(self, k: int) -> tuple[dict, SquashedGaussianActor]:
         """The weight average of the last ``k`` robot candidates and its record (the solver is unchanged)."""
-        return leaderboard.average_robot(self, k)
+        return leaderboard.average_robot(self.state, k)
 
     # ------------------------------------------------------------------ training loop
     def train(
@@ -338,17 +304,16 @@ class ReachAvoidSolver(PolicyQueries):
 
     def _gradient_step(self) -> None:
         """One gradient step of the schedule, with the robot snapshot and leaderboard update due at it."""
+        st, c = self.state, self.cfg
         t_up = time.perf_counter()
-        if self._robot_snapshot_due(self.grad_steps):
-            self.robot_snapshots.append(
-                {"born": self.grad_steps, "actor": copy.deepcopy(self.robot).requires_grad_(False)}
-            )
-        if self._leaderboard_due(self.grad_steps):
-            self._last_eval = self._update_leaderboard()
+        if c.average_robot > 0 and cycle_start(c, st.grad_steps):  # an adversary block starts: keep the robot
+            st.robot_snapshots.append({"born": st.grad_steps, "actor": copy.deepcopy(st.robot).requires_grad_(False)})
+        if cycle_start(c, st.grad_steps, c.adversary_block):
+            st.last_eval = leaderboard.update_leaderboard(st, self.game, c)
             t_eval, t_up = t_up, time.perf_counter()
-            self.time_split["evaluate"] += t_up - t_eval
-        self._update(self.phase_at(self.grad_steps))
-        self.time_split["update"] += time.perf_counter() - t_up
+            st.time_split["evaluate"] += t_up - t_eval
+        self._update(phase_at(c, st.grad_steps))
+        st.time_split["update"] += time.perf_counter() - t_up
 
     def _log(self, log_path: str | os.PathLike | None, callback: Callable[[dict], None] | None, bar) -> dict:
         """The log record of the steps since the last one: appended to `log_path`, passed to `callback`."""
@@ -370,7 +335,7 @@ class ReachAvoidSolver(PolicyQueries):
         self.time_split["checkpoint"] += time.perf_counter() - t
 
     def _log_record(self, last_eval: dict) -> dict:
-        ch, self._chunk = self._chunk, self._new_chunk()
+        ch, self.state.chunk = self.state.chunk, new_chunk()
         ends = max(ch["episodes"], 1)
         rec = {
             "grad_steps": self.grad_steps,
@@ -414,7 +379,7 @@ class ReachAvoidSolver(PolicyQueries):
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """The complete training state (checkpoint.training_state)."""
-        return checkpoint.training_state(self)
+        return checkpoint.training_state(self.state, self.cfg, self.game)
 
     def save(self, path: str | os.PathLike, training_state: bool = True) -> None:
         """Write a checkpoint atomically; ``training_state=False`` writes the policy export instead.
@@ -425,7 +390,9 @@ class ReachAvoidSolver(PolicyQueries):
             | {"adversary": self.adversary, "temperatures": list(self.log_alpha.values())},
             f"gradient step {self.grad_steps} (writing {path})",
         )
-        atomic_torch_save(checkpoint.training_state(self) if training_state else checkpoint.policy_state(self), path)
+        st, cfg, game = self.state, self.cfg, self.game
+        sd = checkpoint.training_state(st, cfg, game) if training_state else checkpoint.policy_state(st, cfg, game)
+        atomic_torch_save(sd, path)
 
     @classmethod
     def load(
