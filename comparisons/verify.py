@@ -28,6 +28,7 @@ import torch
 from scipy.stats import beta
 
 from comparisons.evaluate import Outcomes, Trials, run_closed_loop, scene_margins
+from slide.config import scene_config
 from slide.deploy import policy_controller
 from slide.humans import HUMAN_KINDS
 from slide.io import atomic_write_json, atomic_write_text, git_commit, undefined_as_null
@@ -262,7 +263,6 @@ def plot_failures(v: Verification, scene: Scene, path: Path) -> None:
 
 def run_verify(
     methods: list[str],
-    scene: Scene,
     scene_name: str,
     out_dir: Path,
     command: str,
@@ -271,7 +271,9 @@ def run_verify(
     seed: int = 0,
     predictor_dir=None,
 ) -> list[dict]:
-    """Verify each policy; write verify.json, verify.md and one failure map per policy into out_dir."""
+    """Verify each policy in the named scene; write verify.json, verify.md and one failure map per policy
+    into out_dir."""
+    scene = Scene(scene_config(scene_name))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     commit = git_commit()

@@ -12,16 +12,7 @@ PACKAGES = ("safefilters", "slide", "comparisons")
 MAX_LINES, MAX_PARAMS = 60, 8
 
 # "path::name": (lines, parameters) at most; to be split up, never to grow
-KNOWN = {
-    "comparisons/cli/verify.py::_calibrate_bound": (84, 8),
-    "comparisons/reports/prediction_tables.py::write_prediction_tables": (86, 8),
-    "comparisons/bench/run.py::bench_games": (74, 8),
-    "comparisons/reports/prediction_tables.py::save_fig4": (68, 8),
-    "comparisons/bench/ssa.py::benchmark_ssa": (63, 8),
-    "comparisons/bench/reference.py::reference_update": (62, 8),
-    "comparisons/bench/update.py::update_rates": (60, 9),
-    "comparisons/verify.py::run_verify": (60, 9),
-}
+KNOWN = {}
 
 
 def function_sizes() -> dict[str, tuple[int, int]]:

@@ -16,6 +16,7 @@ from functools import partial
 import torch
 
 from comparisons.bench.step import bench_step_breakdown, interleaved_cpu_times
+from comparisons.bench.table1 import bench_table1
 from slide.io import atomic_write_text
 from slide.nominal import NominalController
 from slide.scene import Scene
@@ -176,28 +177,26 @@ def bench_plan(quick: bool) -> list[tuple[str, str]]:
     return rows
 
 
-def bench_games(quick: bool) -> list[tuple[str, str]]:
-    """One training env step of each game (step, observation, adversary box, margins) at the
-    solver's batch, each beside the two arms' dynamics alone (the compiled scene step, same batch
-    and substeps) in the same rounds: as deployed (torch scene, SLIDE's plan in CasADi's virtual
-    machine), with a compiled scene step and plan but torch queries (the older training path) and as trained
-    now (step and queries in one compiled call). Belief games use an untrained predictor
-    of the right shape (the cost does not depend on the weights). CPU time of this process, one
-    torch thread."""
+def _compiled_step_torch_queries(game):
+    """The game with a compiled scene step (what ArmGame(jit=True) stepped with) and, for SLIDE, a
+    compiled plan, but torch queries: the older training path."""
+    from slide.belief_games import BeliefGame
+    from slide.nominal import NominalPlan
+    from slide.scene import CompiledSceneStep
+
+    game.scene.step = CompiledSceneStep(game.scene.config)
+    if isinstance(game, BeliefGame) and game.conditional:
+        game._plan = NominalPlan(game.scene, game.plan_steps, game.plan_substeps, jit=True)
+    return game
+
+
+def _game_makers(quick: bool) -> list[tuple[str, Callable]]:
+    """(name, make(jit) -> game) of the arm game and, unless quick, both belief games."""
     from slide.belief_games import BeliefGame
     from slide.games import ArmGame
-    from slide.nominal import NominalPlan
     from slide.predictors import BehaviorPredictor, PredictorConfig
-    from slide.presets import PAPER as ARM_SOLVER
-    from slide.scene import STATE_DIM, CompiledSceneStep
 
-    def compiled_step_torch_queries(game):
-        game.scene.step = CompiledSceneStep(game.scene.config)  # what ArmGame(jit=True) stepped with
-        if isinstance(game, BeliefGame) and game.conditional:
-            game._plan = NominalPlan(game.scene, game.plan_steps, game.plan_substeps, jit=True)
-        return game
-
-    makers = [("Robust-RA (arm game)", lambda jit: ArmGame(jit=jit))]
+    makers: list[tuple[str, Callable]] = [("Robust-RA (arm game)", lambda jit: ArmGame(jit=jit))]
     if not quick:  # compiling SLIDE's plan takes about 10 s
         makers += [
             (
@@ -209,26 +208,48 @@ def bench_games(quick: bool) -> list[tuple[str, str]]:
                 lambda jit: BeliefGame(BehaviorPredictor(PredictorConfig(kind="cbp")), jit=jit),
             ),
         ]
+    return makers
+
+
+def _game_step_timers(games: dict, n: int) -> dict[str, Callable[[], object]]:
+    """One env step of each game (step, observation, adversary box, margins) from the same n states,
+    and the two arms' dynamics alone (the compiled scene step) as "dynamics"."""
+    from slide.scene import STATE_DIM, CompiledSceneStep
+
+    state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))
+    u = torch.zeros(n, 2)
+    dynamics = CompiledSceneStep(games["as deployed"].scene.config)
+    timers: dict[str, Callable[[], object]] = {
+        "dynamics": partial(dynamics, state[:, :STATE_DIM], u.double(), u.double())
+    }
+    for how, game in games.items():
+
+        def one(game=game, state=state, u=u):
+            s = game.step(state, u, u)
+            game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
+
+        timers[how] = one
+    return timers
+
+
+def bench_games(quick: bool) -> list[tuple[str, str]]:
+    """One training env step of each game (step, observation, adversary box, margins) at the
+    solver's batch, each beside the two arms' dynamics alone (the compiled scene step, same batch
+    and substeps) in the same rounds: as deployed (torch scene, SLIDE's plan in CasADi's virtual
+    machine), with a compiled scene step and plan but torch queries (the older training path) and as trained
+    now (step and queries in one compiled call). Belief games use an untrained predictor
+    of the right shape (the cost does not depend on the weights). CPU time of this process, one
+    torch thread."""
+    from slide.presets import PAPER as ARM_SOLVER
+
     n, rows = ARM_SOLVER.n_envs, []
-    for what, make in makers:
+    for what, make in _game_makers(quick):
         games = {
             "as deployed": make(False),
-            "compiled step, torch queries": compiled_step_torch_queries(make(False)),
+            "compiled step, torch queries": _compiled_step_torch_queries(make(False)),
             "trained now (compiled)": make(True),
         }
-        state = games["as deployed"].reset(n, torch.Generator().manual_seed(0))
-        u = torch.zeros(n, 2)
-        dynamics = CompiledSceneStep(games["as deployed"].scene.config)
-        timers: dict[str, Callable[[], object]] = {
-            "dynamics": partial(dynamics, state[:, :STATE_DIM], u.double(), u.double())
-        }
-        for how, game in games.items():
-
-            def one(game=game, state=state, u=u):
-                s = game.step(state, u, u)
-                game.observe(s), game.adversary_box(s), game.target_margin(s), game.failure_margin(s)
-
-            timers[how] = one
+        timers = _game_step_timers(games, n)
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # as the update's references: one thread, whatever the machine's load
         try:
@@ -403,6 +424,7 @@ SECTIONS: list[tuple[str, Callable[[bool], list[tuple[str, str]]]]] = [
     ("Simulator", bench_simulator),
     ("Nominal controller", bench_nominal),
     ("Closed-loop evaluation", bench_evaluation),
+    ("Table I's closed loops, on every core and in one process", bench_table1),
     ("Safe Set Algorithm", bench_ssa),
     *_filter_sections(),
     ("Behaviour predictor", bench_predictor),

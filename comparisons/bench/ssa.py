@@ -50,7 +50,6 @@ def benchmark_ssa(
         raise ValueError(f"batch and steps must be positive, got {batch}, {steps}")
     base = Scene()
     scene = Scene(replace(base.config, episode_time=steps * base.config.dt))
-    c = scene.config
     trials = Trials.sample(scene, batch, seed)
     config = config or SSAConfig(index_backend="torch")  # as the scene's `ssa` method runs it
     out: dict = {
@@ -61,37 +60,44 @@ def benchmark_ssa(
         "config": {"d_min": config.d_min, "k": config.k, "eta": config.eta},
     }
     for layout in layouts:
-        ssa = SSAFilter(c.robot, c.human, replace(config, **VARIANTS[layout]))
-        controller = _Recording(NominalController(scene), ssa)
-        t0 = time.perf_counter()
-        result = run_closed_loop(scene, controller, human, trials, progress=False)
-        assert result.interventions is not None  # run_closed_loop counts them
-        wall = time.perf_counter() - t0
-        t = np.asarray(ssa.timings)
-        running = np.concatenate(controller.running)
-        qp = np.concatenate(controller.qp_items)
-        x0 = trials.states.numpy()
-        index_times = []
-        for _ in range(5):
-            t1 = time.perf_counter()
-            ssa.constraints(x0)
-            index_times.append(time.perf_counter() - t1)
-        out[layout] = {
-            "median_step_ms": float(np.median(t) * 1e3),
-            "p90_step_ms": float(np.percentile(t, 90) * 1e3),
-            "median_us_per_item": float(np.median(t) / batch * 1e6),
-            "index_ms": float(np.median(index_times) * 1e3),  # φ, L_f φ, L_g φ of the whole batch
-            "qp_items_per_step": float(qp.sum() / max(len(t), 1)),  # items that needed the QP (finished ones too)
-            "total_filter_s": float(t.sum()),
-            "loop_wall_s": wall,
-            "intervention_share": float(result.interventions.sum() / result.end_step.sum()),
-            "qp_share": float(qp[running].mean()),  # running steps that needed the QP
-            "relaxed_share": float(np.concatenate(controller.relaxed)[running].mean()),
-            "failed_steps": int(np.concatenate(controller.failed)[running].sum()),
-            "collision_rate": float(result.collision.mean()),
-            "completion_rate": float(result.completion.mean()),
-        }
+        out[layout] = _run_variant(scene, trials, human, replace(config, **VARIANTS[layout]), batch)
     return out
+
+
+def _run_variant(scene: Scene, trials: Trials, human: str, config: SSAConfig, batch: int) -> dict:
+    """One closed loop of the nominal controller in the SSA filter of `config` on the `batch` trials: its
+    per-step cost, the index's cost on the start states, and what the filter did."""
+    c = scene.config
+    ssa = SSAFilter(c.robot, c.human, config)
+    controller = _Recording(NominalController(scene), ssa)
+    t0 = time.perf_counter()
+    result = run_closed_loop(scene, controller, human, trials, progress=False)
+    assert result.interventions is not None  # run_closed_loop counts them
+    wall = time.perf_counter() - t0
+    t = np.asarray(ssa.timings)
+    running = np.concatenate(controller.running)
+    qp = np.concatenate(controller.qp_items)
+    x0 = trials.states.numpy()
+    index_times = []
+    for _ in range(5):
+        t1 = time.perf_counter()
+        ssa.constraints(x0)
+        index_times.append(time.perf_counter() - t1)
+    return {
+        "median_step_ms": float(np.median(t) * 1e3),
+        "p90_step_ms": float(np.percentile(t, 90) * 1e3),
+        "median_us_per_item": float(np.median(t) / batch * 1e6),
+        "index_ms": float(np.median(index_times) * 1e3),  # φ, L_f φ, L_g φ of the whole batch
+        "qp_items_per_step": float(qp.sum() / max(len(t), 1)),  # items that needed the QP (finished ones too)
+        "total_filter_s": float(t.sum()),
+        "loop_wall_s": wall,
+        "intervention_share": float(result.interventions.sum() / result.end_step.sum()),
+        "qp_share": float(qp[running].mean()),  # running steps that needed the QP
+        "relaxed_share": float(np.concatenate(controller.relaxed)[running].mean()),
+        "failed_steps": int(np.concatenate(controller.failed)[running].sum()),
+        "collision_rate": float(result.collision.mean()),
+        "completion_rate": float(result.completion.mean()),
+    }
 
 
 class _Recording(Filtered):

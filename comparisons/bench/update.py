@@ -111,8 +111,7 @@ class TextbookSAC:
 
 def update_rates(
     obs_dim: int = 24,
-    robot_dim: int = 2,
-    adv_dim: int = 2,
+    action_dims: tuple[int, int] = (2, 2),
     hidden: int = 256,
     depth: int = 3,
     batch_size: int = 256,
@@ -122,7 +121,9 @@ def update_rates(
 ) -> dict:
     """Gradient steps/s of the textbook, reference and fast updates (medians over interleaved
     rounds, wall clock and this process's CPU time), each fast thread count in `threads` beside
-    the one-thread references; alternating robot and adversary actor steps."""
+    the one-thread references; alternating robot and adversary actor steps. `action_dims`: the robot's
+    and the adversary's action dimensions."""
+    robot_dim, adv_dim = action_dims
     cfg, game = benchmark.setup(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, 128)
     runs: dict[str, Any] = {
         "textbook": TextbookSAC(obs_dim, robot_dim, adv_dim, hidden, depth, batch_size, cfg.actor_every)

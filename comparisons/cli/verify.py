@@ -49,9 +49,7 @@ def verify_run(a: argparse.Namespace) -> None:
 
     from comparisons.evaluate import check_trial_count
     from comparisons.verify import run_verify
-    from slide.config import scene_config
     from slide.policy_io import POLICY_METHODS, check_method
-    from slide.scene import Scene
 
     methods = list(POLICY_METHODS) if a.method == "all" else [check_method(a.method)]
     if a.predictors is not None:
@@ -61,10 +59,8 @@ def verify_run(a: argparse.Namespace) -> None:
     check_trial_count("--starts", a.starts)
     with check_outputs([Output("--out", a.out, kind="dir")]):  # a new folder goes again if the command fails
         torch.set_num_threads(1)
-        scene = Scene(scene_config(a.scene))
         run_verify(
             methods,
-            scene,
             a.scene,
             Path(a.out),
             _command("verify", a, verify_args),
@@ -156,10 +152,7 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
     import torch
 
     from slide.config import scene_config
-    from slide.conformal import bound_stats, calibrate_z, one_point_per_trajectory, save_calibrated
-    from slide.data import DataConfig, generate_interactions
-    from slide.humans import HUMAN_KINDS
-    from slide.io import git_commit
+    from slide.conformal import one_point_per_trajectory, save_calibrated
     from slide.paths import predictors_dir
     from slide.predictor_io import load_predictor
     from slide.predictors import dataset_examples
@@ -169,15 +162,45 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
     t0 = time.perf_counter()
     scene = Scene(scene_config(a.scene))
     folder = Path(a.predictors) if a.predictors else predictors_dir()
-    low, high = scene.human_low.float(), scene.human_high.float()
+    box = (scene.human_low.float(), scene.human_high.float())
     command = _command("calibrate-bound", a, calibrate_args)
-    # calibration and test data come from the distribution the predictors were trained on: their
-    # dataset's robot mix and goal hazard (recorded in the checkpoint), at other generator seeds
+    like = _data_like_training(scene, folder)
+    cal_data, tests = _calibration_data(scene, a, like)
+    rec = _coverage_record(a, command, folder, like)
+    for kind in ("marginal", "cbp"):
+        model = load_predictor(folder / f"{kind}.pt", scene, kind)
+        cal = one_point_per_trajectory(cal_data, model, a.seed)
+        test_ex = {h: dataset_examples(d, model.config) for h, d in tests.items()}
+        res, zs = _predictor_results(model, cal, test_ex, box, alphas, a.delta)
+        for alpha, z in zs:
+            if write_alpha is not None and math.isclose(alpha, write_alpha):
+                path = Path(a.out) / f"predictors-alpha{alpha:g}" / f"{kind}.pt"
+                record = {"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]}
+                save_calibrated(model, z, path, command=command, record=record)
+        rec["predictors_results"][kind] = res
+        print(f"calibrate-bound: {kind} done", flush=True)
+    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    print(write_coverage(Path(a.out), rec, alphas))
+
+
+def _data_like_training(scene, folder: Path) -> dict[str, Any]:
+    """The data options of the predictors' training set (recorded in the checkpoint): calibration and
+    test data come from the distribution they were trained on, at other generator seeds."""
+    from slide.data import DataConfig
+    from slide.predictor_io import load_predictor
+
     trained = load_predictor(folder / "cbp.pt", scene, "cbp").meta.get("data_config", {})
-    like: dict[str, Any] = dict(
+    return dict(
         robot_goal_hazard=float(trained.get("robot_goal_hazard", DataConfig.robot_goal_hazard)),
         robot_mix=tuple((str(n), float(w)) for n, w in trained.get("robot_mix", DataConfig.robot_mix)),
     )
+
+
+def _calibration_data(scene, a: argparse.Namespace, like: dict[str, Any]) -> tuple[dict, dict]:
+    """The calibration dataset (seed --seed) and one test dataset per human (seed + 10, + 20, + 30)."""
+    from slide.data import DataConfig, generate_interactions
+    from slide.humans import HUMAN_KINDS
+
     cal_data = generate_interactions(scene, DataConfig(trajectories=a.calibration_trajectories, seed=a.seed, **like))
     tests = {
         h: generate_interactions(
@@ -185,7 +208,15 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
         )
         for i, h in enumerate(HUMAN_KINDS)
     }
-    rec = {
+    return cal_data, tests
+
+
+def _coverage_record(a: argparse.Namespace, command: str, folder: Path, like: dict[str, Any]) -> dict:
+    """coverage.json's record of the run's options and data, before any result."""
+    from slide.humans import HUMAN_KINDS
+    from slide.io import git_commit
+
+    return {
         "command": command,
         "commit": git_commit(),
         "scene": a.scene,
@@ -203,39 +234,30 @@ def _calibrate_bound(a: argparse.Namespace, alphas: list[float], write_alpha: fl
         },
         "predictors_results": {},
     }
-    for kind in ("marginal", "cbp"):
-        model = load_predictor(folder / f"{kind}.pt", scene, kind)
-        cal = one_point_per_trajectory(cal_data, model, a.seed)
-        test_ex = {h: dataset_examples(d, model.config) for h, d in tests.items()}
-        res: dict[str, Any] = {
-            "epsilon": model.config.bound_epsilon,
-            "paper_z": model.config.bound_z,
-            "paper": {
-                h: bound_stats(model, ex, model.config.bound_z, low, high).to_dict() for h, ex in test_ex.items()
-            },
-            "calibrated": {},
-        }
-        for alpha in alphas:
-            z_mean, _ = calibrate_z(model, cal, alpha)
-            z, _ = calibrate_z(model, cal, alpha, delta=a.delta)
-            for key, zz in ((f"{alpha:g}", z), (f"{alpha:g}-marginal", z_mean)):
-                res["calibrated"][key] = {
-                    "z": zz,
-                    **{h: bound_stats(model, ex, zz, low, high).to_dict() for h, ex in test_ex.items()},
-                }
-            if write_alpha is not None and math.isclose(alpha, write_alpha):
-                path = Path(a.out) / f"predictors-alpha{alpha:g}" / f"{kind}.pt"
-                save_calibrated(
-                    model,
-                    z,
-                    path,
-                    command=command,
-                    record={"alpha": alpha, "delta": a.delta, "z": z, "calibration": rec["calibration"]},
-                )
-        rec["predictors_results"][kind] = res
-        print(f"calibrate-bound: {kind} done", flush=True)
-    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
-    print(write_coverage(Path(a.out), rec, alphas))
+
+
+def _predictor_results(model, cal, test_ex: dict, box, alphas: list[float], delta: float) -> tuple[dict, list]:
+    """One predictor's bound statistics on each test set: at the paper's z, and at the z calibrated for each
+    alpha (training-conditional at `delta`, and on average: "<alpha>-marginal"); also [(alpha, z)]."""
+    from slide.conformal import bound_stats, calibrate_z
+
+    def stats(z: float) -> dict:
+        return {h: bound_stats(model, ex, z, *box).to_dict() for h, ex in test_ex.items()}
+
+    res: dict[str, Any] = {
+        "epsilon": model.config.bound_epsilon,
+        "paper_z": model.config.bound_z,
+        "paper": stats(model.config.bound_z),
+        "calibrated": {},
+    }
+    zs = []
+    for alpha in alphas:
+        z_mean, _ = calibrate_z(model, cal, alpha)
+        z, _ = calibrate_z(model, cal, alpha, delta=delta)
+        for key, zz in ((f"{alpha:g}", z), (f"{alpha:g}-marginal", z_mean)):
+            res["calibrated"][key] = {"z": zz, **stats(zz)}
+        zs.append((alpha, z))
+    return res, zs
 
 
 def write_coverage(out: Path, rec: dict, alphas: list[float]) -> str:

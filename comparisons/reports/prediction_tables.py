@@ -267,23 +267,18 @@ def choose_fig4_state(model: BehaviorPredictor, scene: Scene, data: dict, stride
     return int(tr[i]), int(st[i]), float(spread[i]), float(spread.median())
 
 
-def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _draw_scene(ax, scene: Scene, data: dict, point: tuple[int, int], history_steps: int, colors: list) -> None:
+    """The workspace, both arms at the data point (trajectory, step), their end effectors' last
+    `history_steps` (dotted) and the objects (mug: square, bottle: triangle) in their goal colours."""
     import matplotlib.pyplot as plt
 
-    tr, st, spread, median = choose_fig4_state(model, scene, data)
-    paths, plans = cbp_under_plans(model, scene, data, torch.tensor([tr]), torch.tensor([st]))
-    x = data["state"][tr : tr + 1, st]
-    r_links, h_links = scene.links(x)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    fig, ax = plt.subplots(figsize=(5.5, 6))
+    tr, st = point
+    r_links, h_links = scene.links(data["state"][tr : tr + 1, st])
     ax.add_patch(plt.Rectangle((-0.55, 0.1), 1.1, 0.7, color="0.93", zorder=0))
     for links, col, name in ((r_links[0], "0.25", "robot"), (h_links[0], "tab:brown", "human")):
         pts = torch.cat([links[:, 0], links[-1:, 1]]).numpy()
         ax.plot(pts[:, 0], pts[:, 1], "-o", color=col, lw=6, alpha=0.55, ms=5, solid_capstyle="round", label=name)
-    h0 = max(0, st - model.config.history_steps + 1)
+    h0 = max(0, st - history_steps + 1)
     for key, col in (("robot_ee", "0.25"), ("human_ee", "tab:brown")):
         tr_hist = data[key][tr, h0 : st + 1].numpy()
         ax.plot(tr_hist[:, 0], tr_hist[:, 1], ":", color=col, lw=1.5)
@@ -307,6 +302,10 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
             fontsize=8,
             color=colors[g],
         )
+
+
+def _draw_predictions(ax, plans: torch.Tensor, paths: torch.Tensor, colors: list) -> None:
+    """Each goal's robot plan (dashed) and the CBP's most likely human path under it (solid), one colour per goal."""
     for g in range(plans.shape[1]):
         pl, pa = plans[0, g].numpy(), paths[0, g].numpy()
         ax.plot(pl[:, 0], pl[:, 1], "--", color=colors[g], lw=1.5)
@@ -314,6 +313,20 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
         ax.scatter(pa[-1, 0], pa[-1, 1], color=colors[g], s=30, zorder=4)
     ax.plot([], [], "k--", lw=1.5, label="robot plan (2 s, nominal to goal)")
     ax.plot([], [], "k-", lw=2.5, label="CBP most likely human path (1 s)")
+
+
+def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr, st, spread, median = choose_fig4_state(model, scene, data)
+    paths, plans = cbp_under_plans(model, scene, data, torch.tensor([tr]), torch.tensor([st]))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = plt.subplots(figsize=(5.5, 6))
+    _draw_scene(ax, scene, data, (tr, st), model.config.history_steps, colors)
+    _draw_predictions(ax, plans, paths, colors)
     ax.set_aspect("equal")
     ax.set_xlim(-0.6, 0.6)
     ax.set_ylim(-0.05, 0.95)
@@ -337,6 +350,63 @@ def save_fig4(model: BehaviorPredictor, scene: Scene, data: dict, path) -> dict:
     }
 
 
+def _held_out_data(data, scene: Scene) -> tuple[dict, str]:
+    """The held-out dataset and its description: `data` (a dict, or a file from `slide data`), or with
+    `data=None` the default held-out set regenerated in memory."""
+    if data is None:
+        return (
+            generate_interactions(scene, HELD_OUT),
+            f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})",
+        )
+    if isinstance(data, dict):
+        return data, "a dataset passed in memory"
+    data_dict = load_dataset(data, scene)
+    dc = data_dict["data_config"]
+    return data_dict, f"`{data}` ({dc['trajectories']} trajectories, seed {dc['seed']})"
+
+
+def _fig4_markdown(fig: dict, dt: float, provenance: str) -> str:
+    """fig4_cbp_predictions.md: what the figure shows, the chosen state and the predicted end points."""
+    ends = "; ".join(f"goal {g}: ({e[0]:.3f}, {e[1]:.3f})" for g, e in enumerate(fig["end_points"]))
+    return "\n".join(
+        [
+            "# Fig. 4: the CBP's most likely mode under different robot plans",
+            "",
+            "![CBP predictions](fig4_cbp_predictions.png)",
+            "",
+            f"One held-out state (trajectory {fig['trajectory']}, t = {fig['step'] * dt:.1f} s, "
+            f"the human heading for object {fig['human_goal']}); dashed: the robot's 2 s nominal plan "
+            "(`nominal_plan(scene, x, 20, goal)`) toward each of the four objects; solid, same colour: the "
+            "CBP's most likely human end-effector path over the next 1 s given that plan; dotted: the last 1 s.",
+            "",
+            "The state is chosen by the script, not by hand: among held-out states away from contact "
+            "(every 5th step), the one where the four predicted end points are most spread out "
+            f"(mean pairwise distance {fig['spread_m']:.3f} m; "
+            f"the median state's is {fig['median_spread_m']:.3f} m).",
+            f"Predicted end points: {ends}.",
+            "",
+            provenance,
+            "",
+        ]
+    )
+
+
+def _write_tables(out: Path, res: dict, diffs: dict, notes: tuple[str, str], torque_limit) -> list[Path]:
+    """Tables II and III (Markdown, and the results as JSON beside each) into `out`; `notes`: the
+    provenance and the benchmark line. Returns the files."""
+    provenance, bench = notes
+    files = []
+    text = to_json(undefined_as_null(res), out, indent=2) + "\n"  # an empty bin's error: null
+    for name, md in (
+        ("table2_prediction_error", table2_markdown(res, provenance, diffs)),
+        ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs, torque_limit)),
+    ):
+        atomic_write_text(out / f"{name}.json", text)
+        atomic_write_text(out / f"{name}.md", md)
+        files += [out / f"{name}.json", out / f"{name}.md"]
+    return files
+
+
 def write_prediction_tables(
     out_dir="paper_results", data=None, marginal=None, cbp=None, command: str | None = None
 ) -> dict:
@@ -345,17 +415,7 @@ def write_prediction_tables(
     marginal = predictor_path("marginal") if marginal is None else marginal
     cbp = predictor_path("cbp") if cbp is None else cbp
     scene = Scene()
-    if data is None:
-        data_dict, data_desc = (
-            generate_interactions(scene, HELD_OUT),
-            (f"{HELD_OUT.trajectories} held-out trajectories regenerated in memory (seed {HELD_OUT.seed})"),
-        )
-    elif isinstance(data, dict):
-        data_dict, data_desc = data, "a dataset passed in memory"
-    else:
-        data_dict = load_dataset(data, scene)
-        dc = data_dict["data_config"]
-        data_desc = f"`{data}` ({dc['trajectories']} trajectories, seed {dc['seed']})"
+    data_dict, data_desc = _held_out_data(data, scene)
     models = {"marginal": load_predictor(marginal, scene, "marginal"), "cbp": load_predictor(cbp, scene, "cbp")}
     points = {k: per_point_errors(m, data_dict, scene) for k, m in models.items()}
     res = {k: summarise(p) for k, p in points.items()}
@@ -375,41 +435,9 @@ def write_prediction_tables(
     # timings vary run to run, so they are measured by `slide bench` (benchmarks.md), not here
     bench = "The bound's cost for 4096 states is in `benchmarks.md` (`slide bench`)."
     out = Path(out_dir)
-    files = []
-    text = to_json(undefined_as_null(res), out, indent=2) + "\n"  # an empty bin's error: null
-    for name, md in (
-        ("table2_prediction_error", table2_markdown(res, provenance, diffs)),
-        ("table3_control_bounds", table3_markdown(res, provenance, bench, diffs, scene.config.human.torque_limit)),
-    ):
-        atomic_write_text(out / f"{name}.json", text)
-        atomic_write_text(out / f"{name}.md", md)
-        files += [out / f"{name}.json", out / f"{name}.md"]
+    files = _write_tables(out, res, diffs, (provenance, bench), scene.config.human.torque_limit)
     fig = save_fig4(models["cbp"], scene, data_dict, out / "fig4_cbp_predictions.png")
-    ends = "; ".join(f"goal {g}: ({e[0]:.3f}, {e[1]:.3f})" for g, e in enumerate(fig["end_points"]))
-    atomic_write_text(
-        out / "fig4_cbp_predictions.md",
-        "\n".join(
-            [
-                "# Fig. 4: the CBP's most likely mode under different robot plans",
-                "",
-                "![CBP predictions](fig4_cbp_predictions.png)",
-                "",
-                f"One held-out state (trajectory {fig['trajectory']}, t = {fig['step'] * scene.config.dt:.1f} s, "
-                f"the human heading for object {fig['human_goal']}); dashed: the robot's 2 s nominal plan "
-                "(`nominal_plan(scene, x, 20, goal)`) toward each of the four objects; solid, same colour: the "
-                "CBP's most likely human end-effector path over the next 1 s given that plan; dotted: the last 1 s.",
-                "",
-                "The state is chosen by the script, not by hand: among held-out states away from contact "
-                "(every 5th step), the one where the four predicted end points are most spread out "
-                f"(mean pairwise distance {fig['spread_m']:.3f} m; "
-                f"the median state's is {fig['median_spread_m']:.3f} m).",
-                f"Predicted end points: {ends}.",
-                "",
-                provenance,
-                "",
-            ]
-        ),
-    )
+    atomic_write_text(out / "fig4_cbp_predictions.md", _fig4_markdown(fig, scene.config.dt, provenance))
     files += [out / "fig4_cbp_predictions.png", out / "fig4_cbp_predictions.md"]
     return {
         "results": res,
