@@ -93,7 +93,7 @@ class RunningRows:
     batch's); an ended trial's action from a rowwise controller is zero."""
 
     def __init__(self, scene: Scene):
-        self.scene, self.rows = scene, None
+        self.scene, self.rows, self.n = scene, None, 0
 
     def start(self, active: torch.Tensor) -> None:
         """This step's running trials: the rollout's mask, which its margins then read."""

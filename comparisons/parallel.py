@@ -71,13 +71,13 @@ def check_checkpoints(jobs: Sequence[RunJob], config: SceneConfig) -> None:
 # thread (measured on a 2-core x86 machine; the other humans' runs are of the same order). They set
 # only the order in which runs start, never a result; a method not listed is taken as the costliest.
 RUN_COST = {
-    "nosafety": 0.8,
-    "ssa-paper": 5.9,
-    "ssa": 4.9,
-    "robust-ra": 0.7,
-    "marginal-ra": 0.8,
-    "slide": 7.1,
-    "slide-filter": 2.3,
+    "nosafety": 0.7,
+    "ssa-paper": 4.4,
+    "ssa": 3.2,
+    "robust-ra": 0.5,
+    "marginal-ra": 0.7,
+    "slide": 4.3,
+    "slide-filter": 2.0,
 }
 
 
