@@ -232,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             "env_steps_per_s": solver.env_steps / max(solver.wall_time, 1e-9),
             "final_log_record": last,
         },
-        "config": asdict(cfg),
+        "config": cfg.to_dict(),
         "game": asdict(prm),
         "command": " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]),
         "wall_time_s": round(time.perf_counter() - t_start, 1),

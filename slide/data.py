@@ -197,7 +197,10 @@ class _Interactions:
     def __init__(self, scene: Scene, cfg: DataConfig, gen: torch.Generator, robot_goal: Tensor, human: SimulatedHuman):
         self.scene, self.cfg, self.gen, self.robot_goal, self.human = scene, cfg, gen, robot_goal, human
         self.names, self.who = _robot_controllers(cfg, robot_goal.shape[0])
-        self.u_rs, self.u_hs, self.h_goals, self.r_goals = [], [], [], []
+        self.u_rs: list[Tensor] = []  # per step: robot and human torques, human and robot goals
+        self.u_hs: list[Tensor] = []
+        self.h_goals: list[Tensor] = []
+        self.r_goals: list[Tensor] = []
 
     def step(self, k: int, x: Tensor, active: Tensor) -> Tensor:
         scene, names, who, robot_goal = self.scene, self.names, self.who, self.robot_goal

@@ -19,7 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .paths import inside_shipped
-from .reach_avoid.config import SolverConfig, field_names, parse_field
+from .reach_avoid.config import SECTIONS, SolverConfig, field_names, parse_field, resolve_field
 
 __all__ = [
     "PRESETS",
@@ -32,51 +32,9 @@ __all__ = [
     "command_line",
 ]
 
-# The arm game's settings, those of the shipped policies (one schedule for all three methods, so
-# their tables compare policies trained equally long); the networks have 3 hidden layers of 256.
-PAPER = SolverConfig(
-    hidden=256,
-    depth=3,
-    n_envs=128,
-    buffer_size=500_000,
-    learning_starts=20_000,
-    batch_size=256,
-    lr_critic=5e-4,
-    lr_actor=3e-4,
-    gamma_start=0.9,
-    gamma_end=0.99,
-    gamma_anneal_steps=25_000,
-    pretrain_robot_steps=12_000,
-    pretrain_adversary_steps=4_000,
-    alternate_steps=24_000,
-    adversary_block=2_000,
-    robot_block=2_000,
-    eval_envs=256,
-    log_every=1_000,
-    checkpoint_every=2_000,
-    terminal_margin=0.05,
-    reset_pool=1024,
-)
-# tiny sizes for tests and smoke runs (seconds on a laptop core)
-QUICK = replace(
-    PAPER,
-    hidden=32,
-    depth=2,
-    n_envs=16,
-    buffer_size=4_000,
-    learning_starts=200,
-    batch_size=64,
-    pretrain_robot_steps=40,
-    pretrain_adversary_steps=20,
-    alternate_steps=40,
-    adversary_block=10,
-    robot_block=10,
-    eval_envs=8,
-    eval_steps=20,
-    log_every=20,
-    checkpoint_every=40,
-    gamma_anneal_steps=100,
-)
+# the arm game's settings, those of the shipped policies (SolverConfig.paper), and tiny ones for tests
+PAPER = SolverConfig.paper()
+QUICK = SolverConfig.quick()
 PRESETS: dict[str, SolverConfig] = {"paper": PAPER, "quick": QUICK}
 # each learned method's default preset
 METHOD_PRESETS: dict[str, str] = {"robust-ra": "paper", "marginal-ra": "paper", "slide": "paper"}
@@ -96,18 +54,21 @@ def method_preset(method: str) -> str:
 
 
 def parse_settings(pairs: list[str]) -> dict:
-    """`key=value` texts (from repeated --set) as SolverConfig fields of the right types."""
+    """`key=value` texts (from repeated --set; the key a field or section.field) as SolverConfig fields
+    of the right types, by field name."""
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set takes key=value (e.g. --set gamma_end=0.95), got {pair!r}")
-        out[key.strip()] = parse_field(key.strip(), value, source=f"--set {pair}")
+            raise ValueError(f"--set takes key=value (e.g. --set backup.gamma_end=0.95), got {pair!r}")
+        source = f"--set {pair}"
+        out[resolve_field(key.strip(), source)] = parse_field(key.strip(), value, source=source)
     return out
 
 
 def read_toml(path: str | os.PathLike) -> dict:
-    """A TOML file's table of SolverConfig fields, type-checked."""
+    """A TOML file's SolverConfig fields, type-checked, by field name: `[section]` tables of fields
+    (`[networks]` then `hidden = 128`), or fields at the top level (`hidden = 128`)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"no config file at {p}: pass a TOML file of SolverConfig fields (key = value)")
@@ -115,7 +76,16 @@ def read_toml(path: str | os.PathLike) -> dict:
         table = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{p} is not valid TOML: {e}") from None
-    return {k: parse_field(k, v, source=str(p)) for k, v in table.items()}
+    return {resolve_field(k, str(p)): parse_field(k, v, source=str(p)) for k, v in _toml_items(table)}
+
+
+def _toml_items(table: dict):
+    """(name, value) of each field: `section.field` for a `[section]` table's, the key for a top-level one."""
+    for k, v in table.items():
+        if k in SECTIONS and isinstance(v, dict):
+            yield from ((f"{k}.{kk}", vv) for kk, vv in v.items())
+        else:
+            yield k, v
 
 
 def solver_config(
@@ -124,7 +94,7 @@ def solver_config(
     """The preset, with the TOML file's fields, then `settings`, applied; validated."""
     cfg = preset(preset_name)
     changes = {**(read_toml(file) if file else {}), **(settings or {})}
-    cfg = replace(cfg, **changes)
+    cfg = cfg.replace(**changes)
     cfg.validate()
     return cfg
 

@@ -15,7 +15,7 @@ import io
 import os
 import shutil
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -283,7 +283,7 @@ def _open_solver(req: TrainRun, plan: _Plan, game: Any) -> ReachAvoidSolver:
         if req.extend:
             solver.extend(req.extend)
         if req.export_changes:
-            solver.cfg = replace(solver.cfg, **req.export_changes)
+            solver.cfg = solver.cfg.replace(**req.export_changes)
             solver.cfg.validate()
         return solver
     cfg = req.config or presets.preset(plan.preset)
@@ -307,7 +307,7 @@ def _meta(req: TrainRun, plan: _Plan, solver: ReachAvoidSolver, game: Any) -> di
         "threads": plan.options["threads"],  # torch threads of the training (numpy's BLAS on one)
         "wall_time_s": round(solver.wall_time, 1),
         "commit": git_commit(),
-        "config": {"solver": asdict(solver.cfg), "game": game.config_dict()},
+        "config": {"solver": solver.cfg.to_dict(), "game": game.config_dict()},
         "grad_steps": solver.grad_steps,
         "schedule_steps": solver.cfg.total_steps,
         "env_steps": solver.env_steps,

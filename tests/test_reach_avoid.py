@@ -761,7 +761,7 @@ def test_checkpoints_with_removed_options_load_when_off_and_are_refused_when_on(
         deploy_ema=False,
         ema_robot_acts=False,
     )
-    sd["config"] = {**sd["config"], **old_fields}
+    sd["config"] = {**s.cfg.flat(), **old_fields}  # an older checkpoint: its config one flat table (version 1)
     sd["robot_ema"] = None
     torch.save(sd, tmp_path / "old.pt")
     back = ReachAvoidSolver.load(tmp_path / "old.pt", DoubleIntegratorGame())

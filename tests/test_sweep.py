@@ -27,6 +27,7 @@ from comparisons.orchestration.request import Request, parse_seeds
 from comparisons.orchestration.sweep import open_manifest, plan, progress
 from comparisons.reports.headline import check_rules
 from comparisons.reports.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
+from slide.reach_avoid.config import SolverConfig, config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -169,7 +170,8 @@ def test_plan_shares_one_set_of_predictors_per_scene(tmp_path):
         "seed": 1,
         "device": "cpu",
     }
-    assert slide_v["config"]["seed"] == 1 and slide_v["config"]["failure_penalty"] == 1.5
+    cfg = config_from_dict(slide_v["config"])
+    assert cfg.seed == 1 and cfg.failure_penalty == 1.5 and cfg.total_steps == SolverConfig.quick().total_steps
     assert tasks["eval/viscous/slide-s1"]["needs"] == ["train/viscous/slide-s1"]
     gpu = {t["id"]: t["num_gpus"] for t in plan(Request(("robust-ra",), (0,), device="cuda"), tmp_path)}
     assert gpu == {"train/fast-robot/robust-ra-s0": 1, "eval/fast-robot/robust-ra-s0": 1}
@@ -464,10 +466,11 @@ def test_quick_sweep_trains_evaluates_and_aggregates_its_methods_by_two_seeds(st
     assert " --seed 1 " in train["command"] and all(
         f"--set {k}={v} " in train["command"] for k, v in SWEEP.settings.items()
     )
-    assert train["config"]["seed"] == 1
+    assert config_from_dict(train["config"]).seed == 1
     meta = json.loads((straight_sweep / f"runs/fast-robot/{last}-s1/export/meta.json").read_text())
-    assert meta["config"]["solver"]["seed"] == 1 and meta["grad_steps"] == meta["schedule_steps"]
-    assert all(meta["config"]["solver"][k] == v for k, v in SWEEP.settings.items())  # the settings reach training
+    solver = config_from_dict(meta["config"]["solver"])
+    assert solver.seed == 1 and meta["grad_steps"] == meta["schedule_steps"]
+    assert all(getattr(solver, k) == v for k, v in SWEEP.settings.items())  # the settings reach training
     rep = json.loads((straight_sweep / "report.json").read_text())
     sc = rep["scenes"]["fast-robot"]
     assert set(sc["methods"]) == set(SWEEP.methods) and not rep["missing"]

@@ -4,7 +4,7 @@ protection, resume provenance and the log after a resume."""
 import json
 import shlex
 import shutil
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -35,7 +35,7 @@ def _solver_of_command(command: str):
 def test_presets_reproduce_the_shipped_configs_and_name_the_choices():
     # every field the shipped exports saved is the paper preset's (later fields take their defaults there)
     root = REPO / paths.DEFAULT_ROOT  # the repository's shipped files, whatever $SLIDE_CHECKPOINTS says
-    paper = asdict(presets.preset("paper"))
+    paper = presets.preset("paper").flat()  # the shipped exports saved their configs flat (version 1)
     metas = sorted(root.glob("**/meta.json"))
     assert len([m for m in metas if (m.parent / "policy.pt").is_file()]) == 9
     for meta in metas:
@@ -86,11 +86,11 @@ def test_config_file_and_set_reach_every_field_and_the_command_retrains_the_same
         terminal_margin=0.2,
         deterministic_robot_target=True,
     )
-    assert solver == asdict(want)  # --set after --config after the preset
+    assert solver == want.to_dict()  # --set after --config after the preset
     assert meta["command"] == (
-        "slide train-policy --method robust-ra --preset quick --set seed=3 --set gamma_end=0.95 "
-        "--set terminal_margin=0.2 --set deterministic_robot_target=true "
-        f"--set mean_action_share=0.25 --run-dir {run} --out {out} --failure-buffer 0.02 --threads 1"
+        "slide train-policy --method robust-ra --preset quick --set seed=3 --set mean_action_share=0.25 "
+        "--set gamma_end=0.95 --set terminal_margin=0.2 --set deterministic_robot_target=true "
+        f"--run-dir {run} --out {out} --failure-buffer 0.02 --threads 1"
     )
     assert _solver_of_command(meta["command"]) == want
     assert meta["config"]["game"]["failure_buffer"] == 0.02

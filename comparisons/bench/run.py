@@ -277,7 +277,6 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
     """One training env step as the solver takes it (act uniformly, step, observe, store, reset the
     finished envs) on Marginal-RA's belief game compiled as in training: resets one call per env
     step against the reset pool (SolverConfig.reset_pool)."""
-    from dataclasses import replace
 
     from slide.belief_games import BeliefGame
     from slide.predictors import BehaviorPredictor, PredictorConfig
@@ -287,7 +286,7 @@ def bench_collect(quick: bool) -> list[tuple[str, str]]:
     game = BeliefGame(BehaviorPredictor(PredictorConfig(kind="marginal")), jit=not quick)
     rows, base = [], None
     for pool in (0, ARM_SOLVER.reset_pool or 1024):
-        solver = ReachAvoidSolver(game, replace(ARM_SOLVER, reset_pool=pool, buffer_size=20_000))
+        solver = ReachAvoidSolver(game, ARM_SOLVER.replace(reset_pool=pool, buffer_size=20_000))
         solver._init_training()
         for _ in range(3 if quick else 20):  # past the first episodes' ends
             solver._collect(None)

@@ -32,6 +32,7 @@ __all__ = [
     "OutputGuard",
     "check_outputs",
     "command_line",
+    "add_solver_options",
 ]
 
 
@@ -198,6 +199,38 @@ def check_outputs(outputs: list[Output], overwrite_shipped: bool | None = None) 
         seen[key] = o.flag
     created = [c for o in given if (c := _check_one(o, overwrite_shipped)) is not None]
     return OutputGuard(created)
+
+
+class _SolverField(argparse.Action):
+    """`--section.field VALUE`: appended to the `--set` list as `section.field=VALUE` (parsed with it)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        namespace.settings = [*(getattr(namespace, "settings", None) or []), f"{self.const}={values}"]
+
+
+def add_solver_options(p: argparse.ArgumentParser) -> None:
+    """One option per SolverConfig section field, generated from the config (`--networks.hidden 128`),
+    grouped by section; each is a `--set section.field=VALUE`, applied in command-line order with them."""
+    import dataclasses
+
+    from slide.presets import PRESETS
+    from slide.reach_avoid.config import SECTIONS
+
+    for section, cls in SECTIONS.items():
+        group = p.add_argument_group(f"solver settings: {section}", f"fields of SolverConfig.{section}")
+        for f in dataclasses.fields(cls):
+            name = f"{section}.{f.name}"
+            group.add_argument(
+                f"--{name}",
+                action=_SolverField,
+                dest="settings",
+                default=argparse.SUPPRESS,
+                const=name,
+                metavar=str(f.type).upper(),
+                help=f"{f.metadata['help']} (default: the preset's; "
+                + ", ".join(f"{k} {getattr(c, f.name)!r}" for k, c in PRESETS.items())
+                + ")",
+            )
 
 
 def command_line(name: str, a: argparse.Namespace, add_args, always=("data", "out"), every: bool = False) -> str:

@@ -2,7 +2,8 @@
 
 The solver's settings are one SolverConfig: `--preset NAME` (default the method's, `paper`;
 `--quick` = `--preset quick`), then the fields of `--config FILE.toml`, then each `--set key=value`
-(any SolverConfig field, parsed by its type). The export's meta.json records the command that
+(any SolverConfig field, `section.field` or `field`, parsed by its type), or the field's own
+option, generated from the config (`--backup.gamma_end 0.95`). The export's meta.json records the command that
 trains the same config again, regenerated from it (slide.presets.command_line).
 """
 
@@ -11,7 +12,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from comparisons.cli.args import Output, check_outputs, number, positive_int, seed_int
+from comparisons.cli.args import Output, add_solver_options, check_outputs, number, positive_int, seed_int
 from comparisons.cli.predictors import scene_arg
 
 if TYPE_CHECKING:
@@ -24,6 +25,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     _add_config_args(p)
     _add_game_args(p)
     _add_export_args(p)
+    add_solver_options(p)
 
 
 def _add_folder_args(p: argparse.ArgumentParser) -> None:
@@ -61,7 +63,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         dest="settings",
-        help="set one SolverConfig field (after --config; repeatable), e.g. --set gamma_end=0.95",
+        help="set one SolverConfig field, as section.field or field (after --config; repeatable), "
+        "e.g. --set backup.gamma_end=0.95; every field also has its own option below",
     )
     p.add_argument("--seed", type=seed_int, default=None, help="solver seed (= --set seed=N)")
     p.add_argument(

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from comparisons.cli.args import Output, check_device, check_outputs, number, positive_int
+from comparisons.cli.args import Output, add_solver_options, check_device, check_outputs, number, positive_int
 
 if TYPE_CHECKING:
     from comparisons.orchestration.request import Request
@@ -39,6 +39,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
         dest="settings",
         help="a SolverConfig field for every run (repeatable), as in `slide train-policy`",
     )
+    add_solver_options(p)
     p.add_argument("--eval-seeds", default="1,2", help="evaluation seeds (the trials of each)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per evaluation seed")
     p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")

@@ -66,6 +66,16 @@ def _task(tid: str, job: str, params: dict, needs: list[str], estimate_s: float,
     }
 
 
+def _filter_task() -> dict:
+    """The SLIDE filter's threshold, calibrated on the retrained SLIDE policy (written beside it)."""
+    thresholds = ",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS)
+    calibration = {"seeds": [1, 2], "trials": 1000, "thresholds": list(DEFAULT_THRESHOLDS), "tolerance": 0.005}
+    command = f"slide calibrate-filter --seeds 1,2 --trials 1000 --thresholds {thresholds} --tolerance 0.005"
+    report = "paper_results/slide_filter_calibration.md"
+    params = calibration | {"filter_out": None, "out": report}
+    return _task("slide-filter", "calibrate-filter", params, ["slide"], 120, f"{command} --overwrite-shipped")
+
+
 def plan_stages(run_root: Path, data: Path) -> list[dict]:
     """The retrain's tasks, in an order where each follows what it needs (`cwd`, `out` and `num_cpus`
     are added by `retrain`)."""
@@ -112,20 +122,7 @@ def plan_stages(run_root: Path, data: Path) -> list[dict]:
         )
         task["resume_command"] = f"slide train-policy --method {method} --resume {where}"
         tasks.append(task)
-    thresholds = ",".join(f"{t:g}" for t in DEFAULT_THRESHOLDS)
-    calibration = {"seeds": [1, 2], "trials": 1000, "thresholds": list(DEFAULT_THRESHOLDS), "tolerance": 0.005}
-    command = f"slide calibrate-filter --seeds 1,2 --trials 1000 --thresholds {thresholds} --tolerance 0.005"
-    report = "paper_results/slide_filter_calibration.md"
-    tasks.append(
-        _task(
-            "slide-filter",
-            "calibrate-filter",
-            calibration | {"filter_out": None, "out": report},
-            ["slide"],
-            120,
-            f"{command} --overwrite-shipped",
-        )
-    )
+    tasks.append(_filter_task())
     return tasks
 
 

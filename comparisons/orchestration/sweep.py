@@ -23,7 +23,6 @@ import fcntl
 import os
 import time
 import uuid
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +30,7 @@ from comparisons.manifest import MANIFEST, SCHEMA, read_manifest, run_folder, ta
 from comparisons.orchestration.graph import RayBackend, is_done, run_graph
 from comparisons.orchestration.request import PREDICTOR_FOR, Request, command_text, setting_text
 from slide.config import DEFAULT_SCENE
+from slide.reach_avoid.config import config_from_dict
 
 __all__ = ["plan", "open_manifest", "progress", "estimate_s", "run_sweep"]
 
@@ -119,7 +119,7 @@ def _train_task(req: Request, base: dict, scene: str, method: str, seed: int, pr
         "resume_command": _slide("train-policy", "--method", method, *game, "--resume", *where),
         "checkpoint": str(run / "checkpoint.pt"),
         "num_gpus": 1 if req.device == "cuda" else 0,
-        "config": asdict(req.solver_config(seed)),
+        "config": req.solver_config(seed).to_dict(),
     }
 
 
@@ -213,8 +213,7 @@ def estimate_s(task: dict, runs: dict) -> float:
     if seen:
         return sum(seen) / len(seen)
     if task["kind"] == "train":
-        c = task["config"]
-        total = c["pretrain_robot_steps"] + c["pretrain_adversary_steps"] + c["alternate_steps"]
+        total = config_from_dict(task["config"]).total_steps
         return 10.0 + total / policy_rate(task["params"]["method"])
     if task["kind"] == "eval":
         return 10.0 + 0.05 * task["params"]["trials"] * len(task["params"]["eval_seeds"])

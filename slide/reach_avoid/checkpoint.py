@@ -15,7 +15,6 @@ import copy
 import json
 import os
 from collections.abc import Callable
-from dataclasses import asdict
 from pathlib import Path
 from typing import Protocol, TypeVar
 
@@ -60,7 +59,7 @@ def _base(state: TrainState, cfg: SolverConfig, game: ReachAvoidGame | None, kin
     return {
         "format": CHECKPOINT_FORMAT,
         "kind": kind,
-        "config": asdict(cfg),
+        "config": cfg.to_dict(),
         "dims": state.spaces.dims,
         "log_alpha": {k: v.detach().clone() for k, v in state.log_alpha.items()},
         "counters": {

@@ -25,7 +25,6 @@ Sec. III-IV):
 from __future__ import annotations
 
 import copy
-import dataclasses
 import os
 import sys
 import time
@@ -412,4 +411,4 @@ class ReachAvoidSolver(PolicyQueries):
         long from the start would (a test checks this)."""
         if steps <= 0:
             raise ValueError(f"extend needs a positive number of gradient steps, got {steps}")
-        self.cfg = dataclasses.replace(self.cfg, alternate_steps=self.cfg.alternate_steps + int(steps))
+        self.cfg = self.cfg.replace(alternate_steps=self.cfg.alternate_steps + int(steps))
