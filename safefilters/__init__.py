@@ -15,9 +15,6 @@ QP back ends (scipy, osqp) and CasADi wait until a filter that uses them is buil
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
-
 from .hybrid import HybridSwitch, SwitchConfig
 from .interface import (
     STATUS_CLIPPED,
@@ -34,6 +31,7 @@ from .interface import (
     SafetyFilter,
     chain,
 )
+from .lazy import lazy_attributes
 from .value_filter import ValueFilterConfig, ValueThresholdFilter
 
 # name -> the submodule that defines it, imported when the name is first read
@@ -110,26 +108,4 @@ __all__ = [
 ]
 
 
-def _version() -> str:
-    """The installed distribution's version; "0+unknown" when safefilters runs from a source tree."""
-    from importlib import metadata
-
-    try:
-        return metadata.version("slide-safefilters")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
-
-
-def __getattr__(name: str) -> Any:
-    if name == "__version__":
-        value: Any = _version()
-    elif name in _LAZY:
-        value = getattr(import_module(f"{__name__}.{_LAZY[name]}"), name)
-    else:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    globals()[name] = value  # later reads skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

@@ -1,5 +1,30 @@
 """SLIDE on the tabletop scene; importing the package registers its Gymnasium environment,
-``gymnasium.make("slide/Tabletop-v0", human="influenceable")`` (`slide.gym_env`)."""
+``gymnasium.make("slide/Tabletop-v0", human="influenceable")`` (`slide.gym_env`).
+
+The names below load their module on first use (the scene and the solver need torch and CasADi):
+the scene (`Scene`, `SceneConfig`, `scene_config`), its simulated humans, the rollout engine, the
+solver and its config, training (`train_policy`, `TrainRun`) and loading a shipped policy.
+"""
+
+from __future__ import annotations
+
+from safefilters.lazy import lazy_attributes
+
+_LAZY = {
+    "Scene": "scene",
+    "SceneConfig": "config",
+    "scene_config": "config",
+    "SimulatedHuman": "humans",
+    "rollout": "rollout",
+    "episode_events": "rollout",
+    "ReachAvoidSolver": "reach_avoid",
+    "SolverConfig": "reach_avoid",
+    "train_policy": "train_policy",
+    "TrainRun": "train_policy",
+    "load_policy": "policy_io",
+}
+__all__ = ["__version__", "ENV_ID", "register_envs", *_LAZY]
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())
 
 ENV_ID = "slide/Tabletop-v0"
 

@@ -159,3 +159,21 @@ def test_comparisons_layers_import_only_downwards():
         if any(i == f or i.startswith(f + ".") for f in COMPARISONS_LAYERS[_layer(m)])
     )
     assert not wrong, "; ".join(wrong)
+
+
+def test_every_package_declares_its_exports_and_each_resolves():
+    """Each product package's __init__ has an `__all__`, and every name in it loads (the lazy ones too)."""
+    import importlib
+
+    packages = sorted(module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py"))
+    missing = []
+    for name in packages:
+        module = importlib.import_module(name)
+        exports = getattr(module, "__all__", None)
+        if not exports:
+            missing.append(name)
+            continue
+        for export in exports:
+            assert getattr(module, export) is not None, f"{name}.{export}"
+    assert not missing, f"packages without __all__: {missing}"
+    assert all(isinstance(importlib.import_module(p).__version__, str) for p in PACKAGES)
