@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import torch
@@ -93,14 +94,15 @@ class RunningRows:
     batch's); an ended trial's action from a rowwise controller is zero."""
 
     def __init__(self, scene: Scene):
-        self.scene, self.rows, self.n = scene, None, 0
+        self.scene, self.n = scene, 0
+        self.rows: torch.Tensor | None = None  # the running trials' indices; None while all run
 
     def start(self, active: torch.Tensor) -> None:
         """This step's running trials: the rollout's mask, which its margins then read."""
         self.n = active.shape[0]
         self.rows = None if bool(active.all()) else active.nonzero().squeeze(1)
 
-    def control(self, controller, x: torch.Tensor) -> tuple[torch.Tensor, object]:
+    def control(self, controller, x: torch.Tensor) -> tuple[torch.Tensor, Any]:
         """The robot's torques (B, 2) and the controller's report (None, or intervened and
         fallback_used per row, False for an ended trial)."""
         rows = self.rows if getattr(controller, "rowwise", False) else None

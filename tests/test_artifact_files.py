@@ -65,8 +65,7 @@ def test_no_json_dumps_writes_without_the_strict_helper():
                     and "json.loads(json.dumps" not in line
                 ):
                     offenders.append(f"{f.relative_to(REPO)}:{n}")
-    allowed = {"comparisons/cli/verify.py"}  # the command-line side's file, kept by its owner
-    assert [o for o in offenders if o.split(":")[0] not in allowed] == []
+    assert offenders == []
 
 
 def test_a_torch_file_has_the_same_bytes_whatever_its_name_and_temporary(tmp_path):

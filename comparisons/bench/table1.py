@@ -9,7 +9,6 @@ rows are byte for byte the same JSON (they must be: a run's numbers do not depen
 
 from __future__ import annotations
 
-import json
 import resource
 import time
 from collections.abc import Callable
@@ -19,7 +18,7 @@ from comparisons.evaluate import Trials, run_closed_loop, summarise_outcomes
 from comparisons.methods import DISPLAY, build, missing_artifact
 from comparisons.parallel import default_workers
 from comparisons.reports.tables import evaluate_methods
-from slide.io import undefined_as_null
+from slide.io import to_json, undefined_as_null
 from slide.scene import Scene
 
 __all__ = ["TABLE1_TIMED", "bench_table1", "one_process", "timed"]
@@ -59,7 +58,8 @@ def one_process(methods: list[str], trials: int) -> tuple[dict, dict[str, float]
 
 
 def _as_json(rows: dict) -> str:
-    return json.dumps(undefined_as_null(rows), sort_keys=True)
+    """The rows as the results file holds them (to compare two runs' bytes)."""
+    return to_json(undefined_as_null(rows), "Table I's rows", sort_keys=True)
 
 
 def bench_table1(quick: bool) -> list[tuple[str, str]]:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import norm
 
 from comparisons.evaluate import Outcomes
 from comparisons.reports.sweep_report import BOOT_SEED, N_RESAMPLES, bootstrap_ci
@@ -50,6 +49,8 @@ def wilson_interval(successes, n, level: float = LEVEL) -> tuple[np.ndarray, np.
         raise ValueError(f"successes and n must be integer counts, got {k.dtype} and {n.dtype}")
     if np.any(n <= 0) or np.any(k < 0) or np.any(k > n):
         raise ValueError("need 0 <= successes <= n and n > 0 for every interval")
+    from scipy.stats import norm  # at first use: importing scipy.stats costs about 0.9 s
+
     z = norm.ppf(0.5 + level / 2.0)
     kf, nf = k.astype(float), n.astype(float)
     p = kf / nf
