@@ -3,8 +3,8 @@
 A run depends only on its method, human, trial count, seed and scene: the trials are drawn from the
 seed (`Trials.sample`) and the human's noise from its own generator (`run_closed_loop`), so a run in
 another process gives the same outcomes bit for bit, provided it uses the same torch thread count
-(the parent's, passed along). Processes are spawned, not forked: torch's and OpenMP's thread pools
-do not survive a fork.
+(the parent's, passed along). Processes are spawned, not forked (comparisons.pool, which can start
+them early).
 
 With `workers` processes the parent is one of them: it runs jobs itself while `workers - 1` spawned
 processes run the others (one spawned interpreter fewer to start, and no core idle while it starts).
@@ -14,19 +14,18 @@ the workers end together.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 
 import torch
 
 from comparisons.evaluate import Outcomes, Trials, run_closed_loop
 from comparisons.methods import NEEDS, build
+from comparisons.pool import default_workers, take
 from slide.config import SceneConfig
 from slide.scene import Scene
 
@@ -43,11 +42,6 @@ class RunJob:
     seed: int
     record: bool = False  # keep the trajectories (figures)
     policy_dir: str | None = None  # a learned method's checkpoint folder other than the shipped one
-
-
-def default_workers() -> int:
-    """Every core this process may use."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _run_one(job: RunJob, config: SceneConfig, threads: int, progress: bool | None = False) -> Outcomes:
@@ -128,7 +122,7 @@ def _feed(board: _Board, pool: ProcessPoolExecutor, config: SceneConfig, threads
 def _run_shared(jobs: Sequence[RunJob], config: SceneConfig, threads: int, workers: int, progress) -> dict:
     """Run `jobs` here and on `workers - 1` spawned processes, each taking the next job when free."""
     board = _Board(jobs, progress)
-    with ProcessPoolExecutor(workers - 1, mp_context=get_context("spawn")) as pool:
+    with take(workers - 1) as pool:
         feeders = [threading.Thread(target=_feed, args=(board, pool, config, threads)) for _ in range(workers - 1)]
         for t in feeders:
             t.start()

@@ -177,3 +177,28 @@ def test_a_belief_game_plans_only_the_rows_that_moved():
     assert game.plan(x2).numpy().tobytes() == fresh.plan(x2).numpy().tobytes()
     assert planned == [5, 3]
     assert not torch.equal(fresh.plan(x2), fresh.plan(x1))  # the moved rows' plans did change
+
+
+def test_a_prestarted_pool_goes_to_the_first_run_of_its_size_only(monkeypatch):
+    """comparisons.pool's bookkeeping, with a stand-in for the process pool (no process started)."""
+    from comparisons import pool
+
+    made = []
+
+    class Stub:
+        def __init__(self, n):
+            self.n, self.tasks = n, []
+            made.append(self)
+
+        def submit(self, fn):
+            self.tasks.append(fn)
+
+    monkeypatch.setattr(pool, "_new", Stub)
+    monkeypatch.setattr(pool, "_prestarted", {})
+    pool.prestart(0)
+    assert made == []  # one worker in all: the runs happen here
+    pool.prestart(1)
+    pool.prestart(1)  # started once
+    assert len(made) == 1 and made[0].tasks == [pool._warm_up]
+    assert pool.take(1) is made[0]
+    assert pool.take(1) is not made[0] and pool.take(2).n == 2  # later runs, or another size: a new pool

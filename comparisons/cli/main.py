@@ -60,7 +60,16 @@ def workers_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _prestart_workers(workers: int | None, runs: int) -> None:
+    """Start the closed loops' worker processes now, so that their imports overlap this command's
+    own (comparisons.pool; a run the pool does not fit makes its own)."""
+    from comparisons.pool import default_workers, prestart
+
+    prestart(min(default_workers() if workers is None else workers, runs) - 1)
+
+
 def _evaluate(a: argparse.Namespace) -> None:
+    _prestart_workers(a.workers, len([m for m in a.methods.split(",") if m.strip()]))
     from comparisons.evaluate import Trials, check_trial_count
     from comparisons.methods import parse_methods, parse_policy_dirs
     from comparisons.reports.intervals import intervals_record, paired_difference, paired_lines, parse_pairs
