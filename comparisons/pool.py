@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ProcessPoolExecutor
+from importlib import import_module
 from multiprocessing import get_context
 
 __all__ = ["default_workers", "prestart", "take"]
@@ -23,7 +24,8 @@ def default_workers() -> int:
 
 
 def _warm_up() -> None:
-    import comparisons.parallel  # noqa: F401 (the closed loop's modules, imported once per worker)
+    """Import the closed loop's modules (by name: comparisons.parallel imports this module)."""
+    import_module("comparisons.parallel")
 
 
 def _new(processes: int) -> ProcessPoolExecutor:

@@ -87,7 +87,7 @@ def test_a_failing_run_is_raised_and_the_others_stop(monkeypatch):
 
     import comparisons.parallel as parallel
 
-    monkeypatch.setattr(parallel, "ProcessPoolExecutor", lambda n, mp_context: ThreadPoolExecutor(n))
+    monkeypatch.setattr(parallel, "take", lambda n: ThreadPoolExecutor(n))
     started = []
     real = parallel._run_one
 
