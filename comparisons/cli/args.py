@@ -208,13 +208,16 @@ class _SolverField(argparse.Action):
         namespace.settings = [*(getattr(namespace, "settings", None) or []), f"{self.const}={values}"]
 
 
-def add_solver_options(p: argparse.ArgumentParser) -> None:
-    """One option per SolverConfig section field, generated from the config (`--networks.hidden 128`),
-    grouped by section; each is a `--set section.field=VALUE`, applied in command-line order with them."""
+def add_solver_options(p: argparse.ArgumentParser, set_help: str) -> None:
+    """`--set KEY=VALUE` (repeatable; `set_help` says what it sets), and one option per SolverConfig
+    section field, generated from the config (`--networks.hidden 128`) and grouped by section; each is
+    a `--set section.field=VALUE`, applied in command-line order with them (into `settings`)."""
     import dataclasses
 
     from slide.presets import PRESETS
     from slide.reach_avoid.config import SECTIONS
+
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings", help=set_help)
 
     for section, cls in SECTIONS.items():
         group = p.add_argument_group(f"solver settings: {section}", f"fields of SolverConfig.{section}")

@@ -25,7 +25,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
     _add_config_args(p)
     _add_game_args(p)
     _add_export_args(p)
-    add_solver_options(p)
+    add_solver_options(
+        p,
+        "set one SolverConfig field, as section.field or field (after --config; repeatable), "
+        "e.g. --set backup.gamma_end=0.95; every field also has its own option below",
+    )
 
 
 def _add_folder_args(p: argparse.ArgumentParser) -> None:
@@ -56,15 +60,6 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="FILE.toml",
         help="a TOML table of SolverConfig fields applied on top of the preset",
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="settings",
-        help="set one SolverConfig field, as section.field or field (after --config; repeatable), "
-        "e.g. --set backup.gamma_end=0.95; every field also has its own option below",
     )
     p.add_argument("--seed", type=seed_int, default=None, help="solver seed (= --set seed=N)")
     p.add_argument(

@@ -31,15 +31,7 @@ def sweep_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", required=True, help="training seeds: 0-4, 1,2 or 0-2,7")
     p.add_argument("--scene", default=DEFAULT_SCENE, help="named scene, or several comma-separated")
     p.add_argument("--preset", default="paper", help="solver preset (slide.presets: paper, quick)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="settings",
-        help="a SolverConfig field for every run (repeatable), as in `slide train-policy`",
-    )
-    add_solver_options(p)
+    add_solver_options(p, "a SolverConfig field for every run (repeatable), as in `slide train-policy`")
     p.add_argument("--eval-seeds", default="1,2", help="evaluation seeds (the trials of each)")
     p.add_argument("--trials", type=positive_int, default=1000, help="trials per evaluation seed")
     p.add_argument("--human", default="influenceable", help="influenceable | stubborn | adversarial")
