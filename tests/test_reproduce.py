@@ -6,6 +6,7 @@ tests/test_parallel.py's check."""
 
 import json
 import os
+from dataclasses import replace
 
 import pytest
 
@@ -26,16 +27,20 @@ TABLES = [
 # Table I's rows here: every kind of method (none, a QP filter, learned policies, the value filter). The
 # other filters' rows (ssa-paper, cbf, hocbf, mpsf) go through the same factory and run_jobs as ssa's and
 # cost most of the closed loops at this size; their closed loops are tested in test_methods_fuzz, test_cbf,
-# test_mpsf and test_parallel. REPRODUCE_TEST_ALL=1 runs all ten rows.
+# test_mpsf and test_parallel. REPRODUCE_TEST_ALL=1 runs all ten rows, and Tables II-III on the full 100
+# held-out trajectories.
 ROWS = ["nosafety", "ssa", "robust-ra", "marginal-ra", "slide", "slide-filter"]
 
 
 @pytest.mark.slow
 def test_reproduce_writes_every_artefact_and_table1_is_the_evaluators(tmp_path, monkeypatch):
     import comparisons.orchestration.reproduce as module
+    import comparisons.reports.prediction_tables as prediction_tables
 
     if os.environ.get("REPRODUCE_TEST_ALL", "") in ("", "0"):
         monkeypatch.setattr(module, "TABLE1_METHODS", ROWS)
+        # Tables II-III on 30 regenerated held-out trajectories, not 100 (their numbers: test_predictors)
+        monkeypatch.setattr(prediction_tables, "HELD_OUT", replace(prediction_tables.HELD_OUT, trajectories=30))
     meta = reproduce(str(tmp_path), trials=12, seed=3, progress=False, workers=1)
     produced = {p.name for p in tmp_path.iterdir()}
     assert set(TABLES) <= produced and {"fig3_completion_times.png", "fig5_rollouts.png"} <= produced
