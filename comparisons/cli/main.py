@@ -137,6 +137,13 @@ def _reproduce_args(p: argparse.ArgumentParser) -> None:
         "(hours; the plan and its estimate are printed before anything runs)",
     )
     p.add_argument("--jobs", type=positive_int, default=2, help="with --retrain: stages run at once")
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="with --retrain: where the stages run: processes on this machine, or Ray tasks (a local Ray, "
+        "or the cluster of RAY_ADDRESS; the folders must be on storage every node shares)",
+    )
     p.add_argument("--dry-run", action="store_true", help="with --retrain: print the plan and estimate only")
     workers_arg(p)
 
@@ -146,15 +153,17 @@ def _reproduce(a: argparse.Namespace) -> None:
     from comparisons.orchestration.reproduce import reproduce
 
     stage_times = None
-    if a.dry_run and not a.retrain:
-        raise ValueError("--dry-run only applies to --retrain")
+    if (a.dry_run or a.backend != "local") and not a.retrain:
+        raise ValueError("--dry-run and --backend only apply to --retrain")
     check_trial_count("--trials", a.trials)
     # a new --out folder is removed if the command fails; an existing one keeps what was written
     with check_outputs([Output("--out", a.out, kind="dir")]):
         if a.retrain:
+            from comparisons.orchestration.graph import RayBackend
             from comparisons.orchestration.retrain import retrain
 
-            stage_times = retrain(a.jobs, dry_run=a.dry_run)
+            backend = RayBackend() if a.backend == "ray" and not a.dry_run else None
+            stage_times = retrain(a.jobs, dry_run=a.dry_run, backend=backend)
             if a.dry_run:
                 return
         reproduce(a.out, trials=a.trials, seed=a.seed, retrain_wall_time_s=stage_times, workers=a.workers)

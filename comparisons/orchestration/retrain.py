@@ -163,8 +163,9 @@ def _fmt(seconds: float) -> str:
     return f"{seconds / 60:.0f} min" if seconds >= 90 else f"{seconds:.0f} s"
 
 
-def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False) -> dict[str, float]:
-    """Run every stage (at most `jobs` at once); return the measured wall time of each."""
+def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False, backend=None) -> dict[str, float]:
+    """Run every stage (at most `jobs` at once; on `backend`, default `jobs` local processes, or e.g. a
+    RayBackend); return the measured wall time of each."""
     if jobs <= 0:
         raise ValueError(f"jobs must be a positive integer, got {jobs}")
     root = Path(run_root)
@@ -182,7 +183,7 @@ def retrain(jobs: int = 2, run_root: str = "runs/retrain", dry_run: bool = False
     print(f"logs: {root}/tasks/<stage>.log", flush=True)
     if dry_run:
         return {}
-    return run_stages(tasks, jobs, root)
+    return run_stages(tasks, jobs, root, backend)
 
 
 def run_stages(tasks: list[dict], jobs: int, root: Path, backend=None) -> dict[str, float]:
