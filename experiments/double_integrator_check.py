@@ -26,9 +26,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from comparisons.bench.double_integrator import DoubleIntegratorGame, GridSolution, solve_grid  # noqa: E402
 from slide.io import atomic_write_text, save_figure  # noqa: E402
 from slide.reach_avoid import ReachAvoidSolver, SolverConfig  # noqa: E402
-from slide.reach_avoid.double_integrator import DoubleIntegratorGame, GridSolution, solve_grid  # noqa: E402
 
 # Full-size run: wider/deeper nets and 4x the test's gradient steps, same schedule proportions.
 FULL_CONFIG = dict(

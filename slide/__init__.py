@@ -2,8 +2,10 @@
 ``gymnasium.make("slide/Tabletop-v0", human="influenceable")`` (`slide.gym_env`).
 
 The names below load their module on first use (the scene and the solver need torch and CasADi):
-the scene (`Scene`, `SceneConfig`, `scene_config`), its simulated humans, the rollout engine, the
-solver and its config, training (`train_policy`, `TrainRun`) and loading a shipped policy.
+the scene (`Scene`, `SceneConfig`, `scene_config`), its simulated humans, the rollout engine's event
+rule, the solver and its config, a training request (`TrainRun`, for `slide.train_policy.train_policy`)
+and loading a shipped policy. A name that is also a module's (`slide.rollout`, `slide.train_policy`)
+is not exported here, so that `from slide import train_policy` stays the module.
 """
 
 from __future__ import annotations
@@ -15,11 +17,9 @@ _LAZY = {
     "SceneConfig": "config",
     "scene_config": "config",
     "SimulatedHuman": "humans",
-    "rollout": "rollout",
     "episode_events": "rollout",
     "ReachAvoidSolver": "reach_avoid",
     "SolverConfig": "reach_avoid",
-    "train_policy": "train_policy",
     "TrainRun": "train_policy",
     "load_policy": "policy_io",
 }

@@ -175,5 +175,9 @@ def test_every_package_declares_its_exports_and_each_resolves():
             continue
         for export in exports:
             assert getattr(module, export) is not None, f"{name}.{export}"
+            # a name loaded on first use that is also a submodule's would be the module or the object by
+            # import order (`from pkg import name`)
+            lazy = export in getattr(module, "_LAZY", {})
+            assert not (lazy and (ROOT / name.replace(".", "/") / f"{export}.py").is_file()), f"{name}.{export}"
     assert not missing, f"packages without __all__: {missing}"
     assert all(isinstance(importlib.import_module(p).__version__, str) for p in PACKAGES)

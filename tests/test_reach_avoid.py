@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from solver_configs import tiny_config
 
+from comparisons.bench.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid import (
     CheckpointError,
     ReachAvoidSolver,
@@ -24,7 +25,6 @@ from slide.reach_avoid import (
     validate_game,
 )
 from slide.reach_avoid.buffer import ReplayBuffer
-from slide.reach_avoid.double_integrator import DoubleIntegratorGame, solve_grid
 from slide.reach_avoid.networks import SquashedGaussianActor, to_box
 
 

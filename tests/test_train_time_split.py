@@ -13,8 +13,8 @@ import time
 import pytest
 from solver_configs import tiny_config
 
+from comparisons.bench.double_integrator import DoubleIntegratorGame
 from slide.reach_avoid import ReachAvoidSolver
-from slide.reach_avoid.double_integrator import DoubleIntegratorGame
 
 PARTS = {"act", "env", "update", "evaluate", "checkpoint", "log", "other"}
 

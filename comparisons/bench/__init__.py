@@ -1,5 +1,6 @@
 """`slide bench`: its sections (`run`) and one module per benchmark, each reporting costs beside a
-reference measured in the same run."""
+reference measured in the same run; and the solver's references the benchmarks and tests share (its
+plain reference update, a linear game, the double-integrator known-answer game)."""
 
 from __future__ import annotations
 

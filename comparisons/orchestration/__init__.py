@@ -7,8 +7,6 @@ from __future__ import annotations
 from safefilters.lazy import lazy_attributes
 
 _LAZY = {
-    "reproduce": "reproduce",
-    "retrain": "retrain",
     "run_sweep": "sweep",
     "plan": "sweep",
     "Request": "request",

@@ -1,4 +1,5 @@
-"""Generic reach-avoid actor-critic solver (ISAACS-style) and its known-answer check game."""
+"""Generic reach-avoid actor-critic solver (ISAACS-style); its known-answer game (a double integrator with a grid
+solution) is comparisons.bench.double_integrator."""
 
 from .checkpoint import CheckpointError
 from .config import SolverConfig, config_from_dict, gamma_at
