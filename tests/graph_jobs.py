@@ -9,10 +9,11 @@ from pathlib import Path
 
 
 def append(p: dict) -> None:
-    """Append p['line'] to p['file'], after waiting p.get('sleep', 0) seconds; note the pid and the time."""
+    """Append p['line'] to p['file'] with the pid and the start and end times, after waiting p.get('sleep', 0) s."""
+    start = time.time()
     time.sleep(p.get("sleep", 0.0))
     with open(p["file"], "a") as f:
-        f.write(f"{p['line']} {os.getpid()} {time.time():.3f}\n")
+        f.write(f"{p['line']} {os.getpid()} {start:.3f} {time.time():.3f}\n")
 
 
 def fail(p: dict) -> None:

@@ -55,19 +55,24 @@ def test_schedule_matches_a_hand_computed_timeline():
 
 
 def test_local_backend_runs_each_task_after_its_needs_and_two_at_once(tmp_path):
-    """Four tasks in spawned processes on two workers: `late` needs both sleepers, which overlap."""
+    """Three tasks in their own processes on two workers: the two sleepers run at once, and `late`,
+    which needs both, starts after both have ended."""
     log = tmp_path / "order.txt"
     tasks = [
-        _task("slow", "graph_jobs:append", {"file": str(log), "line": "slow", "sleep": 0.6}),
-        _task("quick", "graph_jobs:append", {"file": str(log), "line": "quick", "sleep": 0.3}),
+        _task("slow", "graph_jobs:append", {"file": str(log), "line": "slow", "sleep": 1.0}),
+        _task("quick", "graph_jobs:append", {"file": str(log), "line": "quick", "sleep": 1.0}),
         _task("late", "graph_jobs:append", {"file": str(log), "line": "late"}, needs=["slow", "quick"]),
     ]
     tasks = [t | {"cwd": str(tmp_path), "out": str(tmp_path)} for t in tasks]
     runs = {t["id"]: {"status": "queued"} for t in tasks}
     run_graph(tasks, runs, LocalBackend(2, preload=[]), "s", poll_s=0.05)
-    rows = [line.split() for line in log.read_text().splitlines()]
-    assert [r[0] for r in rows] == ["quick", "slow", "late"]
-    assert len({r[1] for r in rows}) == 3  # a process each
+    rows = {line.split()[0]: line.split()[1:] for line in log.read_text().splitlines()}
+    (pid_s, start_s, end_s), (pid_q, start_q, end_q), (pid_l, start_l, _) = (
+        (r[0], float(r[1]), float(r[2])) for r in (rows["slow"], rows["quick"], rows["late"])
+    )
+    assert len({pid_s, pid_q, pid_l}) == 3  # a process each
+    assert start_s < end_q and start_q < end_s  # the two sleepers overlapped
+    assert start_l >= max(end_s, end_q)
     assert all(r["status"] == "done" and r["command"] == f"test {tid}" for tid, r in runs.items())
     assert (tmp_path / "tasks" / "late.log").read_text().startswith("--- ")
 
