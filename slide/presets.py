@@ -19,7 +19,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from .paths import inside_shipped
-from .reach_avoid.config import SECTIONS, SolverConfig, field_names, parse_field, resolve_field
+from .reach_avoid.config import SECTIONS, SolverConfig, field_names
+from .reach_avoid.config_io import parse_field, resolve_field
 
 __all__ = [
     "PRESETS",

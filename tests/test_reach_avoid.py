@@ -808,7 +808,7 @@ def test_log_truncation_keeps_the_records_up_to_the_checkpoint(tmp_path):
 
 
 def test_fields_parse_by_their_type_and_unknown_ones_name_the_valid_fields():
-    from slide.reach_avoid.config import parse_field
+    from slide.reach_avoid.config_io import parse_field
 
     assert parse_field("seed", "3") == 3 and parse_field("gamma_end", "0.95") == 0.95
     assert parse_field("propagate_failure", "true") is True and parse_field("learn_alpha", "0") is False

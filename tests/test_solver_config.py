@@ -9,15 +9,8 @@ import dataclasses
 import pytest
 
 from slide import presets
-from slide.reach_avoid.config import (
-    SECTIONS,
-    SolverConfig,
-    config_from_dict,
-    field_names,
-    migrate,
-    parse_field,
-    resolve_field,
-)
+from slide.reach_avoid.config import SECTIONS, SolverConfig, field_names
+from slide.reach_avoid.config_io import config_from_dict, migrate, parse_field, resolve_field
 
 
 def test_sections_partition_the_fields_and_flat_reads_are_the_sections():

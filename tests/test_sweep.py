@@ -27,7 +27,8 @@ from comparisons.orchestration.request import Request, parse_seeds
 from comparisons.orchestration.sweep import open_manifest, plan, progress
 from comparisons.reports.headline import check_rules
 from comparisons.reports.sweep_report import N_RESAMPLES, aggregate, bootstrap_ci, write_report
-from slide.reach_avoid.config import SolverConfig, config_from_dict
+from slide.reach_avoid.config import SolverConfig
+from slide.reach_avoid.config_io import config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 

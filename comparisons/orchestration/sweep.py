@@ -30,7 +30,7 @@ from comparisons.manifest import MANIFEST, SCHEMA, read_manifest, run_folder, ta
 from comparisons.orchestration.graph import RayBackend, is_done, run_graph
 from comparisons.orchestration.request import PREDICTOR_FOR, Request, command_text, setting_text
 from slide.config import DEFAULT_SCENE
-from slide.reach_avoid.config import config_from_dict
+from slide.reach_avoid.config_io import config_from_dict
 
 __all__ = ["plan", "open_manifest", "progress", "estimate_s", "run_sweep"]
 

@@ -2,7 +2,8 @@
 solution) is comparisons.bench.double_integrator."""
 
 from .checkpoint import CheckpointError
-from .config import SolverConfig, config_from_dict, gamma_at
+from .config import SolverConfig, gamma_at
+from .config_io import config_from_dict
 from .game import ReachAvoidGame, validate_game
 from .jsonl import append_jsonl
 from .solver import ReachAvoidSolver

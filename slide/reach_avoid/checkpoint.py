@@ -22,7 +22,8 @@ import torch
 
 from ..io import ArtifactError, refuse_nonfinite, to_json
 from . import collection
-from .config import SolverConfig, config_from_dict
+from .config import SolverConfig
+from .config_io import config_from_dict
 from .game import ReachAvoidGame
 from .stacked import StackedTwinCritic, optimizer_state_from_reference, optimizer_state_to_reference
 from .state import TrainState, optimisers

@@ -15,9 +15,10 @@ sections, each a frozen dataclass that checks its own fields:
 
 Every field also reads flat (`cfg.hidden` is `cfg.networks.hidden`), and the constructor and
 `cfg.replace(...)` take flat fields (`SolverConfig(hidden=64, n_envs=32)`; `dataclasses.replace` too).
-A config is saved as `to_dict()` (versioned, by section); `config_from_dict` reads any saved one back
-through `migrate`, which also reads the flat form of older checkpoints and drops options removed
-since (refusing one that was on: this code cannot reproduce it).
+A config is saved as `to_dict()` (versioned, by section); `config_io.config_from_dict` reads any saved
+one back through `config_io.migrate`, which also reads the flat form of older checkpoints and drops
+options removed since (refusing one that was on: this code cannot reproduce it), and
+`config_io.parse_field` reads a `--set` or TOML value.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar
 
 __all__ = [
     "SolverConfig",
@@ -37,14 +38,12 @@ __all__ = [
     "Leaderboard",
     "Logging",
     "SECTIONS",
+    "SECTION_OF",
+    "TOP_FIELDS",
     "CONFIG_VERSION",
     "gamma_at",
     "phase_at",
     "cycle_start",
-    "migrate",
-    "config_from_dict",
-    "parse_field",
-    "resolve_field",
     "field_names",
     "field_help",
 ]
@@ -238,10 +237,10 @@ SECTIONS: dict[str, type] = {
     "logging": Logging,
 }
 CONFIG_VERSION = 2  # 1: one flat table (checkpoints before the sections); 2: by section
-_TOP = ("seed", "device")
-# field -> its section ("" for the top-level seed and device)
-_SECTION_OF: dict[str, str] = {
-    **{name: "" for name in _TOP},
+TOP_FIELDS = ("seed", "device")
+# each field's section ("" for the top-level seed and device)
+SECTION_OF: dict[str, str] = {
+    **{name: "" for name in TOP_FIELDS},
     **{f.name: s for s, cls in SECTIONS.items() for f in dataclasses.fields(cls)},
 }
 
@@ -265,7 +264,7 @@ class SolverConfig:
     def __init__(self, seed: int = 0, device: str = "cpu", **given: Any) -> None:
         """Sections by name (a section object or a dict of its fields) and flat fields, applied over them."""
         sections = {s: given.pop(s, None) for s in SECTIONS}
-        unknown = sorted(k for k in given if _SECTION_OF.get(k, "") == "")
+        unknown = sorted(k for k in given if SECTION_OF.get(k, "") == "")
         if unknown:
             raise ValueError(f"unknown SolverConfig fields {unknown}; valid fields: {', '.join(field_names())}")
         object.__setattr__(self, "seed", seed)
@@ -273,12 +272,12 @@ class SolverConfig:
         for s, cls in SECTIONS.items():
             base = sections[s]
             base = cls(**base) if isinstance(base, dict) else (base if base is not None else cls())
-            mine = {k: v for k, v in given.items() if _SECTION_OF[k] == s}
+            mine = {k: v for k, v in given.items() if SECTION_OF[k] == s}
             object.__setattr__(self, s, dataclasses.replace(base, **mine) if mine else base)
         self.validate()
 
     def __getattr__(self, name: str) -> Any:
-        section = _SECTION_OF.get(name)
+        section = SECTION_OF.get(name)
         if not section:  # not a field, or a top-level one (found without this method)
             raise AttributeError(f"SolverConfig has no field {name!r}")
         return getattr(object.__getattribute__(self, section), name)
@@ -391,127 +390,12 @@ def gamma_at(cfg: SolverConfig, step: int) -> float:
 
 def field_names() -> list[str]:
     """Every field's name: seed, device, then each section's in order (unique across sections)."""
-    return list(_SECTION_OF)
+    return list(SECTION_OF)
 
 
 def field_help(name: str) -> str:
     """A field's one-line help."""
-    section = _SECTION_OF[name]
+    section = SECTION_OF[name]
     if not section:
         return {"seed": "networks' initialisation, actions, batches and env resets", "device": "torch device"}[name]
     return next(f.metadata["help"] for f in dataclasses.fields(SECTIONS[section]) if f.name == name)
-
-
-# --- reading saved configs ---
-# Options measured and not adopted (see the research log), with their off values, in version-1 (flat)
-# configs. The switches decide; the rest only tuned a switch and are dropped whatever their value.
-_REMOVED_IN_V1: dict[str, Any] = {
-    "greedy_actor_weight": 0.0,
-    "select_robot": False,
-    "ema_robot": 0.0,
-    "deploy_ema": False,
-    "ema_robot_acts": False,
-}
-_REMOVED_TUNING_V1 = ("greedy_actor_rows", "greedy_actor_grid", "greedy_actor_gap", "select_envs")
-_LAST_WITH_REMOVED = "aed821e"  # the last commit whose solver has them
-
-
-def _from_v1(flat: dict, source: str) -> dict:
-    """A flat (version 1) config as a version-2 one: removed options dropped at their off values."""
-    d = dict(flat)
-    for name in _REMOVED_TUNING_V1:
-        d.pop(name, None)
-    for name, off in _REMOVED_IN_V1.items():
-        if name in d and d.pop(name) != off:
-            raise ValueError(
-                f"{source}: option {name}={flat[name]!r} was removed (measured, not "
-                f"adopted); this code cannot reproduce it: use a checkout at commit {_LAST_WITH_REMOVED} or earlier"
-            )
-    unknown = sorted(set(d) - set(_SECTION_OF))
-    if unknown:
-        raise ValueError(f"{source}: unknown SolverConfig fields {unknown}; valid fields: {', '.join(field_names())}")
-    out: dict[str, Any] = {"version": 2, **{k: d[k] for k in _TOP if k in d}}
-    for s in SECTIONS:
-        out[s] = {k: v for k, v in d.items() if _SECTION_OF[k] == s}
-    return out
-
-
-def migrate(saved: dict, source: str = "config") -> dict:
-    """Any saved config as the current version's dict (`SolverConfig.to_dict()` form), one version step
-    at a time. A dict without a version is version 1 (flat) unless it has sections."""
-    if not isinstance(saved, dict):
-        raise ValueError(f"{source}: a solver config is a table of fields, got {type(saved).__name__}")
-    version = saved.get("version", 2 if any(s in saved for s in SECTIONS) else 1)
-    if version not in (1, 2):
-        raise ValueError(
-            f"{source}: solver config version {version!r} is newer than this code reads ({CONFIG_VERSION})"
-        )
-    d = _from_v1(saved, source) if version == 1 else dict(saved)
-    unknown = sorted(set(d) - {"version", *_TOP, *SECTIONS})
-    for s in SECTIONS:
-        if not isinstance(d.get(s, {}), dict):
-            raise ValueError(f"{source}: section {s!r} must be a table of fields")
-        unknown += sorted(f"{s}.{k}" for k in d.get(s, {}) if _SECTION_OF.get(k) != s)
-    if unknown:
-        raise ValueError(f"{source}: unknown SolverConfig fields {unknown}; valid fields: {', '.join(field_names())}")
-    return d
-
-
-def config_from_dict(saved: dict, source: str = "config") -> SolverConfig:
-    """A SolverConfig from a saved dict (a checkpoint's, a meta.json's or a TOML table's, flat or by
-    section). Raises ValueError naming `source` for an unknown field or a removed option that was on."""
-    d = migrate(saved, source)
-    d.pop("version", None)
-    return SolverConfig(**d)
-
-
-_PARSERS = {"int": int, "float": float, "str": str}
-_ARTICLE = {"int": "an", "float": "a", "str": "a", "bool": "a"}
-
-
-def _field_type(name: str) -> str:
-    section = _SECTION_OF[name]
-    cls = SECTIONS[section] if section else SolverConfig
-    return cast(str, next(f.type for f in dataclasses.fields(cls) if f.name == name))  # annotations as text
-
-
-def resolve_field(name: str, source: str = "--set") -> str:
-    """'section.field' or 'field' -> the field's name, or a ValueError naming what is wrong."""
-    section, dot, base = name.rpartition(".")
-    if base not in _SECTION_OF or base in SECTIONS:
-        removed = base in _REMOVED_IN_V1 or base in _REMOVED_TUNING_V1
-        hint = " (removed: measured, not adopted)" if removed else ""
-        raise ValueError(
-            f"{source}: unknown SolverConfig field {name!r}{hint}; valid fields: {', '.join(field_names())}"
-        )
-    if dot and section != _SECTION_OF[base]:
-        where = f"section {_SECTION_OF[base]!r}" if _SECTION_OF[base] else "the top level"
-        raise ValueError(f"{source}: {base} is in {where}, not {section!r}")
-    return base
-
-
-def parse_field(name: str, value: Any, source: str = "--set") -> Any:
-    """`value` (text from the command line, or a TOML value) as the type of SolverConfig field `name`
-    (`field` or `section.field`; `resolve_field` gives the field's own name)."""
-    name = resolve_field(name, source)
-    kind = _field_type(name)
-    if isinstance(value, str):
-        text = value.strip()
-        if kind == "bool":
-            low = text.lower()
-            if low not in ("true", "false", "1", "0", "yes", "no"):
-                raise ValueError(f"{source}: {name} takes true or false, got {value!r}")
-            return low in ("true", "1", "yes")
-        try:
-            return int(text.replace("_", "")) if kind == "int" else _PARSERS[kind](text)
-        except ValueError:
-            raise ValueError(f"{source}: {name} takes {_ARTICLE[kind]} {kind}, got {value!r}") from None
-    ok = {
-        "bool": isinstance(value, bool),
-        "int": isinstance(value, int) and not isinstance(value, bool),
-        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
-        "str": False,
-    }[kind]
-    if not ok:
-        raise ValueError(f"{source}: {name} takes {_ARTICLE[kind]} {kind}, got {value!r}")
-    return float(value) if kind == "float" else value
