@@ -66,6 +66,14 @@ class Outcomes:
     trajectory: dict[str, np.ndarray] = field(default_factory=dict)
     fallbacks: np.ndarray | None = None  # (B,) int: steps where a filter's fallback produced the action
 
+    def describe(self, k: int, dt: float) -> str:
+        """Trial k's end in words: "collision at 1.2 s", "reached at 3.4 s" or "timeout"."""
+        if self.collision[k]:
+            return f"collision at {self.end_step[k] * dt:.1f} s"
+        if self.completion[k]:
+            return f"reached at {self.end_step[k] * dt:.1f} s"
+        return "timeout"
+
     def summary(self, dt: float) -> dict[str, float]:
         """Rates as fractions, completion times in seconds over completed trials."""
         n = self.collision.size

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from comparisons.evaluate import Outcomes, Trials, run_closed_loop
+from comparisons.evaluate import Trials, run_closed_loop
 from slide.scene import OBS_DIM, Scene
 
 __all__ = ["TrialFrames", "record_trial", "write_animation", "FORMATS"]
@@ -43,14 +43,6 @@ def _belief_tracker(controller):
         if int(tracker.game.obs_dim) > OBS_DIM:
             return tracker
     return None
-
-
-def _outcome(out: Outcomes, k: int, dt: float) -> str:
-    if out.collision[k]:
-        return f"collision at {out.end_step[k] * dt:.1f} s"
-    if out.completion[k]:
-        return f"reached at {out.end_step[k] * dt:.1f} s"
-    return "timeout"
 
 
 def record_trial(scene: Scene, controller, human: str, trials: Trials, k: int) -> TrialFrames:
@@ -81,7 +73,7 @@ def record_trial(scene: Scene, controller, human: str, trials: Trials, k: int) -
         out.trajectory["human_goal"][k, : end + 1],
         robot + ["nominal"],  # the final state: no action taken there
         beliefs + [None],
-        _outcome(out, k, scene.config.dt),
+        out.describe(k, scene.config.dt),
     )
 
 

@@ -68,14 +68,6 @@ def _trajectory(out: Outcomes, i: int) -> tuple[np.ndarray, np.ndarray]:
     return out.trajectory["state"][i, : end + 1], out.trajectory["human_goal"][i, : end + 1]
 
 
-def _outcome(out: Outcomes, i: int, dt: float) -> str:
-    if out.collision[i]:
-        return f"collision at {out.end_step[i] * dt:.1f} s"
-    if out.completion[i]:
-        return f"reached at {out.end_step[i] * dt:.1f} s"
-    return "timeout"
-
-
 def fig5_rollouts(scene: Scene, outs: dict[str, Outcomes], path: Path, provenance: str) -> int:
     """Each method's rollout from the trial where all complete and SLIDE gains most over the slowest."""
     dt = scene.config.dt
@@ -93,7 +85,7 @@ def fig5_rollouts(scene: Scene, outs: dict[str, Outcomes], path: Path, provenanc
         draw_arms(ax, scene, states)
         switches = [f"{k * dt:.1f} s: -> {g}" for k, g in enumerate(goals[1:], 1) if g != goals[k - 1]]
         ax.set_title(
-            f"{DISPLAY.get(name, name)}: {_outcome(outs[name], i, dt)}\nhuman goal {goals[0]}"
+            f"{DISPLAY.get(name, name)}: {outs[name].describe(i, dt)}\nhuman goal {goals[0]}"
             + (f", switches {'; '.join(switches)}" if switches else ""),
             fontsize=9,
         )
@@ -150,7 +142,7 @@ def fig6_stubborn(scene: Scene, out: Outcomes, path: Path, provenance: str) -> i
         m = modes[k]
         ax.scatter(m[:, 0], m[:, 1], s=10 + 60 * m[:, 2], color="tab:purple", alpha=0.2 + 0.6 * k / len(modes))
     ax.set_title(
-        f"SLIDE vs stubborn human (goal {goals[0]}): {_outcome(out, i, dt)}\n"
+        f"SLIDE vs stubborn human (goal {goals[0]}): {out.describe(i, dt)}\n"
         "purple: CBP mode end points (size = weight)",
         fontsize=9,
     )

@@ -108,9 +108,22 @@ def _diff_lines(diffs: dict, key: str, unit: str) -> list[str]:
     ]
 
 
-def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> str:
+def _predictor_rows(res: dict, ours, paper) -> list[str]:
+    """A table's header over the subsets (with our point counts) and a row per predictor, ours then the
+    paper's; `ours(kind, subset)` and `paper(kind, subset)` write one cell."""
     pts = res["marginal"]
-    head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
+    rows = [
+        "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |",
+        "|" + "---|" * (len(SUBSETS) + 1),
+    ]
+    for source, cell in (("ours", ours), ("paper", paper)):
+        for kind in ("marginal", "cbp"):
+            name = "CBP" if kind == "cbp" else "Marginal"
+            rows.append(f"| {name} ({source}) | " + " | ".join(cell(kind, s) for s in SUBSETS) + " |")
+    return rows
+
+
+def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> str:
     lines = [
         "# Table II: open-loop prediction error, ADE (FDE) in metres",
         "",
@@ -119,21 +132,12 @@ def table2_markdown(res: dict, provenance: str, diffs: dict | None = None) -> st
         + ", ".join(f"{SUBSET_NAMES[s].lower()} {TABLE2_POINTS[s]:,}" for s in SUBSETS)
         + ").",
         "",
-        head,
-        "|" + "---|" * (len(SUBSETS) + 1),
+        *_predictor_rows(
+            res,
+            ours=lambda k, s: _fmt_err(res[k][s]),
+            paper=lambda k, s: f"{TABLE2[k][s][0]} ({TABLE2[k][s][1]})",
+        ),
     ]
-    for kind in ("marginal", "cbp"):
-        lines.append(
-            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
-            + " | ".join(_fmt_err(res[kind][s]) for s in SUBSETS)
-            + " |"
-        )
-    for kind in ("marginal", "cbp"):
-        lines.append(
-            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
-            + " | ".join(f"{TABLE2[kind][s][0]} ({TABLE2[kind][s][1]})" for s in SUBSETS)
-            + " |"
-        )
     if diffs:
         lines += ["", "Paired difference CBP − marginal in FDE on the same points:"] + _diff_lines(diffs, "fde", "m")
         v, lo, hi = diffs[("fde", "interactive")]
@@ -154,30 +158,19 @@ def table3_markdown(
     def per_joint(v: tuple[float, ...]) -> str:  # "20", or "[20, 36]" where the joints differ
         return f"{v[0]:g}" if v[0] == v[1] else "[{:g}, {:g}]".format(*v)
 
-    pts = res["marginal"]
     lim, full = per_joint(torque_limit), per_joint(tuple(2 * t for t in torque_limit))
-    head = "| Predictor | " + " | ".join(f"{SUBSET_NAMES[s]} ({pts[s]['points']:,} pts)" for s in SUBSETS) + " |"
     lines = [
         f"# Table III: inferred human control-bound size per joint (N·m; the full range is {full})",
         "",
         "Mean width [joint 1, joint 2] of the bound of paper Eq. 3-4 (δ-likely = mean ± 2 std, "
         f"modes of weight ≥ 0.05, clipped to [-{lim}, {lim}]). Ours on the held-out set; the paper's below.",
         "",
-        head,
-        "|" + "---|" * (len(SUBSETS) + 1),
+        *_predictor_rows(
+            res,
+            ours=lambda k, s: "[{:.1f}, {:.1f}]".format(*res[k][s]["bound_size"]),
+            paper=lambda k, s: "[{}, {}]".format(*TABLE3[k][s]),
+        ),
     ]
-    for kind in ("marginal", "cbp"):
-        lines.append(
-            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (ours) | "
-            + " | ".join("[{:.1f}, {:.1f}]".format(*res[kind][s]["bound_size"]) for s in SUBSETS)
-            + " |"
-        )
-    for kind in ("marginal", "cbp"):
-        lines.append(
-            f"| {kind.upper() if kind == 'cbp' else 'Marginal'} (paper) | "
-            + " | ".join("[{}, {}]".format(*TABLE3[kind][s]) for s in SUBSETS)
-            + " |"
-        )
     if diffs:
         lines += ["", "Paired difference CBP − marginal in bound size (mean of the two joints, N·m):"] + _diff_lines(
             diffs, "bound_size", "N·m"
